@@ -202,7 +202,7 @@ impl<S: Clone> ParticleBelief<S> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::models::tiger::{Tiger, TigerAction, TigerObservation, TigerState};
+    use crate::models::tiger::{Tiger, TigerAction, TigerObservation, TigerSide, TigerState};
     use rand::SeedableRng;
     use std::time::Duration;
 
@@ -225,7 +225,7 @@ mod tests {
         let left = belief
             .particles()
             .iter()
-            .filter(|s| **s == TigerState::Left)
+            .filter(|s| s.side == TigerSide::Left)
             .count();
         let fraction = left as f64 / belief.len() as f64;
         // Exact posterior: 0.85^2 / (0.85^2 + 0.15^2) = 0.9698.
@@ -277,7 +277,7 @@ mod tests {
         let left = belief
             .particles()
             .iter()
-            .filter(|s| **s == TigerState::Left)
+            .filter(|s| s.side == TigerSide::Left)
             .count();
         assert!((left as f64 / 2000.0 - 0.85).abs() < 0.03, "left {left}");
         // Observation 7 never happens: the filter must keep going instead of dying.

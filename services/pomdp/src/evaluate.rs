@@ -4,6 +4,14 @@
 //! before it commits to the next action: reusing the solver's tree or graph (`advance`), the
 //! belief update (given at most `belief_share` of the budget) and planning. Episodes may run in
 //! parallel threads, each single-threaded, so per-step budgets stay honest on a multi-core host.
+//!
+//! For models whose exact belief is cheap to track ([`ExactFilter`], e.g. Tiger) the runner also
+//! reports a conditional Monte-Carlo estimate of the same expected return: each sampled reward
+//! r_t is replaced by its expectation E[r_t | h_t, a_t] under the exact posterior given the
+//! history. The policy's action depends on the history and on solver randomness that is
+//! independent of the hidden state, so by the tower property the estimate is unbiased for the
+//! same quantity, and (law of total variance) never noisier; on Tiger it removes the rare -100s
+//! that dominate the sampled return's spread.
 
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -35,6 +43,17 @@ pub struct EvalConfig {
     pub threads: usize,
 }
 
+/// The exact belief of a small finite-state model, tracked by the evaluator beside the real
+/// episode. The belief is a probability vector over the model's enumerated states.
+pub trait ExactFilter<M: PomdpModel>: Sync {
+    /// The initial belief.
+    fn initial(&self) -> Vec<f64>;
+    /// Bayes update after `action` was taken and `observation` received.
+    fn update(&self, belief: &mut Vec<f64>, action: M::Action, observation: M::Observation);
+    /// E[R(s, action)] under `belief`.
+    fn expected_reward(&self, belief: &[f64], action: M::Action) -> f64;
+}
+
 /// One finished episode.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct EpisodeReport {
@@ -42,6 +61,9 @@ pub struct EpisodeReport {
     pub discounted_return: f64,
     /// Undiscounted return.
     pub undiscounted_return: f64,
+    /// Discounted sum of the expected rewards E[r_t | h_t, a_t] under the exact belief, when the
+    /// model has an [`ExactFilter`].
+    pub expected_return: Option<f64>,
     /// Steps taken.
     pub steps: usize,
     /// Whether the episode ended in a terminal state (otherwise it hit the step cap).
@@ -65,6 +87,33 @@ pub struct TimingSummary {
     pub max: f64,
 }
 
+/// A mean with its standard error.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Estimate {
+    /// Sample mean.
+    pub mean: f64,
+    /// Standard error of the mean (0 for fewer than two samples).
+    pub stderr: f64,
+}
+
+impl Estimate {
+    /// Mean and standard error of `values`.
+    pub fn of(values: &[f64]) -> Self {
+        let n = values.len();
+        if n == 0 {
+            return Self::default();
+        }
+        let mean = values.iter().sum::<f64>() / n as f64;
+        let stderr = if n > 1 {
+            let variance = values.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+            (variance / n as f64).sqrt()
+        } else {
+            0.0
+        };
+        Self { mean, stderr }
+    }
+}
+
 /// Aggregate over all episodes.
 #[derive(Clone, Debug, Serialize)]
 pub struct EvalReport {
@@ -72,6 +121,9 @@ pub struct EvalReport {
     pub mean_return: f64,
     /// Standard error of the mean discounted return.
     pub stderr: f64,
+    /// Conditional Monte-Carlo estimate of the same expected discounted return (the mean of
+    /// [`EpisodeReport::expected_return`]), when the model has an [`ExactFilter`].
+    pub conditional: Option<Estimate>,
     /// Episodes run.
     pub episodes: usize,
     /// Steps over all episodes.
@@ -122,6 +174,7 @@ pub fn run_episode<M: PomdpModel, S: OnlineSolver<M>>(
     model: &M,
     solver: &mut S,
     config: &EvalConfig,
+    exact: Option<&dyn ExactFilter<M>>,
     episode: usize,
 ) -> Result<EpisodeReport, EvalError> {
     let mut world_rng = SimRng::seed_from_u64(mix_seed(config.seed, 2 * episode as u64));
@@ -133,6 +186,7 @@ pub fn run_episode<M: PomdpModel, S: OnlineSolver<M>>(
     let mut report = EpisodeReport::default();
     let mut discount = 1.0;
     let mut last: Option<(M::Action, M::Observation)> = None;
+    let mut exact_belief = exact.map(|filter| (filter, filter.initial(), 0.0));
     let belief_budget = config.budget.mul_f64(config.belief_share.clamp(0.0, 1.0));
     for step in 0..config.max_steps {
         let started = Instant::now();
@@ -160,6 +214,10 @@ pub fn run_episode<M: PomdpModel, S: OnlineSolver<M>>(
         report.step_ms.push(started.elapsed().as_secs_f64() * 1e3);
         report.iterations.push(stats.iterations);
         let transition = model.step(&mut state, action, &mut world_rng);
+        if let Some((filter, belief, expected)) = &mut exact_belief {
+            *expected += discount * filter.expected_reward(belief, action);
+            filter.update(belief, action, transition.observation);
+        }
         report.discounted_return += discount * transition.reward;
         report.undiscounted_return += transition.reward;
         discount *= gamma;
@@ -170,15 +228,18 @@ pub fn run_episode<M: PomdpModel, S: OnlineSolver<M>>(
         }
         last = Some((action, transition.observation));
     }
+    report.expected_return = exact_belief.map(|(_, _, expected)| expected);
     Ok(report)
 }
 
 /// Runs `config.episodes` episodes, building one solver per worker with `make_solver(seed)`,
-/// and calls `on_episode(index, report)` as each finishes (from the worker thread).
+/// and calls `on_episode(index, report)` as each finishes (from the worker thread). With an
+/// `exact` filter every episode also carries the conditional Monte-Carlo estimate.
 pub fn evaluate<M, S, F>(
     model: &M,
     config: &EvalConfig,
     make_solver: F,
+    exact: Option<&dyn ExactFilter<M>>,
     on_episode: &(dyn Fn(usize, &EpisodeReport) + Sync),
 ) -> Result<EvalReport, EvalError>
 where
@@ -209,7 +270,7 @@ where
                     if episode >= config.episodes {
                         break;
                     }
-                    let result = run_episode(model, &mut solver, config, episode);
+                    let result = run_episode(model, &mut solver, config, exact, episode);
                     let failed = result.is_err();
                     if let Ok(report) = &result {
                         on_episode(episode, report);
@@ -244,17 +305,11 @@ where
 pub fn summarise(per_episode: Vec<EpisodeReport>, budget: Duration) -> EvalReport {
     let n = per_episode.len();
     let returns: Vec<f64> = per_episode.iter().map(|e| e.discounted_return).collect();
-    let mean = if n > 0 {
-        returns.iter().sum::<f64>() / n as f64
-    } else {
-        0.0
-    };
-    let stderr = if n > 1 {
-        let variance = returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
-        (variance / n as f64).sqrt()
-    } else {
-        0.0
-    };
+    let sampled = Estimate::of(&returns);
+    let expected: Option<Vec<f64>> = per_episode.iter().map(|e| e.expected_return).collect();
+    let conditional = expected
+        .filter(|values| !values.is_empty())
+        .map(|values| Estimate::of(&values));
     let mut times: Vec<f64> = per_episode
         .iter()
         .flat_map(|e| e.step_ms.iter().copied())
@@ -264,8 +319,9 @@ pub fn summarise(per_episode: Vec<EpisodeReport>, budget: Duration) -> EvalRepor
     let budget_ms = budget.as_secs_f64() * 1e3;
     let iterations: u64 = per_episode.iter().flat_map(|e| e.iterations.iter()).sum();
     EvalReport {
-        mean_return: mean,
-        stderr,
+        mean_return: sampled.mean,
+        stderr: sampled.stderr,
+        conditional,
         episodes: n,
         steps,
         sims_per_step: if steps > 0 {
@@ -357,11 +413,56 @@ mod tiger_value_tests {
         }
     }
 
+    /// The exact expected discounted return of [`CountingPolicy`] over `horizon` steps from the
+    /// uniform belief, by dynamic programming over (tiger side, net listen count).
+    fn counting_policy_value(model: &Tiger, horizon: usize) -> f64 {
+        let p = model.listen_accuracy;
+        let g = model.discount;
+        // value[side][net + 2], side 0 = left; net in -2..=2.
+        let mut value = [[0.0f64; 5]; 2];
+        for _ in 0..horizon {
+            let reset = 0.5 * (value[0][2] + value[1][2]);
+            let mut next = [[0.0f64; 5]; 2];
+            for side in 0..2 {
+                for (index, slot) in next[side].iter_mut().enumerate() {
+                    let net = index as i32 - 2;
+                    *slot = if net.abs() >= 2 {
+                        // net >= 2 opens right, which holds the tiger when side == 1.
+                        let tiger_door = (net >= 2) == (side == 1);
+                        let r = if tiger_door {
+                            model.tiger_reward
+                        } else {
+                            model.treasure_reward
+                        };
+                        r + g * reset
+                    } else {
+                        let toward = if side == 0 { 1 } else { -1 };
+                        let hit = (index as i32 + toward) as usize;
+                        let miss = (index as i32 - toward) as usize;
+                        model.listen_reward
+                            + g * (p * value[side][hit] + (1.0 - p) * value[side][miss])
+                    };
+                }
+            }
+            value = next;
+        }
+        0.5 * (value[0][2] + value[1][2])
+    }
+
     #[test]
-    fn the_optimal_policy_scores_the_published_tiger_value() {
+    fn the_counting_policy_is_worth_the_published_tiger_value() {
+        let value = counting_policy_value(&Tiger::default(), 3000);
+        assert!(
+            (value - Tiger::OPTIMAL_VALUE).abs() < 0.01,
+            "infinite-horizon value {value}"
+        );
+    }
+
+    #[test]
+    fn both_return_estimates_agree_with_the_exact_value_and_the_conditional_one_is_tighter() {
         let model = Tiger::default();
         let config = EvalConfig {
-            episodes: 4000,
+            episodes: 2000,
             budget: Duration::from_millis(10),
             max_steps: 100,
             particles: 1,
@@ -373,15 +474,28 @@ mod tiger_value_tests {
             &model,
             &config,
             |_| CountingPolicy { net_left: 0 },
+            Some(&model),
             &|_, _| {},
         )
         .expect("runs");
-        // 19.37 over an infinite horizon; 100 steps lose 0.95^100 * V(b_100) ~ 0.12.
-        let expected = Tiger::OPTIMAL_VALUE - 0.12;
+        let exact = counting_policy_value(&model, config.max_steps);
+        let conditional = report.conditional.expect("Tiger has an exact filter");
         assert!(
-            (report.mean_return - expected).abs() < 3.5 * report.stderr,
-            "{} +- {} vs {expected}",
+            (report.mean_return - exact).abs() < 4.0 * report.stderr,
+            "sampled {} +- {} vs exact {exact}",
             report.mean_return,
+            report.stderr
+        );
+        assert!(
+            (conditional.mean - exact).abs() < 4.0 * conditional.stderr,
+            "conditional {} +- {} vs exact {exact}",
+            conditional.mean,
+            conditional.stderr
+        );
+        assert!(
+            conditional.stderr < report.stderr / 3.0,
+            "conditional stderr {} vs sampled {}",
+            conditional.stderr,
             report.stderr
         );
     }

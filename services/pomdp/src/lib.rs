@@ -24,7 +24,10 @@ pub mod suite;
 use std::time::{Duration, Instant};
 
 pub use belief::{ParticleBelief, UpdateOutcome};
-pub use evaluate::{EpisodeReport, EvalConfig, EvalError, EvalReport, TimingSummary, evaluate};
+pub use evaluate::{
+    EpisodeReport, Estimate, EvalConfig, EvalError, EvalReport, ExactFilter, TimingSummary,
+    evaluate,
+};
 pub use model::{PomdpModel, SimRng, Transition};
 pub use pomcp::{Pomcp, PomcpConfig};
 pub use ppgi::{Ppgi, PpgiConfig};

@@ -787,7 +787,7 @@ mod tests {
     use super::*;
     use crate::models::bandit::Bandit;
     use crate::models::rocksample::RockSample;
-    use crate::models::tiger::{Tiger, TigerAction, TigerObservation, TigerState};
+    use crate::models::tiger::{Tiger, TigerAction, TigerObservation, TigerSide};
 
     fn tiger_config(seed: u64) -> PpgiConfig {
         PpgiConfig {
@@ -848,7 +848,7 @@ mod tests {
             belief
                 .particles()
                 .iter()
-                .filter(|s| **s == TigerState::Left)
+                .filter(|s| s.side == TigerSide::Left)
                 .count()
                 > 1800
         );

@@ -4,7 +4,7 @@
 use std::fmt;
 use std::str::FromStr;
 
-use crate::evaluate::{EpisodeReport, EvalConfig, EvalError, EvalReport, evaluate};
+use crate::evaluate::{EpisodeReport, EvalConfig, EvalError, EvalReport, ExactFilter, evaluate};
 use crate::models::rocksample::{RockSample, RockSampleError};
 use crate::models::tiger::Tiger;
 use crate::pomcp::{Pomcp, PomcpConfig};
@@ -74,7 +74,9 @@ impl Problem {
     /// return under the optimal policy is 19.37 - 0.95^100 * E[V(b_100)] ~ 19.25, i.e. the
     /// published infinite-horizon value 19.37 up to 0.12 (checked by a test running the
     /// closed-form optimal policy through [`crate::evaluate`]). The per-episode standard
-    /// deviation is ~31 (rare -100s), so a standard error of 0.5 needs ~4000 episodes.
+    /// deviation is ~31 (rare -100s), so a standard error of 0.5 needs ~4000 episodes; the
+    /// conditional Monte-Carlo estimate (Tiger's [`ExactFilter`]) has a per-episode standard
+    /// deviation of ~4.5 and needs ~80.
     /// RockSample episodes end at the exit and are capped at 200 steps.
     pub fn default_max_steps(self) -> usize {
         match self {
@@ -117,8 +119,15 @@ impl fmt::Display for SolverKind {
 /// POMCP settings used for `problem`.
 pub fn pomcp_config(problem: Problem) -> PomcpConfig {
     match problem {
-        // Tiger has no preferred actions; its rollouts always listen; c = reward range (110).
-        Problem::Tiger => PomcpConfig::default(),
+        // c = 250 (about twice the reward range): at the reward range (110) the tree listens
+        // once too often after two consistent listens in 1 of 5 cases (open 25.07 vs listen
+        // 24.38) and gives up 0.9 of value; at 15-40 early unlucky -100s lock listening in.
+        // Tuned with `examples/tiger_decisions` (value gap against the exact Q*): 110 -> 0.91,
+        // 180 -> 0.48, 250 -> 0.19-0.58 over three seeds, 500 -> 1.18, 1000 -> 47.
+        Problem::Tiger => PomcpConfig {
+            exploration: Some(250.0),
+            ..PomcpConfig::default()
+        },
         // c = 20 (reward range), legal actions in the tree, Silver's preferred actions in the
         // rollouts. His tree prior (10 visits at value 1.0) is off: on returns of 5-20 it
         // penalises the preferred actions (17.8 vs 21.4 at 100 ms on RockSample(7,8)).
@@ -197,10 +206,13 @@ pub fn run(
         ppgi,
     };
     match problem {
-        Problem::Tiger => run_model(&Tiger::default(), &settings, config, on_episode),
+        Problem::Tiger => {
+            let model = Tiger::default();
+            run_model(&model, &settings, config, Some(&model), on_episode)
+        }
         Problem::RockSample { size, rocks } => {
             let model = RockSample::new(size, rocks, config.seed).map_err(SuiteError::from)?;
-            run_model(&model, &settings, config, on_episode)
+            run_model(&model, &settings, config, None, on_episode)
         }
     }
 }
@@ -215,6 +227,7 @@ fn run_model<M>(
     model: &M,
     settings: &Settings,
     config: &EvalConfig,
+    exact: Option<&dyn ExactFilter<M>>,
     on_episode: &(dyn Fn(usize, &EpisodeReport) + Sync),
 ) -> Result<EvalReport, SuiteRunError>
 where
@@ -235,6 +248,7 @@ where
                         },
                     )
                 },
+                exact,
                 on_episode,
             )?
         }
@@ -252,6 +266,7 @@ where
                         },
                     )
                 },
+                exact,
                 on_episode,
             )?
         }

@@ -3,7 +3,9 @@
 //! Prints the mean discounted return with its standard error, solver iterations per step
 //! (POMCP simulations or PPGI passes), per-step planning wall time (p50/p99/max, measured from
 //! the observation to the committed action, tree/graph reuse and belief update included) and
-//! deadline misses. Progress goes to stderr.
+//! deadline misses. Progress goes to stderr. For Tiger it also prints the conditional
+//! Monte-Carlo estimate of the same expected return (see `jumble_pomdp::ExactFilter`), whose
+//! standard error is about 7 times smaller than the sampled return's.
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -42,12 +44,25 @@ pub struct Args {
     /// POMCP exploration constant [default: the reward range].
     #[arg(long)]
     exploration: Option<f64>,
+    /// POMCP prior for the model's preferred actions in new tree nodes: this many virtual
+    /// visits (0 turns the prior off) ...
+    #[arg(long)]
+    prior_count: Option<u32>,
+    /// ... at this value.
+    #[arg(long, default_value_t = 1.0, requires = "prior_count")]
+    prior_value: f64,
     /// PPGI graph width.
     #[arg(long)]
     width: Option<usize>,
     /// PPGI graph depth.
     #[arg(long)]
     depth: Option<usize>,
+    /// PPGI particles sampled per node and candidate action in the backward pass.
+    #[arg(long)]
+    samples_per_node: Option<usize>,
+    /// PPGI rollout steps that value the particles leaving the last layer.
+    #[arg(long)]
+    leaf_rollout_steps: Option<usize>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
@@ -73,6 +88,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     {
         bail!("--exploration must be a finite number >= 0, got {c}");
     }
+    if !args.prior_value.is_finite() {
+        bail!("--prior-value must be finite, got {}", args.prior_value);
+    }
+    for (flag, value) in [
+        ("--width", args.width),
+        ("--depth", args.depth),
+        ("--samples-per-node", args.samples_per_node),
+    ] {
+        if value == Some(0) {
+            bail!("{flag} must be at least 1");
+        }
+    }
     let max_steps = args
         .max_steps
         .unwrap_or_else(|| problem.default_max_steps());
@@ -90,9 +117,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     };
     let overrides = Overrides {
         exploration: args.exploration,
+        preferred_prior: args.prior_count.map(|count| (count, args.prior_value)),
         width: args.width,
         depth: args.depth,
-        ..Overrides::default()
+        samples_per_node: args.samples_per_node,
+        leaf_rollout_steps: args.leaf_rollout_steps,
     };
     let progress = ProgressBar::new(args.episodes as u64);
     let style =
@@ -122,6 +151,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             "seed": args.seed,
             "mean_return": report.mean_return,
             "stderr": report.stderr,
+            "conditional": report.conditional.map(|c| serde_json::json!({
+                "mean_return": c.mean,
+                "stderr": c.stderr,
+            })),
             "episodes": report.episodes,
             "steps": report.steps,
             "sims_per_step": report.sims_per_step,
@@ -148,6 +181,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             "  mean discounted return  {:.3} +- {:.3} (standard error)",
             report.mean_return, report.stderr
         );
+        if let Some(conditional) = report.conditional {
+            println!(
+                "  conditional estimate    {:.3} +- {:.3} (expected rewards under the exact belief)",
+                conditional.mean, conditional.stderr
+            );
+        }
         println!("  {unit} per step  {:.1}", report.sims_per_step);
         println!(
             "  step wall time (ms)     p50 {:.3}  p99 {:.3}  max {:.3}",

@@ -8,15 +8,40 @@
 
 use rand::Rng;
 
+use crate::evaluate::ExactFilter;
 use crate::model::{PomdpModel, SimRng, Transition};
 
 /// Where the tiger is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum TigerState {
+pub enum TigerSide {
     /// Behind the left door.
     Left,
     /// Behind the right door.
     Right,
+}
+
+/// A state: the hidden side, and the observable history summary the rollout policy reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct TigerState {
+    /// Where the tiger is.
+    pub side: TigerSide,
+    /// Hear-left minus hear-right since the last opening (saturating at +-100). A function of
+    /// the action-observation history only, so every particle of a belief agrees on it.
+    pub heard: i8,
+}
+
+impl TigerState {
+    fn record(&mut self, action: TigerAction, observation: TigerObservation) {
+        self.heard = match (action, observation) {
+            (TigerAction::Listen, TigerObservation::HearLeft) => {
+                self.heard.saturating_add(1).min(100)
+            }
+            (TigerAction::Listen, TigerObservation::HearRight) => {
+                self.heard.saturating_sub(1).max(-100)
+            }
+            _ => 0,
+        };
+    }
 }
 
 /// Listen or open a door.
@@ -71,18 +96,18 @@ impl Tiger {
     /// (as computed by exact solvers, e.g. SARSOP / incremental pruning).
     pub const OPTIMAL_VALUE: f64 = 19.37;
 
-    fn random_side(rng: &mut SimRng) -> TigerState {
+    fn random_side(rng: &mut SimRng) -> TigerSide {
         if rng.random::<bool>() {
-            TigerState::Left
+            TigerSide::Left
         } else {
-            TigerState::Right
+            TigerSide::Right
         }
     }
 
-    fn heard(side: TigerState) -> TigerObservation {
+    fn heard(side: TigerSide) -> TigerObservation {
         match side {
-            TigerState::Left => TigerObservation::HearLeft,
-            TigerState::Right => TigerObservation::HearRight,
+            TigerSide::Left => TigerObservation::HearLeft,
+            TigerSide::Right => TigerObservation::HearRight,
         }
     }
 
@@ -93,10 +118,10 @@ impl Tiger {
         }
     }
 
-    fn open_reward(&self, state: TigerState, action: TigerAction) -> f64 {
+    fn open_reward(&self, side: TigerSide, action: TigerAction) -> f64 {
         let tiger_door = matches!(
-            (state, action),
-            (TigerState::Left, TigerAction::OpenLeft) | (TigerState::Right, TigerAction::OpenRight)
+            (side, action),
+            (TigerSide::Left, TigerAction::OpenLeft) | (TigerSide::Right, TigerAction::OpenRight)
         );
         if tiger_door {
             self.tiger_reward
@@ -120,7 +145,10 @@ impl PomdpModel for Tiger {
     }
 
     fn sample_initial_state(&self, rng: &mut SimRng) -> TigerState {
-        Self::random_side(rng)
+        TigerState {
+            side: Self::random_side(rng),
+            heard: 0,
+        }
     }
 
     fn step(
@@ -133,10 +161,11 @@ impl PomdpModel for Tiger {
             TigerAction::Listen => {
                 let truthful = rng.random::<f64>() < self.listen_accuracy;
                 let observation = if truthful {
-                    Self::heard(*state)
+                    Self::heard(state.side)
                 } else {
-                    Self::flipped(Self::heard(*state))
+                    Self::flipped(Self::heard(state.side))
                 };
+                state.record(action, observation);
                 Transition {
                     observation,
                     reward: self.listen_reward,
@@ -144,9 +173,10 @@ impl PomdpModel for Tiger {
                 }
             }
             TigerAction::OpenLeft | TigerAction::OpenRight => {
-                let reward = self.open_reward(*state, action);
-                *state = Self::random_side(rng);
+                let reward = self.open_reward(state.side, action);
+                state.side = Self::random_side(rng);
                 let observation = Self::heard(Self::random_side(rng));
+                state.record(action, observation);
                 Transition {
                     observation,
                     reward,
@@ -165,17 +195,24 @@ impl PomdpModel for Tiger {
         ]);
     }
 
-    /// Rollouts listen: a uniformly random rollout opens a door two steps in three, so its
-    /// return has a standard deviation of hundreds and drowns the differences (a few units) the
-    /// tree must resolve. Always listening values every leaf at -1 / (1 - gamma), a constant,
-    /// so the search relies on the tree alone.
+    /// Rollouts follow the history: listen until one side was heard twice more than the other,
+    /// then open the other door (Silver and Veness's "preferred actions" kind of domain
+    /// knowledge, read from the observable summary in the state, never from the hidden side).
+    /// A uniformly random rollout opens a door two steps in three, so its return has a standard
+    /// deviation of hundreds; always listening values every leaf at -1 / (1 - gamma) = -20,
+    /// which undervalues the reset after an opening and so biases the tree toward opening late
+    /// (POMCP then scores 17.5 instead of 19.4 at 100 ms).
     fn rollout_action(
         &self,
-        _state: &TigerState,
+        state: &TigerState,
         _scratch: &mut Vec<TigerAction>,
         _rng: &mut SimRng,
     ) -> Option<TigerAction> {
-        Some(TigerAction::Listen)
+        Some(match state.heard {
+            n if n >= 2 => TigerAction::OpenRight,
+            n if n <= -2 => TigerAction::OpenLeft,
+            _ => TigerAction::Listen,
+        })
     }
 
     fn step_with_observation(
@@ -185,16 +222,64 @@ impl PomdpModel for Tiger {
         observation: TigerObservation,
         rng: &mut SimRng,
     ) -> Option<f64> {
-        match action {
-            TigerAction::Listen => Some(if Self::heard(*state) == observation {
-                self.listen_accuracy
-            } else {
-                1.0 - self.listen_accuracy
-            }),
-            TigerAction::OpenLeft | TigerAction::OpenRight => {
-                *state = Self::random_side(rng);
-                Some(0.5)
+        let likelihood = match action {
+            TigerAction::Listen => {
+                if Self::heard(state.side) == observation {
+                    self.listen_accuracy
+                } else {
+                    1.0 - self.listen_accuracy
+                }
             }
+            TigerAction::OpenLeft | TigerAction::OpenRight => {
+                state.side = Self::random_side(rng);
+                0.5
+            }
+        };
+        state.record(action, observation);
+        Some(likelihood)
+    }
+}
+
+/// The exact Tiger belief `[P(left), P(right)]`: listening is a Bayes update with the listen
+/// accuracy; any opening resets it to uniform (the tiger is placed again and the observation
+/// after an opening carries no information).
+impl ExactFilter<Tiger> for Tiger {
+    fn initial(&self) -> Vec<f64> {
+        vec![0.5, 0.5]
+    }
+
+    fn update(&self, belief: &mut Vec<f64>, action: TigerAction, observation: TigerObservation) {
+        belief.resize(2, 0.5);
+        match action {
+            TigerAction::Listen => {
+                let (left, right) = match observation {
+                    TigerObservation::HearLeft => {
+                        (self.listen_accuracy, 1.0 - self.listen_accuracy)
+                    }
+                    TigerObservation::HearRight => {
+                        (1.0 - self.listen_accuracy, self.listen_accuracy)
+                    }
+                };
+                let (l, r) = (belief[0] * left, belief[1] * right);
+                let total = l + r;
+                if total > 0.0 {
+                    belief[0] = l / total;
+                    belief[1] = r / total;
+                }
+            }
+            TigerAction::OpenLeft | TigerAction::OpenRight => {
+                belief[0] = 0.5;
+                belief[1] = 0.5;
+            }
+        }
+    }
+
+    fn expected_reward(&self, belief: &[f64], action: TigerAction) -> f64 {
+        let (left, right) = (belief[0], belief[1]);
+        match action {
+            TigerAction::Listen => self.listen_reward,
+            TigerAction::OpenLeft => left * self.tiger_reward + right * self.treasure_reward,
+            TigerAction::OpenRight => right * self.tiger_reward + left * self.treasure_reward,
         }
     }
 }
@@ -211,10 +296,14 @@ mod tests {
         let trials = 20_000;
         let mut correct = 0;
         for _ in 0..trials {
-            let mut state = TigerState::Left;
+            let mut state = TigerState {
+                side: TigerSide::Left,
+                heard: 0,
+            };
             let t = model.step(&mut state, TigerAction::Listen, &mut rng);
             assert_eq!(t.reward, -1.0);
-            assert_eq!(state, TigerState::Left);
+            assert_eq!(state.side, TigerSide::Left);
+            assert_eq!(state.heard.abs(), 1, "the summary records the observation");
             if t.observation == TigerObservation::HearLeft {
                 correct += 1;
             }
@@ -229,17 +318,22 @@ mod tests {
         let mut rng = SimRng::seed_from_u64(2);
         let mut left_after = 0;
         for _ in 0..2000 {
-            let mut state = TigerState::Left;
+            let left = TigerState {
+                side: TigerSide::Left,
+                heard: 2,
+            };
+            let mut state = left;
             assert_eq!(
                 model
                     .step(&mut state, TigerAction::OpenRight, &mut rng)
                     .reward,
                 10.0
             );
-            if state == TigerState::Left {
+            assert_eq!(state.heard, 0);
+            if state.side == TigerSide::Left {
                 left_after += 1;
             }
-            let mut state = TigerState::Left;
+            let mut state = left;
             assert_eq!(
                 model
                     .step(&mut state, TigerAction::OpenLeft, &mut rng)
@@ -251,5 +345,25 @@ mod tests {
             (800..1200).contains(&left_after),
             "reset not uniform: {left_after}"
         );
+    }
+
+    #[test]
+    fn the_exact_belief_follows_bayes_and_resets_on_opening() {
+        let model = Tiger::default();
+        let mut belief = model.initial();
+        model.update(&mut belief, TigerAction::Listen, TigerObservation::HearLeft);
+        assert!((belief[0] - 0.85).abs() < 1e-12);
+        model.update(&mut belief, TigerAction::Listen, TigerObservation::HearLeft);
+        // 0.85^2 / (0.85^2 + 0.15^2)
+        assert!((belief[0] - 0.7225 / 0.745).abs() < 1e-12);
+        let open_right = model.expected_reward(&belief, TigerAction::OpenRight);
+        assert!((open_right - (belief[0] * 10.0 - belief[1] * 100.0)).abs() < 1e-12);
+        assert_eq!(model.expected_reward(&belief, TigerAction::Listen), -1.0);
+        model.update(
+            &mut belief,
+            TigerAction::OpenRight,
+            TigerObservation::HearRight,
+        );
+        assert_eq!(belief, vec![0.5, 0.5]);
     }
 }

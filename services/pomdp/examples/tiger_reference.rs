@@ -1,0 +1,67 @@
+//! The optimal Tiger policy in closed form (listen until one side was heard twice more than the
+//! other, then open the other door) run through the same evaluator, worlds and seeds as
+//! `jumble pomdp --problem tiger`: the reference a solver's score on those worlds compares with.
+//!
+//! `cargo run --release -p jumble-pomdp --example tiger_reference -- EPISODES SEED`
+use std::time::{Duration, Instant};
+
+use jumble_pomdp::models::tiger::{Tiger, TigerAction, TigerObservation, TigerState};
+use jumble_pomdp::{EvalConfig, OnlineSolver, ParticleBelief, PlanError, PlanStats, evaluate};
+
+struct Optimal {
+    heard: i32,
+}
+
+impl OnlineSolver<Tiger> for Optimal {
+    fn reset(&mut self) {
+        self.heard = 0;
+    }
+    fn plan(
+        &mut self,
+        _belief: &ParticleBelief<TigerState>,
+        _deadline: Instant,
+    ) -> Result<(TigerAction, PlanStats), PlanError> {
+        let action = match self.heard {
+            n if n >= 2 => TigerAction::OpenRight,
+            n if n <= -2 => TigerAction::OpenLeft,
+            _ => TigerAction::Listen,
+        };
+        Ok((action, PlanStats::default()))
+    }
+    fn advance(&mut self, action: TigerAction, observation: TigerObservation) {
+        self.heard = match (action, observation) {
+            (TigerAction::Listen, TigerObservation::HearLeft) => self.heard + 1,
+            (TigerAction::Listen, TigerObservation::HearRight) => self.heard - 1,
+            _ => 0,
+        };
+    }
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let episodes = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(200);
+    let seed = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(1);
+    let model = Tiger::default();
+    let config = EvalConfig {
+        episodes,
+        budget: Duration::from_millis(100),
+        max_steps: 100,
+        particles: 1000,
+        belief_share: 0.1,
+        seed,
+        threads: 1,
+    };
+    let report = evaluate(
+        &model,
+        &config,
+        |_| Optimal { heard: 0 },
+        Some(&model),
+        &|_, _| {},
+    )
+    .expect("runs");
+    let conditional = report.conditional.unwrap_or_default();
+    println!(
+        "optimal policy, {episodes} episodes, seed {seed}: sampled {:.3} +- {:.3}, conditional {:.3} +- {:.3}",
+        report.mean_return, report.stderr, conditional.mean, conditional.stderr
+    );
+}
