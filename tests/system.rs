@@ -74,6 +74,17 @@ fn shm_debris(deployment: &str) -> Vec<String> {
 }
 
 fn start_run(dir: &Path, task: &str, perception: &str, episodes: u32, seed: u32) -> Child {
+    start_run_with(dir, task, perception, episodes, seed, &[])
+}
+
+fn start_run_with(
+    dir: &Path,
+    task: &str,
+    perception: &str,
+    episodes: u32,
+    seed: u32,
+    extra: &[&str],
+) -> Child {
     jumble()
         .args([
             "run",
@@ -86,6 +97,7 @@ fn start_run(dir: &Path, task: &str, perception: &str, episodes: u32, seed: u32)
             "--perception",
             perception,
         ])
+        .args(extra)
         .arg("--out")
         .arg(dir)
         .stdout(Stdio::piped())
@@ -213,13 +225,56 @@ fn a_clearing_run_uses_five_processes_and_writes_the_run_directory() {
     );
 }
 
+/// Search with the paper's full method: the sampler hallucinates hidden objects and the planner
+/// plans with PPGI on the manipulation POMDP; the solver's time is reported as its own stage.
 #[test]
-fn a_search_run_completes() {
+fn a_search_run_with_pomdp_hallucination_completes() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let dir = tmp.path().join("run");
-    let (ok, stderr) = finish(start_run(&dir, "search", "learned", 1, 5));
+    let child = start_run_with(
+        &dir,
+        "search",
+        "learned",
+        1,
+        5,
+        &["--policy", "pomdp-hallucination"],
+    );
+    let (ok, stderr) = finish(child);
     assert!(ok, "jumble run failed: {stderr}");
-    check_run_dir(&dir, 1);
+    let summary = check_run_dir(&dir, 1);
+    let config = std::fs::read_to_string(dir.join("config.toml")).expect("config.toml");
+    assert!(
+        config.contains("policy = \"pomdp-hallucination\""),
+        "{config}"
+    );
+    assert!(config.contains("hallucinate = true"), "{config}");
+    if summary["episodes"][0]["steps"].as_u64().unwrap_or(0) > 0 {
+        let solver = &summary["latency_ms"]["planner.solver"];
+        assert!(
+            solver["p50"].as_f64().is_some_and(|v| v > 0.0),
+            "no solver stage: {summary}"
+        );
+    }
+}
+
+#[test]
+fn the_oracle_belief_cannot_hallucinate() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = jumble()
+        .args([
+            "run",
+            "--perception",
+            "oracle",
+            "--policy",
+            "pomdp-hallucination",
+            "--out",
+        ])
+        .arg(tmp.path().join("r"))
+        .output()
+        .expect("run");
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("needs --perception learned"), "{stderr}");
 }
 
 #[test]

@@ -2,6 +2,7 @@
 //! action. The policies are plain functions of a validated belief view and the grasp history,
 //! so they are tested without IPC; [`run`] is the thin IPC loop around them.
 
+pub mod manipulation;
 pub mod policy;
 
 use jumble_types::belief::BeliefView;
@@ -78,7 +79,8 @@ pub fn run(args: PlannerArgs) -> anyhow::Result<()> {
         } else {
             &[]
         };
-        let decision = plan(&view, episode_history, &model, &config);
+        let deadline = started + Duration::from_secs_f64(config.budget_ms.max(0.0) / 1e3);
+        let decision = plan(&view, episode_history, &model, &config, deadline);
         let elapsed_ms = started.elapsed().as_secs_f64() * 1e3;
         let missed = elapsed_ms > config.budget_ms;
         let action = PlanAction {
@@ -94,7 +96,7 @@ pub fn run(args: PlannerArgs) -> anyhow::Result<()> {
             success_probability: decision.success_probability.clamp(0.0, 1.0),
             expected_value: decision.expected_value,
             planning_ms: elapsed_ms as f32,
-            solver_iterations: 0,
+            solver_iterations: decision.iterations.min(u32::MAX as u64) as u32,
             hypothesis_mask: decision.hypothesis_mask,
             target_occlusion: decision.target_occlusion.clamp(0.0, 1.0),
             _pad: 0,
@@ -107,6 +109,14 @@ pub fn run(args: PlannerArgs) -> anyhow::Result<()> {
             tracing::info!(frame = frame_id, reason = %decision.reason, "stop");
         } else {
             tracing::debug!(frame = frame_id, reason = %decision.reason, "planned");
+        }
+        if decision.solver_ms > 0.0 {
+            stats.record_ns(
+                frame_id,
+                "solver",
+                (decision.solver_ms * 1e6) as u64,
+                config.budget_ms,
+            );
         }
         stats.record(frame_id, "total", started, config.budget_ms);
         stats.flush(frame_id)?;

@@ -1,14 +1,23 @@
-//! Policies over a belief: the paper's "best segmentation" baseline (Sec. VI-B/C).
+//! Policies over a belief (Sec. VI-B/C): the paper's "best segmentation" and "maximum utility"
+//! baselines, and multistep planning with the manipulation POMDP ("POMDP", and "POMDP with
+//! hallucination" when the belief carries hidden objects).
 
+use crate::manipulation::{
+    self, HiddenObject, ManipulationAction, ManipulationConfig, ManipulationPomdp,
+    ManipulationProblem, Place, ProblemParticle,
+};
 use jumble_grasp::{
     GraspHistory, GraspModel, GraspModelConfig, PatchBorder, PatchCloud, hypothesis_occlusion,
 };
+use jumble_pomdp::{OnlineSolver, ParticleBelief, Pomcp, PomcpConfig, Ppgi, PpgiConfig, SimRng};
 use jumble_types::belief::BeliefView;
 use jumble_types::messages::{
     ACTION_GRASP, ACTION_STOP, Destination, Grasp, HistoryEntry, PolicyKind,
 };
+use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
+use std::time::{Duration, Instant};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -34,6 +43,57 @@ pub struct PlannerConfig {
     /// The restricted action set's size (Eq. 3; the paper: 20).
     pub max_actions: usize,
     pub grasp: GraspModelConfig,
+    /// The POMDP policies' model and solver.
+    pub pomdp: PomdpPolicyConfig,
+}
+
+/// Which anytime solver plans on the manipulation POMDP.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SolverChoice {
+    /// Particle policy graph improvement (the paper's solver).
+    Ppgi,
+    /// POMCP.
+    Pomcp,
+}
+
+/// Settings of the POMDP policies.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PomdpPolicyConfig {
+    pub solver: SolverChoice,
+    /// Model parameters the paper leaves open.
+    pub model: ManipulationConfig,
+    /// States drawn from the belief's weighted particles (with their hidden objects).
+    pub particles: usize,
+    /// PPGI graph width and depth (depth = planning horizon in moves).
+    pub width: usize,
+    pub depth: usize,
+    /// PPGI samples per node in the backward pass.
+    pub samples_per_node: usize,
+    /// Rollout moves valued beyond the last layer (PPGI) or at new leaves (POMCP's rollouts run
+    /// until the discount makes them negligible).
+    pub leaf_rollout_steps: usize,
+    /// Time kept back from the planner's budget for building the answer (ms).
+    pub reserve_ms: f64,
+    /// Seed of the solver's random stream (mixed with the frame id).
+    pub seed: u64,
+}
+
+impl Default for PomdpPolicyConfig {
+    fn default() -> Self {
+        PomdpPolicyConfig {
+            solver: SolverChoice::Ppgi,
+            model: ManipulationConfig::default(),
+            particles: 500,
+            width: 4,
+            depth: 5,
+            samples_per_node: 16,
+            leaf_rollout_steps: 3,
+            reserve_ms: 2.0,
+            seed: 0,
+        }
+    }
 }
 
 impl Default for PlannerConfig {
@@ -47,6 +107,7 @@ impl Default for PlannerConfig {
             max_hypotheses: 64,
             max_actions: jumble_grasp::DEFAULT_MAX_ACTIONS,
             grasp: GraspModelConfig::default(),
+            pomdp: PomdpPolicyConfig::default(),
         }
     }
 }
@@ -61,6 +122,9 @@ pub struct Decision {
     pub expected_value: f32,
     pub hypothesis_mask: [u64; 4],
     pub target_occlusion: f32,
+    /// Solver effort (POMCP simulations or PPGI passes) and wall time; 0 for the greedy policies.
+    pub iterations: u64,
+    pub solver_ms: f64,
     pub reason: String,
 }
 
@@ -79,6 +143,8 @@ impl Decision {
             expected_value: 0.0,
             hypothesis_mask: [0; 4],
             target_occlusion: 0.0,
+            iterations: 0,
+            solver_ms: 0.0,
             reason: reason.into(),
         }
     }
@@ -121,16 +187,19 @@ fn hypothesis_redness(view: &BeliefView<'_>, members: &[u32]) -> f32 {
     if all > 0.0 { (red / all) as f32 } else { 0.0 }
 }
 
-/// Choose with the configured policy.
+/// Choose with the configured policy; the POMDP policies plan until `deadline`.
 pub fn plan(
     view: &BeliefView<'_>,
     history: &[HistoryEntry],
     model: &GraspModel,
     config: &PlannerConfig,
+    deadline: Instant,
 ) -> Decision {
     match config.policy {
+        PolicyKind::BestSegmentation => plan_best_segmentation(view, history, model, config),
         PolicyKind::MaximumUtility => plan_maximum_utility(view, history, model, config),
-        _ => plan_best_segmentation(view, history, model, config),
+        PolicyKind::Pomdp => plan_pomdp(view, history, model, config, false, deadline),
+        PolicyKind::PomdpHallucination => plan_pomdp(view, history, model, config, true, deadline),
     }
 }
 
@@ -202,6 +271,195 @@ fn evaluate_hypotheses(
     Ok((eval, occlusions))
 }
 
+/// The distinct hypotheses of a belief, most probable first (at most `max`), with their
+/// probability of existing, and per particle its kept hypotheses as (label, index).
+struct Distinct {
+    hyps: Vec<Vec<u32>>,
+    prob: Vec<f64>,
+    per_particle: Vec<Vec<(u16, usize)>>,
+}
+
+fn distinct_hypotheses(view: &BeliefView<'_>, max: usize) -> Distinct {
+    let mut index: std::collections::HashMap<Vec<u32>, usize> = std::collections::HashMap::new();
+    let mut hyps: Vec<Vec<u32>> = Vec::new();
+    let mut prob: Vec<f64> = Vec::new();
+    let mut members_of: Vec<Vec<(u16, usize)>> = Vec::with_capacity(view.particles.len());
+    for k in 0..view.particles.len() {
+        let w = view.particles[k].weight as f64;
+        let labels = view.labels_of(k);
+        let n_h = view.particles[k].n_hypotheses as usize;
+        let mut members = vec![Vec::new(); n_h];
+        for (patch, &l) in labels.iter().enumerate() {
+            members[l as usize].push(patch as u32);
+        }
+        let mut ids = Vec::new();
+        for (label, h) in members.into_iter().enumerate() {
+            if h.is_empty() {
+                continue;
+            }
+            let id = *index.entry(h.clone()).or_insert_with(|| {
+                hyps.push(h);
+                prob.push(0.0);
+                hyps.len() - 1
+            });
+            prob[id] += w;
+            ids.push((label as u16, id));
+        }
+        members_of.push(ids);
+    }
+    let mut order: Vec<usize> = (0..hyps.len()).collect();
+    order.sort_by(|&a, &b| prob[b].total_cmp(&prob[a]));
+    order.truncate(max.max(1));
+    let mut kept = vec![usize::MAX; hyps.len()];
+    for (slot, &id) in order.iter().enumerate() {
+        kept[id] = slot;
+    }
+    let per_particle = members_of
+        .into_iter()
+        .map(|ids| {
+            ids.into_iter()
+                .filter(|&(_, id)| kept[id] != usize::MAX)
+                .map(|(label, id)| (label, kept[id]))
+                .collect()
+        })
+        .collect();
+    Distinct {
+        hyps: order.iter().map(|&id| hyps[id].clone()).collect(),
+        prob: order.iter().map(|&id| prob[id]).collect(),
+        per_particle,
+    }
+}
+
+/// Expected immediate reward and success probability of grasp `a` over the belief: in each
+/// particle the grasp acts on the hypothesis it is most likely to lift (Sec. V-B1).
+fn expected_outcome(
+    view: &BeliefView<'_>,
+    per_particle: &[Vec<(u16, usize)>],
+    success: &jumble_grasp::SuccessMatrix,
+    a: usize,
+    reward: &[f32],
+) -> (f64, f64) {
+    let (mut value, mut expected_success) = (0.0f64, 0.0f64);
+    for (k, ids) in per_particle.iter().enumerate() {
+        let target = ids
+            .iter()
+            .map(|&(_, h)| h)
+            .max_by(|&x, &y| success.get(a, x).total_cmp(&success.get(a, y)));
+        if let Some(h) = target {
+            let w = view.particles[k].weight as f64;
+            let p = success.get(a, h) as f64;
+            value += w * p * reward[h] as f64;
+            expected_success += w * p;
+        }
+    }
+    (value, expected_success)
+}
+
+/// What the belief-wide policies work on: the most probable distinct hypotheses, their grasps
+/// and success matrix, and the restricted action set (Eq. 3).
+struct Prepared {
+    hyps: Vec<Vec<u32>>,
+    prob: Vec<f64>,
+    per_particle: Vec<Vec<(u16, usize)>>,
+    eval: jumble_grasp::GraspEvaluation,
+    occlusions: Vec<f32>,
+    /// Hypothesis indices whose grasps form the restricted action set.
+    actions: Vec<usize>,
+    /// Per hypothesis: observed red (at least `red_fraction` of its points).
+    red: Vec<bool>,
+}
+
+impl Prepared {
+    fn new(
+        view: &BeliefView<'_>,
+        history: &[HistoryEntry],
+        model: &GraspModel,
+        config: &PlannerConfig,
+        max_hypotheses: usize,
+        max_actions: usize,
+    ) -> Result<Prepared, String> {
+        if view.particles.is_empty() || view.patches.is_empty() {
+            return Err("empty belief: nothing on the table".into());
+        }
+        let Distinct {
+            hyps,
+            prob,
+            per_particle,
+        } = distinct_hypotheses(view, max_hypotheses);
+        let (eval, occlusions) = evaluate_hypotheses(view, &hyps, history, model, config)?;
+        let actions = jumble_grasp::restricted_action_set(&eval.success, &prob, max_actions)
+            .map_err(|e| format!("restricted action set: {e}"))?
+            .chosen;
+        let red = hyps
+            .iter()
+            .map(|h| hypothesis_redness(view, h) >= config.red_fraction)
+            .collect();
+        Ok(Prepared {
+            hyps,
+            prob,
+            per_particle,
+            eval,
+            occlusions,
+            actions,
+            red,
+        })
+    }
+
+    /// The grasp with the highest expected immediate reward over the belief, as (hypothesis,
+    /// value, success), if one beats `threshold`; search puts into the red box (+1 red, -1
+    /// otherwise).
+    fn greedy(&self, view: &BeliefView<'_>, config: &PlannerConfig) -> Option<(usize, f64, f64)> {
+        let reward: Vec<f32> = match config.task {
+            TaskKind::Clearing => vec![1.0; self.hyps.len()],
+            TaskKind::Search => self
+                .red
+                .iter()
+                .map(|&r| if r { 1.0 } else { -1.0 })
+                .collect(),
+        };
+        let mut best: Option<(usize, f64, f64)> = None;
+        for &a in &self.actions {
+            let (value, success) =
+                expected_outcome(view, &self.per_particle, &self.eval.success, a, &reward);
+            if best.is_none_or(|(_, v, _)| value > v) {
+                best = Some((a, value, success));
+            }
+        }
+        let threshold = match config.task {
+            TaskKind::Clearing => config.min_success as f64,
+            TaskKind::Search => 0.0,
+        };
+        best.filter(|b| b.1 > threshold)
+    }
+
+    /// The decision to execute the grasp synthesised for hypothesis `a`.
+    fn grasp_decision(
+        &self,
+        a: usize,
+        destination: Destination,
+        success: f64,
+        value: f64,
+        iterations: u64,
+        reason: String,
+    ) -> Decision {
+        let Ok(g) = &self.eval.grasps[a] else {
+            return Decision::stop("the chosen hypothesis has no grasp");
+        };
+        Decision {
+            kind: ACTION_GRASP,
+            destination,
+            grasp: wire_grasp(&g.candidate),
+            success_probability: success as f32,
+            expected_value: value as f32,
+            hypothesis_mask: mask_of(&self.hyps[a]),
+            target_occlusion: self.occlusions[a],
+            iterations,
+            solver_ms: 0.0,
+            reason,
+        }
+    }
+}
+
 /// The paper's "maximum utility" (Sec. VI-B/C): the grasp with the highest expected immediate
 /// reward over the whole belief. A grasp acts in each particle on the hypothesis it is most
 /// likely to lift (Sec. V-B1), so its value is `sum_k w_k max_{h in k} S[a][h] r(h)`, over the
@@ -212,110 +470,203 @@ pub fn plan_maximum_utility(
     model: &GraspModel,
     config: &PlannerConfig,
 ) -> Decision {
-    if view.particles.is_empty() || view.patches.is_empty() {
-        return Decision::stop("empty belief: nothing on the table");
-    }
-    // Distinct hypotheses with their probability of existing.
-    let mut index: std::collections::HashMap<Vec<u32>, usize> = std::collections::HashMap::new();
-    let mut hyps: Vec<Vec<u32>> = Vec::new();
-    let mut prob: Vec<f64> = Vec::new();
-    let mut members_of: Vec<Vec<usize>> = Vec::with_capacity(view.particles.len());
-    for k in 0..view.particles.len() {
-        let w = view.particles[k].weight as f64;
-        let mut ids = Vec::new();
-        for h in hypotheses_of(view, k) {
-            let id = *index.entry(h.clone()).or_insert_with(|| {
-                hyps.push(h);
-                prob.push(0.0);
-                hyps.len() - 1
-            });
-            prob[id] += w;
-            ids.push(id);
-        }
-        members_of.push(ids);
-    }
-    // Keep the most probable ones.
-    let mut order: Vec<usize> = (0..hyps.len()).collect();
-    order.sort_by(|&a, &b| prob[b].total_cmp(&prob[a]));
-    order.truncate(config.max_hypotheses.max(1));
-    let mut kept = vec![usize::MAX; hyps.len()];
-    for (slot, &id) in order.iter().enumerate() {
-        kept[id] = slot;
-    }
-    let kept_hyps: Vec<Vec<u32>> = order.iter().map(|&id| hyps[id].clone()).collect();
-    let kept_prob: Vec<f64> = order.iter().map(|&id| prob[id]).collect();
-    let (eval, occlusions) = match evaluate_hypotheses(view, &kept_hyps, history, model, config) {
-        Ok(e) => e,
+    let prepared = match Prepared::new(
+        view,
+        history,
+        model,
+        config,
+        config.max_hypotheses,
+        config.max_actions,
+    ) {
+        Ok(p) => p,
         Err(why) => return Decision::stop(why),
     };
-    let actions =
-        match jumble_grasp::restricted_action_set(&eval.success, &kept_prob, config.max_actions) {
-            Ok(a) => a.chosen,
-            Err(e) => return Decision::stop(format!("restricted action set: {e}")),
-        };
-    let (destination, reward): (Destination, Vec<f32>) = match config.task {
-        TaskKind::Clearing => (Destination::Away, vec![1.0; kept_hyps.len()]),
-        TaskKind::Search => (
-            Destination::RedBox,
-            kept_hyps
-                .iter()
-                .map(|h| {
-                    if hypothesis_redness(view, h) >= config.red_fraction {
-                        1.0
-                    } else {
-                        -1.0
-                    }
-                })
-                .collect(),
-        ),
-    };
-    let mut best: Option<(usize, f64, f64)> = None;
-    for &a in &actions {
-        let (mut value, mut success) = (0.0f64, 0.0f64);
-        for (k, ids) in members_of.iter().enumerate() {
-            // The hypothesis of this particle that grasp `a` is most likely to lift.
-            let target = ids
-                .iter()
-                .filter(|&&id| kept[id] != usize::MAX)
-                .map(|&id| kept[id])
-                .max_by(|&x, &y| eval.success.get(a, x).total_cmp(&eval.success.get(a, y)));
-            if let Some(h) = target {
-                let w = view.particles[k].weight as f64;
-                let p = eval.success.get(a, h) as f64;
-                value += w * p * reward[h] as f64;
-                success += w * p;
-            }
-        }
-        if best.is_none_or(|(_, v, _)| value > v) {
-            best = Some((a, value, success));
-        }
-    }
-    let threshold = match config.task {
-        TaskKind::Clearing => config.min_success as f64,
-        TaskKind::Search => 0.0,
-    };
-    let Some((a, value, success)) = best.filter(|b| b.1 > threshold) else {
+    let Some((a, value, success)) = prepared.greedy(view, config) else {
         return Decision::stop(
             "no grasp with a positive expected immediate reward over the belief",
         );
     };
-    let Ok(g) = &eval.grasps[a] else {
-        return Decision::stop("the chosen hypothesis has no grasp");
+    let destination = match config.task {
+        TaskKind::Clearing => Destination::Away,
+        TaskKind::Search => Destination::RedBox,
     };
-    let c = &g.candidate;
-    Decision {
-        kind: ACTION_GRASP,
-        destination,
-        grasp: wire_grasp(c),
-        success_probability: success as f32,
-        expected_value: value as f32,
-        hypothesis_mask: mask_of(&kept_hyps[a]),
-        target_occlusion: occlusions[a],
-        reason: format!(
-            "grasp of hypothesis {a} (P = {:.2}, {} patches), expected reward {value:.2}",
-            kept_prob[a],
-            kept_hyps[a].len()
-        ),
+    let reason = format!(
+        "grasp of hypothesis {a} (P = {:.2}, {} patches), expected reward {value:.2}",
+        prepared.prob[a],
+        prepared.hyps[a].len()
+    );
+    prepared.grasp_decision(a, destination, success, value, 0, reason)
+}
+
+/// The paper's "POMDP" (`hallucinate` false) and "POMDP with hallucination" (Sec. V, VI-C):
+/// multistep planning on the manipulation POMDP ([`crate::manipulation`]) built from this belief,
+/// with PPGI (the paper's solver) or POMCP, until `deadline` less the configured reserve. If no
+/// time is left for the solver the greedy maximum-utility choice is taken, so the planner always
+/// answers within its budget.
+pub fn plan_pomdp(
+    view: &BeliefView<'_>,
+    history: &[HistoryEntry],
+    model: &GraspModel,
+    config: &PlannerConfig,
+    hallucinate: bool,
+    deadline: Instant,
+) -> Decision {
+    let prepared = match Prepared::new(
+        view,
+        history,
+        model,
+        config,
+        config.max_hypotheses.clamp(1, manipulation::MAX_HYPOTHESES),
+        config.max_actions.clamp(1, manipulation::MAX_GRASPS),
+    ) {
+        Ok(p) => p,
+        Err(why) => return Decision::stop(why),
+    };
+    if prepared.actions.is_empty() {
+        return Decision::stop("no grasp in the restricted action set");
+    }
+    let n = prepared.hyps.len();
+    let mut success = Vec::with_capacity(prepared.actions.len() * n);
+    for &a in &prepared.actions {
+        success.extend((0..n).map(|h| prepared.eval.success.get(a, h)));
+    }
+    let particles = prepared
+        .per_particle
+        .iter()
+        .enumerate()
+        .map(|(k, ids)| ProblemParticle {
+            weight: view.particles[k].weight as f64,
+            hypotheses: ids.iter().map(|&(_, h)| h).collect(),
+            hidden: if hallucinate {
+                view.hidden_of(k)
+                    .iter()
+                    .filter_map(|r| {
+                        let (_, h) = ids.iter().find(|(l, _)| *l == r.behind_hypothesis)?;
+                        Some(HiddenObject {
+                            behind: *h,
+                            p_exists: (r.p_exists as f64).clamp(0.0, 1.0),
+                            p_red: (r.p_attribute as f64).clamp(0.0, 1.0),
+                        })
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            },
+        })
+        .collect();
+    let problem = ManipulationProblem {
+        task: match config.task {
+            TaskKind::Clearing => manipulation::Task::Clearing,
+            TaskKind::Search => manipulation::Task::Search,
+        },
+        red: prepared.red.clone(),
+        success,
+        grasps: prepared.actions.len(),
+        particles,
+    };
+    let pomdp = match ManipulationPomdp::new(problem, config.pomdp.model) {
+        Ok(m) => m,
+        Err(e) => return Decision::stop(format!("manipulation POMDP: {e}")),
+    };
+    let settings = &config.pomdp;
+    let seed = settings.seed ^ view.header.frame_id.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    let solve_until = deadline
+        .checked_sub(Duration::from_secs_f64(settings.reserve_ms.max(0.0) / 1e3))
+        .unwrap_or(deadline);
+    let greedy_fallback = |why: &str| match prepared.greedy(view, config) {
+        Some((a, value, success)) => {
+            let destination = match config.task {
+                TaskKind::Clearing => Destination::Away,
+                TaskKind::Search => Destination::RedBox,
+            };
+            prepared.grasp_decision(a, destination, success, value, 0, format!("{why}: greedy"))
+        }
+        None => Decision::stop(format!("{why}, and no grasp pays immediately")),
+    };
+    if Instant::now() + Duration::from_millis(1) >= solve_until {
+        return greedy_fallback("no time left for the POMDP solver");
+    }
+    let mut rng = SimRng::seed_from_u64(seed);
+    let belief = ParticleBelief::from_initial(&pomdp, settings.particles.max(1), &mut rng);
+    let planned = match settings.solver {
+        SolverChoice::Ppgi => Ppgi::new(
+            &pomdp,
+            PpgiConfig {
+                width: settings.width,
+                depth: settings.depth,
+                particles: settings.particles,
+                samples_per_node: settings.samples_per_node,
+                root_samples: settings.samples_per_node.max(64),
+                leaf_rollout_steps: settings.leaf_rollout_steps,
+                seed,
+                ..PpgiConfig::default()
+            },
+        )
+        .plan(&belief, solve_until),
+        SolverChoice::Pomcp => Pomcp::new(
+            &pomdp,
+            PomcpConfig {
+                seed,
+                ..PomcpConfig::default()
+            },
+        )
+        .plan(&belief, solve_until),
+    };
+    let (action, stats) = match planned {
+        Ok(p) => p,
+        Err(e) => return greedy_fallback(&format!("POMDP solver: {e}")),
+    };
+    let solver_ms = stats.elapsed.as_secs_f64() * 1e3;
+    if stats.iterations == 0 && settings.solver == SolverChoice::Ppgi {
+        // Not one full PPGI pass fitted: the root may still hold its untried initial action.
+        return greedy_fallback("no complete PPGI pass within the budget");
+    }
+    match action {
+        ManipulationAction::Grasp { grasp, to } => {
+            let Some(&a) = prepared.actions.get(grasp as usize) else {
+                return Decision::stop("the POMDP chose a grasp outside the action set");
+            };
+            let (destination, reward): (Destination, Vec<f32>) = match (config.task, to) {
+                (TaskKind::Clearing, _) => (Destination::Away, vec![1.0; n]),
+                (TaskKind::Search, Place::RedBox) => (
+                    Destination::RedBox,
+                    prepared
+                        .red
+                        .iter()
+                        .map(|&r| if r { 1.0 } else { -1.0 })
+                        .collect(),
+                ),
+                (TaskKind::Search, Place::Away) => (Destination::Away, vec![0.0; n]),
+            };
+            let (value, success) = expected_outcome(
+                view,
+                &prepared.per_particle,
+                &prepared.eval.success,
+                a,
+                &reward,
+            );
+            let reason = format!(
+                "POMDP ({:?}, {} iterations): grasp of hypothesis {a} to {destination:?}, \
+                 success {success:.2}",
+                settings.solver, stats.iterations
+            );
+            let mut d =
+                prepared.grasp_decision(a, destination, success, value, stats.iterations, reason);
+            d.solver_ms = solver_ms;
+            d
+        }
+        ManipulationAction::Stop => {
+            let mut d = Decision::stop(format!(
+                "the POMDP values stopping highest ({} iterations)",
+                stats.iterations
+            ));
+            d.iterations = stats.iterations;
+            d.solver_ms = solver_ms;
+            d
+        }
+        ManipulationAction::GraspRevealed { .. } => {
+            Decision::stop("the POMDP chose a grasp of an object not yet revealed")
+        }
     }
 }
 
@@ -390,6 +741,8 @@ pub fn plan_best_segmentation(
         expected_value: p,
         hypothesis_mask: mask_of(&hyps[i]),
         target_occlusion: occlusions[i],
+        iterations: 0,
+        solver_ms: 0.0,
         reason: format!("hypothesis {i} ({} patches), success {p:.2}", hyps[i].len()),
     }
 }
@@ -399,8 +752,8 @@ mod tests {
     use super::*;
     use jumble_grasp::synthetic::SyntheticBox;
     use jumble_types::belief::{
-        BeliefCounts, BeliefHeader, EdgeRecord, ParticleRecord, PatchPoint, PatchRecord,
-        PerceptionMode, sections_mut,
+        BeliefCounts, BeliefHeader, EdgeRecord, HiddenRecord, ParticleRecord, PatchPoint,
+        PatchRecord, PerceptionMode, sections_mut,
     };
     use jumble_types::messages::WIRE_VERSION;
     use jumble_types::{Aabb, Pose};
@@ -411,6 +764,17 @@ mod tests {
         red: &[bool],
         particles: &[(f32, Vec<u16>)],
     ) -> (BeliefHeader, Vec<u128>, usize) {
+        belief_with_hidden(boxes, red, particles, &vec![Vec::new(); particles.len()])
+    }
+
+    /// [`belief`] with hidden objects per particle.
+    fn belief_with_hidden(
+        boxes: &[SyntheticBox],
+        red: &[bool],
+        particles: &[(f32, Vec<u16>)],
+        hidden: &[Vec<HiddenRecord>],
+    ) -> (BeliefHeader, Vec<u128>, usize) {
+        let n_hidden: usize = hidden.iter().map(Vec::len).sum();
         let clouds: Vec<Vec<[f32; 3]>> = boxes.iter().map(|b| b.sample(0.003)).collect();
         let n_points: usize = clouds.iter().map(Vec::len).sum();
         let counts = BeliefCounts {
@@ -418,7 +782,7 @@ mod tests {
             points: n_points,
             edges: 0,
             particles: particles.len(),
-            hidden: 0,
+            hidden: n_hidden,
         };
         let (sections, bytes) = counts.layout().expect("layout");
         let mut buf = vec![0u128; bytes.div_ceil(16)];
@@ -455,15 +819,18 @@ mod tests {
             }
             s.pairs.fill(0.5);
             let n = boxes.len();
+            let mut hidden_at = 0usize;
             for (k, (w, labels)) in particles.iter().enumerate() {
                 let n_h = labels.iter().map(|&l| l + 1).max().unwrap_or(0);
                 s.particles[k] = ParticleRecord {
                     weight: *w,
                     n_hypotheses: n_h,
-                    n_hidden: 0,
-                    hidden_start: 0,
+                    n_hidden: hidden[k].len() as u16,
+                    hidden_start: hidden_at as u32,
                 };
                 s.labels[k * n..(k + 1) * n].copy_from_slice(labels);
+                s.hidden[hidden_at..hidden_at + hidden[k].len()].copy_from_slice(&hidden[k]);
+                hidden_at += hidden[k].len();
             }
             let _ = EdgeRecord { a: 0, b: 1 };
         }
@@ -478,7 +845,7 @@ mod tests {
             n_points: counts.points as u32,
             n_edges: 0,
             n_particles: counts.particles as u32,
-            n_hidden: 0,
+            n_hidden: n_hidden as u32,
             best_particle: best as u32,
             perception: PerceptionMode::Learned as u8,
             coalesced: 1,
@@ -519,7 +886,25 @@ mod tests {
         red: &[bool],
         particles: &[(f32, Vec<u16>)],
     ) -> Decision {
-        let (h, buf, len) = belief(boxes, red, particles);
+        decide_with_hidden(
+            policy,
+            task,
+            boxes,
+            red,
+            particles,
+            &vec![Vec::new(); particles.len()],
+        )
+    }
+
+    fn decide_with_hidden(
+        policy: PolicyKind,
+        task: TaskKind,
+        boxes: &[SyntheticBox],
+        red: &[bool],
+        particles: &[(f32, Vec<u16>)],
+        hidden: &[Vec<HiddenRecord>],
+    ) -> Decision {
+        let (h, buf, len) = belief_with_hidden(boxes, red, particles, hidden);
         let bytes = &bytemuck::cast_slice::<u128, u8>(&buf)[..len];
         let view = BeliefView::parse(&h, bytes).expect("valid belief");
         let config = PlannerConfig {
@@ -528,7 +913,13 @@ mod tests {
             ..PlannerConfig::default()
         };
         let model = GraspModel::new(config.grasp.clone()).expect("model");
-        plan(&view, &[], &model, &config)
+        plan(
+            &view,
+            &[],
+            &model,
+            &config,
+            Instant::now() + Duration::from_millis(150),
+        )
     }
 
     #[test]
@@ -618,5 +1009,101 @@ mod tests {
             &[],
         );
         assert_eq!(d.kind, ACTION_STOP);
+    }
+
+    const POMDP_POLICIES: [PolicyKind; 2] = [PolicyKind::Pomdp, PolicyKind::PomdpHallucination];
+
+    /// Fig. 13 again: planning over the belief, the POMDP policies grasp a brick too.
+    #[test]
+    fn the_pomdp_policies_grasp_where_best_segmentation_stops() {
+        let boxes = [brick(-0.016), brick(0.016)];
+        let particles = [(0.6, vec![0, 0]), (0.4, vec![0, 1])];
+        for policy in POMDP_POLICIES {
+            let d = decide(
+                policy,
+                TaskKind::Clearing,
+                &boxes,
+                &[false, false],
+                &particles,
+            );
+            assert_eq!(d.kind, ACTION_GRASP, "{policy:?}: {}", d.reason);
+            assert!(d.grasp.width <= 0.04);
+            assert!(d.iterations > 0, "{policy:?} planned: {}", d.reason);
+        }
+    }
+
+    #[test]
+    fn the_pomdp_policies_put_the_red_brick_in_the_red_box() {
+        let boxes = [brick(-0.05), brick(0.05)];
+        let particles = [(1.0, vec![0, 1])];
+        for policy in POMDP_POLICIES {
+            let d = decide(policy, TaskKind::Search, &boxes, &[false, true], &particles);
+            assert_eq!(d.kind, ACTION_GRASP, "{policy:?}: {}", d.reason);
+            assert_eq!(d.destination, Destination::RedBox, "{}", d.reason);
+            assert!(d.grasp.centre[0] > 0.0, "{policy:?} grasped the blue brick");
+        }
+    }
+
+    /// Fig. 17: a blue brick with a red object probably hidden behind it. The greedy policies
+    /// stop (nothing red is visible); "POMDP with hallucination" moves the blue brick aside to
+    /// uncover it; plain "POMDP" (no hidden objects) has no reason to.
+    #[test]
+    fn hallucination_moves_an_occluder_aside_and_the_others_do_not() {
+        let boxes = [brick(0.0)];
+        let particles = [(1.0, vec![0])];
+        let hidden = [vec![HiddenRecord {
+            behind_hypothesis: 0,
+            _pad: 0,
+            p_attribute: 0.8,
+            hidden_volume: 1e-4,
+            p_exists: 0.9,
+        }]];
+        let go = |policy| {
+            decide_with_hidden(
+                policy,
+                TaskKind::Search,
+                &boxes,
+                &[false],
+                &particles,
+                &hidden,
+            )
+        };
+        let d = go(PolicyKind::PomdpHallucination);
+        assert_eq!(d.kind, ACTION_GRASP, "{}", d.reason);
+        assert_eq!(d.destination, Destination::Away, "{}", d.reason);
+        for policy in [
+            PolicyKind::BestSegmentation,
+            PolicyKind::MaximumUtility,
+            PolicyKind::Pomdp,
+        ] {
+            let d = go(policy);
+            assert!(
+                d.kind == ACTION_STOP || d.destination == Destination::Away,
+                "{policy:?} must not box a blue brick: {}",
+                d.reason
+            );
+            if policy != PolicyKind::Pomdp {
+                assert_eq!(d.kind, ACTION_STOP, "{policy:?}: {}", d.reason);
+            }
+        }
+    }
+
+    #[test]
+    fn without_time_for_the_solver_the_pomdp_policy_answers_greedily() {
+        let boxes = [brick(-0.05), brick(0.05)];
+        let (h, buf, len) = belief(&boxes, &[false, true], &[(1.0, vec![0, 1])]);
+        let bytes = &bytemuck::cast_slice::<u128, u8>(&buf)[..len];
+        let view = BeliefView::parse(&h, bytes).expect("valid belief");
+        let config = PlannerConfig {
+            policy: PolicyKind::Pomdp,
+            task: TaskKind::Search,
+            ..PlannerConfig::default()
+        };
+        let model = GraspModel::new(config.grasp.clone()).expect("model");
+        let d = plan(&view, &[], &model, &config, Instant::now());
+        assert_eq!(d.kind, ACTION_GRASP, "{}", d.reason);
+        assert_eq!(d.iterations, 0);
+        assert_eq!(d.destination, Destination::RedBox);
+        assert!(d.reason.contains("greedy"), "{}", d.reason);
     }
 }

@@ -32,8 +32,14 @@ pub enum PerceptionArg {
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum PolicyArg {
+    /// Greedy on the most likely composition.
     BestSegmentation,
+    /// Greedy on the expected immediate reward over the belief.
     MaximumUtility,
+    /// Multistep planning on the manipulation POMDP.
+    Pomdp,
+    /// The POMDP with hidden objects hallucinated behind occluders.
+    PomdpHallucination,
 }
 
 #[derive(clap::Args, Debug)]
@@ -105,16 +111,21 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     match args.policy {
         Some(PolicyArg::BestSegmentation) => config.planner.policy = PolicyKind::BestSegmentation,
         Some(PolicyArg::MaximumUtility) => config.planner.policy = PolicyKind::MaximumUtility,
+        Some(PolicyArg::Pomdp) => config.planner.policy = PolicyKind::Pomdp,
+        Some(PolicyArg::PomdpHallucination) => {
+            config.planner.policy = PolicyKind::PomdpHallucination
+        }
         None => {}
     }
-    anyhow::ensure!(
-        matches!(
-            config.planner.policy,
-            PolicyKind::BestSegmentation | PolicyKind::MaximumUtility
-        ),
-        "policy {:?} is not available yet: the POMDP policies come with the manipulation POMDP",
-        config.planner.policy
-    );
+    if config.planner.policy == PolicyKind::PomdpHallucination {
+        // The hidden objects come from the sampler's occlusion model (Sec. IV-D).
+        anyhow::ensure!(
+            config.sampler.perception == jumble_sampler::Perception::Learned,
+            "policy pomdp-hallucination needs --perception learned: the oracle belief carries \
+             no hidden-object model"
+        );
+        config.sampler.belief.hallucinate = true;
+    }
     if args.no_frames {
         config.experiment.frames = false;
     }
