@@ -3,39 +3,10 @@
 //! `jumble pomdp --problem tiger`: the reference a solver's score on those worlds compares with.
 //!
 //! `cargo run --release -p jumble-pomdp --example tiger_reference -- EPISODES SEED`
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use jumble_pomdp::models::tiger::{Tiger, TigerAction, TigerObservation, TigerState};
-use jumble_pomdp::{EvalConfig, OnlineSolver, ParticleBelief, PlanError, PlanStats, evaluate};
-
-struct Optimal {
-    heard: i32,
-}
-
-impl OnlineSolver<Tiger> for Optimal {
-    fn reset(&mut self) {
-        self.heard = 0;
-    }
-    fn plan(
-        &mut self,
-        _belief: &ParticleBelief<TigerState>,
-        _deadline: Instant,
-    ) -> Result<(TigerAction, PlanStats), PlanError> {
-        let action = match self.heard {
-            n if n >= 2 => TigerAction::OpenRight,
-            n if n <= -2 => TigerAction::OpenLeft,
-            _ => TigerAction::Listen,
-        };
-        Ok((action, PlanStats::default()))
-    }
-    fn advance(&mut self, action: TigerAction, observation: TigerObservation) {
-        self.heard = match (action, observation) {
-            (TigerAction::Listen, TigerObservation::HearLeft) => self.heard + 1,
-            (TigerAction::Listen, TigerObservation::HearRight) => self.heard - 1,
-            _ => 0,
-        };
-    }
-}
+use jumble_pomdp::models::tiger::{OptimalPolicy, Tiger};
+use jumble_pomdp::{EvalConfig, evaluate};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -54,7 +25,7 @@ fn main() {
     let report = evaluate(
         &model,
         &config,
-        |_| Optimal { heard: 0 },
+        |_| OptimalPolicy::default(),
         Some(&model),
         &|_, _| {},
     )

@@ -379,41 +379,9 @@ mod tests {
 #[cfg(test)]
 mod tiger_value_tests {
     use super::*;
-    use crate::PlanStats;
-    use crate::models::tiger::{Tiger, TigerAction, TigerObservation};
+    use crate::models::tiger::{OptimalPolicy, Tiger};
 
-    /// The optimal Tiger policy in closed form: open the quieter door once the net listen count
-    /// reaches 2, otherwise listen.
-    struct CountingPolicy {
-        net_left: i32,
-    }
-
-    impl OnlineSolver<Tiger> for CountingPolicy {
-        fn reset(&mut self) {
-            self.net_left = 0;
-        }
-        fn plan(
-            &mut self,
-            _belief: &ParticleBelief<crate::models::tiger::TigerState>,
-            _deadline: Instant,
-        ) -> Result<(TigerAction, PlanStats), PlanError> {
-            let action = match self.net_left {
-                n if n >= 2 => TigerAction::OpenRight,
-                n if n <= -2 => TigerAction::OpenLeft,
-                _ => TigerAction::Listen,
-            };
-            Ok((action, PlanStats::default()))
-        }
-        fn advance(&mut self, action: TigerAction, observation: TigerObservation) {
-            self.net_left = match (action, observation) {
-                (TigerAction::Listen, TigerObservation::HearLeft) => self.net_left + 1,
-                (TigerAction::Listen, TigerObservation::HearRight) => self.net_left - 1,
-                _ => 0,
-            };
-        }
-    }
-
-    /// The exact expected discounted return of [`CountingPolicy`] over `horizon` steps from the
+    /// The exact expected discounted return of [`OptimalPolicy`] over `horizon` steps from the
     /// uniform belief, by dynamic programming over (tiger side, net listen count).
     fn counting_policy_value(model: &Tiger, horizon: usize) -> f64 {
         let p = model.listen_accuracy;
@@ -473,7 +441,7 @@ mod tiger_value_tests {
         let report = evaluate(
             &model,
             &config,
-            |_| CountingPolicy { net_left: 0 },
+            |_| OptimalPolicy::default(),
             Some(&model),
             &|_, _| {},
         )

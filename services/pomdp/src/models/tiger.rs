@@ -8,8 +8,12 @@
 
 use rand::Rng;
 
+use std::time::Instant;
+
+use crate::belief::ParticleBelief;
 use crate::evaluate::ExactFilter;
 use crate::model::{PomdpModel, SimRng, Transition};
+use crate::{OnlineSolver, PlanError, PlanStats};
 
 /// Where the tiger is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -281,6 +285,41 @@ impl ExactFilter<Tiger> for Tiger {
             TigerAction::OpenLeft => left * self.tiger_reward + right * self.treasure_reward,
             TigerAction::OpenRight => right * self.tiger_reward + left * self.treasure_reward,
         }
+    }
+}
+
+/// The optimal Tiger policy in closed form (for the default parameters): listen until one side
+/// was heard twice more than the other since the last opening, then open the other door. The
+/// reference a solver's score on the same worlds is compared with.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct OptimalPolicy {
+    heard: i32,
+}
+
+impl OnlineSolver<Tiger> for OptimalPolicy {
+    fn reset(&mut self) {
+        self.heard = 0;
+    }
+
+    fn plan(
+        &mut self,
+        _belief: &ParticleBelief<TigerState>,
+        _deadline: Instant,
+    ) -> Result<(TigerAction, PlanStats), PlanError> {
+        let action = match self.heard {
+            n if n >= 2 => TigerAction::OpenRight,
+            n if n <= -2 => TigerAction::OpenLeft,
+            _ => TigerAction::Listen,
+        };
+        Ok((action, PlanStats::default()))
+    }
+
+    fn advance(&mut self, action: TigerAction, observation: TigerObservation) {
+        self.heard = match (action, observation) {
+            (TigerAction::Listen, TigerObservation::HearLeft) => self.heard + 1,
+            (TigerAction::Listen, TigerObservation::HearRight) => self.heard - 1,
+            _ => 0,
+        };
     }
 }
 
