@@ -787,9 +787,10 @@ mod tests {
         }
     }
 
-    /// Composition uncertainty: in 60% of the belief grasp 0 lifts a red object and in 40% a
-    /// non-red one; grasp 1 lifts a red object surely. Both solvers put grasp 1's object in the
-    /// red box first.
+    /// Composition uncertainty: in 40% of the belief grasp 0 lifts a red object and in 60% a
+    /// non-red one; grasp 1 lifts a red object surely. With discount 0.8 the values are: grasp 1
+    /// into the box first 0.95; grasp 0 aside first (to learn which composition holds) 0.76;
+    /// grasp 0 into the box first 0.58. Both solvers box grasp 1's object first.
     #[test]
     fn the_sure_red_object_goes_in_the_box_first() {
         let problem = ManipulationProblem {
@@ -797,9 +798,13 @@ mod tests {
             red: vec![true, false, true],
             success: vec![0.9, 0.9, 0.0, 0.0, 0.0, 0.95],
             grasps: 2,
-            particles: vec![particle(0.6, &[0, 2]), particle(0.4, &[1, 2])],
+            particles: vec![particle(0.4, &[0, 2]), particle(0.6, &[1, 2])],
         };
-        let model = ManipulationPomdp::new(problem, ManipulationConfig::default()).expect("ok");
+        let config = ManipulationConfig {
+            discount: 0.8,
+            ..ManipulationConfig::default()
+        };
+        let model = ManipulationPomdp::new(problem, config).expect("ok");
         let mut ppgi = Ppgi::new(&model, PpgiConfig::default());
         let mut pomcp = Pomcp::new(&model, PomcpConfig::default());
         for action in [
