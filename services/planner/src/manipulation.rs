@@ -208,6 +208,9 @@ pub enum ManipulationError {
         /// Number of hypotheses.
         hypotheses: usize,
     },
+    /// The belief has no particle.
+    #[error("the belief has no particle")]
+    NoParticles,
     /// Weights are negative, not finite, or all zero.
     #[error("particle weights must be finite, non-negative and not all zero")]
     Weights,
@@ -274,11 +277,7 @@ impl ManipulationPomdp {
         }
         check_probability("revealed_grasp_success", config.revealed_grasp_success)?;
         if problem.particles.is_empty() {
-            return Err(ManipulationError::Size {
-                what: "particles",
-                count: 0,
-                max: usize::MAX,
-            });
+            return Err(ManipulationError::NoParticles);
         }
         let mut cumulative = Vec::with_capacity(problem.particles.len());
         let mut total = 0.0;
@@ -719,6 +718,12 @@ mod tests {
         assert_eq!(
             ManipulationPomdp::new(p, config).unwrap_err(),
             ManipulationError::Weights
+        );
+        let mut p = good.clone();
+        p.particles.clear();
+        assert_eq!(
+            ManipulationPomdp::new(p, config).unwrap_err(),
+            ManipulationError::NoParticles
         );
         let mut p = good.clone();
         p.red = vec![false; 65];
