@@ -10,8 +10,10 @@
 //! r_t is replaced by its expectation E[r_t | h_t, a_t] under the exact posterior given the
 //! history. The policy's action depends on the history and on solver randomness that is
 //! independent of the hidden state, so by the tower property the estimate is unbiased for the
-//! same quantity, and (law of total variance) never noisier; on Tiger it removes the rare -100s
-//! that dominate the sampled return's spread.
+//! same quantity. It is not the conditional expectation of the whole return given one history,
+//! so a smaller variance is not guaranteed in general; on Tiger it removes the rare -100s that
+//! dominate the sampled return's spread, and its standard error is about 7 times smaller
+//! (tested below).
 
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};

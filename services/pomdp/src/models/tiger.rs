@@ -3,8 +3,9 @@
 //! Listening costs 1 and reports the tiger's side correctly with probability 0.85; opening the
 //! door without the tiger pays +10, the tiger's door costs 100. After any opening the tiger is
 //! placed uniformly at random again and the observation carries no information. The problem
-//! never terminates; episodes are cut at a fixed horizon by the caller. The rollout policy
-//! always listens (see the `rollout_action` implementation below).
+//! never terminates; episodes are cut at a fixed horizon by the caller. The state carries the
+//! net listen count since the last opening, which the rollout policy reads (see
+//! `rollout_action` below); [`OptimalPolicy`] is the closed-form optimal policy.
 
 use rand::Rng;
 
@@ -205,7 +206,7 @@ impl PomdpModel for Tiger {
     /// A uniformly random rollout opens a door two steps in three, so its return has a standard
     /// deviation of hundreds; always listening values every leaf at -1 / (1 - gamma) = -20,
     /// which undervalues the reset after an opening and so biases the tree toward opening late
-    /// (POMCP then scores 17.5 instead of 19.4 at 100 ms).
+    /// (POMCP at 100 ms then scored 17.5 on 120 worlds where the optimal policy scores 18.7).
     fn rollout_action(
         &self,
         state: &TigerState,
