@@ -593,12 +593,8 @@ impl PomdpModel for ManipulationPomdp {
         }
         let g = rng.random_range(0..self.grasps);
         match self.target(state, g) {
-            Some((h, _)) if state.failed & (1 << g) == 0 => {
-                let red = self.red & (1 << h) != 0;
-                let to = match self.task {
-                    Task::Search if red => Place::RedBox,
-                    _ => Place::Away,
-                };
+            Some((h, p)) if state.failed & (1 << g) == 0 => {
+                let (to, _) = self.best_place(self.red & (1 << h) != 0, p, 0.0);
                 Some(ManipulationAction::Grasp { grasp: g as u8, to })
             }
             _ => Some(self.greedy(state)),

@@ -355,6 +355,14 @@ fn expected_outcome(
     (value, expected_success)
 }
 
+/// Where the greedy policies put what they lift: away in clearing, the red box in search.
+fn greedy_destination(task: TaskKind) -> Destination {
+    match task {
+        TaskKind::Clearing => Destination::Away,
+        TaskKind::Search => Destination::RedBox,
+    }
+}
+
 /// What the belief-wide policies work on: the most probable distinct hypotheses, their grasps
 /// and success matrix, and the restricted action set (Eq. 3).
 struct Prepared {
@@ -409,14 +417,7 @@ impl Prepared {
     /// value, success), if one beats `threshold`; search puts into the red box (+1 red, -1
     /// otherwise).
     fn greedy(&self, view: &BeliefView<'_>, config: &PlannerConfig) -> Option<(usize, f64, f64)> {
-        let reward: Vec<f32> = match config.task {
-            TaskKind::Clearing => vec![1.0; self.hyps.len()],
-            TaskKind::Search => self
-                .red
-                .iter()
-                .map(|&r| if r { 1.0 } else { -1.0 })
-                .collect(),
-        };
+        let reward = self.rewards(config.task, greedy_destination(config.task));
         let mut best: Option<(usize, f64, f64)> = None;
         for &a in &self.actions {
             let (value, success) =
@@ -430,6 +431,41 @@ impl Prepared {
             TaskKind::Search => 0.0,
         };
         best.filter(|b| b.1 > threshold)
+    }
+
+    /// Per hypothesis, the task's reward for moving it to `destination` (the simulator's:
+    /// clearing +1; search +1 for red in the red box, -1 for anything else there, 0 elsewhere).
+    fn rewards(&self, task: TaskKind, destination: Destination) -> Vec<f32> {
+        match (task, destination) {
+            (TaskKind::Clearing, _) => vec![1.0; self.hyps.len()],
+            (TaskKind::Search, Destination::RedBox) => self
+                .red
+                .iter()
+                .map(|&r| if r { 1.0 } else { -1.0 })
+                .collect(),
+            (TaskKind::Search, _) => vec![0.0; self.hyps.len()],
+        }
+    }
+
+    /// The maximum-utility decision ([`Prepared::greedy`]); `note` prefixes its reason.
+    fn greedy_decision(
+        &self,
+        view: &BeliefView<'_>,
+        config: &PlannerConfig,
+        note: &str,
+    ) -> Decision {
+        let Some((a, value, success)) = self.greedy(view, config) else {
+            return Decision::stop(format!(
+                "{note}no grasp with a positive expected immediate reward over the belief"
+            ));
+        };
+        let reason = format!(
+            "{note}grasp of hypothesis {a} (P = {:.2}, {} patches), expected reward {value:.2}",
+            self.prob[a],
+            self.hyps[a].len()
+        );
+        let destination = greedy_destination(config.task);
+        self.grasp_decision(a, destination, success, value, 0, reason)
     }
 
     /// The decision to execute the grasp synthesised for hypothesis `a`.
@@ -481,21 +517,7 @@ pub fn plan_maximum_utility(
         Ok(p) => p,
         Err(why) => return Decision::stop(why),
     };
-    let Some((a, value, success)) = prepared.greedy(view, config) else {
-        return Decision::stop(
-            "no grasp with a positive expected immediate reward over the belief",
-        );
-    };
-    let destination = match config.task {
-        TaskKind::Clearing => Destination::Away,
-        TaskKind::Search => Destination::RedBox,
-    };
-    let reason = format!(
-        "grasp of hypothesis {a} (P = {:.2}, {} patches), expected reward {value:.2}",
-        prepared.prob[a],
-        prepared.hyps[a].len()
-    );
-    prepared.grasp_decision(a, destination, success, value, 0, reason)
+    prepared.greedy_decision(view, config, "")
 }
 
 /// The paper's "POMDP" (`hallucinate` false) and "POMDP with hallucination" (Sec. V, VI-C):
@@ -573,16 +595,8 @@ pub fn plan_pomdp(
     let solve_until = deadline
         .checked_sub(Duration::from_secs_f64(settings.reserve_ms.max(0.0) / 1e3))
         .unwrap_or(deadline);
-    let greedy_fallback = |why: &str| match prepared.greedy(view, config) {
-        Some((a, value, success)) => {
-            let destination = match config.task {
-                TaskKind::Clearing => Destination::Away,
-                TaskKind::Search => Destination::RedBox,
-            };
-            prepared.grasp_decision(a, destination, success, value, 0, format!("{why}: greedy"))
-        }
-        None => Decision::stop(format!("{why}, and no grasp pays immediately")),
-    };
+    let greedy_fallback =
+        |why: &str| prepared.greedy_decision(view, config, &format!("{why}; greedy: "));
     if Instant::now() + Duration::from_millis(1) >= solve_until {
         return greedy_fallback("no time left for the POMDP solver");
     }
@@ -626,18 +640,11 @@ pub fn plan_pomdp(
             let Some(&a) = prepared.actions.get(grasp as usize) else {
                 return Decision::stop("the POMDP chose a grasp outside the action set");
             };
-            let (destination, reward): (Destination, Vec<f32>) = match (config.task, to) {
-                (TaskKind::Clearing, _) => (Destination::Away, vec![1.0; n]),
-                (TaskKind::Search, Place::RedBox) => (
-                    Destination::RedBox,
-                    prepared
-                        .red
-                        .iter()
-                        .map(|&r| if r { 1.0 } else { -1.0 })
-                        .collect(),
-                ),
-                (TaskKind::Search, Place::Away) => (Destination::Away, vec![0.0; n]),
+            let destination = match (config.task, to) {
+                (TaskKind::Search, Place::RedBox) => Destination::RedBox,
+                _ => Destination::Away,
             };
+            let reward = prepared.rewards(config.task, destination);
             let (value, success) = expected_outcome(
                 view,
                 &prepared.per_particle,

@@ -37,15 +37,27 @@ pub struct TigerState {
 
 impl TigerState {
     fn record(&mut self, action: TigerAction, observation: TigerObservation) {
-        self.heard = match (action, observation) {
-            (TigerAction::Listen, TigerObservation::HearLeft) => {
-                self.heard.saturating_add(1).min(100)
-            }
-            (TigerAction::Listen, TigerObservation::HearRight) => {
-                self.heard.saturating_sub(1).max(-100)
-            }
-            _ => 0,
-        };
+        self.heard = next_heard(self.heard, action, observation);
+    }
+}
+
+/// The net listen count after `action` and `observation`: +-1 per listen, 0 after an opening,
+/// saturating at +-100.
+fn next_heard(heard: i8, action: TigerAction, observation: TigerObservation) -> i8 {
+    match (action, observation) {
+        (TigerAction::Listen, TigerObservation::HearLeft) => heard.saturating_add(1).min(100),
+        (TigerAction::Listen, TigerObservation::HearRight) => heard.saturating_sub(1).max(-100),
+        _ => 0,
+    }
+}
+
+/// The optimal choice for the default parameters given the net listen count: open the door
+/// away from the side heard twice more, otherwise listen.
+fn counting_action(heard: i8) -> TigerAction {
+    match heard {
+        n if n >= 2 => TigerAction::OpenRight,
+        n if n <= -2 => TigerAction::OpenLeft,
+        _ => TigerAction::Listen,
     }
 }
 
@@ -213,11 +225,7 @@ impl PomdpModel for Tiger {
         _scratch: &mut Vec<TigerAction>,
         _rng: &mut SimRng,
     ) -> Option<TigerAction> {
-        Some(match state.heard {
-            n if n >= 2 => TigerAction::OpenRight,
-            n if n <= -2 => TigerAction::OpenLeft,
-            _ => TigerAction::Listen,
-        })
+        Some(counting_action(state.heard))
     }
 
     fn step_with_observation(
@@ -294,7 +302,7 @@ impl ExactFilter<Tiger> for Tiger {
 /// reference a solver's score on the same worlds is compared with.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct OptimalPolicy {
-    heard: i32,
+    heard: i8,
 }
 
 impl OnlineSolver<Tiger> for OptimalPolicy {
@@ -307,20 +315,11 @@ impl OnlineSolver<Tiger> for OptimalPolicy {
         _belief: &ParticleBelief<TigerState>,
         _deadline: Instant,
     ) -> Result<(TigerAction, PlanStats), PlanError> {
-        let action = match self.heard {
-            n if n >= 2 => TigerAction::OpenRight,
-            n if n <= -2 => TigerAction::OpenLeft,
-            _ => TigerAction::Listen,
-        };
-        Ok((action, PlanStats::default()))
+        Ok((counting_action(self.heard), PlanStats::default()))
     }
 
     fn advance(&mut self, action: TigerAction, observation: TigerObservation) {
-        self.heard = match (action, observation) {
-            (TigerAction::Listen, TigerObservation::HearLeft) => self.heard + 1,
-            (TigerAction::Listen, TigerObservation::HearRight) => self.heard - 1,
-            _ => 0,
-        };
+        self.heard = next_heard(self.heard, action, observation);
     }
 }
 
