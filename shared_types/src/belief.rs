@@ -21,6 +21,7 @@ use crate::error::WireError;
 use crate::geometry::{Aabb, Pose};
 use crate::messages::{WIRE_VERSION, finite3};
 use bytemuck::{Pod, Zeroable};
+#[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
 
 pub const MAX_PATCHES: usize = 256;
@@ -61,8 +62,8 @@ pub enum PerceptionMode {
 
 /// Offset and byte length of one section inside the payload.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::Section")]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::Section"))]
 pub struct Section {
     pub offset: u32,
     pub len: u32,
@@ -88,8 +89,8 @@ const SECTION_NAMES: [&str; N_SECTIONS] = [
 
 /// User header of `belief/particles`.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::BeliefHeader")]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::BeliefHeader"))]
 pub struct BeliefHeader {
     pub version: u32,
     pub n_patches: u32,
@@ -127,8 +128,8 @@ crate::messages::zeroed_default!(BeliefHeader);
 
 /// One oversegmentation patch (all coordinates in the world frame).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::PatchRecord")]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::PatchRecord"))]
 pub struct PatchRecord {
     pub centroid: [f32; 3],
     pub normal: [f32; 3],
@@ -160,8 +161,8 @@ impl PatchRecord {
 
 /// One point of a patch: world-frame position and the pixel it came from (`v * width + u`).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::PatchPoint")]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::PatchPoint"))]
 pub struct PatchPoint {
     pub xyz: [f32; 3],
     pub pixel: u32,
@@ -169,8 +170,8 @@ pub struct PatchPoint {
 
 /// A possible direct connection between two patches (`a < b`).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::EdgeRecord")]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::EdgeRecord"))]
 pub struct EdgeRecord {
     pub a: u16,
     pub b: u16,
@@ -178,8 +179,8 @@ pub struct EdgeRecord {
 
 /// One weighted composition. Its per-patch labels are the `index`-th row of the labels section.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::ParticleRecord")]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::ParticleRecord"))]
 pub struct ParticleRecord {
     pub weight: f32,
     pub n_hypotheses: u16,
@@ -190,8 +191,8 @@ pub struct ParticleRecord {
 
 /// A hallucinated hidden object behind one hypothesis of one particle.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::HiddenRecord")]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::HiddenRecord"))]
 pub struct HiddenRecord {
     pub behind_hypothesis: u16,
     pub _pad: u16,

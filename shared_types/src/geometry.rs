@@ -2,13 +2,14 @@
 //! they must be `#[repr(C)]`, `Pod` and `ZeroCopySend`).
 
 use bytemuck::{Pod, Zeroable};
+#[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
 /// An axis-aligned box in the world frame (metres, z up).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("jumble::Aabb")]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, Serialize, Deserialize)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::Aabb"))]
 pub struct Aabb {
     pub min: [f32; 3],
     pub max: [f32; 3],
@@ -41,8 +42,8 @@ impl Aabb {
 
 /// Pinhole intrinsics in pixels.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("jumble::Intrinsics")]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, Serialize, Deserialize)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::Intrinsics"))]
 pub struct Intrinsics {
     pub fx: f32,
     pub fy: f32,
@@ -74,8 +75,8 @@ impl Intrinsics {
 /// A rigid transform `target_from_source` stored as a row-major 3x4 matrix `[R | t]`.
 /// Applying it maps a point expressed in the source frame into the target frame.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("jumble::Pose")]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, Serialize, Deserialize)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::Pose"))]
 pub struct Pose {
     pub m: [f32; 12],
 }
@@ -165,8 +166,8 @@ impl Pose {
 /// One organized-cloud point: 16 bytes, xyz in the camera frame (metres; NaN = no return) and
 /// colour as RGBA.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::PointXYZRGB")]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::PointXYZRGB"))]
 pub struct PointXYZRGB {
     pub x: f32,
     pub y: f32,

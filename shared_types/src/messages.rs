@@ -4,9 +4,11 @@
 //! Every type is `#[repr(C)]`, has no implicit padding (explicit `_pad` fields, checked by
 //! `bytemuck::Pod`), and has a `validate()` that a receiver calls before trusting it.
 
+use crate::domain::{Destination, GraspStatus, Task};
 use crate::error::WireError;
 use crate::geometry::{Aabb, Intrinsics, Pose};
 use bytemuck::{Pod, Zeroable};
+#[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped whenever a layout changes; a receiver refuses other versions.
@@ -54,8 +56,8 @@ fn check_version(version: u32) -> Result<(), WireError> {
 
 /// User header of `camera/points` (payload: `[PointXYZRGB]`, `width * height` long).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::CameraHeader")]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::CameraHeader"))]
 pub struct CameraHeader {
     pub version: u32,
     pub width: u32,
@@ -125,8 +127,8 @@ impl CameraHeader {
 
 /// User header of `sim/labels` (payload: `[u16]` instance labels, `width * height` long).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::LabelHeader")]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::LabelHeader"))]
 pub struct LabelHeader {
     pub version: u32,
     pub width: u32,
@@ -157,44 +159,10 @@ impl LabelHeader {
     }
 }
 
-/// Where a grasped object is taken.
-#[repr(u8)]
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Destination {
-    /// Off the table (table clearing).
-    Away = 0,
-    RedBox = 1,
-    GreenBox = 2,
-}
-
-impl Destination {
-    pub fn from_u8(v: u8) -> Result<Self, WireError> {
-        match v {
-            0 => Ok(Destination::Away),
-            1 => Ok(Destination::RedBox),
-            2 => Ok(Destination::GreenBox),
-            _ => Err(WireError::Field {
-                field: "destination",
-                reason: "unknown destination code",
-            }),
-        }
-    }
-    pub fn name(self) -> &'static str {
-        match self {
-            Destination::Away => "away",
-            Destination::RedBox => "red_box",
-            Destination::GreenBox => "green_box",
-        }
-    }
-}
-
 /// A top-down parallel-jaw grasp in the world frame.
 #[repr(C)]
-#[derive(
-    Clone, Copy, Debug, PartialEq, Pod, Zeroable, ZeroCopySend, serde::Serialize, serde::Deserialize,
-)]
-#[type_name("jumble::Grasp")]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::Grasp"))]
 pub struct Grasp {
     /// Grasp centre (between the finger tips) in the world frame.
     pub centre: [f32; 3],
@@ -244,8 +212,8 @@ pub const ACTION_STOP: u8 = 1;
 
 /// Payload of `plan/action`.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::PlanAction")]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::PlanAction"))]
 pub struct PlanAction {
     pub version: u32,
     /// [`ACTION_GRASP`] or [`ACTION_STOP`].
@@ -322,8 +290,8 @@ impl PlanAction {
 
 /// Request of `arm/grasp`.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::GraspCommand")]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::GraspCommand"))]
 pub struct GraspCommand {
     pub version: u32,
     pub destination: u8,
@@ -352,46 +320,59 @@ impl GraspCommand {
     }
 }
 
-#[repr(u8)]
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum GraspStatus {
-    Success = 0,
-    Failure = 1,
-    /// The command was refused before anything moved (unsafe or malformed).
-    Rejected = 2,
-    /// The arm reported an internal fault.
-    Fault = 3,
-    /// No answer within the timeout (set by the client, never sent by the arm).
-    Timeout = 4,
-}
-
-impl GraspStatus {
-    pub fn from_u8(v: u8) -> Result<Self, WireError> {
-        match v {
-            0 => Ok(GraspStatus::Success),
-            1 => Ok(GraspStatus::Failure),
-            2 => Ok(GraspStatus::Rejected),
-            3 => Ok(GraspStatus::Fault),
-            4 => Ok(GraspStatus::Timeout),
-            _ => Err(WireError::Field {
-                field: "status",
-                reason: "unknown grasp status",
-            }),
-        }
-    }
-    pub fn name(self) -> &'static str {
-        match self {
-            GraspStatus::Success => "success",
-            GraspStatus::Failure => "failure",
-            GraspStatus::Rejected => "rejected",
-            GraspStatus::Fault => "fault",
-            GraspStatus::Timeout => "timeout",
-        }
-    }
-}
-
 pub const REASON_LEN: usize = 64;
+
+/// Request of `sim/episode`: start episode `episode` of `task` from scene `seed`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, bytemuck::Pod, bytemuck::Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::EpisodeRequest"))]
+pub struct EpisodeRequest {
+    pub version: u32,
+    pub episode: u32,
+    pub seed: u64,
+    /// [`Task`] code: read it with [`EpisodeRequest::task`], which refuses unknown codes.
+    pub task: u32,
+    pub _pad: u32,
+}
+
+/// Reply of `sim/episode`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::EpisodeReply"))]
+pub struct EpisodeReply {
+    pub version: u32,
+    pub episode: u32,
+    /// Objects on the table, and fully red ones among them.
+    pub objects: u32,
+    pub red_objects: u32,
+    pub ok: u32,
+    pub _pad: u32,
+    pub world_seq: u64,
+    pub reason: [u8; REASON_LEN],
+}
+
+impl EpisodeRequest {
+    pub fn new(episode: u32, seed: u64, task: Task) -> EpisodeRequest {
+        EpisodeRequest {
+            version: WIRE_VERSION,
+            episode,
+            seed,
+            task: task.code(),
+            _pad: 0,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), WireError> {
+        check_version(self.version)?;
+        Task::from_code(self.task)?;
+        Ok(())
+    }
+
+    /// The requested task; an unknown code is an error.
+    pub fn task(&self) -> Result<Task, WireError> {
+        Task::from_code(self.task)
+    }
+}
 
 /// A short, NUL-padded UTF-8 reason text.
 pub fn encode_reason(text: &str) -> [u8; REASON_LEN] {
@@ -411,8 +392,8 @@ pub fn decode_reason(bytes: &[u8; REASON_LEN]) -> String {
 
 /// Response of `arm/grasp`.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::GraspOutcome")]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::GraspOutcome"))]
 pub struct GraspOutcome {
     pub version: u32,
     /// [`GraspStatus`] code.
@@ -450,8 +431,8 @@ impl GraspOutcome {
 /// One executed grasp and its outcome: an entry of the grasp history (`control/history`, and
 /// the persisted `history.jsonl`). The belief sampler conditions on the failed ones (Eq. 2).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::HistoryEntry")]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::HistoryEntry"))]
 pub struct HistoryEntry {
     pub command_id: u64,
     pub frame_id: u64,
@@ -483,8 +464,8 @@ impl HistoryEntry {
 
 /// User header of `control/history` (payload: `[HistoryEntry]` of the current episode).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::HistoryHeader")]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::HistoryHeader"))]
 pub struct HistoryHeader {
     pub version: u32,
     pub episode: u32,
@@ -532,8 +513,8 @@ pub enum ObjectLocation {
 
 /// One object of `sim/world`.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::WorldObject")]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::WorldObject"))]
 pub struct WorldObject {
     /// Instance label (>= 1).
     pub id: u32,
@@ -548,8 +529,8 @@ pub struct WorldObject {
 
 /// User header of `sim/world` (payload: `[WorldObject]`).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::WorldHeader")]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::WorldHeader"))]
 pub struct WorldHeader {
     pub version: u32,
     pub episode: u32,
@@ -617,8 +598,8 @@ pub const STAGE_NAME_LEN: usize = 24;
 
 /// One measured stage of one frame (`stats/<process>`).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::StageSample")]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::StageSample"))]
 pub struct StageSample {
     pub frame_id: u64,
     pub duration_ns: u64,
@@ -671,8 +652,8 @@ impl StageSample {
 
 /// User header of `stats/<process>` (payload: `[StageSample]`).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable, ZeroCopySend)]
-#[type_name("jumble::StatsHeader")]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::StatsHeader"))]
 pub struct StatsHeader {
     pub version: u32,
     pub _pad: u32,

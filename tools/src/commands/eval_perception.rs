@@ -13,7 +13,7 @@ use anyhow::Context;
 use jumble_perception::eval::{DEFAULT_EVAL_SEED, EvalMetrics, EvalOptions, evaluate};
 use jumble_perception::train::TrainError;
 use jumble_perception::{PairModel, PerceptionConfig};
-use jumble_sim::Task;
+use jumble_types::Task;
 
 const EXIT_BAD_INPUT: u8 = 2;
 

@@ -5,12 +5,11 @@ use crate::config::{JumbleConfig, TaskArg};
 use crate::supervisor::Supervisor;
 use anyhow::Context;
 use jumble_planner::policy::TaskKind;
+use jumble_types::{Destination, GraspStatus};
 use jumble_types::belief::{BeliefHeader, BeliefView};
-use jumble_types::ipc::{self, EpisodeRequest, IpcContext};
-use jumble_types::messages::{
-    CameraHeader, Destination, GraspStatus, HistoryEntry, PlanAction, PolicyKind, WIRE_VERSION,
-    decode_reason,
-};
+use jumble_ipc::{self as ipc, IpcContext};
+use jumble_types::messages::EpisodeRequest;
+use jumble_types::messages::{CameraHeader, HistoryEntry, PlanAction, PolicyKind, WIRE_VERSION, decode_reason};
 use jumble_types::services::{self, Deployment};
 use jumble_types::{PointXYZRGB, messages::StageSample};
 use serde_json::{Value, json};

@@ -1,0 +1,66 @@
+//! Per-frame pipeline on recorded 640x480 simulator frames (rendered once in the setup):
+//! preprocessing + normals + oversegmentation + patch graph + all pair probabilities, with the
+//! shipped model, single-threaded.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use jumble_perception::Perception;
+use jumble_perception::train::render_scene;
+use jumble_sim::{Catalogue, Frame, SimConfig};
+use jumble_types::Task;
+
+fn frames() -> Vec<(Frame, Task)> {
+    let sim = SimConfig::default();
+    let catalogue = Catalogue::embedded().expect("embedded catalogue");
+    [
+        (Task::Clearing, 3_000_000u64),
+        (Task::Search, 3_000_001),
+        (Task::Clearing, 3_000_002),
+        (Task::Search, 3_000_003),
+    ]
+    .into_iter()
+    .map(|(task, seed)| {
+        (
+            render_scene(&sim, &catalogue, task, seed).expect("scene"),
+            task,
+        )
+    })
+    .collect()
+}
+
+fn bench(c: &mut Criterion) {
+    let sim = SimConfig::default();
+    let workspace = sim.workspace.aabb();
+    let recorded = frames();
+    let mut perception = Perception::with_defaults().expect("default model");
+    let mut out = Default::default();
+    let mut group = c.benchmark_group("perception_frame");
+    for (k, (frame, task)) in recorded.iter().enumerate() {
+        for (label, table_z) in [("known_table", 0.0f32), ("ransac_table", f32::NAN)] {
+            let name = format!("{task:?}_{k}_{label}");
+            group.bench_function(name, |b| {
+                b.iter(|| {
+                    perception
+                        .process_into(
+                            &frame.points,
+                            frame.width as usize,
+                            frame.height as usize,
+                            &frame.world_from_camera,
+                            &workspace,
+                            table_z,
+                            &mut out,
+                        )
+                        .expect("valid frame");
+                    std::hint::black_box(out.pair_probabilities.len())
+                })
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(20);
+    targets = bench
+}
+criterion_main!(benches);

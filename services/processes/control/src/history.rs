@@ -1,0 +1,303 @@
+//! The persisted grasp history: an append-only JSON-lines file in the run directory, fsync'd
+//! after every record, so a restarted control process knows what it already executed.
+
+use jumble_types::{Destination, GraspStatus};
+use jumble_types::messages::HistoryEntry;
+use serde::{Deserialize, Serialize};
+use std::fs::{File, OpenOptions};
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+
+/// One line of `history.jsonl`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum HistoryRecord {
+    /// A grasp that was sent to the arm (or refused by control before sending), and its outcome.
+    Grasp {
+        episode: u32,
+        step: u32,
+        frame_id: u64,
+        command_id: u64,
+        centre: [f32; 3],
+        yaw: f32,
+        width: f32,
+        grasp_z: f32,
+        destination: Destination,
+        target_occlusion: f32,
+        status: GraspStatus,
+        reason: String,
+        reward: f32,
+        moved_object: u32,
+    },
+    /// The episode ended: the planner stopped, or the move limit was reached.
+    EpisodeEnd {
+        episode: u32,
+        steps: u32,
+        reason: String,
+    },
+}
+
+impl HistoryRecord {
+    pub fn episode(&self) -> u32 {
+        match self {
+            HistoryRecord::Grasp { episode, .. } | HistoryRecord::EpisodeEnd { episode, .. } => {
+                *episode
+            }
+        }
+    }
+
+    pub fn to_entry(&self) -> Option<HistoryEntry> {
+        match *self {
+            HistoryRecord::Grasp {
+                episode,
+                step,
+                frame_id,
+                command_id,
+                centre,
+                yaw,
+                width,
+                grasp_z,
+                destination,
+                target_occlusion,
+                status,
+                reward,
+                moved_object,
+                ..
+            } => Some(HistoryEntry {
+                command_id,
+                frame_id,
+                episode,
+                step,
+                grasp: jumble_types::messages::Grasp {
+                    centre,
+                    yaw,
+                    width,
+                    grasp_z,
+                },
+                target_occlusion,
+                status: status as u8,
+                destination: destination as u8,
+                _pad: [0; 2],
+                reward,
+                moved_object,
+            }),
+            HistoryRecord::EpisodeEnd { .. } => None,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum HistoryError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}:{line}: corrupt history record: {reason}")]
+    Corrupt {
+        path: PathBuf,
+        line: usize,
+        reason: String,
+    },
+}
+
+/// The history file, opened for appending.
+pub struct HistoryLog {
+    path: PathBuf,
+    file: File,
+    records: Vec<HistoryRecord>,
+    /// A torn last line (a crash in the middle of a write) that was ignored on load.
+    pub ignored_torn_tail: bool,
+}
+
+impl HistoryLog {
+    /// Load the existing history (if any) and open it for appending.
+    ///
+    /// A torn last line is ignored (it was never acknowledged); a corrupt line elsewhere is an
+    /// error, since silently dropping executed grasps could make us execute them again.
+    pub fn open(path: &Path) -> Result<Self, HistoryError> {
+        let io = |source| HistoryError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let mut records = Vec::new();
+        let mut ignored_torn_tail = false;
+        let mut valid_len = 0u64;
+        if path.exists() {
+            let reader = BufReader::new(File::open(path).map_err(io)?);
+            let lines: Vec<String> = reader.lines().collect::<Result<_, _>>().map_err(io)?;
+            let raw = std::fs::read(path).map_err(io)?;
+            let ends_with_newline = raw.last() == Some(&b'\n');
+            let n = lines.len();
+            for (k, line) in lines.iter().enumerate() {
+                if line.trim().is_empty() {
+                    valid_len += line.len() as u64 + 1;
+                    continue;
+                }
+                match serde_json::from_str::<HistoryRecord>(line) {
+                    Ok(r) => {
+                        records.push(r);
+                        valid_len += line.len() as u64 + 1;
+                    }
+                    Err(e) if k + 1 == n && !ends_with_newline => {
+                        tracing::warn!(path = %path.display(), error = %e, "ignoring a torn last history line");
+                        ignored_torn_tail = true;
+                    }
+                    Err(e) => {
+                        return Err(HistoryError::Corrupt {
+                            path: path.to_path_buf(),
+                            line: k + 1,
+                            reason: e.to_string(),
+                        });
+                    }
+                }
+            }
+        }
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(io)?;
+        if ignored_torn_tail {
+            // Cut the torn tail so the next append starts on a fresh line.
+            file.set_len(valid_len).map_err(io)?;
+        }
+        Ok(HistoryLog {
+            path: path.to_path_buf(),
+            file,
+            records,
+            ignored_torn_tail,
+        })
+    }
+
+    /// Append and fsync one record; only then is it considered done.
+    pub fn append(&mut self, record: HistoryRecord) -> Result<(), HistoryError> {
+        let io = |source| HistoryError::Io {
+            path: self.path.clone(),
+            source,
+        };
+        let mut line = serde_json::to_string(&record).map_err(|e| HistoryError::Corrupt {
+            path: self.path.clone(),
+            line: self.records.len() + 1,
+            reason: e.to_string(),
+        })?;
+        line.push('\n');
+        self.file.write_all(line.as_bytes()).map_err(io)?;
+        self.file.sync_data().map_err(io)?;
+        self.records.push(record);
+        Ok(())
+    }
+
+    pub fn records(&self) -> &[HistoryRecord] {
+        &self.records
+    }
+
+    /// Was the action planned on `frame_id` already executed (or refused)?
+    pub fn executed_frame(&self, frame_id: u64) -> bool {
+        self.records
+            .iter()
+            .any(|r| matches!(r, HistoryRecord::Grasp { frame_id: f, .. } if *f == frame_id))
+    }
+
+    pub fn episode_entries(&self, episode: u32) -> Vec<HistoryEntry> {
+        self.records
+            .iter()
+            .filter(|r| r.episode() == episode)
+            .filter_map(HistoryRecord::to_entry)
+            .collect()
+    }
+
+    pub fn episode_ended(&self, episode: u32) -> bool {
+        self.records
+            .iter()
+            .any(|r| matches!(r, HistoryRecord::EpisodeEnd { episode: e, .. } if *e == episode))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grasp(frame_id: u64, episode: u32, step: u32) -> HistoryRecord {
+        HistoryRecord::Grasp {
+            episode,
+            step,
+            frame_id,
+            command_id: frame_id,
+            centre: [0.0, 0.0, 0.01],
+            yaw: 0.2,
+            width: 0.016,
+            grasp_z: 0.005,
+            destination: Destination::Away,
+            target_occlusion: 0.1,
+            status: GraspStatus::Failure,
+            reason: "slipped".into(),
+            reward: 0.0,
+            moved_object: 0,
+        }
+    }
+
+    #[test]
+    fn survives_a_restart() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("history.jsonl");
+        {
+            let mut log = HistoryLog::open(&path).expect("open");
+            log.append(grasp(10, 0, 0)).expect("append");
+            log.append(grasp(11, 0, 1)).expect("append");
+            log.append(HistoryRecord::EpisodeEnd {
+                episode: 0,
+                steps: 2,
+                reason: "stop".into(),
+            })
+            .expect("append");
+        }
+        let log = HistoryLog::open(&path).expect("reopen");
+        assert_eq!(log.records().len(), 3);
+        assert!(log.executed_frame(11));
+        assert!(!log.executed_frame(12));
+        assert_eq!(log.episode_entries(0).len(), 2);
+        assert!(log.episode_ended(0));
+        assert!(!log.episode_ended(1));
+    }
+
+    #[test]
+    fn a_torn_tail_is_ignored_and_cut() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("history.jsonl");
+        {
+            let mut log = HistoryLog::open(&path).expect("open");
+            log.append(grasp(10, 0, 0)).expect("append");
+        }
+        let mut f = OpenOptions::new()
+            .append(true)
+            .open(&path)
+            .expect("open raw");
+        f.write_all(b"{\"type\":\"grasp\",\"epis")
+            .expect("write torn");
+        drop(f);
+        let mut log = HistoryLog::open(&path).expect("reopen with torn tail");
+        assert!(log.ignored_torn_tail);
+        assert_eq!(log.records().len(), 1);
+        log.append(grasp(12, 0, 1)).expect("append after cut");
+        let log = HistoryLog::open(&path).expect("reopen");
+        assert_eq!(log.records().len(), 2);
+        assert!(!log.ignored_torn_tail);
+    }
+
+    #[test]
+    fn corruption_in_the_middle_is_an_error_with_the_line() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("history.jsonl");
+        std::fs::write(
+            &path,
+            "not json\n{\"type\":\"episode_end\",\"episode\":0,\"steps\":0,\"reason\":\"x\"}\n",
+        )
+        .expect("write");
+        match HistoryLog::open(&path) {
+            Err(HistoryError::Corrupt { line, .. }) => assert_eq!(line, 1),
+            Err(e) => panic!("unexpected error {e}"),
+            Ok(_) => panic!("corruption accepted"),
+        }
+    }
+}

@@ -1,0 +1,448 @@
+//! The control process: takes the planner's action only when it is fresh and safe, turns it into
+//! a grasp command, calls the arm with a timeout, and keeps the grasp history (persisted and
+//! published on `control/history` for the belief's Eq. 1-2 conditioning).
+
+pub mod history;
+
+use anyhow::Context;
+use history::{HistoryLog, HistoryRecord};
+use jumble_types::{Destination, GraspStatus};
+use jumble_types::Aabb;
+use jumble_ipc::{self as ipc, Ipc, IpcContext};
+use jumble_types::messages::{ACTION_STOP, CameraHeader, GraspCommand, GraspOutcome, HistoryEntry, HistoryHeader, PlanAction, WIRE_VERSION, decode_reason};
+use jumble_types::services::{self, Deployment};
+use jumble_ipc::StatsReporter;
+use jumble_types::time::monotonic_ns;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControlConfig {
+    /// An action older than this (from publication to arrival) is not executed.
+    pub action_max_age_ms: f64,
+    /// How long to wait for the arm's answer; a timeout is an outcome, never a hang.
+    pub arm_timeout_ms: f64,
+    /// Moves per episode (the paper's table clearing: six).
+    pub max_moves: u32,
+    /// Opening before closing = grasp width + this margin (m).
+    pub opening_margin: f32,
+    /// The gripper's maximum opening (m); wider commands are never sent.
+    pub max_opening: f32,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        ControlConfig {
+            action_max_age_ms: 5000.0,
+            arm_timeout_ms: 10_000.0,
+            max_moves: 6,
+            opening_margin: 0.006,
+            max_opening: 0.04,
+        }
+    }
+}
+
+/// Why an action was not turned into a command.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Refusal {
+    /// Not for the newest frame, too old, or planned before the last motion ended: skipped.
+    Stale(&'static str),
+    /// Unsafe: recorded as a rejected step so the planner cannot loop on it.
+    Unsafe(String),
+}
+
+/// The pure decision: is this action fresh, and what command does it become?
+pub fn command_for(
+    action: &PlanAction,
+    newest_frame: Option<&CameraHeader>,
+    last_motion_end_ns: u64,
+    now_ns: u64,
+    config: &ControlConfig,
+) -> Result<GraspCommand, Refusal> {
+    let frame = newest_frame.ok_or(Refusal::Stale("no camera frame seen yet"))?;
+    if action.frame_id != frame.frame_id {
+        return Err(Refusal::Stale("not planned on the newest frame"));
+    }
+    if action.capture_ns <= last_motion_end_ns {
+        return Err(Refusal::Stale(
+            "planned on a frame captured before the last motion ended",
+        ));
+    }
+    let age_ms = now_ns.saturating_sub(action.published_ns) as f64 / 1e6;
+    if age_ms > config.action_max_age_ms {
+        return Err(Refusal::Stale("older than action_max_age_ms"));
+    }
+    check_safe(action, &frame.workspace, config)?;
+    let opening = (action.grasp.width + config.opening_margin).min(config.max_opening);
+    Ok(GraspCommand {
+        version: WIRE_VERSION,
+        destination: action.destination,
+        _pad: [0; 3],
+        command_id: action.frame_id,
+        frame_id: action.frame_id,
+        grasp: action.grasp,
+        opening,
+        _pad2: 0,
+    })
+}
+
+fn check_safe(
+    action: &PlanAction,
+    workspace: &Aabb,
+    config: &ControlConfig,
+) -> Result<(), Refusal> {
+    let g = &action.grasp;
+    g.validate()
+        .map_err(|e| Refusal::Unsafe(format!("malformed grasp: {e}")))?;
+    let c = g.centre;
+    if !workspace.contains(c) || g.grasp_z < workspace.min[2] || g.grasp_z > workspace.max[2] {
+        return Err(Refusal::Unsafe(format!(
+            "grasp centre ({:.3}, {:.3}, {:.3}) z {:.3} outside the workspace",
+            c[0], c[1], c[2], g.grasp_z
+        )));
+    }
+    if g.width > config.max_opening {
+        return Err(Refusal::Unsafe(format!(
+            "width {:.3} m exceeds the max opening {:.3} m",
+            g.width, config.max_opening
+        )));
+    }
+    Ok(())
+}
+
+pub struct ControlArgs {
+    pub deployment: Deployment,
+    pub config: ControlConfig,
+    pub run_dir: PathBuf,
+}
+
+/// The control loop; returns when the process is asked to terminate.
+pub fn run(args: ControlArgs) -> anyhow::Result<()> {
+    let ControlArgs {
+        deployment: d,
+        config,
+        run_dir,
+    } = args;
+    std::fs::create_dir_all(&run_dir)
+        .with_context(|| format!("create run dir {}", run_dir.display()))?;
+    let mut log = HistoryLog::open(&run_dir.join("history.jsonl"))?;
+    if log.ignored_torn_tail {
+        tracing::warn!("history had a torn last line (crash during a write); it was dropped");
+    }
+    tracing::info!(records = log.records().len(), "grasp history loaded");
+
+    let node = ipc::node(&d, "control")?;
+    let action_sub = ipc::action(&node, &d)?
+        .subscriber_builder()
+        .create()
+        .ctx(|| "action subscriber".into())?;
+    let action_listener = ipc::listener(&node, &d, services::PLAN_ACTION)?;
+    let camera_sub = ipc::camera(&node, &d)?
+        .subscriber_builder()
+        .create()
+        .ctx(|| "camera subscriber".into())?;
+    let grasp_service = ipc::grasp(&node, &d)?;
+    let client = grasp_service
+        .client_builder()
+        .create()
+        .ctx(|| "arm/grasp client".into())?;
+    let arm_notifier = ipc::notifier(&node, &d, services::ARM_GRASP)?;
+    let history_pub = ipc::history_publisher(&ipc::history(&node, &d)?)?;
+    let history_notifier = ipc::notifier(&node, &d, services::CONTROL_HISTORY)?;
+    let mut stats = StatsReporter::new(&node, &d, "control")?;
+
+    let mut newest: Option<CameraHeader> = None;
+    let mut episode: Option<u32> = None;
+    let mut last_motion_end_ns = 0u64;
+    let mut dropped_actions = 0u64;
+
+    let publish = |log: &HistoryLog, episode: u32| -> anyhow::Result<()> {
+        let entries: Vec<HistoryEntry> = log.episode_entries(episode);
+        let entries = &entries[entries
+            .len()
+            .saturating_sub(jumble_types::messages::MAX_HISTORY)..];
+        let mut sample = history_pub
+            .loan_slice_uninit(entries.len())
+            .ctx(|| "loan history".into())?;
+        *sample.user_header_mut() = HistoryHeader {
+            version: WIRE_VERSION,
+            episode,
+            steps: entries.len() as u32,
+            episode_done: u32::from(log.episode_ended(episode)),
+            last_frame_id: entries.last().map_or(0, |e| e.frame_id),
+            cumulative_reward: entries.iter().map(|e| e.reward).sum(),
+            _pad: 0,
+        };
+        sample
+            .write_from_slice(entries)
+            .send()
+            .ctx(|| "send history".into())?;
+        history_notifier.notify().ctx(|| "notify history".into())?;
+        Ok(())
+    };
+
+    while ipc::wait(&node, &action_listener, Duration::from_millis(100)) {
+        while let Some(frame) = camera_sub.receive().ctx(|| "receive camera".into())? {
+            let h = *frame.user_header();
+            if h.validate(frame.payload().len()).is_err() {
+                continue;
+            }
+            if newest.is_none_or(|n| h.frame_id > n.frame_id) {
+                newest = Some(h);
+            }
+        }
+        if let Some(frame) = newest
+            && episode != Some(frame.episode)
+        {
+            episode = Some(frame.episode);
+            tracing::info!(episode = frame.episode, "episode started");
+            publish(&log, frame.episode)?;
+        }
+        let mut latest: Option<PlanAction> = None;
+        while let Some(sample) = action_sub.receive().ctx(|| "receive action".into())? {
+            let a = *sample.payload();
+            match a.validate() {
+                Ok(()) => latest = Some(a),
+                Err(e) => {
+                    dropped_actions += 1;
+                    tracing::warn!(error = %e, dropped_actions, "dropped a malformed action");
+                }
+            }
+        }
+        let (Some(action), Some(ep)) = (latest, episode) else {
+            continue;
+        };
+        if log.episode_ended(ep) || log.executed_frame(action.frame_id) {
+            continue;
+        }
+        let started = Instant::now();
+        let steps = log.episode_entries(ep).len() as u32;
+        if action.kind == ACTION_STOP {
+            if newest.is_some_and(|n| n.frame_id == action.frame_id) {
+                log.append(HistoryRecord::EpisodeEnd {
+                    episode: ep,
+                    steps,
+                    reason: "planner stopped".into(),
+                })?;
+                tracing::info!(episode = ep, steps, "planner stopped the episode");
+                publish(&log, ep)?;
+            }
+            continue;
+        }
+        let now = monotonic_ns();
+        let (outcome, reason) =
+            match command_for(&action, newest.as_ref(), last_motion_end_ns, now, &config) {
+                Err(Refusal::Stale(why)) => {
+                    tracing::debug!(frame = action.frame_id, why, "skipped an action");
+                    continue;
+                }
+                Err(Refusal::Unsafe(why)) => {
+                    tracing::warn!(frame = action.frame_id, why = %why, "refused an unsafe action");
+                    (None, why)
+                }
+                Ok(command) => {
+                    let outcome = call_arm(
+                        &node,
+                        &client,
+                        &arm_notifier,
+                        command,
+                        config.arm_timeout_ms,
+                    )?;
+                    last_motion_end_ns = monotonic_ns();
+                    let reason = outcome.map_or_else(
+                        || "no answer from the arm".to_string(),
+                        |o| decode_reason(&o.reason),
+                    );
+                    (Some(outcome), reason)
+                }
+            };
+        let (status, reward, moved) = match outcome {
+            None => (GraspStatus::Rejected, 0.0, 0),
+            Some(None) => (GraspStatus::Timeout, 0.0, 0),
+            Some(Some(o)) => (o.status(), o.reward, o.moved_object),
+        };
+        let record = HistoryRecord::Grasp {
+            episode: ep,
+            step: steps,
+            frame_id: action.frame_id,
+            command_id: action.frame_id,
+            centre: action.grasp.centre,
+            yaw: action.grasp.yaw,
+            width: action.grasp.width,
+            grasp_z: action.grasp.grasp_z,
+            destination: Destination::from_u8(action.destination).unwrap_or(Destination::Away),
+            target_occlusion: action.target_occlusion,
+            status,
+            reason,
+            reward,
+            moved_object: moved,
+        };
+        log.append(record)?;
+        tracing::info!(
+            episode = ep,
+            step = steps,
+            status = status.name(),
+            reward,
+            "grasp executed"
+        );
+        if steps + 1 >= config.max_moves {
+            log.append(HistoryRecord::EpisodeEnd {
+                episode: ep,
+                steps: steps + 1,
+                reason: "move limit".into(),
+            })?;
+        }
+        publish(&log, ep)?;
+        stats.record(action.frame_id, "total", started, config.arm_timeout_ms);
+        stats.flush(action.frame_id)?;
+    }
+    tracing::info!("control shutting down");
+    Ok(())
+}
+
+/// Send one command and wait for its outcome; `Ok(None)` is a timeout.
+fn call_arm(
+    node: &iceoryx2::node::Node<Ipc>,
+    client: &iceoryx2::port::client::Client<Ipc, GraspCommand, (), GraspOutcome, ()>,
+    notifier: &iceoryx2::port::notifier::Notifier<Ipc>,
+    command: GraspCommand,
+    timeout_ms: f64,
+) -> anyhow::Result<Option<GraspOutcome>> {
+    let pending = client
+        .send_copy(command)
+        .ctx(|| "send grasp command".into())?;
+    notifier.notify().ctx(|| "notify arm".into())?;
+    let deadline = Instant::now() + Duration::from_secs_f64(timeout_ms / 1e3);
+    while Instant::now() < deadline {
+        if let Some(response) = pending.receive().ctx(|| "receive grasp outcome".into())? {
+            let outcome = *response.payload();
+            match outcome.validate() {
+                Ok(()) if outcome.command_id == command.command_id => return Ok(Some(outcome)),
+                Ok(()) => tracing::warn!("the arm answered another command id; ignored"),
+                Err(e) => tracing::warn!(error = %e, "malformed grasp outcome; ignored"),
+            }
+        }
+        if node.wait(Duration::from_millis(1)).is_err() {
+            break;
+        }
+    }
+    tracing::warn!(
+        command = command.command_id,
+        "the arm did not answer in time"
+    );
+    Ok(None)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jumble_types::messages::{ACTION_GRASP, Grasp, PolicyKind};
+    use jumble_types::{Intrinsics, Pose};
+
+    fn frame(frame_id: u64) -> CameraHeader {
+        CameraHeader {
+            version: WIRE_VERSION,
+            width: 640,
+            height: 480,
+            has_labels: 0,
+            frame_id,
+            capture_ns: 1000,
+            intrinsics: Intrinsics::KINECT_V1,
+            world_from_camera: Pose::IDENTITY,
+            workspace: Aabb::new([-0.2, -0.15, 0.0], [0.2, 0.15, 0.15]),
+            table_z: 0.0,
+            episode: 0,
+            step: 0,
+            _pad: 0,
+        }
+    }
+
+    fn action(frame_id: u64) -> PlanAction {
+        PlanAction {
+            version: WIRE_VERSION,
+            kind: ACTION_GRASP,
+            destination: 0,
+            policy: PolicyKind::BestSegmentation as u8,
+            deadline_missed: 0,
+            frame_id,
+            capture_ns: 1000,
+            published_ns: 2000,
+            grasp: Grasp {
+                centre: [0.0, 0.0, 0.01],
+                yaw: 0.0,
+                width: 0.016,
+                grasp_z: 0.005,
+            },
+            success_probability: 0.9,
+            expected_value: 0.9,
+            planning_ms: 1.0,
+            solver_iterations: 0,
+            hypothesis_mask: [1, 0, 0, 0],
+            target_occlusion: 0.0,
+            _pad: 0,
+        }
+    }
+
+    #[test]
+    fn a_fresh_safe_action_becomes_a_command() {
+        let cfg = ControlConfig::default();
+        let cmd = command_for(&action(5), Some(&frame(5)), 0, 3000, &cfg).expect("accepted");
+        assert_eq!(cmd.command_id, 5);
+        assert!((cmd.opening - 0.022).abs() < 1e-6);
+    }
+
+    #[test]
+    fn stale_actions_are_skipped() {
+        let cfg = ControlConfig::default();
+        assert!(matches!(
+            command_for(&action(4), Some(&frame(5)), 0, 3000, &cfg),
+            Err(Refusal::Stale(_))
+        ));
+        assert!(matches!(
+            command_for(&action(5), None, 0, 3000, &cfg),
+            Err(Refusal::Stale(_))
+        ));
+        // Planned on a frame captured before the last motion ended.
+        assert!(matches!(
+            command_for(&action(5), Some(&frame(5)), 1500, 3000, &cfg),
+            Err(Refusal::Stale(_))
+        ));
+        // Too old.
+        let late = 2000 + (cfg.action_max_age_ms * 1e6) as u64 + 1;
+        assert!(matches!(
+            command_for(&action(5), Some(&frame(5)), 0, late, &cfg),
+            Err(Refusal::Stale(_))
+        ));
+    }
+
+    #[test]
+    fn unsafe_actions_never_become_commands() {
+        let cfg = ControlConfig::default();
+        let mut outside = action(5);
+        outside.grasp.centre = [1.0, 0.0, 0.01];
+        assert!(matches!(
+            command_for(&outside, Some(&frame(5)), 0, 3000, &cfg),
+            Err(Refusal::Unsafe(_))
+        ));
+        let mut wide = action(5);
+        wide.grasp.width = 0.05;
+        assert!(matches!(
+            command_for(&wide, Some(&frame(5)), 0, 3000, &cfg),
+            Err(Refusal::Unsafe(_))
+        ));
+        let mut nan = action(5);
+        nan.grasp.yaw = f32::NAN;
+        assert!(matches!(
+            command_for(&nan, Some(&frame(5)), 0, 3000, &cfg),
+            Err(Refusal::Unsafe(_))
+        ));
+        let mut low = action(5);
+        low.grasp.grasp_z = -0.01;
+        assert!(matches!(
+            command_for(&low, Some(&frame(5)), 0, 3000, &cfg),
+            Err(Refusal::Unsafe(_))
+        ));
+    }
+}

@@ -1,0 +1,514 @@
+//! The hardware adapter process: the server of `arm/grasp`.
+//!
+//! The embedded default is the simulated arm acting on the physics world of `jumble-sim`; it
+//! also serves `sim/episode` (new scenes for the experiment runner) and publishes `sim/world`
+//! after every settled step. A real arm driver replaces this process behind the same
+//! request/response contract: it must re-check every command exactly as [`check_command`] does.
+//!
+//! The world state is persisted after every step (atomically), so a restarted process carries on
+//! with the same pile, and a command id it already executed is answered from its record instead
+//! of being executed twice.
+
+use anyhow::Context;
+use jumble_sim::{
+    Catalogue, GraspEffect, GraspFailure, GraspRejection, GraspRequest, ObjectState, Scene, SimConfig,
+    World,
+};
+use jumble_ipc::{self as ipc, IpcContext};
+use jumble_types::messages::{EpisodeReply, EpisodeRequest};
+use jumble_types::{Destination, GraspStatus, Task};
+use jumble_types::messages::{GraspCommand, GraspOutcome, WIRE_VERSION, WorldHeader, WorldObject, encode_reason};
+use jumble_types::services::{self, Deployment};
+use jumble_ipc::StatsReporter;
+use jumble_types::time::monotonic_ns;
+use rand::SeedableRng;
+use rand_xoshiro::Xoshiro256PlusPlus;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+pub struct HardwareArgs {
+    pub deployment: Deployment,
+    pub sim: SimConfig,
+    pub catalogue: Catalogue,
+    pub run_dir: PathBuf,
+}
+
+/// What survives a restart of the hardware process.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct PersistedWorld {
+    episode: u32,
+    seed: u64,
+    task: Task,
+    step: u32,
+    world_seq: u64,
+    states: Vec<ObjectState>,
+    /// Outcomes of executed command ids of this episode.
+    executed: BTreeMap<u64, PersistedOutcome>,
+}
+
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
+struct PersistedOutcome {
+    status: u8,
+    closing_width: f32,
+    moved_object: u32,
+    reward: f32,
+}
+
+/// The arm's own re-check of a command, independent of what control checked: finite numbers,
+/// inside the workspace box, opening within the gripper's range. `Err` = rejected, with a reason.
+pub fn check_command(command: &GraspCommand, sim: &SimConfig) -> Result<(), String> {
+    command
+        .validate()
+        .map_err(|e| format!("malformed command: {e}"))?;
+    let ws = sim.workspace.aabb();
+    let g = &command.grasp;
+    if !ws.contains([
+        g.centre[0],
+        g.centre[1],
+        ws.min[2].max(g.centre[2].min(ws.max[2])),
+    ]) || g.grasp_z < ws.min[2]
+        || g.grasp_z > ws.max[2]
+    {
+        return Err(format!(
+            "grasp at ({:.3}, {:.3}) z {:.3} is outside the workspace",
+            g.centre[0], g.centre[1], g.grasp_z
+        ));
+    }
+    if command.opening > sim.arm.max_opening {
+        return Err(format!(
+            "opening {:.3} m exceeds the gripper's {:.3} m",
+            command.opening, sim.arm.max_opening
+        ));
+    }
+    Ok(())
+}
+
+fn describe_failure(f: &GraspFailure) -> String {
+    match f {
+        GraspFailure::Blocked { object } => format!("finger blocked by object {object}"),
+        GraspFailure::Empty => "closed on nothing".into(),
+        GraspFailure::NotClamped { object } => {
+            format!("object {object} touched by one finger only")
+        }
+        GraspFailure::TwoObjects { first, second } => {
+            format!("closed on two objects {first} and {second}")
+        }
+        GraspFailure::TooThin { object } => format!("object {object} too thin to hold"),
+        GraspFailure::Slipped { object } => format!("object {object} slipped"),
+    }
+}
+
+fn describe_rejection(r: &GraspRejection) -> String {
+    match r {
+        GraspRejection::NotFinite => "non-finite command".into(),
+        GraspRejection::OutsideWorkspace => "outside the workspace".into(),
+        GraspRejection::HeightOutOfRange => "grasp height out of range".into(),
+        GraspRejection::OpeningOutOfRange {
+            opening,
+            max_opening,
+        } => {
+            format!("opening {opening:.3} m out of range (max {max_opening:.3} m)")
+        }
+    }
+}
+
+struct SimArm {
+    sim: SimConfig,
+    catalogue: Catalogue,
+    state_path: PathBuf,
+    world: Option<World>,
+    persisted: Option<PersistedWorld>,
+}
+
+impl SimArm {
+    fn load(sim: SimConfig, catalogue: Catalogue, run_dir: &Path) -> anyhow::Result<Self> {
+        let state_path = run_dir.join("world_state.json");
+        let mut arm = SimArm {
+            sim,
+            catalogue,
+            state_path,
+            world: None,
+            persisted: None,
+        };
+        if arm.state_path.exists() {
+            let text = std::fs::read_to_string(&arm.state_path)
+                .with_context(|| format!("read {}", arm.state_path.display()))?;
+            let p: PersistedWorld = serde_json::from_str(&text)
+                .with_context(|| format!("{}: corrupt world state", arm.state_path.display()))?;
+            let world = World::from_states(&arm.sim, &arm.catalogue, p.task, &p.states)
+                .with_context(|| format!("{}: rebuild world", arm.state_path.display()))?;
+            tracing::info!(
+                episode = p.episode,
+                step = p.step,
+                "restored the simulated world after a restart"
+            );
+            arm.world = Some(world);
+            arm.persisted = Some(p);
+        }
+        Ok(arm)
+    }
+
+    fn persist(&self) -> anyhow::Result<()> {
+        let Some(p) = &self.persisted else {
+            return Ok(());
+        };
+        let text = serde_json::to_string(p)?;
+        jumble_types::fs::write_atomically(&self.state_path, text.as_bytes())
+            .with_context(|| format!("write {}", self.state_path.display()))?;
+        Ok(())
+    }
+
+    fn new_episode(&mut self, req: &EpisodeRequest) -> anyhow::Result<EpisodeReply> {
+        let task = req.task()?;
+        let already = self
+            .persisted
+            .as_ref()
+            .is_some_and(|p| p.episode == req.episode && p.seed == req.seed);
+        if !already {
+            let world = Scene::generate(&self.sim, &self.catalogue, task, req.seed)
+                .with_context(|| format!("generate scene for seed {}", req.seed))?;
+            let world_seq = self.persisted.as_ref().map_or(0, |p| p.world_seq) + 1;
+            self.persisted = Some(PersistedWorld {
+                episode: req.episode,
+                seed: req.seed,
+                task,
+                step: 0,
+                world_seq,
+                states: world.object_states(),
+                executed: BTreeMap::new(),
+            });
+            self.world = Some(world);
+            self.persist()?;
+        }
+        let world = self.world.as_ref().context("no world")?;
+        let p = self.persisted.as_ref().context("no world state")?;
+        Ok(EpisodeReply {
+            version: WIRE_VERSION,
+            episode: req.episode,
+            objects: world.objects_on_table() as u32,
+            red_objects: world.red_objects_on_table() as u32,
+            ok: 1,
+            _pad: 0,
+            world_seq: p.world_seq,
+            reason: encode_reason(""),
+        })
+    }
+
+    fn execute(&mut self, command: &GraspCommand) -> anyhow::Result<GraspOutcome> {
+        let started = Instant::now();
+        let mut outcome = GraspOutcome {
+            version: WIRE_VERSION,
+            status: GraspStatus::Rejected as u8,
+            _pad: [0; 3],
+            command_id: command.command_id,
+            closing_width: 0.0,
+            duration_ms: 0.0,
+            moved_object: 0,
+            reward: 0.0,
+            reason: [0; jumble_types::messages::REASON_LEN],
+        };
+        if let Err(why) = check_command(command, &self.sim) {
+            tracing::warn!(command = command.command_id, why = %why, "rejected a grasp command");
+            outcome.reason = encode_reason(&why);
+            return Ok(outcome);
+        }
+        let (Some(world), Some(p)) = (self.world.as_mut(), self.persisted.as_mut()) else {
+            outcome.status = GraspStatus::Fault as u8;
+            outcome.reason = encode_reason("no scene loaded");
+            return Ok(outcome);
+        };
+        if let Some(done) = p.executed.get(&command.command_id) {
+            tracing::warn!(
+                command = command.command_id,
+                "command id already executed; answering from the record"
+            );
+            outcome.status = done.status;
+            outcome.closing_width = done.closing_width;
+            outcome.moved_object = done.moved_object;
+            outcome.reward = done.reward;
+            outcome.reason = encode_reason("already executed");
+            return Ok(outcome);
+        }
+        let destination =
+            Destination::from_u8(command.destination).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let request = GraspRequest {
+            centre: command.grasp.centre,
+            yaw: command.grasp.yaw,
+            opening: command.opening,
+            grasp_z: command.grasp.grasp_z,
+            destination,
+        };
+        // Each step draws from its own stream, so a restart does not replay or skip draws.
+        let mut rng =
+            Xoshiro256PlusPlus::seed_from_u64(p.seed ^ command.command_id.rotate_left(17));
+        let result = world.execute_grasp(&request, &mut rng);
+        outcome.closing_width = result.closing_width;
+        outcome.status = result.effect.status() as u8;
+        match result.effect {
+            GraspEffect::Lifted => {
+                let id = result.moved_object.unwrap_or(0);
+                outcome.moved_object = id as u32;
+                let kind = world
+                    .object_states()
+                    .into_iter()
+                    .find(|s| s.id == id)
+                    .and_then(|s| world.catalogue().get(s.kind as usize).cloned());
+                if let Some(kind) = kind {
+                    outcome.reward =
+                        jumble_sim::reward(world.task(), &kind, request.destination) as f32;
+                }
+                outcome.reason = encode_reason("lifted and moved");
+            }
+            GraspEffect::Failed(f) => {
+                outcome.reason = encode_reason(&describe_failure(&f));
+            }
+            GraspEffect::Refused(r) => {
+                outcome.reason = encode_reason(&describe_rejection(&r));
+            }
+        }
+        p.step += 1;
+        p.world_seq += 1;
+        p.states = world.object_states();
+        p.executed.insert(
+            command.command_id,
+            PersistedOutcome {
+                status: outcome.status,
+                closing_width: outcome.closing_width,
+                moved_object: outcome.moved_object,
+                reward: outcome.reward,
+            },
+        );
+        self.persist()?;
+        outcome.duration_ms = started.elapsed().as_secs_f32() * 1e3;
+        Ok(outcome)
+    }
+
+    fn world_message(&self) -> Option<(WorldHeader, Vec<WorldObject>)> {
+        let p = self.persisted.as_ref()?;
+        let objects = p
+            .states
+            .iter()
+            .map(|s| WorldObject {
+                id: s.id as u32,
+                kind: s.kind,
+                position: s.pose.position,
+                rotation: s.pose.rotation,
+                location: s.location.as_u8(),
+                _pad: [0; 3],
+            })
+            .collect();
+        let header = WorldHeader {
+            version: WIRE_VERSION,
+            episode: p.episode,
+            step: p.step,
+            task: p.task.code(),
+            world_seq: p.world_seq,
+            settled_ns: monotonic_ns(),
+            catalogue_hash: 0,
+        };
+        Some((header, objects))
+    }
+}
+
+pub fn run(args: HardwareArgs) -> anyhow::Result<()> {
+    let HardwareArgs {
+        deployment: d,
+        sim,
+        catalogue,
+        run_dir,
+    } = args;
+    std::fs::create_dir_all(&run_dir)
+        .with_context(|| format!("create run dir {}", run_dir.display()))?;
+    let mut arm = SimArm::load(sim, catalogue, &run_dir)?;
+    let node = ipc::node(&d, "hardware")?;
+    let grasp_server = ipc::grasp(&node, &d)?
+        .server_builder()
+        .create()
+        .ctx(|| "arm/grasp server".into())?;
+    let episode_server = ipc::episode(&node, &d)?
+        .server_builder()
+        .create()
+        .ctx(|| "sim/episode server".into())?;
+    let inbox = ipc::listener(&node, &d, services::ARM_GRASP)?;
+    let world_pub = ipc::world_publisher(&ipc::world(&node, &d)?)?;
+    let world_notifier = ipc::notifier(&node, &d, services::SIM_WORLD)?;
+    let mut stats = StatsReporter::new(&node, &d, "hardware")?;
+
+    let publish_world = |arm: &SimArm| -> anyhow::Result<()> {
+        let Some((header, objects)) = arm.world_message() else {
+            return Ok(());
+        };
+        let mut sample = world_pub
+            .loan_slice_uninit(objects.len())
+            .ctx(|| "loan world".into())?;
+        *sample.user_header_mut() = header;
+        sample
+            .write_from_slice(&objects)
+            .send()
+            .ctx(|| "send world".into())?;
+        world_notifier.notify().ctx(|| "notify world".into())?;
+        Ok(())
+    };
+    publish_world(&arm)?;
+
+    while ipc::wait(&node, &inbox, Duration::from_millis(100)) {
+        while let Some(request) = episode_server
+            .receive()
+            .ctx(|| "receive episode request".into())?
+        {
+            let req = *request.payload();
+            let reply = if req.version != WIRE_VERSION {
+                error_reply(&req, "wire version mismatch")
+            } else {
+                match arm.new_episode(&req) {
+                    Ok(r) => r,
+                    Err(e) => {
+                        tracing::error!(error = %format!("{e:#}"), "could not start the episode");
+                        error_reply(&req, &format!("{e:#}"))
+                    }
+                }
+            };
+            request
+                .send_copy(reply)
+                .ctx(|| "answer episode request".into())?;
+            publish_world(&arm)?;
+        }
+        while let Some(request) = grasp_server
+            .receive()
+            .ctx(|| "receive grasp command".into())?
+        {
+            let command = *request.payload();
+            let started = Instant::now();
+            let outcome = arm.execute(&command)?;
+            // Publish the new world before answering: the next frame must show the new pile.
+            publish_world(&arm)?;
+            request
+                .send_copy(outcome)
+                .ctx(|| "answer grasp command".into())?;
+            tracing::info!(
+                command = command.command_id,
+                status = outcome.status().name(),
+                reason = %jumble_types::messages::decode_reason(&outcome.reason),
+                "grasp"
+            );
+            stats.record(command.frame_id, "execute", started, 0.0);
+            stats.flush(command.frame_id)?;
+        }
+    }
+    tracing::info!("hardware shutting down");
+    Ok(())
+}
+
+fn error_reply(req: &EpisodeRequest, why: &str) -> EpisodeReply {
+    EpisodeReply {
+        version: WIRE_VERSION,
+        episode: req.episode,
+        objects: 0,
+        red_objects: 0,
+        ok: 0,
+        _pad: 0,
+        world_seq: 0,
+        reason: encode_reason(why),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jumble_types::messages::Grasp;
+
+    fn command(centre: [f32; 3], opening: f32) -> GraspCommand {
+        GraspCommand {
+            version: WIRE_VERSION,
+            destination: 0,
+            _pad: [0; 3],
+            command_id: 1,
+            frame_id: 1,
+            grasp: Grasp {
+                centre,
+                yaw: 0.0,
+                width: 0.02,
+                grasp_z: 0.01,
+            },
+            opening,
+            _pad2: 0,
+        }
+    }
+
+    #[test]
+    fn the_arm_rechecks_every_command() {
+        let sim = SimConfig::default();
+        assert!(check_command(&command([0.0, 0.0, 0.01], 0.03), &sim).is_ok());
+        assert!(check_command(&command([5.0, 0.0, 0.01], 0.03), &sim).is_err());
+        assert!(check_command(&command([0.0, 0.0, 0.01], 0.5), &sim).is_err());
+        assert!(check_command(&command([f32::NAN, 0.0, 0.01], 0.03), &sim).is_err());
+        let mut bad = command([0.0, 0.0, 0.01], 0.03);
+        bad.destination = 9;
+        assert!(check_command(&bad, &sim).is_err());
+    }
+
+    #[test]
+    fn a_command_outside_the_workspace_never_moves_the_world() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let catalogue = Catalogue::embedded().expect("catalogue");
+        let mut arm = SimArm::load(SimConfig::default(), catalogue, dir.path()).expect("arm");
+        arm.new_episode(&EpisodeRequest {
+            version: WIRE_VERSION,
+            episode: 0,
+            seed: 3,
+            task: 0,
+            _pad: 0,
+        })
+        .expect("episode");
+        let before = arm.world.as_ref().expect("world").object_states();
+        let out = arm
+            .execute(&command([5.0, 0.0, 0.01], 0.03))
+            .expect("execute");
+        assert_eq!(out.status(), GraspStatus::Rejected);
+        assert_eq!(arm.world.as_ref().expect("world").object_states(), before);
+    }
+
+    #[test]
+    fn the_world_survives_a_restart_and_commands_are_not_executed_twice() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let catalogue = Catalogue::embedded().expect("catalogue");
+        let mut arm =
+            SimArm::load(SimConfig::default(), catalogue.clone(), dir.path()).expect("arm");
+        arm.new_episode(&EpisodeRequest {
+            version: WIRE_VERSION,
+            episode: 0,
+            seed: 3,
+            task: 0,
+            _pad: 0,
+        })
+        .expect("episode");
+        let target = arm.world.as_ref().expect("world").object_states()[0]
+            .pose
+            .position;
+        let first = arm
+            .execute(&command([target[0], target[1], 0.01], 0.04))
+            .expect("execute");
+        let states = arm.world.as_ref().expect("world").object_states();
+        let mut restarted =
+            SimArm::load(SimConfig::default(), catalogue, dir.path()).expect("restart");
+        assert_eq!(
+            restarted
+                .world
+                .as_ref()
+                .expect("restored")
+                .object_states()
+                .len(),
+            states.len()
+        );
+        let again = restarted
+            .execute(&command([target[0], target[1], 0.01], 0.04))
+            .expect("execute");
+        assert_eq!(again.status, first.status);
+        assert_eq!(
+            jumble_types::messages::decode_reason(&again.reason),
+            "already executed"
+        );
+    }
+}

@@ -1,0 +1,1115 @@
+//! Policies over a belief (Sec. VI-B/C): the paper's "best segmentation" and "maximum utility"
+//! baselines, and multistep planning with the manipulation POMDP ("POMDP", and "POMDP with
+//! hallucination" when the belief carries hidden objects).
+
+use crate::manipulation::{
+    self, HiddenObject, ManipulationAction, ManipulationConfig, ManipulationPomdp,
+    ManipulationProblem, Place, ProblemParticle,
+};
+use jumble_grasp::{
+    GraspHistory, GraspModel, GraspModelConfig, PatchBorder, PatchCloud, hypothesis_occlusion,
+};
+use jumble_pomdp::{OnlineSolver, ParticleBelief, Pomcp, PomcpConfig, Ppgi, PpgiConfig, SimRng};
+use jumble_types::{Destination};
+use jumble_types::belief::BeliefView;
+use jumble_types::messages::{ACTION_GRASP, ACTION_STOP, Grasp, HistoryEntry, PolicyKind};
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+use std::ops::Range;
+use std::time::{Duration, Instant};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TaskKind {
+    Clearing,
+    Search,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerConfig {
+    pub policy: PolicyKind,
+    pub task: TaskKind,
+    /// Hard budget per belief (ms).
+    pub budget_ms: f64,
+    /// A grasp whose success probability is below this is not worth trying: stop instead.
+    pub min_success: f32,
+    /// A hypothesis counts as observed red when at least this fraction of its points is red.
+    pub red_fraction: f32,
+    /// Maximum utility: the most probable distinct hypotheses considered (grasp synthesis cost
+    /// grows with them).
+    pub max_hypotheses: usize,
+    /// The restricted action set's size (Eq. 3; the paper: 20).
+    pub max_actions: usize,
+    pub grasp: GraspModelConfig,
+    /// The POMDP policies' model and solver.
+    pub pomdp: PomdpPolicyConfig,
+}
+
+/// Which anytime solver plans on the manipulation POMDP.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SolverChoice {
+    /// Particle policy graph improvement (the paper's solver).
+    Ppgi,
+    /// POMCP.
+    Pomcp,
+}
+
+/// Settings of the POMDP policies.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PomdpPolicyConfig {
+    pub solver: SolverChoice,
+    /// Model parameters the paper leaves open.
+    pub model: ManipulationConfig,
+    /// States drawn from the belief's weighted particles (with their hidden objects).
+    pub particles: usize,
+    /// PPGI graph width and depth (depth = planning horizon in moves).
+    pub width: usize,
+    pub depth: usize,
+    /// PPGI samples per node in the backward pass.
+    pub samples_per_node: usize,
+    /// Rollout moves valued beyond the last layer (PPGI) or at new leaves (POMCP's rollouts run
+    /// until the discount makes them negligible).
+    pub leaf_rollout_steps: usize,
+    /// Time kept back from the planner's budget for building the answer (ms).
+    pub reserve_ms: f64,
+    /// Seed of the solver's random stream (mixed with the frame id).
+    pub seed: u64,
+}
+
+impl Default for PomdpPolicyConfig {
+    fn default() -> Self {
+        PomdpPolicyConfig {
+            solver: SolverChoice::Ppgi,
+            model: ManipulationConfig::default(),
+            particles: 500,
+            width: 4,
+            depth: 5,
+            samples_per_node: 16,
+            leaf_rollout_steps: 3,
+            reserve_ms: 2.0,
+            seed: 0,
+        }
+    }
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        PlannerConfig {
+            policy: PolicyKind::BestSegmentation,
+            task: TaskKind::Clearing,
+            budget_ms: 200.0,
+            min_success: 0.05,
+            red_fraction: 0.8,
+            max_hypotheses: 64,
+            max_actions: jumble_grasp::DEFAULT_MAX_ACTIONS,
+            grasp: GraspModelConfig::default(),
+            pomdp: PomdpPolicyConfig::default(),
+        }
+    }
+}
+
+/// What the policy chose, ready for `plan/action`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Decision {
+    pub kind: u8,
+    pub destination: Destination,
+    pub grasp: Grasp,
+    pub success_probability: f32,
+    pub expected_value: f32,
+    pub hypothesis_mask: [u64; 4],
+    pub target_occlusion: f32,
+    /// Solver effort (POMCP simulations or PPGI passes) and wall time; 0 for the greedy policies.
+    pub iterations: u64,
+    pub solver_ms: f64,
+    pub reason: String,
+}
+
+impl Decision {
+    fn stop(reason: impl Into<String>) -> Self {
+        Decision {
+            kind: ACTION_STOP,
+            destination: Destination::Away,
+            grasp: Grasp {
+                centre: [0.0; 3],
+                yaw: 0.0,
+                width: 0.0,
+                grasp_z: 0.0,
+            },
+            success_probability: 0.0,
+            expected_value: 0.0,
+            hypothesis_mask: [0; 4],
+            target_occlusion: 0.0,
+            iterations: 0,
+            solver_ms: 0.0,
+            reason: reason.into(),
+        }
+    }
+}
+
+/// The grasp as it goes on `plan/action`: the finger tips close at the synthesised height.
+fn wire_grasp(c: &jumble_grasp::GraspCandidate) -> Grasp {
+    Grasp {
+        centre: c.centre,
+        yaw: c.yaw,
+        width: c.width,
+        grasp_z: c.grasp_height,
+    }
+}
+
+/// The grasp history of this episode (executed grasps only) for the grasp model.
+pub fn grasp_history(entries: &[HistoryEntry], config: &GraspModelConfig) -> GraspHistory {
+    jumble_grasp::wire::history_from_entries(entries, &config.history)
+}
+
+/// Hypotheses (sorted patch indices) of particle `k`.
+pub fn hypotheses_of(view: &BeliefView<'_>, k: usize) -> Vec<Vec<u32>> {
+    let labels = view.labels_of(k);
+    let n_h = view.particles[k].n_hypotheses as usize;
+    let mut out = vec![Vec::new(); n_h];
+    for (patch, &l) in labels.iter().enumerate() {
+        out[l as usize].push(patch as u32);
+    }
+    out.retain(|h| !h.is_empty());
+    out
+}
+
+fn hypothesis_redness(view: &BeliefView<'_>, members: &[u32]) -> f32 {
+    let (mut red, mut all) = (0.0f64, 0.0f64);
+    for &m in members {
+        let p = &view.patches[m as usize];
+        red += p.redness as f64 * p.point_count as f64;
+        all += p.point_count as f64;
+    }
+    if all > 0.0 { (red / all) as f32 } else { 0.0 }
+}
+
+/// Choose with the configured policy; the POMDP policies plan until `deadline`.
+pub fn plan(
+    view: &BeliefView<'_>,
+    history: &[HistoryEntry],
+    model: &GraspModel,
+    config: &PlannerConfig,
+    deadline: Instant,
+) -> Decision {
+    match config.policy {
+        PolicyKind::BestSegmentation => plan_best_segmentation(view, history, model, config),
+        PolicyKind::MaximumUtility => plan_maximum_utility(view, history, model, config),
+        PolicyKind::Pomdp => plan_pomdp(view, history, model, config, false, deadline),
+        PolicyKind::PomdpHallucination => plan_pomdp(view, history, model, config, true, deadline),
+    }
+}
+
+/// The patch cloud, per-patch borders and table height of a belief.
+struct Scene {
+    points: Vec<[f32; 3]>,
+    ranges: Vec<Range<u32>>,
+    borders: Vec<PatchBorder>,
+    table_z: f32,
+}
+
+impl Scene {
+    fn of(view: &BeliefView<'_>) -> Scene {
+        let h = view.header;
+        Scene {
+            points: view.points.iter().map(|p| p.xyz).collect(),
+            ranges: view
+                .patches
+                .iter()
+                .map(|p| p.point_start..p.point_start + p.point_count)
+                .collect(),
+            borders: view
+                .patches
+                .iter()
+                .map(|p| PatchBorder {
+                    occluded: p.border_occluded,
+                    total: p.border_total,
+                })
+                .collect(),
+            table_z: if h.table_z.is_finite() {
+                h.table_z
+            } else {
+                h.workspace.min[2]
+            },
+        }
+    }
+}
+
+fn mask_of(members: &[u32]) -> [u64; 4] {
+    let mut mask = [0u64; 4];
+    for &m in members {
+        if (m as usize) < 256 {
+            mask[m as usize / 64] |= 1 << (m % 64);
+        }
+    }
+    mask
+}
+
+/// Grasps for `hyps` (Sec. V-A1), their occlusions, and the success matrix with the blocked-way
+/// check and the history rule; an error is the reason to stop.
+fn evaluate_hypotheses(
+    view: &BeliefView<'_>,
+    hyps: &[Vec<u32>],
+    history: &[HistoryEntry],
+    model: &GraspModel,
+    config: &PlannerConfig,
+) -> Result<(jumble_grasp::GraspEvaluation, Vec<f32>), String> {
+    let scene = Scene::of(view);
+    let cloud =
+        PatchCloud::new(&scene.points, &scene.ranges).map_err(|e| format!("patch cloud: {e}"))?;
+    let occlusions: Vec<f32> = hyps
+        .iter()
+        .map(|h| hypothesis_occlusion(h, &scene.borders, &[]).unwrap_or(1.0))
+        .collect();
+    let history = grasp_history(history, &config.grasp);
+    let eval = model
+        .evaluate(&cloud, hyps, &occlusions, scene.table_z, &history)
+        .map_err(|e| format!("grasp evaluation: {e}"))?;
+    Ok((eval, occlusions))
+}
+
+/// The distinct hypotheses of a belief, most probable first (at most `max`), with their
+/// probability of existing, and per particle its kept hypotheses as (label, index).
+struct Distinct {
+    hyps: Vec<Vec<u32>>,
+    prob: Vec<f64>,
+    per_particle: Vec<Vec<(u16, usize)>>,
+}
+
+fn distinct_hypotheses(view: &BeliefView<'_>, max: usize) -> Distinct {
+    let mut index: std::collections::HashMap<Vec<u32>, usize> = std::collections::HashMap::new();
+    let mut hyps: Vec<Vec<u32>> = Vec::new();
+    let mut prob: Vec<f64> = Vec::new();
+    let mut members_of: Vec<Vec<(u16, usize)>> = Vec::with_capacity(view.particles.len());
+    for k in 0..view.particles.len() {
+        let w = view.particles[k].weight as f64;
+        let labels = view.labels_of(k);
+        let n_h = view.particles[k].n_hypotheses as usize;
+        let mut members = vec![Vec::new(); n_h];
+        for (patch, &l) in labels.iter().enumerate() {
+            members[l as usize].push(patch as u32);
+        }
+        let mut ids = Vec::new();
+        for (label, h) in members.into_iter().enumerate() {
+            if h.is_empty() {
+                continue;
+            }
+            let id = *index.entry(h.clone()).or_insert_with(|| {
+                hyps.push(h);
+                prob.push(0.0);
+                hyps.len() - 1
+            });
+            prob[id] += w;
+            ids.push((label as u16, id));
+        }
+        members_of.push(ids);
+    }
+    let mut order: Vec<usize> = (0..hyps.len()).collect();
+    order.sort_by(|&a, &b| prob[b].total_cmp(&prob[a]));
+    order.truncate(max.max(1));
+    let mut kept = vec![usize::MAX; hyps.len()];
+    for (slot, &id) in order.iter().enumerate() {
+        kept[id] = slot;
+    }
+    let per_particle = members_of
+        .into_iter()
+        .map(|ids| {
+            ids.into_iter()
+                .filter(|&(_, id)| kept[id] != usize::MAX)
+                .map(|(label, id)| (label, kept[id]))
+                .collect()
+        })
+        .collect();
+    Distinct {
+        hyps: order.iter().map(|&id| hyps[id].clone()).collect(),
+        prob: order.iter().map(|&id| prob[id]).collect(),
+        per_particle,
+    }
+}
+
+/// Expected immediate reward and success probability of grasp `a` over the belief: in each
+/// particle the grasp acts on the hypothesis it is most likely to lift (Sec. V-B1).
+fn expected_outcome(
+    view: &BeliefView<'_>,
+    per_particle: &[Vec<(u16, usize)>],
+    success: &jumble_grasp::SuccessMatrix,
+    a: usize,
+    reward: &[f32],
+) -> (f64, f64) {
+    let (mut value, mut expected_success) = (0.0f64, 0.0f64);
+    for (k, ids) in per_particle.iter().enumerate() {
+        let target = ids
+            .iter()
+            .map(|&(_, h)| h)
+            .max_by(|&x, &y| success.get(a, x).total_cmp(&success.get(a, y)));
+        if let Some(h) = target {
+            let w = view.particles[k].weight as f64;
+            let p = success.get(a, h) as f64;
+            value += w * p * reward[h] as f64;
+            expected_success += w * p;
+        }
+    }
+    (value, expected_success)
+}
+
+/// Where the greedy policies put what they lift: away in clearing, the red box in search.
+fn greedy_destination(task: TaskKind) -> Destination {
+    match task {
+        TaskKind::Clearing => Destination::Away,
+        TaskKind::Search => Destination::RedBox,
+    }
+}
+
+/// What the belief-wide policies work on: the most probable distinct hypotheses, their grasps
+/// and success matrix, and the restricted action set (Eq. 3).
+struct Prepared {
+    hyps: Vec<Vec<u32>>,
+    prob: Vec<f64>,
+    per_particle: Vec<Vec<(u16, usize)>>,
+    eval: jumble_grasp::GraspEvaluation,
+    occlusions: Vec<f32>,
+    /// Hypothesis indices whose grasps form the restricted action set.
+    actions: Vec<usize>,
+    /// Per hypothesis: observed red (at least `red_fraction` of its points).
+    red: Vec<bool>,
+}
+
+impl Prepared {
+    fn new(
+        view: &BeliefView<'_>,
+        history: &[HistoryEntry],
+        model: &GraspModel,
+        config: &PlannerConfig,
+        max_hypotheses: usize,
+        max_actions: usize,
+    ) -> Result<Prepared, String> {
+        if view.particles.is_empty() || view.patches.is_empty() {
+            return Err("empty belief: nothing on the table".into());
+        }
+        let Distinct {
+            hyps,
+            prob,
+            per_particle,
+        } = distinct_hypotheses(view, max_hypotheses);
+        let (eval, occlusions) = evaluate_hypotheses(view, &hyps, history, model, config)?;
+        let actions = jumble_grasp::restricted_action_set(&eval.success, &prob, max_actions)
+            .map_err(|e| format!("restricted action set: {e}"))?
+            .chosen;
+        let red = hyps
+            .iter()
+            .map(|h| hypothesis_redness(view, h) >= config.red_fraction)
+            .collect();
+        Ok(Prepared {
+            hyps,
+            prob,
+            per_particle,
+            eval,
+            occlusions,
+            actions,
+            red,
+        })
+    }
+
+    /// The grasp with the highest expected immediate reward over the belief, as (hypothesis,
+    /// value, success), if one beats `threshold`; search puts into the red box (+1 red, -1
+    /// otherwise).
+    fn greedy(&self, view: &BeliefView<'_>, config: &PlannerConfig) -> Option<(usize, f64, f64)> {
+        let reward = self.rewards(config.task, greedy_destination(config.task));
+        let mut best: Option<(usize, f64, f64)> = None;
+        for &a in &self.actions {
+            let (value, success) =
+                expected_outcome(view, &self.per_particle, &self.eval.success, a, &reward);
+            if best.is_none_or(|(_, v, _)| value > v) {
+                best = Some((a, value, success));
+            }
+        }
+        let threshold = match config.task {
+            TaskKind::Clearing => config.min_success as f64,
+            TaskKind::Search => 0.0,
+        };
+        best.filter(|b| b.1 > threshold)
+    }
+
+    /// Per hypothesis, the task's reward for moving it to `destination` (the simulator's:
+    /// clearing +1; search +1 for red in the red box, -1 for anything else there, 0 elsewhere).
+    fn rewards(&self, task: TaskKind, destination: Destination) -> Vec<f32> {
+        match (task, destination) {
+            (TaskKind::Clearing, _) => vec![1.0; self.hyps.len()],
+            (TaskKind::Search, Destination::RedBox) => self
+                .red
+                .iter()
+                .map(|&r| if r { 1.0 } else { -1.0 })
+                .collect(),
+            (TaskKind::Search, _) => vec![0.0; self.hyps.len()],
+        }
+    }
+
+    /// The maximum-utility decision ([`Prepared::greedy`]); `note` prefixes its reason.
+    fn greedy_decision(
+        &self,
+        view: &BeliefView<'_>,
+        config: &PlannerConfig,
+        note: &str,
+    ) -> Decision {
+        let Some((a, value, success)) = self.greedy(view, config) else {
+            return Decision::stop(format!(
+                "{note}no grasp with a positive expected immediate reward over the belief"
+            ));
+        };
+        let reason = format!(
+            "{note}grasp of hypothesis {a} (P = {:.2}, {} patches), expected reward {value:.2}",
+            self.prob[a],
+            self.hyps[a].len()
+        );
+        let destination = greedy_destination(config.task);
+        self.grasp_decision(a, destination, success, value, 0, reason)
+    }
+
+    /// The decision to execute the grasp synthesised for hypothesis `a`.
+    fn grasp_decision(
+        &self,
+        a: usize,
+        destination: Destination,
+        success: f64,
+        value: f64,
+        iterations: u64,
+        reason: String,
+    ) -> Decision {
+        let Ok(g) = &self.eval.grasps[a] else {
+            return Decision::stop("the chosen hypothesis has no grasp");
+        };
+        Decision {
+            kind: ACTION_GRASP,
+            destination,
+            grasp: wire_grasp(&g.candidate),
+            success_probability: success as f32,
+            expected_value: value as f32,
+            hypothesis_mask: mask_of(&self.hyps[a]),
+            target_occlusion: self.occlusions[a],
+            iterations,
+            solver_ms: 0.0,
+            reason,
+        }
+    }
+}
+
+/// The paper's "maximum utility" (Sec. VI-B/C): the grasp with the highest expected immediate
+/// reward over the whole belief. A grasp acts in each particle on the hypothesis it is most
+/// likely to lift (Sec. V-B1), so its value is `sum_k w_k max_{h in k} S[a][h] r(h)`, over the
+/// restricted action set of Eq. 3.
+pub fn plan_maximum_utility(
+    view: &BeliefView<'_>,
+    history: &[HistoryEntry],
+    model: &GraspModel,
+    config: &PlannerConfig,
+) -> Decision {
+    let prepared = match Prepared::new(
+        view,
+        history,
+        model,
+        config,
+        config.max_hypotheses,
+        config.max_actions,
+    ) {
+        Ok(p) => p,
+        Err(why) => return Decision::stop(why),
+    };
+    prepared.greedy_decision(view, config, "")
+}
+
+/// The paper's "POMDP" (`hallucinate` false) and "POMDP with hallucination" (Sec. V, VI-C):
+/// multistep planning on the manipulation POMDP ([`crate::manipulation`]) built from this belief,
+/// with PPGI (the paper's solver) or POMCP, until `deadline` less the configured reserve. If no
+/// time is left for the solver the greedy maximum-utility choice is taken, so the planner always
+/// answers within its budget.
+pub fn plan_pomdp(
+    view: &BeliefView<'_>,
+    history: &[HistoryEntry],
+    model: &GraspModel,
+    config: &PlannerConfig,
+    hallucinate: bool,
+    deadline: Instant,
+) -> Decision {
+    let prepared = match Prepared::new(
+        view,
+        history,
+        model,
+        config,
+        config.max_hypotheses.clamp(1, manipulation::MAX_HYPOTHESES),
+        config.max_actions.clamp(1, manipulation::MAX_GRASPS),
+    ) {
+        Ok(p) => p,
+        Err(why) => return Decision::stop(why),
+    };
+    if prepared.actions.is_empty() {
+        return Decision::stop("no grasp in the restricted action set");
+    }
+    let n = prepared.hyps.len();
+    let mut success = Vec::with_capacity(prepared.actions.len() * n);
+    for &a in &prepared.actions {
+        success.extend((0..n).map(|h| prepared.eval.success.get(a, h)));
+    }
+    let particles = prepared
+        .per_particle
+        .iter()
+        .enumerate()
+        .map(|(k, ids)| ProblemParticle {
+            weight: view.particles[k].weight as f64,
+            hypotheses: ids.iter().map(|&(_, h)| h).collect(),
+            hidden: if hallucinate {
+                view.hidden_of(k)
+                    .iter()
+                    .filter_map(|r| {
+                        let (_, h) = ids.iter().find(|(l, _)| *l == r.behind_hypothesis)?;
+                        Some(HiddenObject {
+                            behind: *h,
+                            p_exists: (r.p_exists as f64).clamp(0.0, 1.0),
+                            p_red: (r.p_attribute as f64).clamp(0.0, 1.0),
+                        })
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            },
+        })
+        .collect();
+    let problem = ManipulationProblem {
+        task: match config.task {
+            TaskKind::Clearing => manipulation::Task::Clearing,
+            TaskKind::Search => manipulation::Task::Search,
+        },
+        red: prepared.red.clone(),
+        success,
+        grasps: prepared.actions.len(),
+        particles,
+    };
+    let pomdp = match ManipulationPomdp::new(problem, config.pomdp.model) {
+        Ok(m) => m,
+        Err(e) => return Decision::stop(format!("manipulation POMDP: {e}")),
+    };
+    let settings = &config.pomdp;
+    let seed = settings.seed ^ view.header.frame_id.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    let solve_until = deadline
+        .checked_sub(Duration::from_secs_f64(settings.reserve_ms.max(0.0) / 1e3))
+        .unwrap_or(deadline);
+    let greedy_fallback =
+        |why: &str| prepared.greedy_decision(view, config, &format!("{why}; greedy: "));
+    if Instant::now() + Duration::from_millis(1) >= solve_until {
+        return greedy_fallback("no time left for the POMDP solver");
+    }
+    let mut rng = SimRng::seed_from_u64(seed);
+    let belief = ParticleBelief::from_initial(&pomdp, settings.particles.max(1), &mut rng);
+    let planned = match settings.solver {
+        SolverChoice::Ppgi => Ppgi::new(
+            &pomdp,
+            PpgiConfig {
+                width: settings.width,
+                depth: settings.depth,
+                particles: settings.particles,
+                samples_per_node: settings.samples_per_node,
+                root_samples: settings.samples_per_node.max(64),
+                leaf_rollout_steps: settings.leaf_rollout_steps,
+                seed,
+                ..PpgiConfig::default()
+            },
+        )
+        .plan(&belief, solve_until),
+        SolverChoice::Pomcp => Pomcp::new(
+            &pomdp,
+            PomcpConfig {
+                seed,
+                ..PomcpConfig::default()
+            },
+        )
+        .plan(&belief, solve_until),
+    };
+    let (action, stats) = match planned {
+        Ok(p) => p,
+        Err(e) => return greedy_fallback(&format!("POMDP solver: {e}")),
+    };
+    let solver_ms = stats.elapsed.as_secs_f64() * 1e3;
+    if stats.iterations == 0 && settings.solver == SolverChoice::Ppgi {
+        // Not one full PPGI pass fitted: the root may still hold its untried initial action.
+        return greedy_fallback("no complete PPGI pass within the budget");
+    }
+    match action {
+        ManipulationAction::Grasp { grasp, to } => {
+            let Some(&a) = prepared.actions.get(grasp as usize) else {
+                return Decision::stop("the POMDP chose a grasp outside the action set");
+            };
+            let destination = match (config.task, to) {
+                (TaskKind::Search, Place::RedBox) => Destination::RedBox,
+                _ => Destination::Away,
+            };
+            let reward = prepared.rewards(config.task, destination);
+            let (value, success) = expected_outcome(
+                view,
+                &prepared.per_particle,
+                &prepared.eval.success,
+                a,
+                &reward,
+            );
+            let reason = format!(
+                "POMDP ({:?}, {} iterations): grasp of hypothesis {a} to {destination:?}, \
+                 success {success:.2}",
+                settings.solver, stats.iterations
+            );
+            let mut d =
+                prepared.grasp_decision(a, destination, success, value, stats.iterations, reason);
+            d.solver_ms = solver_ms;
+            d
+        }
+        ManipulationAction::Stop => {
+            let mut d = Decision::stop(format!(
+                "the POMDP values stopping highest ({} iterations)",
+                stats.iterations
+            ));
+            d.iterations = stats.iterations;
+            d.solver_ms = solver_ms;
+            d
+        }
+        ManipulationAction::GraspRevealed { .. } => {
+            Decision::stop("the POMDP chose a grasp of an object not yet revealed")
+        }
+    }
+}
+
+/// The paper's "best segmentation": take the most likely composition; clearing grasps its most
+/// graspable hypothesis, search the most graspable hypothesis observed red (into the red box);
+/// stop when nothing qualifies.
+pub fn plan_best_segmentation(
+    view: &BeliefView<'_>,
+    history: &[HistoryEntry],
+    model: &GraspModel,
+    config: &PlannerConfig,
+) -> Decision {
+    if view.particles.is_empty() || view.patches.is_empty() {
+        return Decision::stop("empty belief: nothing on the table");
+    }
+    let best = view.header.best_particle as usize;
+    let hyps = hypotheses_of(view, best);
+    let (eval, occlusions) = match evaluate_hypotheses(view, &hyps, history, model, config) {
+        Ok(e) => e,
+        Err(why) => return Decision::stop(why),
+    };
+    let (destination, eligible): (Destination, Vec<bool>) = match config.task {
+        TaskKind::Clearing => (Destination::Away, vec![true; hyps.len()]),
+        TaskKind::Search => (
+            Destination::RedBox,
+            hyps.iter()
+                .map(|h| hypothesis_redness(view, h) >= config.red_fraction)
+                .collect(),
+        ),
+    };
+    if tracing::enabled!(tracing::Level::DEBUG) {
+        for (i, g) in eval.grasps.iter().enumerate() {
+            match g {
+                Ok(g) => tracing::debug!(
+                    hypothesis = i,
+                    patches = hyps[i].len(),
+                    width = g.candidate.width,
+                    fits = model.fits_gripper(&g.candidate),
+                    success = eval.success.get(i, i),
+                    occlusion = occlusions[i],
+                    eligible = eligible[i],
+                    "candidate"
+                ),
+                Err(e) => tracing::debug!(hypothesis = i, error = %e, "no grasp"),
+            }
+        }
+    }
+    let mut choice: Option<(usize, f32)> = None;
+    for (i, &ok) in eligible.iter().enumerate() {
+        let p = eval.success.get(i, i);
+        if ok && p >= config.min_success && choice.is_none_or(|(_, q)| p > q) {
+            choice = Some((i, p));
+        }
+    }
+    let Some((i, p)) = choice else {
+        return Decision::stop(match config.task {
+            TaskKind::Clearing => "no graspable hypothesis in the most likely composition",
+            TaskKind::Search => {
+                "no graspable hypothesis observed red in the most likely composition"
+            }
+        });
+    };
+    let Ok(g) = &eval.grasps[i] else {
+        return Decision::stop("the chosen hypothesis has no grasp");
+    };
+    let c = &g.candidate;
+    Decision {
+        kind: ACTION_GRASP,
+        destination,
+        grasp: wire_grasp(c),
+        success_probability: p,
+        expected_value: p,
+        hypothesis_mask: mask_of(&hyps[i]),
+        target_occlusion: occlusions[i],
+        iterations: 0,
+        solver_ms: 0.0,
+        reason: format!("hypothesis {i} ({} patches), success {p:.2}", hyps[i].len()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jumble_grasp::synthetic::SyntheticBox;
+    use jumble_types::belief::{
+        BeliefCounts, BeliefHeader, EdgeRecord, HiddenRecord, ParticleRecord, PatchPoint,
+        PatchRecord, PerceptionMode, sections_mut,
+    };
+    use jumble_types::messages::WIRE_VERSION;
+    use jumble_types::{Aabb, Pose};
+
+    /// Patches from boxes, particles as (weight, labels); returns the header and an aligned buffer.
+    fn belief(
+        boxes: &[SyntheticBox],
+        red: &[bool],
+        particles: &[(f32, Vec<u16>)],
+    ) -> (BeliefHeader, Vec<u128>, usize) {
+        belief_with_hidden(boxes, red, particles, &vec![Vec::new(); particles.len()])
+    }
+
+    /// [`belief`] with hidden objects per particle.
+    fn belief_with_hidden(
+        boxes: &[SyntheticBox],
+        red: &[bool],
+        particles: &[(f32, Vec<u16>)],
+        hidden: &[Vec<HiddenRecord>],
+    ) -> (BeliefHeader, Vec<u128>, usize) {
+        let n_hidden: usize = hidden.iter().map(Vec::len).sum();
+        let clouds: Vec<Vec<[f32; 3]>> = boxes.iter().map(|b| b.sample(0.003)).collect();
+        let n_points: usize = clouds.iter().map(Vec::len).sum();
+        let counts = BeliefCounts {
+            patches: boxes.len(),
+            points: n_points,
+            edges: 0,
+            particles: particles.len(),
+            hidden: n_hidden,
+        };
+        let (sections, bytes) = counts.layout().expect("layout");
+        let mut buf = vec![0u128; bytes.div_ceil(16)];
+        {
+            let payload = &mut bytemuck::cast_slice_mut::<u128, u8>(&mut buf)[..bytes];
+            let s = sections_mut(payload, &sections).expect("sections");
+            let mut at = 0usize;
+            for (i, cloud) in clouds.iter().enumerate() {
+                for (k, p) in cloud.iter().enumerate() {
+                    s.points[at + k] = PatchPoint {
+                        xyz: *p,
+                        pixel: (at + k) as u32,
+                    };
+                }
+                s.patches[i] = PatchRecord {
+                    centroid: [boxes[i].centre[0], boxes[i].centre[1], boxes[i].top_z()],
+                    normal: [0.0, 0.0, 1.0],
+                    mean_rgb: if red[i] {
+                        [0.9, 0.1, 0.1]
+                    } else {
+                        [0.1, 0.1, 0.9]
+                    },
+                    redness: if red[i] { 1.0 } else { 0.0 },
+                    bbox_min: [0.0; 3],
+                    bbox_max: [0.0; 3],
+                    point_start: at as u32,
+                    point_count: cloud.len() as u32,
+                    border_total: 100,
+                    border_occluded: 0,
+                    hidden_volume: 0.0,
+                    _pad: 0,
+                };
+                at += cloud.len();
+            }
+            s.pairs.fill(0.5);
+            let n = boxes.len();
+            let mut hidden_at = 0usize;
+            for (k, (w, labels)) in particles.iter().enumerate() {
+                let n_h = labels.iter().map(|&l| l + 1).max().unwrap_or(0);
+                s.particles[k] = ParticleRecord {
+                    weight: *w,
+                    n_hypotheses: n_h,
+                    n_hidden: hidden[k].len() as u16,
+                    hidden_start: hidden_at as u32,
+                };
+                s.labels[k * n..(k + 1) * n].copy_from_slice(labels);
+                s.hidden[hidden_at..hidden_at + hidden[k].len()].copy_from_slice(&hidden[k]);
+                hidden_at += hidden[k].len();
+            }
+            let _ = EdgeRecord { a: 0, b: 1 };
+        }
+        let best = particles
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.0.total_cmp(&b.1.0))
+            .map_or(0, |(k, _)| k);
+        let header = BeliefHeader {
+            version: WIRE_VERSION,
+            n_patches: counts.patches as u32,
+            n_points: counts.points as u32,
+            n_edges: 0,
+            n_particles: counts.particles as u32,
+            n_hidden: n_hidden as u32,
+            best_particle: best as u32,
+            perception: PerceptionMode::Learned as u8,
+            coalesced: 1,
+            deadline_missed: 0,
+            truncated: 0,
+            frame_id: 1,
+            capture_ns: 1,
+            published_ns: 1,
+            samples_drawn: 1,
+            min_ess: 1.0,
+            elapsed_ms: 1.0,
+            width: 10_000,
+            height: 10_000,
+            world_from_camera: Pose::IDENTITY,
+            workspace: Aabb::new([-0.3, -0.3, 0.0], [0.3, 0.3, 0.2]),
+            table_z: 0.0,
+            episode: 0,
+            step: 0,
+            _pad: 0,
+            sections,
+        };
+        (header, buf, bytes)
+    }
+
+    fn brick(x: f32) -> SyntheticBox {
+        SyntheticBox {
+            centre: [x, 0.0],
+            bottom_z: 0.0,
+            yaw: 0.0,
+            size: [0.032, 0.064, 0.0192],
+        }
+    }
+
+    fn decide(
+        policy: PolicyKind,
+        task: TaskKind,
+        boxes: &[SyntheticBox],
+        red: &[bool],
+        particles: &[(f32, Vec<u16>)],
+    ) -> Decision {
+        decide_with_hidden(
+            policy,
+            task,
+            boxes,
+            red,
+            particles,
+            &vec![Vec::new(); particles.len()],
+        )
+    }
+
+    fn decide_with_hidden(
+        policy: PolicyKind,
+        task: TaskKind,
+        boxes: &[SyntheticBox],
+        red: &[bool],
+        particles: &[(f32, Vec<u16>)],
+        hidden: &[Vec<HiddenRecord>],
+    ) -> Decision {
+        let (h, buf, len) = belief_with_hidden(boxes, red, particles, hidden);
+        let bytes = &bytemuck::cast_slice::<u128, u8>(&buf)[..len];
+        let view = BeliefView::parse(&h, bytes).expect("valid belief");
+        let config = PlannerConfig {
+            policy,
+            task,
+            ..PlannerConfig::default()
+        };
+        let model = GraspModel::new(config.grasp.clone()).expect("model");
+        plan(
+            &view,
+            &[],
+            &model,
+            &config,
+            Instant::now() + Duration::from_millis(150),
+        )
+    }
+
+    #[test]
+    fn best_segmentation_grasps_a_lone_brick_across_its_narrow_side() {
+        let d = decide(
+            PolicyKind::BestSegmentation,
+            TaskKind::Clearing,
+            &[brick(0.0)],
+            &[false],
+            &[(1.0, vec![0])],
+        );
+        assert_eq!(d.kind, ACTION_GRASP, "{}", d.reason);
+        assert!(
+            (d.grasp.width - 0.032).abs() < 0.004,
+            "width {}",
+            d.grasp.width
+        );
+        assert!(
+            d.grasp.yaw.abs() < 0.1,
+            "closing along x for a brick long in y: yaw {}",
+            d.grasp.yaw
+        );
+    }
+
+    /// The paper's Fig. 13: the most likely composition merges two touching bricks into one
+    /// hypothesis too wide for the gripper, so "best segmentation" stops; "maximum utility"
+    /// still grasps one brick, which exists in the other compositions.
+    #[test]
+    fn maximum_utility_grasps_where_best_segmentation_stops() {
+        let boxes = [brick(-0.016), brick(0.016)];
+        let particles = [(0.6, vec![0, 0]), (0.4, vec![0, 1])];
+        let best = decide(
+            PolicyKind::BestSegmentation,
+            TaskKind::Clearing,
+            &boxes,
+            &[false, false],
+            &particles,
+        );
+        assert_eq!(
+            best.kind, ACTION_STOP,
+            "best segmentation should stop: {}",
+            best.reason
+        );
+        let mu = decide(
+            PolicyKind::MaximumUtility,
+            TaskKind::Clearing,
+            &boxes,
+            &[false, false],
+            &particles,
+        );
+        assert_eq!(mu.kind, ACTION_GRASP, "{}", mu.reason);
+        assert!(mu.grasp.width <= 0.04);
+        assert!(
+            mu.expected_value > 0.0 && mu.expected_value < 0.45,
+            "value {}",
+            mu.expected_value
+        );
+    }
+
+    #[test]
+    fn search_only_puts_red_hypotheses_into_the_red_box() {
+        let boxes = [brick(-0.05), brick(0.05)];
+        let particles = [(1.0, vec![0, 1])];
+        for policy in [PolicyKind::BestSegmentation, PolicyKind::MaximumUtility] {
+            let d = decide(policy, TaskKind::Search, &boxes, &[false, true], &particles);
+            assert_eq!(d.kind, ACTION_GRASP, "{policy:?}: {}", d.reason);
+            assert_eq!(d.destination, Destination::RedBox);
+            assert!(d.grasp.centre[0] > 0.0, "{policy:?} grasped the blue brick");
+            let none = decide(
+                policy,
+                TaskKind::Search,
+                &boxes,
+                &[false, false],
+                &particles,
+            );
+            assert_eq!(none.kind, ACTION_STOP, "{policy:?} with no red object");
+        }
+    }
+
+    #[test]
+    fn an_empty_belief_stops() {
+        let d = decide(
+            PolicyKind::MaximumUtility,
+            TaskKind::Clearing,
+            &[],
+            &[],
+            &[],
+        );
+        assert_eq!(d.kind, ACTION_STOP);
+    }
+
+    const POMDP_POLICIES: [PolicyKind; 2] = [PolicyKind::Pomdp, PolicyKind::PomdpHallucination];
+
+    /// Fig. 13 again: planning over the belief, the POMDP policies grasp a brick too.
+    #[test]
+    fn the_pomdp_policies_grasp_where_best_segmentation_stops() {
+        let boxes = [brick(-0.016), brick(0.016)];
+        let particles = [(0.6, vec![0, 0]), (0.4, vec![0, 1])];
+        for policy in POMDP_POLICIES {
+            let d = decide(
+                policy,
+                TaskKind::Clearing,
+                &boxes,
+                &[false, false],
+                &particles,
+            );
+            assert_eq!(d.kind, ACTION_GRASP, "{policy:?}: {}", d.reason);
+            assert!(d.grasp.width <= 0.04);
+            assert!(d.iterations > 0, "{policy:?} planned: {}", d.reason);
+        }
+    }
+
+    #[test]
+    fn the_pomdp_policies_put_the_red_brick_in_the_red_box() {
+        let boxes = [brick(-0.05), brick(0.05)];
+        let particles = [(1.0, vec![0, 1])];
+        for policy in POMDP_POLICIES {
+            let d = decide(policy, TaskKind::Search, &boxes, &[false, true], &particles);
+            assert_eq!(d.kind, ACTION_GRASP, "{policy:?}: {}", d.reason);
+            assert_eq!(d.destination, Destination::RedBox, "{}", d.reason);
+            assert!(d.grasp.centre[0] > 0.0, "{policy:?} grasped the blue brick");
+        }
+    }
+
+    /// Fig. 17: a blue brick with a red object probably hidden behind it. The greedy policies
+    /// stop (nothing red is visible); "POMDP with hallucination" moves the blue brick aside to
+    /// uncover it; plain "POMDP" (no hidden objects) has no reason to.
+    #[test]
+    fn hallucination_moves_an_occluder_aside_and_the_others_do_not() {
+        let boxes = [brick(0.0)];
+        let particles = [(1.0, vec![0])];
+        let hidden = [vec![HiddenRecord {
+            behind_hypothesis: 0,
+            _pad: 0,
+            p_attribute: 0.8,
+            hidden_volume: 1e-4,
+            p_exists: 0.9,
+        }]];
+        let go = |policy| {
+            decide_with_hidden(
+                policy,
+                TaskKind::Search,
+                &boxes,
+                &[false],
+                &particles,
+                &hidden,
+            )
+        };
+        let d = go(PolicyKind::PomdpHallucination);
+        assert_eq!(d.kind, ACTION_GRASP, "{}", d.reason);
+        assert_eq!(d.destination, Destination::Away, "{}", d.reason);
+        for policy in [
+            PolicyKind::BestSegmentation,
+            PolicyKind::MaximumUtility,
+            PolicyKind::Pomdp,
+        ] {
+            let d = go(policy);
+            assert!(
+                d.kind == ACTION_STOP || d.destination == Destination::Away,
+                "{policy:?} must not box a blue brick: {}",
+                d.reason
+            );
+            if policy != PolicyKind::Pomdp {
+                assert_eq!(d.kind, ACTION_STOP, "{policy:?}: {}", d.reason);
+            }
+        }
+    }
+
+    #[test]
+    fn without_time_for_the_solver_the_pomdp_policy_answers_greedily() {
+        let boxes = [brick(-0.05), brick(0.05)];
+        let (h, buf, len) = belief(&boxes, &[false, true], &[(1.0, vec![0, 1])]);
+        let bytes = &bytemuck::cast_slice::<u128, u8>(&buf)[..len];
+        let view = BeliefView::parse(&h, bytes).expect("valid belief");
+        let config = PlannerConfig {
+            policy: PolicyKind::Pomdp,
+            task: TaskKind::Search,
+            ..PlannerConfig::default()
+        };
+        let model = GraspModel::new(config.grasp.clone()).expect("model");
+        let d = plan(&view, &[], &model, &config, Instant::now());
+        assert_eq!(d.kind, ACTION_GRASP, "{}", d.reason);
+        assert_eq!(d.iterations, 0);
+        assert_eq!(d.destination, Destination::RedBox);
+        assert!(d.reason.contains("greedy"), "{}", d.reason);
+    }
+}
