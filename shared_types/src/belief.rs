@@ -14,12 +14,12 @@
 //! | labels | `u16` hypothesis label per patch per particle | `n_particles * n_patches` |
 //! | hidden | [`HiddenRecord`] hallucinated hidden objects | `n_hidden` |
 //!
-//! [`BeliefLayout`] computes offsets for a writer; [`BeliefView::parse`] validates every field of
+//! [`BeliefCounts::layout`] computes offsets for a writer; [`BeliefView::parse`] validates every field of
 //! a received message before handing out typed slices.
 
-use crate::error::WireError;
+use crate::error::{WireError, fail_if, item_fails_if};
 use crate::geometry::{Aabb, Pose};
-use crate::messages::{WIRE_VERSION, finite3};
+use crate::messages::{WIRE_VERSION, check_calibration, finite3};
 use bytemuck::{Pod, Zeroable};
 #[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
@@ -63,7 +63,11 @@ pub enum PerceptionMode {
 /// Offset and byte length of one section inside the payload.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::Section"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::Section")
+)]
 pub struct Section {
     pub offset: u32,
     pub len: u32,
@@ -90,7 +94,11 @@ const SECTION_NAMES: [&str; N_SECTIONS] = [
 /// User header of `belief/particles`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::BeliefHeader"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::BeliefHeader")
+)]
 pub struct BeliefHeader {
     pub version: u32,
     pub n_patches: u32,
@@ -129,7 +137,11 @@ crate::messages::zeroed_default!(BeliefHeader);
 /// One oversegmentation patch (all coordinates in the world frame).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::PatchRecord"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::PatchRecord")
+)]
 pub struct PatchRecord {
     pub centroid: [f32; 3],
     pub normal: [f32; 3],
@@ -162,7 +174,11 @@ impl PatchRecord {
 /// One point of a patch: world-frame position and the pixel it came from (`v * width + u`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::PatchPoint"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::PatchPoint")
+)]
 pub struct PatchPoint {
     pub xyz: [f32; 3],
     pub pixel: u32,
@@ -171,7 +187,11 @@ pub struct PatchPoint {
 /// A possible direct connection between two patches (`a < b`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::EdgeRecord"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::EdgeRecord")
+)]
 pub struct EdgeRecord {
     pub a: u16,
     pub b: u16,
@@ -180,7 +200,11 @@ pub struct EdgeRecord {
 /// One weighted composition. Its per-patch labels are the `index`-th row of the labels section.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::ParticleRecord"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::ParticleRecord")
+)]
 pub struct ParticleRecord {
     pub weight: f32,
     pub n_hypotheses: u16,
@@ -192,7 +216,11 @@ pub struct ParticleRecord {
 /// A hallucinated hidden object behind one hypothesis of one particle.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::HiddenRecord"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::HiddenRecord")
+)]
 pub struct HiddenRecord {
     pub behind_hypothesis: u16,
     pub _pad: u16,
@@ -422,155 +450,125 @@ impl<'a> BeliefView<'a> {
     }
 
     fn validate_contents(&self) -> Result<(), WireError> {
+        self.validate_header()?;
+        self.validate_patches()?;
+        self.validate_points_pairs_edges()?;
+        self.validate_particles()
+    }
+
+    fn validate_header(&self) -> Result<(), WireError> {
         let h = self.header;
-        if !h.world_from_camera.is_rigid(1e-3) {
-            return Err(WireError::Field {
-                field: "world_from_camera",
-                reason: "not a finite rigid transform",
-            });
-        }
-        if !h.workspace.is_valid() {
-            return Err(WireError::Field {
-                field: "workspace",
-                reason: "not a finite box with min < max",
-            });
-        }
-        if h.perception > PerceptionMode::Learned as u8 {
-            return Err(WireError::Field {
-                field: "perception",
-                reason: "unknown perception mode",
-            });
-        }
-        if !h.min_ess.is_finite() || !h.elapsed_ms.is_finite() || h.table_z.is_infinite() {
-            return Err(WireError::Field {
-                field: "sampler stats",
-                reason: "non-finite number",
-            });
-        }
-        let n_pixels = h.width as usize * h.height as usize;
+        check_calibration(&h.world_from_camera, &h.workspace)?;
+        fail_if(
+            h.perception > PerceptionMode::Learned as u8,
+            "perception",
+            "unknown perception mode",
+        )?;
+        fail_if(
+            !h.min_ess.is_finite() || !h.elapsed_ms.is_finite() || h.table_z.is_infinite(),
+            "sampler stats",
+            "non-finite number",
+        )
+    }
+
+    fn validate_patches(&self) -> Result<(), WireError> {
         let n_points = self.points.len();
         for (i, p) in self.patches.iter().enumerate() {
             let floats = [p.centroid, p.normal, p.mean_rgb, p.bbox_min, p.bbox_max];
-            if !floats.iter().all(|v| finite3(*v))
-                || !p.hidden_volume.is_finite()
-                || p.hidden_volume < 0.0
-            {
-                return Err(WireError::Item {
-                    what: "patch",
-                    index: i,
-                    reason: "non-finite or negative number",
-                });
-            }
-            if !unit_interval(p.redness) || !p.mean_rgb.iter().all(|&c| unit_interval(c)) {
-                return Err(WireError::Item {
-                    what: "patch",
-                    index: i,
-                    reason: "colour outside [0, 1]",
-                });
-            }
+            let bad = |cond, reason| item_fails_if(cond, "patch", i, reason);
+            bad(
+                !floats.iter().all(|v| finite3(*v))
+                    || !p.hidden_volume.is_finite()
+                    || p.hidden_volume < 0.0,
+                "non-finite or negative number",
+            )?;
+            bad(
+                !unit_interval(p.redness) || !p.mean_rgb.iter().all(|&c| unit_interval(c)),
+                "colour outside [0, 1]",
+            )?;
             let end = p.point_start as usize + p.point_count as usize;
-            if p.point_count == 0 || end > n_points {
-                return Err(WireError::Item {
-                    what: "patch",
-                    index: i,
-                    reason: "point range empty or out of bounds",
-                });
-            }
-            if p.border_occluded > p.border_total {
-                return Err(WireError::Item {
-                    what: "patch",
-                    index: i,
-                    reason: "more occluded border than border",
-                });
-            }
+            bad(
+                p.point_count == 0 || end > n_points,
+                "point range empty or out of bounds",
+            )?;
+            bad(
+                p.border_occluded > p.border_total,
+                "more occluded border than border",
+            )?;
         }
+        Ok(())
+    }
+
+    fn validate_points_pairs_edges(&self) -> Result<(), WireError> {
+        let n_pixels = self.header.width as usize * self.header.height as usize;
         for (i, p) in self.points.iter().enumerate() {
-            if !finite3(p.xyz) || p.pixel as usize >= n_pixels {
-                return Err(WireError::Item {
-                    what: "point",
-                    index: i,
-                    reason: "non-finite or pixel outside the image",
-                });
-            }
+            item_fails_if(
+                !finite3(p.xyz) || p.pixel as usize >= n_pixels,
+                "point",
+                i,
+                "non-finite or pixel outside the image",
+            )?;
         }
         if let Some(i) = self.pairs.iter().position(|&p| !unit_interval(p)) {
-            return Err(WireError::Item {
-                what: "pair probability",
-                index: i,
-                reason: "outside [0, 1]",
-            });
+            item_fails_if(true, "pair probability", i, "outside [0, 1]")?;
         }
         let n = self.patches.len();
         for (i, e) in self.edges.iter().enumerate() {
-            if e.a >= e.b || e.b as usize >= n {
-                return Err(WireError::Item {
-                    what: "edge",
-                    index: i,
-                    reason: "needs a < b < n_patches",
-                });
-            }
+            item_fails_if(
+                e.a >= e.b || e.b as usize >= n,
+                "edge",
+                i,
+                "needs a < b < n_patches",
+            )?;
         }
+        Ok(())
+    }
+
+    fn validate_particles(&self) -> Result<(), WireError> {
+        let n = self.patches.len();
         let mut weight_sum = 0.0f64;
         for (k, p) in self.particles.iter().enumerate() {
-            if !p.weight.is_finite() || p.weight < 0.0 {
-                return Err(WireError::Item {
-                    what: "particle",
-                    index: k,
-                    reason: "weight not finite and >= 0",
-                });
-            }
+            let bad = |cond, reason| item_fails_if(cond, "particle", k, reason);
+            bad(
+                !p.weight.is_finite() || p.weight < 0.0,
+                "weight not finite and >= 0",
+            )?;
             weight_sum += p.weight as f64;
             let nh = p.n_hypotheses as usize;
-            if nh > n || (n > 0 && nh == 0) {
-                return Err(WireError::Item {
-                    what: "particle",
-                    index: k,
-                    reason: "hypothesis count out of range",
-                });
-            }
+            bad(
+                nh > n || (n > 0 && nh == 0),
+                "hypothesis count out of range",
+            )?;
             let row = &self.labels[k * n..(k + 1) * n];
-            if row.iter().any(|&l| l as usize >= nh) {
-                return Err(WireError::Item {
-                    what: "particle",
-                    index: k,
-                    reason: "label >= its hypothesis count",
-                });
-            }
+            bad(
+                row.iter().any(|&l| l as usize >= nh),
+                "label >= its hypothesis count",
+            )?;
             let end = p.hidden_start as usize + p.n_hidden as usize;
-            if end > self.hidden.len() {
-                return Err(WireError::Item {
-                    what: "particle",
-                    index: k,
-                    reason: "hidden-object range out of bounds",
-                });
-            }
+            bad(end > self.hidden.len(), "hidden-object range out of bounds")?;
             for (j, hid) in self.hidden[p.hidden_start as usize..end].iter().enumerate() {
-                if hid.behind_hypothesis as usize >= nh
-                    || !unit_interval(hid.p_attribute)
-                    || !unit_interval(hid.p_exists)
-                    || !hid.hidden_volume.is_finite()
-                {
-                    return Err(WireError::Item {
-                        what: "hidden object",
-                        index: p.hidden_start as usize + j,
-                        reason: "bad hypothesis or probability",
-                    });
-                }
+                item_fails_if(
+                    hid.behind_hypothesis as usize >= nh
+                        || !unit_interval(hid.p_attribute)
+                        || !unit_interval(hid.p_exists)
+                        || !hid.hidden_volume.is_finite(),
+                    "hidden object",
+                    p.hidden_start as usize + j,
+                    "bad hypothesis or probability",
+                )?;
             }
         }
         if !self.particles.is_empty() {
-            if (weight_sum - 1.0).abs() > 1e-3 {
-                return Err(WireError::Field {
-                    field: "particle weights",
-                    reason: "do not sum to 1",
-                });
-            }
-            if h.best_particle as usize >= self.particles.len() {
-                return Err(WireError::Field {
-                    field: "best_particle",
-                    reason: "out of range",
-                });
-            }
+            fail_if(
+                (weight_sum - 1.0).abs() > 1e-3,
+                "particle weights",
+                "do not sum to 1",
+            )?;
+            fail_if(
+                self.header.best_particle as usize >= self.particles.len(),
+                "best_particle",
+                "out of range",
+            )?;
         }
         Ok(())
     }

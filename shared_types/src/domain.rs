@@ -161,7 +161,11 @@ mod tests {
     #[test]
     fn rewards_per_task_and_destination() {
         for red in [false, true] {
-            for d in [Destination::Away, Destination::RedBox, Destination::GreenBox] {
+            for d in [
+                Destination::Away,
+                Destination::RedBox,
+                Destination::GreenBox,
+            ] {
                 assert_eq!(reward(Task::Clearing, red, d), 1);
             }
             assert_eq!(reward(Task::Search, red, Destination::GreenBox), 0);
@@ -173,7 +177,11 @@ mod tests {
 
     #[test]
     fn wire_codes_of_destinations_and_statuses_round_trip() {
-        for d in [Destination::Away, Destination::RedBox, Destination::GreenBox] {
+        for d in [
+            Destination::Away,
+            Destination::RedBox,
+            Destination::GreenBox,
+        ] {
             assert_eq!(Destination::from_u8(d as u8), Ok(d));
         }
         assert!(Destination::from_u8(3).is_err());

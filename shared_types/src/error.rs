@@ -36,3 +36,34 @@ pub enum WireError {
         reason: &'static str,
     },
 }
+
+/// `Err(WireError::Field { field, reason })` when `bad`.
+pub(crate) fn fail_if(
+    bad: bool,
+    field: &'static str,
+    reason: &'static str,
+) -> Result<(), WireError> {
+    if bad {
+        Err(WireError::Field { field, reason })
+    } else {
+        Ok(())
+    }
+}
+
+/// `Err(WireError::Item { what, index, reason })` when `bad`.
+pub(crate) fn item_fails_if(
+    bad: bool,
+    what: &'static str,
+    index: usize,
+    reason: &'static str,
+) -> Result<(), WireError> {
+    if bad {
+        Err(WireError::Item {
+            what,
+            index,
+            reason,
+        })
+    } else {
+        Ok(())
+    }
+}

@@ -2,7 +2,7 @@
 //! from wherever the points live (a shared-memory sample, a file, the simulator's buffer).
 
 use crate::error::WireError;
-use crate::geometry::{Aabb, Pose, PointXYZRGB};
+use crate::geometry::{Aabb, PointXYZRGB, Pose};
 use crate::messages::CameraHeader;
 
 /// An organized cloud (row-major, `width * height` points in the camera frame, NaN for no

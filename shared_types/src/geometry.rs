@@ -43,7 +43,11 @@ impl Aabb {
 /// Pinhole intrinsics in pixels.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, Serialize, Deserialize)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::Intrinsics"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::Intrinsics")
+)]
 pub struct Intrinsics {
     pub fx: f32,
     pub fy: f32,
@@ -167,7 +171,11 @@ impl Pose {
 /// colour as RGBA.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::PointXYZRGB"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::PointXYZRGB")
+)]
 pub struct PointXYZRGB {
     pub x: f32,
     pub y: f32,

@@ -5,7 +5,7 @@
 //! `bytemuck::Pod`), and has a `validate()` that a receiver calls before trusting it.
 
 use crate::domain::{Destination, GraspStatus, Task};
-use crate::error::WireError;
+use crate::error::{WireError, fail_if};
 use crate::geometry::{Aabb, Intrinsics, Pose};
 use bytemuck::{Pod, Zeroable};
 #[cfg(feature = "zero-copy")]
@@ -54,10 +54,55 @@ fn check_version(version: u32) -> Result<(), WireError> {
     Ok(())
 }
 
+/// The calibration every frame and belief carries: a rigid camera pose and a proper
+/// workspace box.
+pub(crate) fn check_calibration(
+    world_from_camera: &Pose,
+    workspace: &Aabb,
+) -> Result<(), WireError> {
+    fail_if(
+        !world_from_camera.is_rigid(1e-3),
+        "world_from_camera",
+        "not a finite rigid transform",
+    )?;
+    fail_if(
+        !workspace.is_valid(),
+        "workspace",
+        "not a finite box with min < max",
+    )?;
+    Ok(())
+}
+
+/// An organized image of `width * height` entries: dimensions within the wire caps and a
+/// payload of exactly that length.
+fn check_image(
+    width: u32,
+    height: u32,
+    payload_len: usize,
+    what: &'static str,
+) -> Result<(), WireError> {
+    if width == 0 || height == 0 || width > MAX_WIDTH || height > MAX_HEIGHT {
+        return Err(WireError::Dimensions { width, height });
+    }
+    let want = width as usize * height as usize;
+    if payload_len != want {
+        return Err(WireError::Length {
+            what,
+            got: payload_len,
+            want,
+        });
+    }
+    Ok(())
+}
+
 /// User header of `camera/points` (payload: `[PointXYZRGB]`, `width * height` long).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::CameraHeader"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::CameraHeader")
+)]
 pub struct CameraHeader {
     pub version: u32,
     pub width: u32,
@@ -81,46 +126,24 @@ pub struct CameraHeader {
 impl CameraHeader {
     pub fn validate(&self, payload_len: usize) -> Result<(), WireError> {
         check_version(self.version)?;
-        if self.width == 0 || self.height == 0 || self.width > MAX_WIDTH || self.height > MAX_HEIGHT
-        {
-            return Err(WireError::Dimensions {
-                width: self.width,
-                height: self.height,
-            });
-        }
-        let want = self.width as usize * self.height as usize;
-        if payload_len != want {
-            return Err(WireError::Length {
-                what: "camera/points payload",
-                got: payload_len,
-                want,
-            });
-        }
+        check_image(
+            self.width,
+            self.height,
+            payload_len,
+            "camera/points payload",
+        )?;
         let k = &self.intrinsics;
-        if ![k.fx, k.fy, k.cx, k.cy].iter().all(|v| v.is_finite()) || k.fx <= 0.0 || k.fy <= 0.0 {
-            return Err(WireError::Field {
-                field: "intrinsics",
-                reason: "focal lengths must be finite and positive",
-            });
-        }
-        if !self.world_from_camera.is_rigid(1e-3) {
-            return Err(WireError::Field {
-                field: "world_from_camera",
-                reason: "not a finite rigid transform",
-            });
-        }
-        if !self.workspace.is_valid() {
-            return Err(WireError::Field {
-                field: "workspace",
-                reason: "not a finite box with min < max",
-            });
-        }
-        if self.table_z.is_infinite() {
-            return Err(WireError::Field {
-                field: "table_z",
-                reason: "must be finite or NaN (unknown)",
-            });
-        }
+        fail_if(
+            ![k.fx, k.fy, k.cx, k.cy].iter().all(|v| v.is_finite()) || k.fx <= 0.0 || k.fy <= 0.0,
+            "intrinsics",
+            "focal lengths must be finite and positive",
+        )?;
+        check_calibration(&self.world_from_camera, &self.workspace)?;
+        fail_if(
+            self.table_z.is_infinite(),
+            "table_z",
+            "must be finite or NaN (unknown)",
+        )?;
         Ok(())
     }
 }
@@ -128,7 +151,11 @@ impl CameraHeader {
 /// User header of `sim/labels` (payload: `[u16]` instance labels, `width * height` long).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::LabelHeader"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::LabelHeader")
+)]
 pub struct LabelHeader {
     pub version: u32,
     pub width: u32,
@@ -140,21 +167,7 @@ pub struct LabelHeader {
 impl LabelHeader {
     pub fn validate(&self, payload_len: usize) -> Result<(), WireError> {
         check_version(self.version)?;
-        if self.width == 0 || self.height == 0 || self.width > MAX_WIDTH || self.height > MAX_HEIGHT
-        {
-            return Err(WireError::Dimensions {
-                width: self.width,
-                height: self.height,
-            });
-        }
-        let want = self.width as usize * self.height as usize;
-        if payload_len != want {
-            return Err(WireError::Length {
-                what: "sim/labels payload",
-                got: payload_len,
-                want,
-            });
-        }
+        check_image(self.width, self.height, payload_len, "sim/labels payload")?;
         Ok(())
     }
 }
@@ -162,7 +175,11 @@ impl LabelHeader {
 /// A top-down parallel-jaw grasp in the world frame.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, serde::Serialize, serde::Deserialize)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::Grasp"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::Grasp")
+)]
 pub struct Grasp {
     /// Grasp centre (between the finger tips) in the world frame.
     pub centre: [f32; 3],
@@ -176,22 +193,15 @@ pub struct Grasp {
 
 impl Grasp {
     pub fn validate(&self) -> Result<(), WireError> {
-        if !finite3(self.centre)
-            || !self.yaw.is_finite()
-            || !self.width.is_finite()
-            || !self.grasp_z.is_finite()
-        {
-            return Err(WireError::Field {
-                field: "grasp",
-                reason: "non-finite number",
-            });
-        }
-        if self.width < 0.0 {
-            return Err(WireError::Field {
-                field: "grasp.width",
-                reason: "negative width",
-            });
-        }
+        fail_if(
+            !finite3(self.centre)
+                || !self.yaw.is_finite()
+                || !self.width.is_finite()
+                || !self.grasp_z.is_finite(),
+            "grasp",
+            "non-finite number",
+        )?;
+        fail_if(self.width < 0.0, "grasp.width", "negative width")?;
         Ok(())
     }
 }
@@ -213,7 +223,11 @@ pub const ACTION_STOP: u8 = 1;
 /// Payload of `plan/action`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::PlanAction"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::PlanAction")
+)]
 pub struct PlanAction {
     pub version: u32,
     /// [`ACTION_GRASP`] or [`ACTION_STOP`].
@@ -245,41 +259,32 @@ pub struct PlanAction {
 impl PlanAction {
     pub fn validate(&self) -> Result<(), WireError> {
         check_version(self.version)?;
-        if self.kind > ACTION_STOP {
-            return Err(WireError::Field {
-                field: "kind",
-                reason: "unknown action kind",
-            });
-        }
+        fail_if(self.kind > ACTION_STOP, "kind", "unknown action kind")?;
         Destination::from_u8(self.destination)?;
-        if self.policy > PolicyKind::PomdpHallucination as u8 {
-            return Err(WireError::Field {
-                field: "policy",
-                reason: "unknown policy code",
-            });
-        }
+        fail_if(
+            self.policy > PolicyKind::PomdpHallucination as u8,
+            "policy",
+            "unknown policy code",
+        )?;
         if self.kind == ACTION_GRASP {
             self.grasp.validate()?;
         }
-        if !self.success_probability.is_finite() || !(0.0..=1.0).contains(&self.success_probability)
-        {
-            return Err(WireError::Field {
-                field: "success_probability",
-                reason: "must be in [0, 1]",
-            });
-        }
-        if !self.expected_value.is_finite() || !self.planning_ms.is_finite() {
-            return Err(WireError::Field {
-                field: "expected_value",
-                reason: "non-finite number",
-            });
-        }
-        if !self.target_occlusion.is_finite() || !(0.0..=1.0).contains(&self.target_occlusion) {
-            return Err(WireError::Field {
-                field: "target_occlusion",
-                reason: "must be in [0, 1]",
-            });
-        }
+        fail_if(
+            !self.success_probability.is_finite()
+                || !(0.0..=1.0).contains(&self.success_probability),
+            "success_probability",
+            "must be in [0, 1]",
+        )?;
+        fail_if(
+            !self.expected_value.is_finite() || !self.planning_ms.is_finite(),
+            "expected_value",
+            "non-finite number",
+        )?;
+        fail_if(
+            !self.target_occlusion.is_finite() || !(0.0..=1.0).contains(&self.target_occlusion),
+            "target_occlusion",
+            "must be in [0, 1]",
+        )?;
         Ok(())
     }
 
@@ -291,7 +296,11 @@ impl PlanAction {
 /// Request of `arm/grasp`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::GraspCommand"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::GraspCommand")
+)]
 pub struct GraspCommand {
     pub version: u32,
     pub destination: u8,
@@ -310,12 +319,11 @@ impl GraspCommand {
         check_version(self.version)?;
         Destination::from_u8(self.destination)?;
         self.grasp.validate()?;
-        if !self.opening.is_finite() || self.opening <= 0.0 {
-            return Err(WireError::Field {
-                field: "opening",
-                reason: "must be finite and positive",
-            });
-        }
+        fail_if(
+            !self.opening.is_finite() || self.opening <= 0.0,
+            "opening",
+            "must be finite and positive",
+        )?;
         Ok(())
     }
 }
@@ -325,7 +333,11 @@ pub const REASON_LEN: usize = 64;
 /// Request of `sim/episode`: start episode `episode` of `task` from scene `seed`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, bytemuck::Pod, bytemuck::Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::EpisodeRequest"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::EpisodeRequest")
+)]
 pub struct EpisodeRequest {
     pub version: u32,
     pub episode: u32,
@@ -338,7 +350,11 @@ pub struct EpisodeRequest {
 /// Reply of `sim/episode`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::EpisodeReply"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::EpisodeReply")
+)]
 pub struct EpisodeReply {
     pub version: u32,
     pub episode: u32,
@@ -393,7 +409,11 @@ pub fn decode_reason(bytes: &[u8; REASON_LEN]) -> String {
 /// Response of `arm/grasp`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::GraspOutcome"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::GraspOutcome")
+)]
 pub struct GraspOutcome {
     pub version: u32,
     /// [`GraspStatus`] code.
@@ -412,15 +432,13 @@ impl GraspOutcome {
     pub fn validate(&self) -> Result<(), WireError> {
         check_version(self.version)?;
         GraspStatus::from_u8(self.status)?;
-        if !self.closing_width.is_finite()
-            || !self.duration_ms.is_finite()
-            || !self.reward.is_finite()
-        {
-            return Err(WireError::Field {
-                field: "grasp outcome",
-                reason: "non-finite number",
-            });
-        }
+        fail_if(
+            !self.closing_width.is_finite()
+                || !self.duration_ms.is_finite()
+                || !self.reward.is_finite(),
+            "grasp outcome",
+            "non-finite number",
+        )?;
         Ok(())
     }
     pub fn status(&self) -> GraspStatus {
@@ -432,7 +450,11 @@ impl GraspOutcome {
 /// the persisted `history.jsonl`). The belief sampler conditions on the failed ones (Eq. 2).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::HistoryEntry"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::HistoryEntry")
+)]
 pub struct HistoryEntry {
     pub command_id: u64,
     pub frame_id: u64,
@@ -452,12 +474,11 @@ impl HistoryEntry {
         self.grasp.validate()?;
         GraspStatus::from_u8(self.status)?;
         Destination::from_u8(self.destination)?;
-        if !self.target_occlusion.is_finite() || !self.reward.is_finite() {
-            return Err(WireError::Field {
-                field: "history entry",
-                reason: "non-finite number",
-            });
-        }
+        fail_if(
+            !self.target_occlusion.is_finite() || !self.reward.is_finite(),
+            "history entry",
+            "non-finite number",
+        )?;
         Ok(())
     }
 }
@@ -465,7 +486,11 @@ impl HistoryEntry {
 /// User header of `control/history` (payload: `[HistoryEntry]` of the current episode).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::HistoryHeader"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::HistoryHeader")
+)]
 pub struct HistoryHeader {
     pub version: u32,
     pub episode: u32,
@@ -488,12 +513,11 @@ impl HistoryHeader {
                 max: MAX_HISTORY,
             });
         }
-        if !self.cumulative_reward.is_finite() {
-            return Err(WireError::Field {
-                field: "cumulative_reward",
-                reason: "non-finite",
-            });
-        }
+        fail_if(
+            !self.cumulative_reward.is_finite(),
+            "cumulative_reward",
+            "non-finite",
+        )?;
         Ok(())
     }
 }
@@ -514,7 +538,11 @@ pub enum ObjectLocation {
 /// One object of `sim/world`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::WorldObject"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::WorldObject")
+)]
 pub struct WorldObject {
     /// Instance label (>= 1).
     pub id: u32,
@@ -530,7 +558,11 @@ pub struct WorldObject {
 /// User header of `sim/world` (payload: `[WorldObject]`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::WorldHeader"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::WorldHeader")
+)]
 pub struct WorldHeader {
     pub version: u32,
     pub episode: u32,
@@ -557,37 +589,32 @@ impl WorldHeader {
             });
         }
         for o in objects {
-            if o.id == 0 || o.id > u16::MAX as u32 {
-                return Err(WireError::Field {
-                    field: "world object id",
-                    reason: "must be in 1..=65535",
-                });
-            }
-            if o.kind as usize >= catalogue_len {
-                return Err(WireError::Field {
-                    field: "world object kind",
-                    reason: "not in the catalogue",
-                });
-            }
-            if !finite3(o.position) || !o.rotation.iter().all(|v| v.is_finite()) {
-                return Err(WireError::Field {
-                    field: "world object pose",
-                    reason: "non-finite number",
-                });
-            }
+            fail_if(
+                o.id == 0 || o.id > u16::MAX as u32,
+                "world object id",
+                "must be in 1..=65535",
+            )?;
+            fail_if(
+                o.kind as usize >= catalogue_len,
+                "world object kind",
+                "not in the catalogue",
+            )?;
+            fail_if(
+                !finite3(o.position) || !o.rotation.iter().all(|v| v.is_finite()),
+                "world object pose",
+                "non-finite number",
+            )?;
             let n2: f32 = o.rotation.iter().map(|v| v * v).sum();
-            if (n2 - 1.0).abs() > 1e-3 {
-                return Err(WireError::Field {
-                    field: "world object rotation",
-                    reason: "not a unit quaternion",
-                });
-            }
-            if o.location > ObjectLocation::Away as u8 {
-                return Err(WireError::Field {
-                    field: "world object location",
-                    reason: "unknown location",
-                });
-            }
+            fail_if(
+                (n2 - 1.0).abs() > 1e-3,
+                "world object rotation",
+                "not a unit quaternion",
+            )?;
+            fail_if(
+                o.location > ObjectLocation::Away as u8,
+                "world object location",
+                "unknown location",
+            )?;
         }
         Ok(())
     }
@@ -599,7 +626,11 @@ pub const STAGE_NAME_LEN: usize = 24;
 /// One measured stage of one frame (`stats/<process>`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::StageSample"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::StageSample")
+)]
 pub struct StageSample {
     pub frame_id: u64,
     pub duration_ns: u64,
@@ -636,16 +667,14 @@ impl StageSample {
             field: "stage name",
             reason: "not UTF-8",
         })?;
-        if s.is_empty()
-            || !s
-                .bytes()
-                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'.')
-        {
-            return Err(WireError::Field {
-                field: "stage name",
-                reason: "must be [A-Za-z0-9_.]+",
-            });
-        }
+        fail_if(
+            s.is_empty()
+                || !s
+                    .bytes()
+                    .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'.'),
+            "stage name",
+            "must be [A-Za-z0-9_.]+",
+        )?;
         Ok(s)
     }
 }
@@ -653,7 +682,11 @@ impl StageSample {
 /// User header of `stats/<process>` (payload: `[StageSample]`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::StatsHeader"))]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("jumble::StatsHeader")
+)]
 pub struct StatsHeader {
     pub version: u32,
     pub _pad: u32,

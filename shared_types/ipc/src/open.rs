@@ -1,67 +1,42 @@
-//! The iceoryx2 services of jumble, opened the same way by every process: one node per process with the deployment's file
-//! prefix, and one opener per service so that every process opens a service with the same
-//! quality-of-service settings (iceoryx2 refuses to open a service with incompatible settings).
+//! The iceoryx2 services of jumble, opened the same way by every process: one node per process
+//! with the deployment's file prefix, and one opener per service so that every process opens a
+//! service with the same quality-of-service settings (iceoryx2 refuses to open a service with
+//! incompatible settings). The settings of every publish-subscribe service are one table below
+//! ([`PubSub`] constants), next to the opener that uses them.
 //!
 //! Each data service has a companion event service (`<name>/event`): a producer notifies it
 //! after sending, so consumers sleep in `Listener::timed_wait` instead of polling.
 
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::publish_subscribe::Builder as PubSubBuilder;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use iceoryx2::service::port_factory::request_response::PortFactory as RequestResponseFactory;
 use jumble_types::belief::{BeliefHeader, MAX_BELIEF_BYTES, SECTION_ALIGN};
 use jumble_types::geometry::PointXYZRGB;
 use jumble_types::messages::{
-    CameraHeader, EpisodeReply, EpisodeRequest, GraspCommand, GraspOutcome, HistoryEntry, HistoryHeader, LabelHeader,
-    MAX_CLOUD_POINTS, MAX_HISTORY, MAX_STAGES_PER_MESSAGE, MAX_WORLD_OBJECTS, PlanAction,
-    StageSample, StatsHeader, WorldHeader, WorldObject,
+    CameraHeader, EpisodeReply, EpisodeRequest, GraspCommand, GraspOutcome, HistoryEntry,
+    HistoryHeader, LabelHeader, MAX_CLOUD_POINTS, MAX_HISTORY, MAX_STAGES_PER_MESSAGE,
+    MAX_WORLD_OBJECTS, PlanAction, StageSample, StatsHeader, WorldHeader, WorldObject,
 };
 use jumble_types::services::{self, Deployment};
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
-use iceoryx2::prelude::*;
 use std::fmt::Debug;
 use std::time::Duration;
 
 /// The iceoryx2 service variant used everywhere (inter-process, shared memory).
 pub type Ipc = ipc::Service;
 
-pub type CameraService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-    Ipc,
-    [PointXYZRGB],
-    CameraHeader,
->;
-pub type LabelService =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [u16], LabelHeader>;
-pub type BeliefService =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [u8], BeliefHeader>;
-pub type ActionService =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, PlanAction, ()>;
-pub type HistoryService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-    Ipc,
-    [HistoryEntry],
-    HistoryHeader,
->;
-pub type WorldService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-    Ipc,
-    [WorldObject],
-    WorldHeader,
->;
-pub type StatsService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-    Ipc,
-    [StageSample],
-    StatsHeader,
->;
-pub type GraspService = iceoryx2::service::port_factory::request_response::PortFactory<
-    Ipc,
-    GraspCommand,
-    (),
-    GraspOutcome,
-    (),
->;
-pub type EpisodeService = iceoryx2::service::port_factory::request_response::PortFactory<
-    Ipc,
-    EpisodeRequest,
-    (),
-    EpisodeReply,
-    (),
->;
+pub type CameraService = PubSubFactory<Ipc, [PointXYZRGB], CameraHeader>;
+pub type LabelService = PubSubFactory<Ipc, [u16], LabelHeader>;
+pub type BeliefService = PubSubFactory<Ipc, [u8], BeliefHeader>;
+pub type ActionService = PubSubFactory<Ipc, PlanAction, ()>;
+pub type HistoryService = PubSubFactory<Ipc, [HistoryEntry], HistoryHeader>;
+pub type WorldService = PubSubFactory<Ipc, [WorldObject], WorldHeader>;
+pub type StatsService = PubSubFactory<Ipc, [StageSample], StatsHeader>;
+pub type GraspService = RequestResponseFactory<Ipc, GraspCommand, (), GraspOutcome, ()>;
+pub type EpisodeService = RequestResponseFactory<Ipc, EpisodeRequest, (), EpisodeReply, ()>;
 
 /// An iceoryx2 failure, with what we were doing when it happened.
 #[derive(Debug, thiserror::Error)]
@@ -128,195 +103,227 @@ fn service_name(deployment: &Deployment, name: &str) -> Result<ServiceName, IpcE
     ServiceName::new(&full).ctx(|| format!("service name {full:?}"))
 }
 
+/// Every service allows this many nodes (processes and tools) at once.
+const MAX_NODES: usize = 16;
+
+/// The quality of service of one publish-subscribe service. Every process opens a service with
+/// the same values (iceoryx2 refuses incompatible ones), so they live here, one row a service.
+#[derive(Clone, Copy)]
+struct PubSub {
+    /// Samples a subscriber buffers; with safe overflow the oldest is dropped when full.
+    buffer: usize,
+    /// Samples a subscriber may hold at once (iceoryx2's default when `None`).
+    borrowed: Option<usize>,
+    /// Samples a late subscriber receives on connecting.
+    history: usize,
+    subscribers: usize,
+}
+
+impl PubSub {
+    fn apply<P: Debug + IceoryxSend + ?Sized, H: Debug + ZeroCopySend>(
+        self,
+        builder: PubSubBuilder<P, H, Ipc>,
+    ) -> PubSubBuilder<P, H, Ipc> {
+        let builder = builder
+            .enable_safe_overflow(true)
+            .subscriber_max_buffer_size(self.buffer)
+            .history_size(self.history)
+            .max_publishers(2)
+            .max_subscribers(self.subscribers)
+            .max_nodes(MAX_NODES);
+        match self.borrowed {
+            Some(n) => builder.subscriber_max_borrowed_samples(n),
+            None => builder,
+        }
+    }
+}
+
+const CAMERA_QOS: PubSub = PubSub {
+    buffer: 2,
+    borrowed: Some(2),
+    history: 1,
+    subscribers: 8,
+};
+const LABELS_QOS: PubSub = PubSub {
+    buffer: 4,
+    ..CAMERA_QOS
+};
+const BELIEF_QOS: PubSub = CAMERA_QOS;
+const ACTION_QOS: PubSub = PubSub {
+    buffer: 4,
+    borrowed: None,
+    history: 1,
+    subscribers: 8,
+};
+const HISTORY_QOS: PubSub = PubSub {
+    buffer: 8,
+    ..ACTION_QOS
+};
+const WORLD_QOS: PubSub = HISTORY_QOS;
+const STATS_QOS: PubSub = PubSub {
+    buffer: 64,
+    borrowed: None,
+    history: 0,
+    subscribers: 4,
+};
+
+/// The builder of publish-subscribe service `name` with payload `P`, user header `H` and the
+/// service's quality of service.
+fn pub_sub<P: Debug + IceoryxSend + ?Sized, H: Debug + ZeroCopySend>(
+    node: &Node<Ipc>,
+    d: &Deployment,
+    name: &str,
+    qos: PubSub,
+) -> Result<PubSubBuilder<P, H, Ipc>, IpcError> {
+    let builder = node
+        .service_builder(&service_name(d, name)?)
+        .publish_subscribe::<P>()
+        .user_header::<H>();
+    Ok(qos.apply(builder))
+}
+
+/// A publisher of slices up to `max_len` elements, with at most `loaned` samples out at once
+/// (iceoryx2's default when `None`).
+fn slice_publisher<P: Debug + ZeroCopySend, H: Debug + ZeroCopySend>(
+    service: &PubSubFactory<Ipc, [P], H>,
+    max_len: usize,
+    loaned: Option<usize>,
+    what: &str,
+) -> Result<Publisher<Ipc, [P], H>, IpcError> {
+    let builder = service.publisher_builder().initial_max_slice_len(max_len);
+    let builder = match loaned {
+        Some(n) => builder.max_loaned_samples(n),
+        None => builder,
+    };
+    builder.create().ctx(|| format!("{what} publisher"))
+}
+
+/// `camera/points`: organized clouds of at most a 1280x1024 camera.
 pub fn camera(node: &Node<Ipc>, d: &Deployment) -> Result<CameraService, IpcError> {
-    node.service_builder(&service_name(d, services::CAMERA_POINTS)?)
-        .publish_subscribe::<[PointXYZRGB]>()
-        .user_header::<CameraHeader>()
-        .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(2)
-        .subscriber_max_borrowed_samples(2)
-        .history_size(1)
-        .max_publishers(2)
-        .max_subscribers(8)
-        .max_nodes(16)
+    pub_sub::<[PointXYZRGB], CameraHeader>(node, d, services::CAMERA_POINTS, CAMERA_QOS)?
         .open_or_create()
         .ctx(|| "open camera/points".into())
 }
 
 pub fn camera_publisher(
     service: &CameraService,
-) -> Result<iceoryx2::port::publisher::Publisher<Ipc, [PointXYZRGB], CameraHeader>, IpcError> {
-    service
-        .publisher_builder()
-        .initial_max_slice_len(MAX_CLOUD_POINTS)
-        .max_loaned_samples(2)
-        .create()
-        .ctx(|| "camera publisher".into())
+) -> Result<Publisher<Ipc, [PointXYZRGB], CameraHeader>, IpcError> {
+    slice_publisher(service, MAX_CLOUD_POINTS, Some(2), "camera")
 }
 
+/// `sim/labels`: the ground-truth instance label of every pixel (simulation only).
 pub fn labels(node: &Node<Ipc>, d: &Deployment) -> Result<LabelService, IpcError> {
-    node.service_builder(&service_name(d, services::SIM_LABELS)?)
-        .publish_subscribe::<[u16]>()
-        .user_header::<LabelHeader>()
-        .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(4)
-        .subscriber_max_borrowed_samples(2)
-        .history_size(1)
-        .max_publishers(2)
-        .max_subscribers(8)
-        .max_nodes(16)
+    pub_sub::<[u16], LabelHeader>(node, d, services::SIM_LABELS, LABELS_QOS)?
         .open_or_create()
         .ctx(|| "open sim/labels".into())
 }
 
 pub fn labels_publisher(
     service: &LabelService,
-) -> Result<iceoryx2::port::publisher::Publisher<Ipc, [u16], LabelHeader>, IpcError> {
-    service
-        .publisher_builder()
-        .initial_max_slice_len(MAX_CLOUD_POINTS)
-        .create()
-        .ctx(|| "labels publisher".into())
+) -> Result<Publisher<Ipc, [u16], LabelHeader>, IpcError> {
+    slice_publisher(service, MAX_CLOUD_POINTS, None, "labels")
 }
 
+/// `belief/particles`: one belief message as bytes, its sections 16-byte aligned.
 pub fn belief(node: &Node<Ipc>, d: &Deployment) -> Result<BeliefService, IpcError> {
     let align = Alignment::new(SECTION_ALIGN).ok_or_else(|| IpcError {
         context: "belief alignment".into(),
         detail: "not a power of two".into(),
     })?;
-    node.service_builder(&service_name(d, services::BELIEF_PARTICLES)?)
-        .publish_subscribe::<[u8]>()
-        .user_header::<BeliefHeader>()
+    pub_sub::<[u8], BeliefHeader>(node, d, services::BELIEF_PARTICLES, BELIEF_QOS)?
         .payload_alignment(align)
-        .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(2)
-        .subscriber_max_borrowed_samples(2)
-        .history_size(1)
-        .max_publishers(2)
-        .max_subscribers(8)
-        .max_nodes(16)
         .open_or_create()
         .ctx(|| "open belief/particles".into())
 }
 
 pub fn belief_publisher(
     service: &BeliefService,
-) -> Result<iceoryx2::port::publisher::Publisher<Ipc, [u8], BeliefHeader>, IpcError> {
-    service
-        .publisher_builder()
-        .initial_max_slice_len(MAX_BELIEF_BYTES)
-        .max_loaned_samples(2)
-        .create()
-        .ctx(|| "belief publisher".into())
+) -> Result<Publisher<Ipc, [u8], BeliefHeader>, IpcError> {
+    slice_publisher(service, MAX_BELIEF_BYTES, Some(2), "belief")
 }
 
+/// `plan/action`: the planner's decision on one belief.
 pub fn action(node: &Node<Ipc>, d: &Deployment) -> Result<ActionService, IpcError> {
-    node.service_builder(&service_name(d, services::PLAN_ACTION)?)
-        .publish_subscribe::<PlanAction>()
-        .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(4)
-        .history_size(1)
-        .max_publishers(2)
-        .max_subscribers(8)
-        .max_nodes(16)
+    pub_sub::<PlanAction, ()>(node, d, services::PLAN_ACTION, ACTION_QOS)?
         .open_or_create()
         .ctx(|| "open plan/action".into())
 }
 
+/// `control/history`: the grasp history of the current episode.
 pub fn history(node: &Node<Ipc>, d: &Deployment) -> Result<HistoryService, IpcError> {
-    node.service_builder(&service_name(d, services::CONTROL_HISTORY)?)
-        .publish_subscribe::<[HistoryEntry]>()
-        .user_header::<HistoryHeader>()
-        .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(8)
-        .history_size(1)
-        .max_publishers(2)
-        .max_subscribers(8)
-        .max_nodes(16)
+    pub_sub::<[HistoryEntry], HistoryHeader>(node, d, services::CONTROL_HISTORY, HISTORY_QOS)?
         .open_or_create()
         .ctx(|| "open control/history".into())
 }
 
 pub fn history_publisher(
     service: &HistoryService,
-) -> Result<iceoryx2::port::publisher::Publisher<Ipc, [HistoryEntry], HistoryHeader>, IpcError> {
-    service
-        .publisher_builder()
-        .initial_max_slice_len(MAX_HISTORY)
-        .create()
-        .ctx(|| "history publisher".into())
+) -> Result<Publisher<Ipc, [HistoryEntry], HistoryHeader>, IpcError> {
+    slice_publisher(service, MAX_HISTORY, None, "history")
 }
 
+/// `sim/world`: the simulated world after every change (simulation only).
 pub fn world(node: &Node<Ipc>, d: &Deployment) -> Result<WorldService, IpcError> {
-    node.service_builder(&service_name(d, services::SIM_WORLD)?)
-        .publish_subscribe::<[WorldObject]>()
-        .user_header::<WorldHeader>()
-        .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(8)
-        .history_size(1)
-        .max_publishers(2)
-        .max_subscribers(8)
-        .max_nodes(16)
+    pub_sub::<[WorldObject], WorldHeader>(node, d, services::SIM_WORLD, WORLD_QOS)?
         .open_or_create()
         .ctx(|| "open sim/world".into())
 }
 
 pub fn world_publisher(
     service: &WorldService,
-) -> Result<iceoryx2::port::publisher::Publisher<Ipc, [WorldObject], WorldHeader>, IpcError> {
-    service
-        .publisher_builder()
-        .initial_max_slice_len(MAX_WORLD_OBJECTS)
-        .create()
-        .ctx(|| "world publisher".into())
+) -> Result<Publisher<Ipc, [WorldObject], WorldHeader>, IpcError> {
+    slice_publisher(service, MAX_WORLD_OBJECTS, None, "world")
 }
 
+/// `stats/<process>`: the stage timings of one process.
 pub fn stats(node: &Node<Ipc>, d: &Deployment, process: &str) -> Result<StatsService, IpcError> {
-    node.service_builder(&service_name(d, &services::stats_service(process))?)
-        .publish_subscribe::<[StageSample]>()
-        .user_header::<StatsHeader>()
-        .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(64)
-        .history_size(0)
-        .max_publishers(2)
-        .max_subscribers(4)
-        .max_nodes(16)
+    let name = services::stats_service(process);
+    pub_sub::<[StageSample], StatsHeader>(node, d, &name, STATS_QOS)?
         .open_or_create()
         .ctx(|| format!("open stats/{process}"))
 }
 
-pub fn stats_publisher(
-    service: &StatsService,
-) -> Result<iceoryx2::port::publisher::Publisher<Ipc, [StageSample], StatsHeader>, IpcError> {
+pub fn action_publisher(
+    service: &ActionService,
+) -> Result<Publisher<Ipc, PlanAction, ()>, IpcError> {
     service
         .publisher_builder()
-        .initial_max_slice_len(MAX_STAGES_PER_MESSAGE)
         .create()
-        .ctx(|| "stats publisher".into())
+        .ctx(|| "action publisher".into())
 }
 
+pub fn stats_publisher(
+    service: &StatsService,
+) -> Result<Publisher<Ipc, [StageSample], StatsHeader>, IpcError> {
+    slice_publisher(service, MAX_STAGES_PER_MESSAGE, None, "stats")
+}
+
+/// A request-response service with one server and a short queue: a command is answered
+/// before the next one is sent.
+fn request_response<Req: Debug + IceoryxSend, Resp: Debug + IceoryxSend>(
+    node: &Node<Ipc>,
+    d: &Deployment,
+    name: &str,
+) -> Result<RequestResponseFactory<Ipc, Req, (), Resp, ()>, IpcError> {
+    node.service_builder(&service_name(d, name)?)
+        .request_response::<Req, Resp>()
+        .max_active_requests_per_client(2)
+        .max_response_buffer_size(2)
+        .max_servers(1)
+        .max_clients(4)
+        .max_nodes(MAX_NODES)
+        .open_or_create()
+        .ctx(|| format!("open {name}"))
+}
+
+/// `arm/grasp`: one grasp command, one outcome.
 pub fn grasp(node: &Node<Ipc>, d: &Deployment) -> Result<GraspService, IpcError> {
-    node.service_builder(&service_name(d, services::ARM_GRASP)?)
-        .request_response::<GraspCommand, GraspOutcome>()
-        .max_active_requests_per_client(2)
-        .max_response_buffer_size(2)
-        .max_servers(1)
-        .max_clients(4)
-        .max_nodes(16)
-        .open_or_create()
-        .ctx(|| "open arm/grasp".into())
+    request_response(node, d, services::ARM_GRASP)
 }
 
+/// `sim/episode`: the launcher asks the simulated world for a new episode.
 pub fn episode(node: &Node<Ipc>, d: &Deployment) -> Result<EpisodeService, IpcError> {
-    node.service_builder(&service_name(d, services::SIM_EPISODE)?)
-        .request_response::<EpisodeRequest, EpisodeReply>()
-        .max_active_requests_per_client(2)
-        .max_response_buffer_size(2)
-        .max_servers(1)
-        .max_clients(4)
-        .max_nodes(16)
-        .open_or_create()
-        .ctx(|| "open sim/episode".into())
+    request_response(node, d, services::SIM_EPISODE)
 }
 
 /// The wake-up event of a data service.
@@ -330,7 +337,7 @@ pub fn event(
         .event()
         .max_notifiers(8)
         .max_listeners(8)
-        .max_nodes(16)
+        .max_nodes(MAX_NODES)
         .open_or_create()
         .ctx(|| format!("open event {name}"))
 }

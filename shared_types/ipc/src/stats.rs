@@ -1,10 +1,10 @@
 //! Per-stage latency reporting on `stats/<process>`, and the matching tracing spans.
 
 use crate::open::{self as ipc, Ipc, IpcContext, IpcError};
-use jumble_types::messages::{MAX_STAGES_PER_MESSAGE, StageSample, StatsHeader, WIRE_VERSION};
-use jumble_types::services::Deployment;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
+use jumble_types::messages::{MAX_STAGES_PER_MESSAGE, StageSample, StatsHeader, WIRE_VERSION};
+use jumble_types::services::Deployment;
 use std::time::Instant;
 
 /// Collects the stage timings of one frame and publishes them together.

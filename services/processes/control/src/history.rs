@@ -1,8 +1,8 @@
 //! The persisted grasp history: an append-only JSON-lines file in the run directory, fsync'd
 //! after every record, so a restarted control process knows what it already executed.
 
-use jumble_types::{Destination, GraspStatus};
 use jumble_types::messages::HistoryEntry;
+use jumble_types::{Destination, GraspStatus};
 use serde::{Deserialize, Serialize};
 use std::fs::{File, OpenOptions};
 use std::io::{BufRead, BufReader, Write};

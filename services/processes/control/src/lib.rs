@@ -6,13 +6,14 @@ pub mod history;
 
 use anyhow::Context;
 use history::{HistoryLog, HistoryRecord};
-use jumble_types::{Destination, GraspStatus};
-use jumble_types::Aabb;
-use jumble_ipc::{self as ipc, Ipc, IpcContext};
-use jumble_types::messages::{ACTION_STOP, CameraHeader, GraspCommand, GraspOutcome, HistoryEntry, HistoryHeader, PlanAction, WIRE_VERSION, decode_reason};
+use jumble_ipc::{self as ipc, Input, Ipc, IpcContext, Output, Process};
+use jumble_types::messages::{
+    ACTION_STOP, CameraHeader, GraspCommand, GraspOutcome, HistoryEntry, HistoryHeader,
+    MAX_HISTORY, PlanAction, WIRE_VERSION, decode_reason,
+};
 use jumble_types::services::{self, Deployment};
-use jumble_ipc::StatsReporter;
 use jumble_types::time::monotonic_ns;
+use jumble_types::{Aabb, Destination, GraspStatus};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -127,143 +128,190 @@ pub fn run(args: ControlArgs) -> anyhow::Result<()> {
     } = args;
     std::fs::create_dir_all(&run_dir)
         .with_context(|| format!("create run dir {}", run_dir.display()))?;
-    let mut log = HistoryLog::open(&run_dir.join("history.jsonl"))?;
+    let log = HistoryLog::open(&run_dir.join("history.jsonl"))?;
     if log.ignored_torn_tail {
         tracing::warn!("history had a torn last line (crash during a write); it was dropped");
     }
     tracing::info!(records = log.records().len(), "grasp history loaded");
 
-    let node = ipc::node(&d, "control")?;
-    let action_sub = ipc::action(&node, &d)?
-        .subscriber_builder()
-        .create()
-        .ctx(|| "action subscriber".into())?;
-    let action_listener = ipc::listener(&node, &d, services::PLAN_ACTION)?;
-    let camera_sub = ipc::camera(&node, &d)?
-        .subscriber_builder()
-        .create()
-        .ctx(|| "camera subscriber".into())?;
-    let grasp_service = ipc::grasp(&node, &d)?;
-    let client = grasp_service
-        .client_builder()
-        .create()
-        .ctx(|| "arm/grasp client".into())?;
-    let arm_notifier = ipc::notifier(&node, &d, services::ARM_GRASP)?;
-    let history_pub = ipc::history_publisher(&ipc::history(&node, &d)?)?;
-    let history_notifier = ipc::notifier(&node, &d, services::CONTROL_HISTORY)?;
-    let mut stats = StatsReporter::new(&node, &d, "control")?;
-
-    let mut newest: Option<CameraHeader> = None;
-    let mut episode: Option<u32> = None;
-    let mut last_motion_end_ns = 0u64;
-    let mut dropped_actions = 0u64;
-
-    let publish = |log: &HistoryLog, episode: u32| -> anyhow::Result<()> {
-        let entries: Vec<HistoryEntry> = log.episode_entries(episode);
-        let entries = &entries[entries
-            .len()
-            .saturating_sub(jumble_types::messages::MAX_HISTORY)..];
-        let mut sample = history_pub
-            .loan_slice_uninit(entries.len())
-            .ctx(|| "loan history".into())?;
-        *sample.user_header_mut() = HistoryHeader {
-            version: WIRE_VERSION,
-            episode,
-            steps: entries.len() as u32,
-            episode_done: u32::from(log.episode_ended(episode)),
-            last_frame_id: entries.last().map_or(0, |e| e.frame_id),
-            cumulative_reward: entries.iter().map(|e| e.reward).sum(),
-            _pad: 0,
-        };
-        sample
-            .write_from_slice(entries)
-            .send()
-            .ctx(|| "send history".into())?;
-        history_notifier.notify().ctx(|| "notify history".into())?;
-        Ok(())
+    let mut process = Process::open(&d, "control")?;
+    let node = &process.node;
+    let actions = Input::subscribe(
+        &process,
+        &ipc::action(node, &d)?,
+        services::PLAN_ACTION,
+        "action",
+    )?;
+    let frames = Input::subscribe(
+        &process,
+        &ipc::camera(node, &d)?,
+        services::CAMERA_POINTS,
+        "camera frame",
+    )?;
+    let arm = Arm {
+        client: ipc::grasp(node, &d)?
+            .client_builder()
+            .create()
+            .ctx(|| "arm/grasp client".into())?,
+        notifier: ipc::notifier(node, &d, services::ARM_GRASP)?,
+        timeout_ms: config.arm_timeout_ms,
+    };
+    let history = Output::new(
+        &process,
+        services::CONTROL_HISTORY,
+        "grasp history",
+        ipc::history_publisher(&ipc::history(node, &d)?)?,
+    )?;
+    let mut control = Controller {
+        log,
+        config,
+        newest: None,
+        episode: None,
+        last_motion_end_ns: 0,
     };
 
-    while ipc::wait(&node, &action_listener, Duration::from_millis(100)) {
-        while let Some(frame) = camera_sub.receive().ctx(|| "receive camera".into())? {
+    while process.wait(&actions, Duration::from_millis(100)) {
+        frames.drain(|frame| {
             let h = *frame.user_header();
-            if h.validate(frame.payload().len()).is_err() {
-                continue;
+            match h.validate(frame.payload().len()) {
+                Ok(()) => control.saw_frame(h),
+                Err(e) => {
+                    process.drops.record(frames.what(), e);
+                }
             }
-            if newest.is_none_or(|n| h.frame_id > n.frame_id) {
-                newest = Some(h);
-            }
-        }
-        if let Some(frame) = newest
-            && episode != Some(frame.episode)
-        {
-            episode = Some(frame.episode);
-            tracing::info!(episode = frame.episode, "episode started");
-            publish(&log, frame.episode)?;
+        })?;
+        if let Some(episode) = control.episode_started() {
+            publish_history(&history, &control.log, episode)?;
         }
         let mut latest: Option<PlanAction> = None;
-        while let Some(sample) = action_sub.receive().ctx(|| "receive action".into())? {
-            let a = *sample.payload();
-            match a.validate() {
-                Ok(()) => latest = Some(a),
-                Err(e) => {
-                    dropped_actions += 1;
-                    tracing::warn!(error = %e, dropped_actions, "dropped a malformed action");
-                }
+        actions.drain(|sample| {
+            if let Some(a) = actions.checked(&mut process.drops, sample, |s| s.payload().validate())
+            {
+                latest = Some(*a.payload());
             }
-        }
-        let (Some(action), Some(ep)) = (latest, episode) else {
+        })?;
+        let Some(action) = latest else { continue };
+        let started = Instant::now();
+        let Some(episode) = control.act(&action, &process, &arm)? else {
             continue;
         };
-        if log.episode_ended(ep) || log.executed_frame(action.frame_id) {
-            continue;
+        publish_history(&history, &control.log, episode)?;
+        if action.kind != ACTION_STOP {
+            let stats = &mut process.stats;
+            stats.record(
+                action.frame_id,
+                "total",
+                started,
+                control.config.arm_timeout_ms,
+            );
+            stats.flush(action.frame_id)?;
         }
-        let started = Instant::now();
-        let steps = log.episode_entries(ep).len() as u32;
+    }
+    process.finish();
+    Ok(())
+}
+
+/// What control knows between actions: the history, the newest frame, the current episode,
+/// and when the arm last moved (an action planned on an older frame is stale).
+struct Controller {
+    log: HistoryLog,
+    config: ControlConfig,
+    newest: Option<CameraHeader>,
+    episode: Option<u32>,
+    last_motion_end_ns: u64,
+}
+
+impl Controller {
+    fn saw_frame(&mut self, header: CameraHeader) {
+        if self.newest.is_none_or(|n| header.frame_id > n.frame_id) {
+            self.newest = Some(header);
+        }
+    }
+
+    /// The episode of the newest frame when it is a new one.
+    fn episode_started(&mut self) -> Option<u32> {
+        let frame = self.newest?;
+        if self.episode == Some(frame.episode) {
+            return None;
+        }
+        self.episode = Some(frame.episode);
+        tracing::info!(episode = frame.episode, "episode started");
+        Some(frame.episode)
+    }
+
+    /// Act on the planner's action: end the episode on a stop, otherwise send the command (or
+    /// record why it was refused). Returns the episode whose history changed.
+    fn act(
+        &mut self,
+        action: &PlanAction,
+        process: &Process,
+        arm: &Arm,
+    ) -> anyhow::Result<Option<u32>> {
+        let Some(ep) = self.episode else {
+            return Ok(None);
+        };
+        if self.log.episode_ended(ep) || self.log.executed_frame(action.frame_id) {
+            return Ok(None);
+        }
+        let steps = self.log.episode_entries(ep).len() as u32;
         if action.kind == ACTION_STOP {
-            if newest.is_some_and(|n| n.frame_id == action.frame_id) {
-                log.append(HistoryRecord::EpisodeEnd {
-                    episode: ep,
-                    steps,
-                    reason: "planner stopped".into(),
-                })?;
-                tracing::info!(episode = ep, steps, "planner stopped the episode");
-                publish(&log, ep)?;
+            if !self.newest.is_some_and(|n| n.frame_id == action.frame_id) {
+                return Ok(None);
             }
-            continue;
+            self.log.append(HistoryRecord::EpisodeEnd {
+                episode: ep,
+                steps,
+                reason: "planner stopped".into(),
+            })?;
+            tracing::info!(episode = ep, steps, "planner stopped the episode");
+            return Ok(Some(ep));
         }
         let now = monotonic_ns();
-        let (outcome, reason) =
-            match command_for(&action, newest.as_ref(), last_motion_end_ns, now, &config) {
-                Err(Refusal::Stale(why)) => {
-                    tracing::debug!(frame = action.frame_id, why, "skipped an action");
-                    continue;
-                }
-                Err(Refusal::Unsafe(why)) => {
-                    tracing::warn!(frame = action.frame_id, why = %why, "refused an unsafe action");
-                    (None, why)
-                }
-                Ok(command) => {
-                    let outcome = call_arm(
-                        &node,
-                        &client,
-                        &arm_notifier,
-                        command,
-                        config.arm_timeout_ms,
-                    )?;
-                    last_motion_end_ns = monotonic_ns();
-                    let reason = outcome.map_or_else(
-                        || "no answer from the arm".to_string(),
-                        |o| decode_reason(&o.reason),
-                    );
-                    (Some(outcome), reason)
-                }
-            };
+        let (outcome, reason) = match command_for(
+            action,
+            self.newest.as_ref(),
+            self.last_motion_end_ns,
+            now,
+            &self.config,
+        ) {
+            Err(Refusal::Stale(why)) => {
+                tracing::debug!(frame = action.frame_id, why, "skipped an action");
+                return Ok(None);
+            }
+            Err(Refusal::Unsafe(why)) => {
+                tracing::warn!(frame = action.frame_id, why = %why, "refused an unsafe action");
+                (None, why)
+            }
+            Ok(command) => {
+                let outcome = arm.call(&process.node, command)?;
+                self.last_motion_end_ns = monotonic_ns();
+                let reason = outcome.map_or_else(
+                    || "no answer from the arm".to_string(),
+                    |o| decode_reason(&o.reason),
+                );
+                (Some(outcome), reason)
+            }
+        };
+        self.record_grasp(action, ep, steps, outcome, reason)?;
+        Ok(Some(ep))
+    }
+
+    /// Append the executed (or refused) grasp, and the episode's end at the move limit.
+    /// `outcome`: `None` refused by control, `Some(None)` the arm never answered.
+    fn record_grasp(
+        &mut self,
+        action: &PlanAction,
+        ep: u32,
+        steps: u32,
+        outcome: Option<Option<GraspOutcome>>,
+        reason: String,
+    ) -> anyhow::Result<()> {
         let (status, reward, moved) = match outcome {
             None => (GraspStatus::Rejected, 0.0, 0),
             Some(None) => (GraspStatus::Timeout, 0.0, 0),
             Some(Some(o)) => (o.status(), o.reward, o.moved_object),
         };
-        let record = HistoryRecord::Grasp {
+        self.log.append(HistoryRecord::Grasp {
             episode: ep,
             step: steps,
             frame_id: action.frame_id,
@@ -278,8 +326,7 @@ pub fn run(args: ControlArgs) -> anyhow::Result<()> {
             reason,
             reward,
             moved_object: moved,
-        };
-        log.append(record)?;
+        })?;
         tracing::info!(
             episode = ep,
             step = steps,
@@ -287,52 +334,87 @@ pub fn run(args: ControlArgs) -> anyhow::Result<()> {
             reward,
             "grasp executed"
         );
-        if steps + 1 >= config.max_moves {
-            log.append(HistoryRecord::EpisodeEnd {
+        if steps + 1 >= self.config.max_moves {
+            self.log.append(HistoryRecord::EpisodeEnd {
                 episode: ep,
                 steps: steps + 1,
                 reason: "move limit".into(),
             })?;
         }
-        publish(&log, ep)?;
-        stats.record(action.frame_id, "total", started, config.arm_timeout_ms);
-        stats.flush(action.frame_id)?;
+        Ok(())
     }
-    tracing::info!("control shutting down");
+}
+
+/// Publish the history of `episode` (its newest `MAX_HISTORY` entries).
+fn publish_history(
+    out: &Output<[HistoryEntry], HistoryHeader>,
+    log: &HistoryLog,
+    episode: u32,
+) -> anyhow::Result<()> {
+    let entries: Vec<HistoryEntry> = log.episode_entries(episode);
+    let entries = &entries[entries.len().saturating_sub(MAX_HISTORY)..];
+    let mut sample = out
+        .publisher
+        .loan_slice_uninit(entries.len())
+        .ctx(|| "loan history".into())?;
+    *sample.user_header_mut() = HistoryHeader {
+        version: WIRE_VERSION,
+        episode,
+        steps: entries.len() as u32,
+        episode_done: u32::from(log.episode_ended(episode)),
+        last_frame_id: entries.last().map_or(0, |e| e.frame_id),
+        cumulative_reward: entries.iter().map(|e| e.reward).sum(),
+        _pad: 0,
+    };
+    sample
+        .write_from_slice(entries)
+        .send()
+        .ctx(|| "send history".into())?;
+    out.notify()?;
     Ok(())
 }
 
-/// Send one command and wait for its outcome; `Ok(None)` is a timeout.
-fn call_arm(
-    node: &iceoryx2::node::Node<Ipc>,
-    client: &iceoryx2::port::client::Client<Ipc, GraspCommand, (), GraspOutcome, ()>,
-    notifier: &iceoryx2::port::notifier::Notifier<Ipc>,
-    command: GraspCommand,
+/// The `arm/grasp` client: one command, one outcome, never longer than the timeout.
+struct Arm {
+    client: iceoryx2::port::client::Client<Ipc, GraspCommand, (), GraspOutcome, ()>,
+    notifier: iceoryx2::port::notifier::Notifier<Ipc>,
     timeout_ms: f64,
-) -> anyhow::Result<Option<GraspOutcome>> {
-    let pending = client
-        .send_copy(command)
-        .ctx(|| "send grasp command".into())?;
-    notifier.notify().ctx(|| "notify arm".into())?;
-    let deadline = Instant::now() + Duration::from_secs_f64(timeout_ms / 1e3);
-    while Instant::now() < deadline {
-        if let Some(response) = pending.receive().ctx(|| "receive grasp outcome".into())? {
-            let outcome = *response.payload();
-            match outcome.validate() {
-                Ok(()) if outcome.command_id == command.command_id => return Ok(Some(outcome)),
-                Ok(()) => tracing::warn!("the arm answered another command id; ignored"),
-                Err(e) => tracing::warn!(error = %e, "malformed grasp outcome; ignored"),
+}
+
+impl Arm {
+    /// Send one command and wait for its outcome; `Ok(None)` is a timeout.
+    fn call(
+        &self,
+        node: &iceoryx2::node::Node<Ipc>,
+        command: GraspCommand,
+    ) -> anyhow::Result<Option<GraspOutcome>> {
+        let pending = self
+            .client
+            .send_copy(command)
+            .ctx(|| "send grasp command".into())?;
+        self.notifier.notify().ctx(|| "notify arm".into())?;
+        let deadline = Instant::now() + Duration::from_secs_f64(self.timeout_ms / 1e3);
+        while Instant::now() < deadline {
+            if let Some(response) = pending.receive().ctx(|| "receive grasp outcome".into())? {
+                let outcome = *response.payload();
+                match outcome.validate() {
+                    Ok(()) if outcome.command_id == command.command_id => {
+                        return Ok(Some(outcome));
+                    }
+                    Ok(()) => tracing::warn!("the arm answered another command id; ignored"),
+                    Err(e) => tracing::warn!(error = %e, "malformed grasp outcome; ignored"),
+                }
+            }
+            if node.wait(Duration::from_millis(1)).is_err() {
+                break;
             }
         }
-        if node.wait(Duration::from_millis(1)).is_err() {
-            break;
-        }
+        tracing::warn!(
+            command = command.command_id,
+            "the arm did not answer in time"
+        );
+        Ok(None)
     }
-    tracing::warn!(
-        command = command.command_id,
-        "the arm did not answer in time"
-    );
-    Ok(None)
 }
 
 #[cfg(test)]

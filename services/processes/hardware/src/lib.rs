@@ -10,17 +10,18 @@
 //! of being executed twice.
 
 use anyhow::Context;
+use jumble_ipc::{self as ipc, IpcContext, Output, Process};
 use jumble_sim::{
-    Catalogue, GraspEffect, GraspFailure, GraspRejection, GraspRequest, ObjectState, Scene, SimConfig,
-    World,
+    Catalogue, GraspEffect, GraspFailure, GraspRejection, GraspRequest, ObjectState, Scene,
+    SimConfig, World,
 };
-use jumble_ipc::{self as ipc, IpcContext};
-use jumble_types::messages::{EpisodeReply, EpisodeRequest};
-use jumble_types::{Destination, GraspStatus, Task};
-use jumble_types::messages::{GraspCommand, GraspOutcome, WIRE_VERSION, WorldHeader, WorldObject, encode_reason};
+use jumble_types::messages::{
+    EpisodeReply, EpisodeRequest, GraspCommand, GraspOutcome, WIRE_VERSION, WorldHeader,
+    WorldObject, encode_reason,
+};
 use jumble_types::services::{self, Deployment};
-use jumble_ipc::StatsReporter;
 use jumble_types::time::monotonic_ns;
+use jumble_types::{Destination, GraspStatus, Task};
 use rand::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
@@ -285,6 +286,19 @@ impl SimArm {
         Ok(outcome)
     }
 
+    /// The answer to an episode request: the new scene, or why there is none. A malformed
+    /// request (wire version, unknown task) is answered, never the end of the process.
+    fn episode_reply(&mut self, req: &EpisodeRequest) -> EpisodeReply {
+        if let Err(e) = req.validate() {
+            tracing::warn!(error = %e, "refused a malformed episode request");
+            return error_reply(req, &e.to_string());
+        }
+        self.new_episode(req).unwrap_or_else(|e| {
+            tracing::error!(error = %format!("{e:#}"), "could not start the episode");
+            error_reply(req, &format!("{e:#}"))
+        })
+    }
+
     fn world_message(&self) -> Option<(WorldHeader, Vec<WorldObject>)> {
         let p = self.persisted.as_ref()?;
         let objects = p
@@ -312,6 +326,8 @@ impl SimArm {
     }
 }
 
+/// The hardware loop: serve `sim/episode` and `arm/grasp`, publish the world after every
+/// change; returns when the process is asked to terminate.
 pub fn run(args: HardwareArgs) -> anyhow::Result<()> {
     let HardwareArgs {
         deployment: d,
@@ -322,68 +338,43 @@ pub fn run(args: HardwareArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&run_dir)
         .with_context(|| format!("create run dir {}", run_dir.display()))?;
     let mut arm = SimArm::load(sim, catalogue, &run_dir)?;
-    let node = ipc::node(&d, "hardware")?;
-    let grasp_server = ipc::grasp(&node, &d)?
+    let mut process = Process::open(&d, "hardware")?;
+    let node = &process.node;
+    let grasps = ipc::grasp(node, &d)?
         .server_builder()
         .create()
         .ctx(|| "arm/grasp server".into())?;
-    let episode_server = ipc::episode(&node, &d)?
+    let episodes = ipc::episode(node, &d)?
         .server_builder()
         .create()
         .ctx(|| "sim/episode server".into())?;
-    let inbox = ipc::listener(&node, &d, services::ARM_GRASP)?;
-    let world_pub = ipc::world_publisher(&ipc::world(&node, &d)?)?;
-    let world_notifier = ipc::notifier(&node, &d, services::SIM_WORLD)?;
-    let mut stats = StatsReporter::new(&node, &d, "hardware")?;
+    // Clients notify `arm/grasp`'s event after a request to either service.
+    let inbox = ipc::listener(node, &d, services::ARM_GRASP)?;
+    let world = Output::new(
+        &process,
+        services::SIM_WORLD,
+        "world",
+        ipc::world_publisher(&ipc::world(node, &d)?)?,
+    )?;
+    publish_world(&world, &arm)?;
 
-    let publish_world = |arm: &SimArm| -> anyhow::Result<()> {
-        let Some((header, objects)) = arm.world_message() else {
-            return Ok(());
-        };
-        let mut sample = world_pub
-            .loan_slice_uninit(objects.len())
-            .ctx(|| "loan world".into())?;
-        *sample.user_header_mut() = header;
-        sample
-            .write_from_slice(&objects)
-            .send()
-            .ctx(|| "send world".into())?;
-        world_notifier.notify().ctx(|| "notify world".into())?;
-        Ok(())
-    };
-    publish_world(&arm)?;
-
-    while ipc::wait(&node, &inbox, Duration::from_millis(100)) {
-        while let Some(request) = episode_server
+    while process.wait(&inbox, Duration::from_millis(100)) {
+        while let Some(request) = episodes
             .receive()
             .ctx(|| "receive episode request".into())?
         {
-            let req = *request.payload();
-            let reply = if req.version != WIRE_VERSION {
-                error_reply(&req, "wire version mismatch")
-            } else {
-                match arm.new_episode(&req) {
-                    Ok(r) => r,
-                    Err(e) => {
-                        tracing::error!(error = %format!("{e:#}"), "could not start the episode");
-                        error_reply(&req, &format!("{e:#}"))
-                    }
-                }
-            };
+            let reply = arm.episode_reply(request.payload());
             request
                 .send_copy(reply)
                 .ctx(|| "answer episode request".into())?;
-            publish_world(&arm)?;
+            publish_world(&world, &arm)?;
         }
-        while let Some(request) = grasp_server
-            .receive()
-            .ctx(|| "receive grasp command".into())?
-        {
+        while let Some(request) = grasps.receive().ctx(|| "receive grasp command".into())? {
             let command = *request.payload();
             let started = Instant::now();
             let outcome = arm.execute(&command)?;
             // Publish the new world before answering: the next frame must show the new pile.
-            publish_world(&arm)?;
+            publish_world(&world, &arm)?;
             request
                 .send_copy(outcome)
                 .ctx(|| "answer grasp command".into())?;
@@ -393,11 +384,30 @@ pub fn run(args: HardwareArgs) -> anyhow::Result<()> {
                 reason = %jumble_types::messages::decode_reason(&outcome.reason),
                 "grasp"
             );
-            stats.record(command.frame_id, "execute", started, 0.0);
-            stats.flush(command.frame_id)?;
+            process
+                .stats
+                .record(command.frame_id, "execute", started, 0.0);
+            process.stats.flush(command.frame_id)?;
         }
     }
-    tracing::info!("hardware shutting down");
+    process.finish();
+    Ok(())
+}
+
+fn publish_world(out: &Output<[WorldObject], WorldHeader>, arm: &SimArm) -> anyhow::Result<()> {
+    let Some((header, objects)) = arm.world_message() else {
+        return Ok(());
+    };
+    let mut sample = out
+        .publisher
+        .loan_slice_uninit(objects.len())
+        .ctx(|| "loan world".into())?;
+    *sample.user_header_mut() = header;
+    sample
+        .write_from_slice(&objects)
+        .send()
+        .ctx(|| "send world".into())?;
+    out.notify()?;
     Ok(())
 }
 

@@ -9,9 +9,9 @@ use jumble_composition::{
     OcclusionModel, SamplerConfig as McmcConfig, Workspace, condition, merge_duplicates,
 };
 use jumble_grasp::{GraspModel, GraspModelConfig, HistoryLikelihood, PatchBorder, PatchCloud};
-use jumble_types::belief::{EdgeRecord, HiddenRecord, pair_index};
+use jumble_types::CameraFrame;
+use jumble_types::belief::{HiddenRecord, pair_index};
 use jumble_types::messages::HistoryEntry;
-use jumble_types::{Aabb, Pose};
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
 use std::time::Instant;
@@ -57,26 +57,32 @@ impl HypothesisLikelihood for History<'_> {
     }
 }
 
-/// Sample the belief of one frame. `pairs` is the packed upper triangle over `set.patches`,
-/// `edges` the possible direct connections. Stops sampling at `deadline` with what it has.
-#[allow(clippy::too_many_arguments)]
+/// One frame's input to the belief update.
+pub struct BeliefRequest<'a> {
+    /// The camera frame (for its calibration: camera position, workspace, table height).
+    pub frame: &'a CameraFrame<'a>,
+    /// The frame's patches and their possible direct connections (`set.edges`).
+    pub set: &'a PatchSet,
+    /// P(same object) of every patch pair, the packed upper triangle over `set.patches`.
+    pub pairs: &'a [f32],
+    /// This episode's grasp history.
+    pub history: &'a [HistoryEntry],
+    pub seed: u64,
+    /// Sampling stops here with what it has.
+    pub deadline: Instant,
+}
+
+/// Sample the belief of one frame: the MCMC over compositions, conditioning on the failed
+/// grasps of the history, hidden objects when configured.
 pub fn sample_belief(
-    set: &PatchSet,
-    pairs: &[f32],
-    edges: &[EdgeRecord],
-    history: &[HistoryEntry],
-    grasp: &GraspModelConfig,
-    camera: &Pose,
-    workspace: &Aabb,
-    table_z: f32,
+    request: &BeliefRequest,
     config: &BeliefConfig,
-    seed: u64,
-    deadline: Instant,
+    grasp: &GraspModelConfig,
 ) -> anyhow::Result<(Vec<Particle>, SamplerReport, BeliefTimings)> {
-    let n = set.patches.len();
+    let set = request.set;
     let started = Instant::now();
     let mut timings = BeliefTimings::default();
-    if n == 0 {
+    if set.patches.is_empty() {
         let report = SamplerReport {
             samples_drawn: 0,
             min_ess: 0.0,
@@ -86,105 +92,23 @@ pub fn sample_belief(
         };
         return Ok((Vec::new(), report, timings));
     }
-    anyhow::ensure!(
-        pairs.len() == n * (n - 1) / 2,
-        "{} pair probabilities for {n} patches",
-        pairs.len()
-    );
-    let eps = config.probability_epsilon;
-    let mut full = vec![0.5f64; n * n];
-    for i in 0..n {
-        for j in i + 1..n {
-            let p = (pairs[pair_index(n, i, j)] as f64).clamp(eps, 1.0 - eps);
-            full[i * n + j] = p;
-            full[j * n + i] = p;
-        }
-    }
-    let edge_list: Vec<[i64; 2]> = edges.iter().map(|e| [e.a as i64, e.b as i64]).collect();
-    let problem = CompositionProblem::new(n, full, &edge_list)?;
+    let problem = composition_problem(set, request.pairs, config.probability_epsilon)?;
     let mcmc = McmcConfig {
-        seed,
+        seed: request.seed,
         ..config.mcmc.clone()
     };
-    let result = CompositionSampler::sample(&problem, &mcmc, Some(deadline))?;
+    let result = CompositionSampler::sample(&problem, &mcmc, Some(request.deadline))?;
     timings.mcmc_ms = started.elapsed().as_secs_f64() * 1e3;
     let mut compositions: Vec<Composition> = merge_duplicates(&result.compositions);
 
-    // Eq. 1-2: weight by the probability of the failed grasps given each hypothesis.
     let t = Instant::now();
-    let points: Vec<[f32; 3]> = set.points.iter().map(|p| p.xyz).collect();
-    let ranges: Vec<Range<u32>> = set
-        .patches
-        .iter()
-        .map(|p| p.point_start..p.point_start + p.point_count)
-        .collect();
-    let borders: Vec<PatchBorder> = set
-        .patches
-        .iter()
-        .map(|p| PatchBorder {
-            occluded: p.border_occluded,
-            total: p.border_total,
-        })
-        .collect();
-    let failed: Vec<&HistoryEntry> = history
-        .iter()
-        .filter(|e| e.status == jumble_types::GraspStatus::Failure as u8)
-        .collect();
-    if !failed.is_empty() {
-        let cloud = PatchCloud::new(&points, &ranges)?;
-        let model = GraspModel::new(grasp.clone())?;
-        let entries: Vec<HistoryEntry> = failed.into_iter().copied().collect();
-        let grasp_history = jumble_grasp::wire::history_from_entries(&entries, &grasp.history);
-        let likelihood =
-            HistoryLikelihood::new(model, cloud, &borders, &[], table_z, &grasp_history)?;
-        condition(&mut compositions, &History(likelihood))?;
-    }
+    let cloud = PatchPoints::of(set);
+    condition_on_history(&mut compositions, &cloud, request, grasp)?;
     timings.condition_ms = t.elapsed().as_secs_f64() * 1e3;
 
-    // Sec. IV-D: hidden objects behind hypotheses.
     let t = Instant::now();
     let hidden: Vec<Vec<HiddenRecord>> = if config.hallucinate {
-        let patch_points: Vec<&[[f32; 3]]> = ranges
-            .iter()
-            .map(|r| &points[r.start as usize..r.end as usize])
-            .collect();
-        let redness: Vec<f32> = set.patches.iter().map(|p| p.redness).collect();
-        let model = OcclusionModel::new(
-            &patch_points,
-            &redness,
-            camera.translation(),
-            Workspace {
-                min: workspace.min,
-                max: workspace.max,
-            },
-            config.hidden,
-        )?;
-        let h = model.hallucinate(&compositions, seed ^ 0x5eed)?;
-        let volumes = model.patch_hidden_volume();
-        h.hidden
-            .iter()
-            .zip(&compositions)
-            .map(|(objs, c)| {
-                objs.iter()
-                    .map(|o| {
-                        let volume: f64 = c
-                            .labels
-                            .iter()
-                            .zip(volumes)
-                            .filter(|(l, _)| **l == o.behind)
-                            .map(|(_, v)| *v)
-                            .sum();
-                        HiddenRecord {
-                            behind_hypothesis: o.behind as u16,
-                            _pad: 0,
-                            p_attribute: o.red_probability as f32,
-                            hidden_volume: volume as f32,
-                            p_exists: o.probability as f32,
-                        }
-                    })
-                    .collect()
-            })
-            .collect()
+        hallucinate(&compositions, &cloud, request, config)?
     } else {
         vec![Vec::new(); compositions.len()]
     };
@@ -204,22 +128,189 @@ pub fn sample_belief(
         })
         .collect();
     let s = &result.stats;
-    let elapsed_ms = started.elapsed().as_secs_f64() * 1e3;
     let report = SamplerReport {
         samples_drawn: s.samples_drawn as u64,
         min_ess: s.min_ess as f32,
         coalesced: s.coalesced,
-        deadline_missed: Instant::now() > deadline,
-        elapsed_ms: elapsed_ms as f32,
+        deadline_missed: Instant::now() > request.deadline,
+        elapsed_ms: (started.elapsed().as_secs_f64() * 1e3) as f32,
     };
     Ok((particles, report, timings))
+}
+
+/// The MCMC's problem: every pair's probability clamped into [eps, 1 - eps] (the chain must
+/// stay ergodic), over the possible direct connections.
+fn composition_problem(
+    set: &PatchSet,
+    pairs: &[f32],
+    eps: f64,
+) -> anyhow::Result<CompositionProblem> {
+    let n = set.patches.len();
+    anyhow::ensure!(
+        pairs.len() == n * (n - 1) / 2,
+        "{} pair probabilities for {n} patches",
+        pairs.len()
+    );
+    let mut full = vec![0.5f64; n * n];
+    for i in 0..n {
+        for j in i + 1..n {
+            let p = (pairs[pair_index(n, i, j)] as f64).clamp(eps, 1.0 - eps);
+            full[i * n + j] = p;
+            full[j * n + i] = p;
+        }
+    }
+    let edge_list: Vec<[i64; 2]> = set.edges.iter().map(|e| [e.a as i64, e.b as i64]).collect();
+    Ok(CompositionProblem::new(n, full, &edge_list)?)
+}
+
+/// The patches' world points and point ranges, as the grasp and occlusion models take them.
+struct PatchPoints {
+    points: Vec<[f32; 3]>,
+    ranges: Vec<Range<u32>>,
+}
+
+impl PatchPoints {
+    fn of(set: &PatchSet) -> PatchPoints {
+        PatchPoints {
+            points: set.points.iter().map(|p| p.xyz).collect(),
+            ranges: set
+                .patches
+                .iter()
+                .map(|p| p.point_start..p.point_start + p.point_count)
+                .collect(),
+        }
+    }
+}
+
+/// Eq. 1-2: weight each composition by the probability of the failed grasps of the history
+/// given its hypotheses.
+fn condition_on_history(
+    compositions: &mut [Composition],
+    cloud: &PatchPoints,
+    request: &BeliefRequest,
+    grasp: &GraspModelConfig,
+) -> anyhow::Result<()> {
+    let failed: Vec<HistoryEntry> = request
+        .history
+        .iter()
+        .filter(|e| e.status == jumble_types::GraspStatus::Failure as u8)
+        .copied()
+        .collect();
+    if failed.is_empty() {
+        return Ok(());
+    }
+    let borders: Vec<PatchBorder> = request
+        .set
+        .patches
+        .iter()
+        .map(|p| PatchBorder {
+            occluded: p.border_occluded,
+            total: p.border_total,
+        })
+        .collect();
+    let patch_cloud = PatchCloud::new(&cloud.points, &cloud.ranges)?;
+    let model = GraspModel::new(grasp.clone())?;
+    let grasp_history = jumble_grasp::wire::history_from_entries(&failed, &grasp.history);
+    let likelihood = HistoryLikelihood::new(
+        model,
+        patch_cloud,
+        &borders,
+        &[],
+        request.frame.table_z,
+        &grasp_history,
+    )?;
+    condition(compositions, &History(likelihood))?;
+    Ok(())
+}
+
+/// Sec. IV-D: the hidden objects behind each composition's hypotheses, with the volume each
+/// hides.
+fn hallucinate(
+    compositions: &[Composition],
+    cloud: &PatchPoints,
+    request: &BeliefRequest,
+    config: &BeliefConfig,
+) -> anyhow::Result<Vec<Vec<HiddenRecord>>> {
+    let patch_points: Vec<&[[f32; 3]]> = cloud
+        .ranges
+        .iter()
+        .map(|r| &cloud.points[r.start as usize..r.end as usize])
+        .collect();
+    let redness: Vec<f32> = request.set.patches.iter().map(|p| p.redness).collect();
+    let workspace = &request.frame.workspace;
+    let model = OcclusionModel::new(
+        &patch_points,
+        &redness,
+        request.frame.world_from_camera.translation(),
+        Workspace {
+            min: workspace.min,
+            max: workspace.max,
+        },
+        config.hidden,
+    )?;
+    let h = model.hallucinate(compositions, request.seed ^ 0x5eed)?;
+    let volumes = model.patch_hidden_volume();
+    Ok(h.hidden
+        .iter()
+        .zip(compositions)
+        .map(|(objs, c)| {
+            objs.iter()
+                .map(|o| {
+                    let volume: f64 = c
+                        .labels
+                        .iter()
+                        .zip(volumes)
+                        .filter(|(l, _)| **l == o.behind)
+                        .map(|(_, v)| *v)
+                        .sum();
+                    HiddenRecord {
+                        behind_hypothesis: o.behind as u16,
+                        _pad: 0,
+                        p_attribute: o.red_probability as f32,
+                        hidden_volume: volume as f32,
+                        p_exists: o.probability as f32,
+                    }
+                })
+                .collect()
+        })
+        .collect())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use jumble_types::belief::{PatchPoint, PatchRecord};
+    use jumble_types::belief::{EdgeRecord, PatchPoint, PatchRecord};
+    use jumble_types::{Aabb, Pose};
     use std::time::Duration;
+
+    fn empty_frame() -> CameraFrame<'static> {
+        CameraFrame {
+            points: &[],
+            width: 0,
+            height: 0,
+            world_from_camera: Pose::IDENTITY,
+            workspace: Aabb::new([-0.2, -0.2, 0.0], [0.2, 0.2, 0.2]),
+            table_z: 0.0,
+        }
+    }
+
+    fn sample(set: &PatchSet, pairs: &[f32], deadline: Instant) -> (Vec<Particle>, SamplerReport) {
+        let request = BeliefRequest {
+            frame: &empty_frame(),
+            set,
+            pairs,
+            history: &[],
+            seed: 1,
+            deadline,
+        };
+        let (particles, report, _) = sample_belief(
+            &request,
+            &BeliefConfig::default(),
+            &GraspModelConfig::default(),
+        )
+        .expect("sampled");
+        (particles, report)
+    }
 
     fn patch(x: f32, start: u32) -> PatchRecord {
         PatchRecord {
@@ -262,20 +353,7 @@ mod tests {
         // Patches 0 and 1 very likely the same object, 1 and 2 very likely not.
         let pairs = [0.95f32, 0.5, 0.05];
         let deadline = Instant::now() + Duration::from_secs(5);
-        let (particles, report, _) = sample_belief(
-            &set,
-            &pairs,
-            &set.edges,
-            &[],
-            &GraspModelConfig::default(),
-            &Pose::IDENTITY,
-            &Aabb::new([-0.2, -0.2, 0.0], [0.2, 0.2, 0.2]),
-            0.0,
-            &BeliefConfig::default(),
-            1,
-            deadline,
-        )
-        .expect("sampled");
+        let (particles, report) = sample(&set, &pairs, deadline);
         assert!(report.samples_drawn > 0);
         let total: f32 = particles.iter().map(|p| p.weight).sum();
         assert!((total - 1.0).abs() < 1e-3);
@@ -296,20 +374,7 @@ mod tests {
     #[test]
     fn an_empty_frame_gives_no_particles() {
         let set = PatchSet::default();
-        let (particles, _, _) = sample_belief(
-            &set,
-            &[],
-            &[],
-            &[],
-            &GraspModelConfig::default(),
-            &Pose::IDENTITY,
-            &Aabb::new([-0.2, -0.2, 0.0], [0.2, 0.2, 0.2]),
-            0.0,
-            &BeliefConfig::default(),
-            1,
-            Instant::now(),
-        )
-        .expect("empty is fine");
+        let (particles, _) = sample(&set, &[], Instant::now());
         assert!(particles.is_empty());
     }
 }

@@ -7,20 +7,17 @@
 
 pub mod belief;
 pub mod patches;
+pub mod publish;
 
-use anyhow::Context;
-use jumble_types::belief::{
-    BeliefCounts, BeliefHeader, HiddenRecord, MAX_PARTICLES, ParticleRecord, PerceptionMode,
-    pair_index, sections_mut,
-};
-use jumble_ipc::{self as ipc, Ipc, IpcContext};
-use jumble_types::messages::{CameraHeader, WIRE_VERSION};
+use jumble_ipc::{self as ipc, Budget, Input, IpcContext, LatestHistory, Output, Process};
+use jumble_types::CameraFrame;
+use jumble_types::belief::{HiddenRecord, PerceptionMode, pair_index};
+use jumble_types::messages::{CameraHeader, HistoryEntry};
 use jumble_types::services::{self, Deployment};
-use jumble_ipc::StatsReporter;
-use jumble_types::time::monotonic_ns;
 use patches::{NO_PATCH, PatchSet, build_patches};
+pub use publish::publish_belief;
 use serde::{Deserialize, Serialize};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -99,360 +96,280 @@ pub struct SamplerArgs {
     pub grasp: jumble_grasp::GraspModelConfig,
 }
 
+/// One frame's belief, ready to be written into a message.
+pub struct Belief {
+    pub set: PatchSet,
+    pub pairs: Vec<f32>,
+    pub particles: Vec<Particle>,
+    pub report: SamplerReport,
+    pub mode: PerceptionMode,
+}
+
+/// The sampler loop: for the newest valid camera frame, build the belief within `budget_ms`
+/// and publish it; returns when the process is asked to terminate.
 pub fn run(args: SamplerArgs) -> anyhow::Result<()> {
     let SamplerArgs {
         deployment: d,
         config,
         grasp,
     } = args;
-    let mut perception = match config.perception {
-        Perception::Oracle => None,
-        Perception::Learned => {
-            let model = match &config.pair_model {
-                Some(path) => jumble_perception::PairModel::load(path)?,
-                None => jumble_perception::PairModel::embedded()?,
-            };
-            Some(jumble_perception::Perception::new(
-                config.segmentation.clone(),
-                model,
-            )?)
-        }
-    };
-    let node = ipc::node(&d, "sampler")?;
-    let history_sub = ipc::history(&node, &d)?
-        .subscriber_builder()
-        .create()
-        .ctx(|| "history subscriber".into())?;
-    let mut history: Vec<jumble_types::messages::HistoryEntry> = Vec::new();
-    let mut history_episode = u32::MAX;
-    let camera_sub = ipc::camera(&node, &d)?
-        .subscriber_builder()
-        .create()
-        .ctx(|| "camera subscriber".into())?;
-    let labels_sub = ipc::labels(&node, &d)?
-        .subscriber_builder()
-        .create()
-        .ctx(|| "labels subscriber".into())?;
-    let camera_listener = ipc::listener(&node, &d, services::CAMERA_POINTS)?;
-    let belief_pub = ipc::belief_publisher(&ipc::belief(&node, &d)?)?;
-    let belief_notifier = ipc::notifier(&node, &d, services::BELIEF_PARTICLES)?;
-    let mut stats = StatsReporter::new(&node, &d, "sampler")?;
-    let mut labels: Option<(u64, Vec<u16>)> = None;
-    let mut dropped_frames = 0u64;
+    let mut stage = Stage::new(&config, grasp)?;
+    let mut process = Process::open(&d, "sampler")?;
+    let node = &process.node;
+    let frames = Input::subscribe(
+        &process,
+        &ipc::camera(node, &d)?,
+        services::CAMERA_POINTS,
+        "camera frame",
+    )?;
+    let labels = Input::subscribe(
+        &process,
+        &ipc::labels(node, &d)?,
+        services::SIM_LABELS,
+        "labels",
+    )?;
+    let mut history = LatestHistory::subscribe(&process)?;
+    let beliefs = Output::new(
+        &process,
+        services::BELIEF_PARTICLES,
+        "belief",
+        ipc::belief_publisher(&ipc::belief(node, &d)?)?,
+    )?;
+    let mut truth: Option<(u64, Vec<u16>)> = None;
 
-    while ipc::wait(&node, &camera_listener, Duration::from_millis(200)) {
-        while let Some(sample) = history_sub.receive().ctx(|| "receive history".into())? {
-            let h = *sample.user_header();
-            let entries = sample.payload();
-            if h.validate(entries.len()).is_ok() && entries.iter().all(|e| e.validate().is_ok()) {
-                history = entries.to_vec();
-                history_episode = h.episode;
-            } else {
-                tracing::warn!("dropped a malformed grasp history");
-            }
-        }
-        while let Some(sample) = labels_sub.receive().ctx(|| "receive labels".into())? {
+    while process.wait(&frames, Duration::from_millis(200)) {
+        history.refresh(&mut process.drops)?;
+        labels.drain(|sample| {
             let h = *sample.user_header();
             match h.validate(sample.payload().len()) {
-                Ok(()) => labels = Some((h.frame_id, sample.payload().to_vec())),
-                Err(e) => tracing::warn!(error = %e, "dropped malformed labels"),
+                Ok(()) => truth = Some((h.frame_id, sample.payload().to_vec())),
+                Err(e) => {
+                    process.drops.record(labels.what(), e);
+                }
             }
-        }
-        // Only the newest frame matters: older ones in the buffer are skipped.
-        let mut newest = None;
-        while let Some(sample) = camera_sub.receive().ctx(|| "receive frame".into())? {
-            newest = Some(sample);
-        }
-        let Some(frame) = newest else { continue };
-        let started = Instant::now();
-        let header = *frame.user_header();
-        if let Err(e) = header.validate(frame.payload().len()) {
-            dropped_frames += 1;
-            tracing::warn!(error = %e, dropped_frames, "dropped a malformed camera frame");
-            continue;
-        }
-        let points = frame.payload();
-        if !points.iter().any(|p| p.is_valid()) {
-            dropped_frames += 1;
-            tracing::warn!(
-                frame = header.frame_id,
-                dropped_frames,
-                "dropped a frame without a single valid return"
-            );
+        })?;
+        let newest = frames.newest(&mut process.drops, |s| {
+            s.user_header().validate(s.payload().len())
+        })?;
+        let Some(sample) = newest else { continue };
+        let budget = Budget::start(config.budget_ms);
+        let header = *sample.user_header();
+        let frame = CameraFrame::from_header(&header, sample.payload())?;
+        if !frame.points.iter().any(|p| p.is_valid()) {
+            process
+                .drops
+                .record(frames.what(), "not a single valid return");
             continue;
         }
         let _span = tracing::info_span!("sampler.frame", frame = header.frame_id).entered();
-        let episode_history: &[jumble_types::messages::HistoryEntry] =
-            if history_episode == header.episode {
-                &history
-            } else {
-                &[]
-            };
-        let (set, pairs, particles, report, mode) = match perception.as_mut() {
-            None => {
-                let patch_map: Vec<u16> = match &labels {
-                    Some((id, l)) if *id == header.frame_id && l.len() == points.len() => l
-                        .iter()
-                        .map(|&o| if o == 0 { NO_PATCH } else { o - 1 })
-                        .collect(),
-                    _ => {
-                        tracing::warn!(
-                            frame = header.frame_id,
-                            "oracle perception needs ground-truth labels for this frame; skipped"
-                        );
-                        continue;
-                    }
-                };
-                let t = Instant::now();
-                let set = build_patches(
-                    points,
-                    header.width as usize,
-                    &patch_map,
-                    &header.world_from_camera,
-                    &header.workspace,
-                    config.min_patch_points,
-                );
-                stats.record(header.frame_id, "patches", t, 0.0);
-                let particles = vec![oracle_particle(set.patches.len())];
-                let pairs =
-                    vec![0.0f32; set.patches.len() * set.patches.len().saturating_sub(1) / 2];
-                let elapsed_ms = started.elapsed().as_secs_f64() * 1e3;
-                let report = SamplerReport {
-                    samples_drawn: 1,
-                    min_ess: 1.0,
-                    coalesced: true,
-                    deadline_missed: elapsed_ms > config.budget_ms,
-                    elapsed_ms: elapsed_ms as f32,
-                };
-                (set, pairs, particles, report, PerceptionMode::Oracle)
-            }
-            Some(p) => {
-                let deadline = started
-                    + Duration::from_secs_f64(
-                        (config.budget_ms - config.publish_reserve_ms).max(1.0) / 1e3,
-                    );
-                let out = match p.process(
-                    points,
-                    header.width as usize,
-                    header.height as usize,
-                    &header.world_from_camera,
-                    &header.workspace,
-                    header.table_z,
-                ) {
-                    Ok(out) => out,
-                    Err(e) => {
-                        dropped_frames += 1;
-                        tracing::warn!(error = %e, dropped_frames, "perception failed on a frame; dropped");
-                        continue;
-                    }
-                };
-                let t = &out.timings;
-                stats.record_ns(
-                    header.frame_id,
-                    "preprocess",
-                    (t.preprocess_ms * 1e6) as u64,
-                    0.0,
-                );
-                stats.record_ns(header.frame_id, "normals", (t.normals_ms * 1e6) as u64, 0.0);
-                stats.record_ns(
-                    header.frame_id,
-                    "segmentation",
-                    (t.segment_ms * 1e6) as u64,
-                    0.0,
-                );
-                stats.record_ns(header.frame_id, "graph", (t.graph_ms * 1e6) as u64, 0.0);
-                stats.record_ns(header.frame_id, "pairs", (t.pairs_ms * 1e6) as u64, 0.0);
-                if out.truncated {
-                    tracing::warn!(
-                        patches = out.dropped_patches,
-                        connections = out.dropped_connections,
-                        "frame exceeds the belief message caps; the smallest patches were dropped"
-                    );
-                }
-                let mut set = build_patches(
-                    points,
-                    header.width as usize,
-                    &out.patch_of_pixel,
-                    &header.world_from_camera,
-                    &header.workspace,
-                    1,
-                );
-                if set.patches.len() != out.n_patches() {
-                    dropped_frames += 1;
-                    tracing::warn!(
-                        got = set.patches.len(),
-                        want = out.n_patches(),
-                        "patch renumbering mismatch; frame dropped"
-                    );
-                    continue;
-                }
-                // The oversegmentation's border statistics bridge dropout gaps: use them.
-                for (rec, info) in set.patches.iter_mut().zip(&out.patches) {
-                    rec.border_total = info.border_total;
-                    rec.border_occluded = info.border_occluded.min(info.border_total);
-                }
-                set.edges = out.connections.clone();
-                set.dropped = out.dropped_patches;
-                let seed = header.frame_id;
-                let sampled = belief::sample_belief(
-                    &set,
-                    &out.pair_probabilities,
-                    &out.connections,
-                    episode_history,
-                    &grasp,
-                    &header.world_from_camera,
-                    &header.workspace,
-                    header.table_z,
-                    &config.belief,
-                    seed,
-                    deadline,
-                );
-                // A frame the belief cannot be built for is dropped, not a crash loop.
-                let (particles, mut report, timings) = match sampled {
-                    Ok(s) => s,
-                    Err(e) => {
-                        dropped_frames += 1;
-                        tracing::warn!(error = %format!("{e:#}"), dropped_frames, "belief sampling failed; frame dropped");
-                        continue;
-                    }
-                };
-                stats.record_ns(header.frame_id, "mcmc", (timings.mcmc_ms * 1e6) as u64, 0.0);
-                stats.record_ns(
-                    header.frame_id,
-                    "conditioning",
-                    (timings.condition_ms * 1e6) as u64,
-                    0.0,
-                );
-                stats.record_ns(
-                    header.frame_id,
-                    "hallucination",
-                    (timings.hallucinate_ms * 1e6) as u64,
-                    0.0,
-                );
-                report.elapsed_ms = (started.elapsed().as_secs_f64() * 1e3) as f32;
-                report.deadline_missed |= report.elapsed_ms as f64 > config.budget_ms;
-                (
-                    set,
-                    out.pair_probabilities,
-                    particles,
-                    report,
-                    PerceptionMode::Learned,
-                )
+        let work = FrameWork {
+            header: &header,
+            frame: &frame,
+            history: history.for_episode(header.episode),
+            truth: truth.as_ref(),
+            budget,
+        };
+        let belief = match stage.belief(&work, &mut process.stats) {
+            Ok(belief) => belief,
+            Err(why) => {
+                process.drops.record(frames.what(), why);
+                continue;
             }
         };
-        drop(frame);
-        publish_belief(
-            &belief_pub,
-            &header,
-            &set,
-            &pairs,
-            &particles,
-            mode,
-            &report,
-        )
-        .with_context(|| format!("publish belief for frame {}", header.frame_id))?;
-        belief_notifier.notify().ctx(|| "notify belief".into())?;
-        stats.record(header.frame_id, "total", started, config.budget_ms);
-        stats.flush(header.frame_id)?;
+        drop(sample);
+        match publish_belief(&beliefs.publisher, &header, &belief)? {
+            Ok(()) => beliefs.notify()?,
+            Err(e) => {
+                process.drops.record("belief", e);
+                continue;
+            }
+        }
+        process
+            .stats
+            .record(header.frame_id, "total", budget.started, config.budget_ms);
+        process.stats.flush(header.frame_id)?;
     }
-    tracing::info!(dropped_frames, "sampler shutting down");
+    process.finish();
     Ok(())
 }
 
-/// Write one belief message straight into shared memory.
-pub fn publish_belief(
-    publisher: &iceoryx2::port::publisher::Publisher<Ipc, [u8], BeliefHeader>,
-    frame: &CameraHeader,
-    set: &PatchSet,
-    pairs: &[f32],
-    particles: &[Particle],
-    perception: PerceptionMode,
-    report: &SamplerReport,
-) -> anyhow::Result<()> {
-    let n = set.patches.len();
-    let particles = &particles[..particles.len().min(MAX_PARTICLES)];
-    let counts = BeliefCounts {
-        patches: n,
-        points: set.points.len(),
-        edges: set.edges.len(),
-        particles: particles.len(),
-        hidden: particles.iter().map(|p| p.hidden.len()).sum(),
-    };
-    anyhow::ensure!(
-        pairs.len() == counts.pairs(),
-        "pair probabilities: {} for {n} patches",
-        pairs.len()
-    );
-    let (sections, bytes) = counts.layout()?;
-    let sample = publisher
-        .loan_slice_uninit(bytes)
-        .ctx(|| "loan belief".into())?;
-    let mut sample = sample.write_from_fn(|_| 0u8);
-    {
-        let s = sections_mut(sample.payload_mut(), &sections)?;
-        s.patches.copy_from_slice(&set.patches);
-        s.points.copy_from_slice(&set.points);
-        s.pairs.copy_from_slice(pairs);
-        s.edges.copy_from_slice(&set.edges);
-        let total: f64 = particles.iter().map(|p| p.weight as f64).sum();
-        let mut hidden_at = 0usize;
-        for (k, p) in particles.iter().enumerate() {
-            anyhow::ensure!(
-                p.labels.len() == n,
-                "particle {k} labels {} patches, the frame has {n}",
-                p.labels.len()
-            );
-            let n_hyp = p.labels.iter().map(|&l| l as usize + 1).max().unwrap_or(0);
-            s.particles[k] = ParticleRecord {
-                weight: if total > 0.0 {
-                    (p.weight as f64 / total) as f32
-                } else {
-                    1.0 / particles.len() as f32
-                },
-                n_hypotheses: n_hyp as u16,
-                n_hidden: p.hidden.len() as u16,
-                hidden_start: hidden_at as u32,
-            };
-            s.labels[k * n..(k + 1) * n].copy_from_slice(&p.labels);
-            s.hidden[hidden_at..hidden_at + p.hidden.len()].copy_from_slice(&p.hidden);
-            hidden_at += p.hidden.len();
+/// One frame and what the belief of it depends on.
+struct FrameWork<'a> {
+    header: &'a CameraHeader,
+    frame: &'a CameraFrame<'a>,
+    history: &'a [HistoryEntry],
+    /// The newest ground-truth labels and their frame id (oracle perception).
+    truth: Option<&'a (u64, Vec<u16>)>,
+    budget: Budget,
+}
+
+/// The sampler's work on a frame, oracle or learned.
+struct Stage {
+    config: SamplerConfig,
+    grasp: jumble_grasp::GraspModelConfig,
+    perception: Option<jumble_perception::Perception>,
+}
+
+impl Stage {
+    fn new(config: &SamplerConfig, grasp: jumble_grasp::GraspModelConfig) -> anyhow::Result<Stage> {
+        let perception = match config.perception {
+            Perception::Oracle => None,
+            Perception::Learned => {
+                let model = match &config.pair_model {
+                    Some(path) => jumble_perception::PairModel::load(path)?,
+                    None => jumble_perception::PairModel::embedded()?,
+                };
+                Some(jumble_perception::Perception::new(
+                    config.segmentation.clone(),
+                    model,
+                )?)
+            }
+        };
+        Ok(Stage {
+            config: config.clone(),
+            grasp,
+            perception,
+        })
+    }
+
+    /// The belief of one frame, or why the frame is dropped.
+    fn belief(
+        &mut self,
+        work: &FrameWork,
+        stats: &mut jumble_ipc::StatsReporter,
+    ) -> Result<Belief, String> {
+        match self.perception.as_mut() {
+            None => oracle_belief(work, &self.config, stats),
+            Some(perception) => {
+                let deadline = work.budget.deadline(self.config.publish_reserve_ms, 1.0);
+                let f = work.frame;
+                let out = perception
+                    .process(
+                        f.points,
+                        f.width,
+                        f.height,
+                        &f.world_from_camera,
+                        &f.workspace,
+                        f.table_z,
+                    )
+                    .map_err(|e| format!("perception failed: {e}"))?;
+                record_perception(stats, work.header.frame_id, &out.timings);
+                learned_belief(work, out, &self.config, &self.grasp, deadline, stats)
+            }
         }
     }
-    let best = particles
-        .iter()
-        .enumerate()
-        .max_by(|a, b| a.1.weight.total_cmp(&b.1.weight))
-        .map_or(0, |(k, _)| k as u32);
-    *sample.user_header_mut() = BeliefHeader {
-        version: WIRE_VERSION,
-        n_patches: n as u32,
-        n_points: counts.points as u32,
-        n_edges: counts.edges as u32,
-        n_particles: counts.particles as u32,
-        n_hidden: counts.hidden as u32,
-        best_particle: best,
-        perception: perception as u8,
-        coalesced: u8::from(report.coalesced),
-        deadline_missed: u8::from(report.deadline_missed),
-        truncated: u8::from(set.dropped > 0),
-        frame_id: frame.frame_id,
-        capture_ns: frame.capture_ns,
-        published_ns: monotonic_ns(),
-        samples_drawn: report.samples_drawn,
-        min_ess: report.min_ess,
-        elapsed_ms: report.elapsed_ms,
-        width: frame.width,
-        height: frame.height,
-        world_from_camera: frame.world_from_camera,
-        workspace: frame.workspace,
-        table_z: frame.table_z,
-        episode: frame.episode,
-        step: frame.step,
-        _pad: 0,
-        sections,
+}
+
+/// Oracle perception: patches from the simulator's ground-truth labels of this very frame,
+/// and the one true composition.
+fn oracle_belief(
+    work: &FrameWork,
+    config: &SamplerConfig,
+    stats: &mut jumble_ipc::StatsReporter,
+) -> Result<Belief, String> {
+    let frame_id = work.header.frame_id;
+    let patch_map: Vec<u16> = match work.truth {
+        Some((id, l)) if *id == frame_id && l.len() == work.frame.points.len() => l
+            .iter()
+            .map(|&o| if o == 0 { NO_PATCH } else { o - 1 })
+            .collect(),
+        _ => return Err("oracle perception needs the ground-truth labels of the frame".into()),
     };
-    sample.send().ctx(|| "send belief".into())?;
-    Ok(())
+    let t = std::time::Instant::now();
+    let set = build_patches(work.frame, &patch_map, config.min_patch_points);
+    stats.record(frame_id, "patches", t, 0.0);
+    let n = set.patches.len();
+    let elapsed_ms = work.budget.elapsed_ms();
+    Ok(Belief {
+        particles: vec![oracle_particle(n)],
+        pairs: vec![0.0f32; n * n.saturating_sub(1) / 2],
+        set,
+        report: SamplerReport {
+            samples_drawn: 1,
+            min_ess: 1.0,
+            coalesced: true,
+            deadline_missed: elapsed_ms > config.budget_ms,
+            elapsed_ms: elapsed_ms as f32,
+        },
+        mode: PerceptionMode::Oracle,
+    })
+}
+
+fn record_perception(
+    stats: &mut jumble_ipc::StatsReporter,
+    frame_id: u64,
+    t: &jumble_perception::StageTimings,
+) {
+    for (stage, ms) in [
+        ("preprocess", t.preprocess_ms),
+        ("normals", t.normals_ms),
+        ("segmentation", t.segment_ms),
+        ("graph", t.graph_ms),
+        ("pairs", t.pairs_ms),
+    ] {
+        stats.record_ns(frame_id, stage, (ms * 1e6) as u64, 0.0);
+    }
+}
+
+/// Learned perception: the oversegmentation's patches, the pair model's probabilities, and
+/// the MCMC's particles conditioned on the grasp history.
+fn learned_belief(
+    work: &FrameWork,
+    out: jumble_perception::PerceptionOutput,
+    config: &SamplerConfig,
+    grasp: &jumble_grasp::GraspModelConfig,
+    deadline: std::time::Instant,
+    stats: &mut jumble_ipc::StatsReporter,
+) -> Result<Belief, String> {
+    let frame_id = work.header.frame_id;
+    if out.truncated {
+        tracing::warn!(
+            patches = out.dropped_patches,
+            connections = out.dropped_connections,
+            "frame exceeds the belief message caps; the smallest patches were dropped"
+        );
+    }
+    let mut set = build_patches(work.frame, &out.patch_of_pixel, 1);
+    if set.patches.len() != out.n_patches() {
+        return Err(format!(
+            "patch renumbering mismatch: {} patches, the oversegmentation has {}",
+            set.patches.len(),
+            out.n_patches()
+        ));
+    }
+    // The oversegmentation's border statistics bridge dropout gaps: use them.
+    for (rec, info) in set.patches.iter_mut().zip(&out.patches) {
+        rec.border_total = info.border_total;
+        rec.border_occluded = info.border_occluded.min(info.border_total);
+    }
+    set.edges = out.connections.clone();
+    set.dropped = out.dropped_patches;
+    let request = belief::BeliefRequest {
+        frame: work.frame,
+        set: &set,
+        pairs: &out.pair_probabilities,
+        history: work.history,
+        seed: frame_id,
+        deadline,
+    };
+    let (particles, mut report, timings) = belief::sample_belief(&request, &config.belief, grasp)
+        .map_err(|e| format!("belief sampling failed: {e:#}"))?;
+    for (stage, ms) in [
+        ("mcmc", timings.mcmc_ms),
+        ("conditioning", timings.condition_ms),
+        ("hallucination", timings.hallucinate_ms),
+    ] {
+        stats.record_ns(frame_id, stage, (ms * 1e6) as u64, 0.0);
+    }
+    report.elapsed_ms = work.budget.elapsed_ms() as f32;
+    report.deadline_missed |= report.elapsed_ms as f64 > config.budget_ms;
+    Ok(Belief {
+        set,
+        pairs: out.pair_probabilities,
+        particles,
+        report,
+        mode: PerceptionMode::Learned,
+    })
 }
 
 /// P(same object) of patches `i` and `j` in a packed pair array.

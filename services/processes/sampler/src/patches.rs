@@ -4,11 +4,9 @@
 //! The patch map comes from ground truth in `oracle` mode and from the oversegmentation in
 //! `learned` mode; everything downstream is the same.
 
+pub use jumble_perception::NO_PATCH;
 use jumble_types::belief::{EdgeRecord, MAX_PATCHES, PatchPoint, PatchRecord};
-use jumble_types::{Aabb, PointXYZRGB, Pose};
-
-/// No patch at this pixel.
-pub const NO_PATCH: u16 = u16::MAX;
+use jumble_types::{CameraFrame, PointXYZRGB};
 
 /// Patches of one frame, ready to be written into a belief message.
 #[derive(Clone, Debug, Default)]
@@ -31,181 +29,226 @@ pub fn is_red(rgba: [u8; 4]) -> bool {
     r > 60.0 && r > 1.6 * g && r > 1.6 * b
 }
 
-/// Build patches from `patch_of_pixel` (same size as the image; [`NO_PATCH`] = none).
+/// Build patches from `patch_of_pixel` (one entry per pixel of `frame`; [`NO_PATCH`] = none).
 /// Points outside the workspace or without a return are left out. Patches with fewer than
-/// `min_points` points are dropped.
-pub fn build_patches(
-    points: &[PointXYZRGB],
-    width: usize,
-    patch_of_pixel: &[u16],
-    world_from_camera: &Pose,
-    workspace: &Aabb,
-    min_points: usize,
-) -> PatchSet {
-    let n_pixels = points.len().min(patch_of_pixel.len());
-    let height = n_pixels.checked_div(width).unwrap_or(0);
-    let n_ids = patch_of_pixel[..n_pixels]
-        .iter()
-        .filter(|&&p| p != NO_PATCH)
-        .map(|&p| p as usize + 1)
-        .max()
-        .unwrap_or(0);
-
-    // World-frame point of every valid pixel inside the workspace.
-    let mut world: Vec<Option<[f32; 3]>> = vec![None; n_pixels];
-    let mut counts = vec![0usize; n_ids];
-    for px in 0..n_pixels {
-        let id = patch_of_pixel[px];
-        if id == NO_PATCH || !points[px].is_valid() {
-            continue;
-        }
-        let w = world_from_camera.transform_point(points[px].xyz());
-        if workspace.contains(w) {
-            world[px] = Some(w);
-            counts[id as usize] += 1;
-        }
-    }
-    // Keep the largest patches up to the wire cap; renumber densely.
-    let mut order: Vec<usize> = (0..n_ids)
-        .filter(|&i| counts[i] >= min_points.max(1))
-        .collect();
-    order.sort_by(|&a, &b| counts[b].cmp(&counts[a]).then(a.cmp(&b)));
-    let dropped = order.len().saturating_sub(MAX_PATCHES);
-    order.truncate(MAX_PATCHES);
-    order.sort_unstable();
-    let mut dense = vec![NO_PATCH; n_ids];
-    for (k, &id) in order.iter().enumerate() {
-        dense[id] = k as u16;
-    }
-    let n = order.len();
-    let patch_at = |px: usize| -> Option<usize> {
-        let id = patch_of_pixel[px];
-        if id == NO_PATCH || world[px].is_none() {
-            return None;
-        }
-        let d = dense[id as usize];
-        (d != NO_PATCH).then_some(d as usize)
-    };
-
-    // Points grouped by patch.
-    let mut starts = vec![0u32; n + 1];
-    for px in 0..n_pixels {
-        if let Some(k) = patch_at(px) {
-            starts[k + 1] += 1;
-        }
-    }
-    for k in 0..n {
-        starts[k + 1] += starts[k];
-    }
-    let mut fill = starts.clone();
-    let mut out_points = vec![
-        PatchPoint {
-            xyz: [0.0; 3],
-            pixel: 0
-        };
-        starts[n] as usize
-    ];
-    for (px, w) in world.iter().enumerate() {
-        if let (Some(k), Some(w)) = (patch_at(px), *w) {
-            out_points[fill[k] as usize] = PatchPoint {
-                xyz: w,
-                pixel: px as u32,
-            };
-            fill[k] += 1;
-        }
-    }
-
-    // Borders: a patch pixel with a 4-neighbour outside the patch. The border is occluded when
-    // that neighbour is another patch (or any return) nearer to the camera.
-    let mut border_total = vec![0u32; n];
-    let mut border_occluded = vec![0u32; n];
-    let mut adjacent = std::collections::BTreeSet::new();
-    for v in 0..height {
-        for u in 0..width {
-            let px = v * width + u;
-            let Some(k) = patch_at(px) else { continue };
-            let z = points[px].z;
-            let mut on_border = false;
-            let mut occluded = false;
-            let neighbours = [
-                (u > 0).then(|| px - 1),
-                (u + 1 < width).then(|| px + 1),
-                (v > 0).then(|| px - width),
-                (v + 1 < height).then(|| px + width),
-            ];
-            for q in neighbours.into_iter().flatten() {
-                if patch_at(q) == Some(k) {
-                    continue;
-                }
-                on_border = true;
-                if let Some(j) = patch_at(q) {
-                    adjacent.insert((k.min(j) as u16, k.max(j) as u16));
-                }
-                if points[q].is_valid() && points[q].z < z - OCCLUSION_STEP {
-                    occluded = true;
-                }
-            }
-            if on_border {
-                border_total[k] += 1;
-                border_occluded[k] += u32::from(occluded);
-            }
-        }
-    }
-
-    let mut patches = Vec::with_capacity(n);
-    for k in 0..n {
-        let pts = &out_points[starts[k] as usize..starts[k + 1] as usize];
-        let mut sum = [0.0f64; 3];
-        let mut rgb = [0.0f64; 3];
-        let mut red = 0usize;
-        let mut lo = [f32::INFINITY; 3];
-        let mut hi = [f32::NEG_INFINITY; 3];
-        for p in pts {
-            for a in 0..3 {
-                sum[a] += p.xyz[a] as f64;
-                lo[a] = lo[a].min(p.xyz[a]);
-                hi[a] = hi[a].max(p.xyz[a]);
-            }
-            let c = points[p.pixel as usize].rgba;
-            for a in 0..3 {
-                rgb[a] += c[a] as f64 / 255.0;
-            }
-            red += usize::from(is_red(c));
-        }
-        let m = pts.len() as f64;
-        let centroid = [
-            (sum[0] / m) as f32,
-            (sum[1] / m) as f32,
-            (sum[2] / m) as f32,
-        ];
-        patches.push(PatchRecord {
-            centroid,
-            normal: plane_normal(pts, centroid),
-            mean_rgb: [
-                (rgb[0] / m) as f32,
-                (rgb[1] / m) as f32,
-                (rgb[2] / m) as f32,
-            ],
-            redness: (red as f64 / m) as f32,
-            bbox_min: lo,
-            bbox_max: hi,
-            point_start: starts[k],
-            point_count: starts[k + 1] - starts[k],
-            border_total: border_total[k],
-            border_occluded: border_occluded[k],
-            hidden_volume: 0.0,
-            _pad: 0,
-        });
-    }
-    let edges = adjacent
-        .into_iter()
-        .map(|(a, b)| EdgeRecord { a, b })
+/// `min_points` points are dropped, and beyond [`MAX_PATCHES`] the smallest.
+pub fn build_patches(frame: &CameraFrame, patch_of_pixel: &[u16], min_points: usize) -> PatchSet {
+    let n_pixels = frame.points.len().min(patch_of_pixel.len());
+    let map = PatchMap::new(frame, &patch_of_pixel[..n_pixels], min_points);
+    let (starts, points) = map.group_points();
+    let borders = map.borders(frame.points);
+    let patches = (0..map.n)
+        .map(|k| {
+            let range = starts[k] as usize..starts[k + 1] as usize;
+            let mut record = patch_record(&points[range], frame.points);
+            record.point_start = starts[k];
+            record.point_count = starts[k + 1] - starts[k];
+            record.border_total = borders.total[k];
+            record.border_occluded = borders.occluded[k];
+            record
+        })
         .collect();
     PatchSet {
         patches,
-        points: out_points,
-        edges,
-        dropped,
+        points,
+        edges: borders.edges,
+        dropped: map.dropped,
+    }
+}
+
+/// The patch map of one frame after the workspace test, the size filter and the wire cap:
+/// which kept patch (densely renumbered) each pixel belongs to.
+struct PatchMap<'a> {
+    ids: &'a [u16],
+    /// World-frame point of every valid pixel inside the workspace.
+    world: Vec<Option<[f32; 3]>>,
+    /// Dense index of each original patch id, or [`NO_PATCH`] when it was dropped.
+    dense: Vec<u16>,
+    n: usize,
+    dropped: usize,
+    width: usize,
+    height: usize,
+}
+
+impl<'a> PatchMap<'a> {
+    fn new(frame: &CameraFrame, ids: &'a [u16], min_points: usize) -> PatchMap<'a> {
+        let n_ids = ids
+            .iter()
+            .filter(|&&p| p != NO_PATCH)
+            .map(|&p| p as usize + 1)
+            .max()
+            .unwrap_or(0);
+        let mut world: Vec<Option<[f32; 3]>> = vec![None; ids.len()];
+        let mut counts = vec![0usize; n_ids];
+        for (px, &id) in ids.iter().enumerate() {
+            let point = &frame.points[px];
+            if id == NO_PATCH || !point.is_valid() {
+                continue;
+            }
+            let w = frame.world_from_camera.transform_point(point.xyz());
+            if frame.workspace.contains(w) {
+                world[px] = Some(w);
+                counts[id as usize] += 1;
+            }
+        }
+        // Keep the largest patches up to the wire cap; renumber densely in id order.
+        let mut order: Vec<usize> = (0..n_ids)
+            .filter(|&i| counts[i] >= min_points.max(1))
+            .collect();
+        order.sort_by(|&a, &b| counts[b].cmp(&counts[a]).then(a.cmp(&b)));
+        let dropped = order.len().saturating_sub(MAX_PATCHES);
+        order.truncate(MAX_PATCHES);
+        order.sort_unstable();
+        let mut dense = vec![NO_PATCH; n_ids];
+        for (k, &id) in order.iter().enumerate() {
+            dense[id] = k as u16;
+        }
+        PatchMap {
+            ids,
+            world,
+            dense,
+            n: order.len(),
+            dropped,
+            width: frame.width,
+            height: ids.len().checked_div(frame.width).unwrap_or(0),
+        }
+    }
+
+    /// The kept patch of pixel `px`.
+    fn patch_at(&self, px: usize) -> Option<usize> {
+        let id = self.ids[px];
+        if id == NO_PATCH || self.world[px].is_none() {
+            return None;
+        }
+        let d = self.dense[id as usize];
+        (d != NO_PATCH).then_some(d as usize)
+    }
+
+    /// The points grouped by patch: patch `k` owns `points[starts[k]..starts[k + 1]]`.
+    fn group_points(&self) -> (Vec<u32>, Vec<PatchPoint>) {
+        let n = self.n;
+        let mut starts = vec![0u32; n + 1];
+        for px in 0..self.ids.len() {
+            if let Some(k) = self.patch_at(px) {
+                starts[k + 1] += 1;
+            }
+        }
+        for k in 0..n {
+            starts[k + 1] += starts[k];
+        }
+        let mut fill = starts.clone();
+        let mut points = vec![
+            PatchPoint {
+                xyz: [0.0; 3],
+                pixel: 0
+            };
+            starts[n] as usize
+        ];
+        for (px, w) in self.world.iter().enumerate() {
+            if let (Some(k), Some(w)) = (self.patch_at(px), *w) {
+                points[fill[k] as usize] = PatchPoint {
+                    xyz: w,
+                    pixel: px as u32,
+                };
+                fill[k] += 1;
+            }
+        }
+        (starts, points)
+    }
+
+    /// Borders: a patch pixel with a 4-neighbour outside the patch. The border is occluded
+    /// when that neighbour is another patch (or any return) nearer to the camera. Patches
+    /// that share a border are adjacent.
+    fn borders(&self, points: &[PointXYZRGB]) -> Borders {
+        let (width, height) = (self.width, self.height);
+        let mut total = vec![0u32; self.n];
+        let mut occluded_count = vec![0u32; self.n];
+        let mut adjacent = std::collections::BTreeSet::new();
+        for v in 0..height {
+            for u in 0..width {
+                let px = v * width + u;
+                let Some(k) = self.patch_at(px) else { continue };
+                let z = points[px].z;
+                let mut on_border = false;
+                let mut occluded = false;
+                let neighbours = [
+                    (u > 0).then(|| px - 1),
+                    (u + 1 < width).then(|| px + 1),
+                    (v > 0).then(|| px - width),
+                    (v + 1 < height).then(|| px + width),
+                ];
+                for q in neighbours.into_iter().flatten() {
+                    if self.patch_at(q) == Some(k) {
+                        continue;
+                    }
+                    on_border = true;
+                    if let Some(j) = self.patch_at(q) {
+                        adjacent.insert((k.min(j) as u16, k.max(j) as u16));
+                    }
+                    if points[q].is_valid() && points[q].z < z - OCCLUSION_STEP {
+                        occluded = true;
+                    }
+                }
+                if on_border {
+                    total[k] += 1;
+                    occluded_count[k] += u32::from(occluded);
+                }
+            }
+        }
+        Borders {
+            total,
+            occluded: occluded_count,
+            edges: adjacent
+                .into_iter()
+                .map(|(a, b)| EdgeRecord { a, b })
+                .collect(),
+        }
+    }
+}
+
+/// Border pixel counts per patch and the adjacency they imply.
+struct Borders {
+    total: Vec<u32>,
+    occluded: Vec<u32>,
+    edges: Vec<EdgeRecord>,
+}
+
+/// Centroid, normal, colour, redness and bounding box of one patch's points (the point range
+/// and border fields are left for the caller).
+fn patch_record(pts: &[PatchPoint], image: &[PointXYZRGB]) -> PatchRecord {
+    let mut sum = [0.0f64; 3];
+    let mut rgb = [0.0f64; 3];
+    let mut red = 0usize;
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for p in pts {
+        for a in 0..3 {
+            sum[a] += p.xyz[a] as f64;
+            lo[a] = lo[a].min(p.xyz[a]);
+            hi[a] = hi[a].max(p.xyz[a]);
+        }
+        let c = image[p.pixel as usize].rgba;
+        for a in 0..3 {
+            rgb[a] += c[a] as f64 / 255.0;
+        }
+        red += usize::from(is_red(c));
+    }
+    let m = pts.len() as f64;
+    let mean = |v: [f64; 3]| [(v[0] / m) as f32, (v[1] / m) as f32, (v[2] / m) as f32];
+    let centroid = mean(sum);
+    PatchRecord {
+        centroid,
+        normal: plane_normal(pts, centroid),
+        mean_rgb: mean(rgb),
+        redness: (red as f64 / m) as f32,
+        bbox_min: lo,
+        bbox_max: hi,
+        point_start: 0,
+        point_count: 0,
+        border_total: 0,
+        border_occluded: 0,
+        hidden_volume: 0.0,
+        _pad: 0,
     }
 }
 
@@ -249,6 +292,18 @@ fn plane_normal(points: &[PatchPoint], c: [f32; 3]) -> [f32; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use jumble_types::{Aabb, Pose};
+
+    fn frame(points: &[PointXYZRGB], width: usize) -> CameraFrame<'_> {
+        CameraFrame {
+            points,
+            width,
+            height: points.len().checked_div(width).unwrap_or(0),
+            world_from_camera: Pose::IDENTITY,
+            workspace: Aabb::new([-10.0; 3], [10.0; 3]),
+            table_z: 0.0,
+        }
+    }
 
     /// A 6x4 image: patch 0 on the left (z = 1.0), patch 1 on the right nearer (z = 0.9).
     fn scene() -> (Vec<PointXYZRGB>, Vec<u16>) {
@@ -279,8 +334,7 @@ mod tests {
     #[test]
     fn two_patches_with_an_occlusion_border() {
         let (pts, ids) = scene();
-        let ws = Aabb::new([-10.0; 3], [10.0; 3]);
-        let set = build_patches(&pts, 6, &ids, &Pose::IDENTITY, &ws, 1);
+        let set = build_patches(&frame(&pts, 6), &ids, 1);
         assert_eq!(set.patches.len(), 2);
         assert_eq!(set.edges, vec![EdgeRecord { a: 0, b: 1 }]);
         let (left, right) = (&set.patches[0], &set.patches[1]);
@@ -295,23 +349,21 @@ mod tests {
     #[test]
     fn small_patches_and_outside_points_are_dropped() {
         let (mut pts, ids) = scene();
-        let ws = Aabb::new([-10.0; 3], [10.0; 3]);
-        let set = build_patches(&pts, 6, &ids, &Pose::IDENTITY, &ws, 13);
+        let set = build_patches(&frame(&pts, 6), &ids, 13);
         assert!(set.patches.is_empty());
         for p in pts.iter_mut() {
             *p = PointXYZRGB::INVALID;
         }
-        let set = build_patches(&pts, 6, &ids, &Pose::IDENTITY, &ws, 1);
+        let set = build_patches(&frame(&pts, 6), &ids, 1);
         assert!(set.patches.is_empty() && set.points.is_empty());
     }
 
     #[test]
     fn mismatched_sizes_do_not_panic() {
         let (pts, ids) = scene();
-        let ws = Aabb::new([-10.0; 3], [10.0; 3]);
-        let set = build_patches(&pts, 6, &ids[..5], &Pose::IDENTITY, &ws, 1);
+        let set = build_patches(&frame(&pts, 6), &ids[..5], 1);
         assert!(set.patches.len() <= 2);
-        let set = build_patches(&pts, 0, &ids, &Pose::IDENTITY, &ws, 1);
+        let set = build_patches(&frame(&pts, 0), &ids, 1);
         assert!(set.edges.is_empty());
     }
 }

@@ -8,13 +8,13 @@
 pub mod pcd;
 
 use anyhow::Context;
+use iceoryx2::port::publisher::Publisher;
+use jumble_ipc::{self as ipc, Input, Ipc, IpcContext, Output, Process};
 use jumble_sim::{Camera, Catalogue, Location, ObjectPose, ObjectState, SimConfig, WorldSnapshot};
-use jumble_ipc::{self as ipc, IpcContext};
 use jumble_types::messages::{
-    CameraHeader, LabelHeader, MAX_CLOUD_POINTS, WIRE_VERSION, WorldObject,
+    CameraHeader, LabelHeader, MAX_CLOUD_POINTS, WIRE_VERSION, WorldHeader, WorldObject,
 };
 use jumble_types::services::{self, Deployment};
-use jumble_ipc::StatsReporter;
 use jumble_types::time::monotonic_ns;
 use jumble_types::{LABEL_BACKGROUND, PointXYZRGB};
 use rand::SeedableRng;
@@ -91,57 +91,89 @@ pub fn run(args: SensorArgs) -> anyhow::Result<()> {
     }
 }
 
+/// What the sensor publishes: the cloud on `camera/points` (with its event) and the
+/// ground-truth labels on `sim/labels` when the source has them.
+struct CameraOut {
+    frames: Output<[PointXYZRGB], CameraHeader>,
+    labels: Publisher<Ipc, [u16], LabelHeader>,
+}
+
+impl CameraOut {
+    fn open(process: &Process) -> anyhow::Result<CameraOut> {
+        let (node, d) = (&process.node, &process.deployment);
+        Ok(CameraOut {
+            frames: Output::new(
+                process,
+                services::CAMERA_POINTS,
+                "camera frame",
+                ipc::camera_publisher(&ipc::camera(node, d)?)?,
+            )?,
+            labels: ipc::labels_publisher(&ipc::labels(node, d)?)?,
+        })
+    }
+}
+
+fn label_header(camera: &CameraHeader) -> LabelHeader {
+    LabelHeader {
+        version: WIRE_VERSION,
+        width: camera.width,
+        height: camera.height,
+        _pad: 0,
+        frame_id: camera.frame_id,
+    }
+}
+
+/// The newest world state on `sim/world` as a renderable snapshot, or why it is malformed.
+fn snapshot_of(
+    header: &WorldHeader,
+    objects: &[WorldObject],
+    sim: &SimConfig,
+    catalogue: &Catalogue,
+) -> Result<WorldSnapshot, String> {
+    header
+        .validate(objects, catalogue.len())
+        .map_err(|e| e.to_string())?;
+    let states = objects
+        .iter()
+        .map(object_state)
+        .collect::<Option<Vec<_>>>()
+        .ok_or("an object with a bad id or location")?;
+    WorldSnapshot::from_states(catalogue, &sim.table, &states).map_err(|e| e.to_string())
+}
+
+/// The simulated Kinect: renders every new world state, and the unchanged one again after
+/// `republish_ms`, straight into the shared-memory samples.
 fn run_sim(args: &SensorArgs, sim: &SimConfig, catalogue: &Catalogue) -> anyhow::Result<()> {
     let d = &args.deployment;
     let camera = Camera::from_config(sim)?;
     let (width, height) = (camera.width(), camera.height());
-    let n = width as usize * height as usize;
     anyhow::ensure!(
-        n <= MAX_CLOUD_POINTS,
+        width as usize * height as usize <= MAX_CLOUD_POINTS,
         "camera {width}x{height} exceeds the wire capacity"
     );
-    let node = ipc::node(d, "sensor")?;
-    let world_sub = ipc::world(&node, d)?
-        .subscriber_builder()
-        .create()
-        .ctx(|| "world subscriber".into())?;
-    let world_listener = ipc::listener(&node, d, services::SIM_WORLD)?;
-    let camera_pub = ipc::camera_publisher(&ipc::camera(&node, d)?)?;
-    let labels_pub = ipc::labels_publisher(&ipc::labels(&node, d)?)?;
-    let camera_notifier = ipc::notifier(&node, d, services::CAMERA_POINTS)?;
-    let mut stats = StatsReporter::new(&node, d, "sensor")?;
+    let mut process = Process::open(d, "sensor")?;
+    let worlds = Input::subscribe(
+        &process,
+        &ipc::world(&process.node, d)?,
+        services::SIM_WORLD,
+        "world state",
+    )?;
+    let out = CameraOut::open(&process)?;
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(args.config.noise_seed ^ monotonic_ns());
-    let mut world: Option<(jumble_types::messages::WorldHeader, WorldSnapshot)> = None;
+    let mut world: Option<(WorldHeader, WorldSnapshot)> = None;
     let mut last_seq = u64::MAX;
     let mut last_publish = Instant::now();
-    let mut dropped_worlds = 0u64;
 
-    while ipc::wait(&node, &world_listener, Duration::from_millis(100)) {
-        while let Some(sample) = world_sub.receive().ctx(|| "receive world".into())? {
+    while process.wait(&worlds, Duration::from_millis(100)) {
+        worlds.drain(|sample| {
             let h = *sample.user_header();
-            let objects = sample.payload();
-            let parsed = h
-                .validate(objects, catalogue.len())
-                .map_err(|e| e.to_string())
-                .and_then(|()| {
-                    objects
-                        .iter()
-                        .map(object_state)
-                        .collect::<Option<Vec<_>>>()
-                        .ok_or("bad object".to_string())
-                })
-                .and_then(|states| {
-                    WorldSnapshot::from_states(catalogue, &sim.table, &states)
-                        .map_err(|e| e.to_string())
-                });
-            match parsed {
+            match snapshot_of(&h, sample.payload(), sim, catalogue) {
                 Ok(snapshot) => world = Some((h, snapshot)),
                 Err(e) => {
-                    dropped_worlds += 1;
-                    tracing::warn!(error = %e, dropped_worlds, "dropped a malformed world state");
+                    process.drops.record(worlds.what(), e);
                 }
             }
-        }
+        })?;
         let Some((wh, snapshot)) = &world else {
             continue;
         };
@@ -151,20 +183,6 @@ fn run_sim(args: &SensorArgs, sim: &SimConfig, catalogue: &Catalogue) -> anyhow:
         }
         let started = Instant::now();
         let frame_id = monotonic_ns();
-        let mut points = camera_pub
-            .loan_slice_uninit(n)
-            .ctx(|| "loan camera frame".into())?
-            .write_from_fn(|_| PointXYZRGB::INVALID);
-        let mut labels = labels_pub
-            .loan_slice_uninit(n)
-            .ctx(|| "loan labels".into())?
-            .write_from_fn(|_| LABEL_BACKGROUND);
-        let render = camera.render(
-            snapshot,
-            &mut rng,
-            points.payload_mut(),
-            labels.payload_mut(),
-        )?;
         let header = CameraHeader {
             version: WIRE_VERSION,
             width,
@@ -180,45 +198,69 @@ fn run_sim(args: &SensorArgs, sim: &SimConfig, catalogue: &Catalogue) -> anyhow:
             step: wh.step,
             _pad: 0,
         };
-        *labels.user_header_mut() = LabelHeader {
-            version: WIRE_VERSION,
-            width,
-            height,
-            _pad: 0,
-            frame_id,
-        };
-        *points.user_header_mut() = header;
-        if let Some(dir) = &args.record {
-            let path = dir.join(format!("{frame_id:020}.pcd"));
-            pcd::write_frame(
-                &path,
-                &pcd::RecordedFrameMeta::from_camera_header(&header),
-                points.payload(),
-                Some(labels.payload()),
-            )
-            .with_context(|| format!("record {}", path.display()))?;
-        }
-        // Labels first: the oracle sampler pairs them with the frame when the frame arrives.
-        labels.send().ctx(|| "send labels".into())?;
-        points.send().ctx(|| "send frame".into())?;
-        camera_notifier.notify().ctx(|| "notify camera".into())?;
+        let valid = render_frame(&camera, snapshot, &mut rng, &header, &out, args)?;
         last_seq = wh.world_seq;
         last_publish = Instant::now();
         tracing::debug!(
-            frame = frame_id,
+            frame = header.frame_id,
             episode = wh.episode,
             step = wh.step,
             fresh,
-            valid = render.valid,
+            valid,
             "published a frame"
         );
-        stats.record(frame_id, "render", started, args.config.budget_ms);
-        stats.flush(frame_id)?;
+        let stats = &mut process.stats;
+        stats.record(header.frame_id, "render", started, args.config.budget_ms);
+        stats.flush(header.frame_id)?;
     }
-    tracing::info!("sensor shutting down");
+    process.finish();
     Ok(())
 }
 
+/// Render `snapshot` into loaned samples, record it when asked, publish labels then cloud
+/// (the oracle sampler pairs the labels with the frame when the frame arrives). Returns the
+/// number of valid returns.
+fn render_frame(
+    camera: &Camera,
+    snapshot: &WorldSnapshot,
+    rng: &mut Xoshiro256PlusPlus,
+    header: &CameraHeader,
+    out: &CameraOut,
+    args: &SensorArgs,
+) -> anyhow::Result<u32> {
+    let n = header.width as usize * header.height as usize;
+    let mut points = out
+        .frames
+        .publisher
+        .loan_slice_uninit(n)
+        .ctx(|| "loan camera frame".into())?
+        .write_from_fn(|_| PointXYZRGB::INVALID);
+    let mut labels = out
+        .labels
+        .loan_slice_uninit(n)
+        .ctx(|| "loan labels".into())?
+        .write_from_fn(|_| LABEL_BACKGROUND);
+    let render = camera.render(snapshot, rng, points.payload_mut(), labels.payload_mut())?;
+    *labels.user_header_mut() = label_header(header);
+    *points.user_header_mut() = *header;
+    if let Some(dir) = &args.record {
+        let path = dir.join(format!("{:020}.pcd", header.frame_id));
+        pcd::write_frame(
+            &path,
+            &pcd::RecordedFrameMeta::from_camera_header(header),
+            points.payload(),
+            Some(labels.payload()),
+        )
+        .with_context(|| format!("record {}", path.display()))?;
+    }
+    labels.send().ctx(|| "send labels".into())?;
+    points.send().ctx(|| "send frame".into())?;
+    out.frames.notify()?;
+    Ok(render.valid)
+}
+
+/// A recording: one PCD file per executed grasp (the grasp history's length says how many
+/// were executed), the current one again after `republish_ms`.
 fn run_replay(
     args: &SensorArgs,
     dir: &std::path::Path,
@@ -226,27 +268,24 @@ fn run_replay(
 ) -> anyhow::Result<()> {
     let d = &args.deployment;
     let replay = pcd::ReplayDirectory::open(dir)?;
-    let node = ipc::node(d, "sensor")?;
-    let history_sub = ipc::history(&node, d)?
-        .subscriber_builder()
-        .create()
-        .ctx(|| "history subscriber".into())?;
-    let history_listener = ipc::listener(&node, d, services::CONTROL_HISTORY)?;
-    let camera_pub = ipc::camera_publisher(&ipc::camera(&node, d)?)?;
-    let labels_pub = ipc::labels_publisher(&ipc::labels(&node, d)?)?;
-    let camera_notifier = ipc::notifier(&node, d, services::CAMERA_POINTS)?;
-    let mut stats = StatsReporter::new(&node, d, "sensor")?;
+    let mut process = Process::open(d, "sensor")?;
+    let history = Input::subscribe(
+        &process,
+        &ipc::history(&process.node, d)?,
+        services::CONTROL_HISTORY,
+        "grasp history",
+    )?;
+    let out = CameraOut::open(&process)?;
     let mut frames = replay.frames(defaults);
     let mut executed_steps = 0u64;
     let mut published_steps = None;
-    let mut dropped = 0u64;
     let mut last_publish = Instant::now();
     let mut current: Option<pcd::ReplayedFrame> = None;
 
-    while ipc::wait(&node, &history_listener, Duration::from_millis(100)) {
-        while let Some(sample) = history_sub.receive().ctx(|| "receive history".into())? {
+    while process.wait(&history, Duration::from_millis(100)) {
+        history.drain(|sample| {
             executed_steps = executed_steps.max(sample.payload().len() as u64);
-        }
+        })?;
         let advance = published_steps != Some(executed_steps);
         if !advance && last_publish.elapsed().as_secs_f64() * 1e3 < args.config.republish_ms {
             continue;
@@ -262,49 +301,59 @@ fn run_replay(
                 }
                 None => {
                     tracing::info!("replay finished: no more PCD files");
+                    process.finish();
                     return Ok(());
                 }
             };
         }
         let Some(frame) = &current else { continue };
         let started = Instant::now();
-        let n = frame.points.len();
         let frame_id = monotonic_ns();
-        let mut header = frame
-            .meta
-            .to_camera_header(frame.labels.is_some(), frame_id);
-        header.frame_id = frame_id;
-        if let Err(e) = header.validate(n) {
-            dropped += 1;
-            tracing::warn!(error = %e, dropped, "dropped a replayed frame the wire cannot carry");
-            published_steps = Some(executed_steps);
+        published_steps = Some(executed_steps);
+        let header = CameraHeader {
+            frame_id,
+            ..frame
+                .meta
+                .to_camera_header(frame.labels.is_some(), frame_id)
+        };
+        if let Err(e) = header.validate(frame.points.len()) {
+            process.drops.record("replayed frame", e);
             continue;
         }
-        if let Some(labels) = &frame.labels {
-            let mut l = labels_pub
-                .loan_slice_uninit(n)
-                .ctx(|| "loan labels".into())?
-                .write_from_slice(labels);
-            *l.user_header_mut() = LabelHeader {
-                version: WIRE_VERSION,
-                width: header.width,
-                height: header.height,
-                _pad: 0,
-                frame_id,
-            };
-            l.send().ctx(|| "send labels".into())?;
-        }
-        let mut sample = camera_pub
-            .loan_slice_uninit(n)
-            .ctx(|| "loan camera frame".into())?
-            .write_from_slice(&frame.points);
-        *sample.user_header_mut() = header;
-        sample.send().ctx(|| "send frame".into())?;
-        camera_notifier.notify().ctx(|| "notify camera".into())?;
-        published_steps = Some(executed_steps);
+        publish_copy(&out, &header, &frame.points, frame.labels.as_deref())?;
         last_publish = Instant::now();
+        let stats = &mut process.stats;
         stats.record(frame_id, "replay", started, args.config.budget_ms);
         stats.flush(frame_id)?;
     }
+    process.finish();
+    Ok(())
+}
+
+/// Publish a frame held in memory (a replayed file): labels first, then the cloud.
+fn publish_copy(
+    out: &CameraOut,
+    header: &CameraHeader,
+    points: &[PointXYZRGB],
+    labels: Option<&[u16]>,
+) -> anyhow::Result<()> {
+    if let Some(labels) = labels {
+        let mut sample = out
+            .labels
+            .loan_slice_uninit(labels.len())
+            .ctx(|| "loan labels".into())?
+            .write_from_slice(labels);
+        *sample.user_header_mut() = label_header(header);
+        sample.send().ctx(|| "send labels".into())?;
+    }
+    let mut sample = out
+        .frames
+        .publisher
+        .loan_slice_uninit(points.len())
+        .ctx(|| "loan camera frame".into())?
+        .write_from_slice(points);
+    *sample.user_header_mut() = *header;
+    sample.send().ctx(|| "send frame".into())?;
+    out.frames.notify()?;
     Ok(())
 }

@@ -1,0 +1,161 @@
+//! Writing one belief straight into a shared-memory sample of `belief/particles`.
+//!
+//! The message is laid out and checked before anything is loaned: a belief that does not fit
+//! the wire caps (or is inconsistent) is refused with a [`BeliefError`], so the caller drops
+//! that frame and the process goes on. Only an iceoryx2 failure is an error of the process.
+
+use crate::{Belief, SamplerReport};
+use jumble_ipc::{Ipc, IpcContext, IpcError};
+use jumble_types::WireError;
+use jumble_types::belief::{
+    BeliefCounts, BeliefHeader, MAX_PARTICLES, N_SECTIONS, ParticleRecord, Section, sections_mut,
+};
+use jumble_types::messages::{CameraHeader, WIRE_VERSION};
+use jumble_types::time::monotonic_ns;
+
+/// Why a belief cannot be sent.
+#[derive(Debug, thiserror::Error)]
+pub enum BeliefError {
+    #[error("belief layout: {0}")]
+    Layout(#[from] WireError),
+    #[error("{0}")]
+    Inconsistent(String),
+}
+
+/// Publish `belief` of `frame`. The outer error is iceoryx2's; the inner one says why this
+/// belief was refused (nothing was sent).
+pub fn publish_belief(
+    publisher: &iceoryx2::port::publisher::Publisher<Ipc, [u8], BeliefHeader>,
+    frame: &CameraHeader,
+    belief: &Belief,
+) -> Result<Result<(), BeliefError>, IpcError> {
+    let layout = match Layout::of(belief) {
+        Ok(layout) => layout,
+        Err(e) => return Ok(Err(e)),
+    };
+    let sample = publisher
+        .loan_slice_uninit(layout.bytes)
+        .ctx(|| "loan belief".into())?;
+    let mut sample = sample.write_from_fn(|_| 0u8);
+    if let Err(e) = layout.write(belief, sample.payload_mut()) {
+        // Dropping the unsent sample returns it to the pool.
+        return Ok(Err(e));
+    }
+    *sample.user_header_mut() = header(frame, belief, &layout);
+    sample.send().ctx(|| "send belief".into())?;
+    Ok(Ok(()))
+}
+
+/// The section table of one belief message, and what it holds.
+struct Layout {
+    counts: BeliefCounts,
+    sections: [Section; N_SECTIONS],
+    bytes: usize,
+}
+
+impl Layout {
+    /// Particles beyond the wire cap ([`MAX_PARTICLES`]) are left out.
+    fn of(belief: &Belief) -> Result<Layout, BeliefError> {
+        let set = &belief.set;
+        let particles = &belief.particles[..belief.particles.len().min(MAX_PARTICLES)];
+        let counts = BeliefCounts {
+            patches: set.patches.len(),
+            points: set.points.len(),
+            edges: set.edges.len(),
+            particles: particles.len(),
+            hidden: particles.iter().map(|p| p.hidden.len()).sum(),
+        };
+        if belief.pairs.len() != counts.pairs() {
+            return Err(BeliefError::Inconsistent(format!(
+                "pair probabilities: {} for {} patches",
+                belief.pairs.len(),
+                counts.patches
+            )));
+        }
+        let n = counts.patches;
+        if let Some((k, p)) = particles
+            .iter()
+            .enumerate()
+            .find(|(_, p)| p.labels.len() != n)
+        {
+            return Err(BeliefError::Inconsistent(format!(
+                "particle {k} labels {} patches, the frame has {n}",
+                p.labels.len()
+            )));
+        }
+        let (sections, bytes) = counts.layout()?;
+        Ok(Layout {
+            counts,
+            sections,
+            bytes,
+        })
+    }
+
+    fn write(&self, belief: &Belief, payload: &mut [u8]) -> Result<(), BeliefError> {
+        let set = &belief.set;
+        let n = self.counts.patches;
+        let particles = &belief.particles[..self.counts.particles];
+        let s = sections_mut(payload, &self.sections)?;
+        s.patches.copy_from_slice(&set.patches);
+        s.points.copy_from_slice(&set.points);
+        s.pairs.copy_from_slice(&belief.pairs);
+        s.edges.copy_from_slice(&set.edges);
+        let total: f64 = particles.iter().map(|p| p.weight as f64).sum();
+        let mut hidden_at = 0usize;
+        for (k, p) in particles.iter().enumerate() {
+            let n_hyp = p.labels.iter().map(|&l| l as usize + 1).max().unwrap_or(0);
+            s.particles[k] = ParticleRecord {
+                weight: if total > 0.0 {
+                    (p.weight as f64 / total) as f32
+                } else {
+                    1.0 / particles.len() as f32
+                },
+                n_hypotheses: n_hyp as u16,
+                n_hidden: p.hidden.len() as u16,
+                hidden_start: hidden_at as u32,
+            };
+            s.labels[k * n..(k + 1) * n].copy_from_slice(&p.labels);
+            s.hidden[hidden_at..hidden_at + p.hidden.len()].copy_from_slice(&p.hidden);
+            hidden_at += p.hidden.len();
+        }
+        Ok(())
+    }
+}
+
+fn header(frame: &CameraHeader, belief: &Belief, layout: &Layout) -> BeliefHeader {
+    let counts = &layout.counts;
+    let report: &SamplerReport = &belief.report;
+    let best = belief.particles[..counts.particles]
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.weight.total_cmp(&b.1.weight))
+        .map_or(0, |(k, _)| k as u32);
+    BeliefHeader {
+        version: WIRE_VERSION,
+        n_patches: counts.patches as u32,
+        n_points: counts.points as u32,
+        n_edges: counts.edges as u32,
+        n_particles: counts.particles as u32,
+        n_hidden: counts.hidden as u32,
+        best_particle: best,
+        perception: belief.mode as u8,
+        coalesced: u8::from(report.coalesced),
+        deadline_missed: u8::from(report.deadline_missed),
+        truncated: u8::from(belief.set.dropped > 0),
+        frame_id: frame.frame_id,
+        capture_ns: frame.capture_ns,
+        published_ns: monotonic_ns(),
+        samples_drawn: report.samples_drawn,
+        min_ess: report.min_ess,
+        elapsed_ms: report.elapsed_ms,
+        width: frame.width,
+        height: frame.height,
+        world_from_camera: frame.world_from_camera,
+        workspace: frame.workspace,
+        table_z: frame.table_z,
+        episode: frame.episode,
+        step: frame.step,
+        _pad: 0,
+        sections: layout.sections,
+    }
+}

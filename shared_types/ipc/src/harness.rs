@@ -1,0 +1,557 @@
+//! The one process harness: what every jumble service does around its work.
+//!
+//! A service is a loop: sleep until an input's event fires, take the newest sample, validate it,
+//! do the work under the stage's budget, publish, record the stage timings. The harness owns the
+//! parts that are the same everywhere, so each service's `run` reads like its job:
+//!
+//! - [`Process`]: the node, the deployment, the stats reporter and the [`Drops`] counter.
+//! - [`Input`]: a subscriber and the listener of its event service; [`Input::newest`] drains the
+//!   buffer and keeps only the newest sample (a stage that fell behind skips the backlog).
+//! - [`Output`]: a publisher and the notifier of its event service.
+//! - [`LatestHistory`]: the newest valid grasp history, per episode (sampler and planner).
+//!
+//! The rule for bad input is the same in every process: a sample that fails validation is
+//! dropped and counted under its reason ([`Drops::record`]), never the end of the process.
+//! Only an iceoryx2 failure (the shared memory itself is gone) ends the loop with an error, and
+//! the supervisor restarts the process.
+
+use crate::open::{self, Ipc, IpcContext, IpcError};
+use crate::stats::StatsReporter;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use jumble_types::messages::{HistoryEntry, HistoryHeader};
+use jumble_types::services::Deployment;
+use std::collections::BTreeMap;
+use std::fmt::{Debug, Display};
+use std::time::{Duration, Instant};
+
+/// Inputs a process dropped, counted by reason.
+#[derive(Debug, Default)]
+pub struct Drops {
+    by_reason: BTreeMap<String, u64>,
+}
+
+impl Drops {
+    /// Count one dropped `input` (e.g. "camera frame") and log why; returns how many inputs were
+    /// dropped for this reason so far.
+    pub fn record(&mut self, input: &str, why: impl Display) -> u64 {
+        let why = why.to_string();
+        let key = format!("{input}: {}", reason_class(&why));
+        let count = self.by_reason.entry(key).or_insert(0);
+        *count += 1;
+        tracing::warn!(input, why = %why, dropped = *count, "dropped an input");
+        *count
+    }
+
+    pub fn total(&self) -> u64 {
+        self.by_reason.values().sum()
+    }
+
+    /// Count per reason class, e.g. `{"camera frame: wire version": 2}`.
+    pub fn by_reason(&self) -> &BTreeMap<String, u64> {
+        &self.by_reason
+    }
+}
+
+/// The stable part of an error message (up to the first digit), so that "length 3, expected 4"
+/// and "length 5, expected 4" count under one reason.
+fn reason_class(why: &str) -> &str {
+    let end = why.find(|c: char| c.is_ascii_digit()).unwrap_or(why.len());
+    why[..end]
+        .trim_end_matches([' ', ':', '#', '(', ','])
+        .trim_end()
+}
+
+/// One jumble process on the bus.
+pub struct Process {
+    pub node: Node<Ipc>,
+    pub deployment: Deployment,
+    pub stats: StatsReporter,
+    pub drops: Drops,
+    name: &'static str,
+}
+
+impl Process {
+    /// The node of process `name` (e.g. "sampler") and its `stats/<name>` reporter.
+    pub fn open(deployment: &Deployment, name: &'static str) -> Result<Process, IpcError> {
+        let node = open::node(deployment, name)?;
+        let stats = StatsReporter::new(&node, deployment, name)?;
+        Ok(Process {
+            node,
+            deployment: deployment.clone(),
+            stats,
+            drops: Drops::default(),
+            name,
+        })
+    }
+
+    pub fn name(&self) -> &'static str {
+        self.name
+    }
+
+    /// Sleep until `wake`'s event fires or `timeout` passes. False once the process was asked
+    /// to terminate (SIGINT/SIGTERM): the loop ends.
+    pub fn wait(&self, wake: &impl Wake, timeout: Duration) -> bool {
+        open::wait(&self.node, wake.listener(), timeout)
+    }
+
+    /// Sleep for `timeout` with no input to wake on; false once asked to terminate.
+    pub fn sleep(&self, timeout: Duration) -> bool {
+        self.node.wait(timeout).is_ok()
+    }
+
+    /// The end of the loop: one line that says what was dropped.
+    pub fn finish(&self) {
+        tracing::info!(
+            process = self.name,
+            dropped = self.drops.total(),
+            reasons = ?self.drops.by_reason(),
+            "shutting down"
+        );
+    }
+}
+
+/// What a process sleeps on: an [`Input`]'s event, or a bare listener (a request-response
+/// server's inbox).
+pub trait Wake {
+    fn listener(&self) -> &Listener<Ipc>;
+}
+
+impl Wake for Listener<Ipc> {
+    fn listener(&self) -> &Listener<Ipc> {
+        self
+    }
+}
+
+impl<S> Wake for Input<S> {
+    fn listener(&self) -> &Listener<Ipc> {
+        &self.listener
+    }
+}
+
+/// A subscriber whose samples can be received, sized payload or slice alike.
+pub trait Receive {
+    type Sample;
+    fn receive_sample(&self) -> Result<Option<Self::Sample>, IpcError>;
+}
+
+impl<P, H> Receive for Subscriber<Ipc, P, H>
+where
+    P: IceoryxSend + Debug,
+    H: Debug + ZeroCopySend,
+{
+    type Sample = Sample<Ipc, P, H>;
+    fn receive_sample(&self) -> Result<Option<Self::Sample>, IpcError> {
+        self.receive().ctx(|| "receive".into())
+    }
+}
+
+impl<P, H> Receive for Subscriber<Ipc, [P], H>
+where
+    P: Debug + ZeroCopySend,
+    H: Debug + ZeroCopySend,
+{
+    type Sample = Sample<Ipc, [P], H>;
+    fn receive_sample(&self) -> Result<Option<Self::Sample>, IpcError> {
+        self.receive().ctx(|| "receive".into())
+    }
+}
+
+/// A subscription to a data service and the listener of its event service.
+pub struct Input<S> {
+    pub subscriber: S,
+    listener: Listener<Ipc>,
+    /// What one sample is, for logs and drop counts ("camera frame").
+    what: &'static str,
+}
+
+impl<P, H> Input<Subscriber<Ipc, P, H>>
+where
+    P: Debug + IceoryxSend + ?Sized + 'static,
+    H: Debug + ZeroCopySend,
+    Subscriber<Ipc, P, H>: Receive,
+{
+    /// Subscribe to the service `factory` opened (`data_service` is its name in
+    /// `jumble_types::services`, whose event wakes the process).
+    pub fn subscribe(
+        process: &Process,
+        factory: &PubSubFactory<Ipc, P, H>,
+        data_service: &str,
+        what: &'static str,
+    ) -> Result<Self, IpcError> {
+        let subscriber = factory
+            .subscriber_builder()
+            .create()
+            .ctx(|| format!("{what} subscriber"))?;
+        Input::new(process, data_service, what, subscriber)
+    }
+}
+
+impl<S: Receive> Input<S> {
+    /// Subscribe to `data_service` (a name of `jumble_types::services`) through `subscriber`.
+    pub fn new(
+        process: &Process,
+        data_service: &str,
+        what: &'static str,
+        subscriber: S,
+    ) -> Result<Input<S>, IpcError> {
+        let listener = open::listener(&process.node, &process.deployment, data_service)?;
+        Ok(Input {
+            subscriber,
+            listener,
+            what,
+        })
+    }
+
+    /// Every pending sample, oldest first.
+    pub fn drain(&self, mut each: impl FnMut(S::Sample)) -> Result<(), IpcError> {
+        while let Some(sample) = self
+            .subscriber
+            .receive_sample()
+            .ctx(|| format!("receive {}", self.what))?
+        {
+            each(sample);
+        }
+        Ok(())
+    }
+
+    /// The newest pending sample, not yet validated; older ones are skipped (only the newest
+    /// matters). For payloads whose validation is also their parsing (a belief view borrows
+    /// the sample): parse it, and [`Drops::record`] it under [`Input::what`] when that fails.
+    pub fn take_newest(&self) -> Result<Option<S::Sample>, IpcError> {
+        let mut newest = None;
+        self.drain(|s| newest = Some(s))?;
+        Ok(newest)
+    }
+
+    /// The newest pending sample if it passes `validate`; older ones are skipped, and a newest
+    /// one that fails is dropped and counted.
+    pub fn newest<E: Display>(
+        &self,
+        drops: &mut Drops,
+        validate: impl FnOnce(&S::Sample) -> Result<(), E>,
+    ) -> Result<Option<S::Sample>, IpcError> {
+        Ok(self
+            .take_newest()?
+            .and_then(|sample| self.checked(drops, sample, validate)))
+    }
+
+    /// `sample` if it passes `validate`; otherwise dropped and counted.
+    pub fn checked<E: Display>(
+        &self,
+        drops: &mut Drops,
+        sample: S::Sample,
+        validate: impl FnOnce(&S::Sample) -> Result<(), E>,
+    ) -> Option<S::Sample> {
+        match validate(&sample) {
+            Ok(()) => Some(sample),
+            Err(e) => {
+                drops.record(self.what, e);
+                None
+            }
+        }
+    }
+
+    pub fn what(&self) -> &'static str {
+        self.what
+    }
+}
+
+/// A publisher and the notifier of its event service: [`Output::notify`] after each send wakes
+/// the consumers, which sleep in [`Process::wait`] instead of polling.
+pub struct Output<P: IceoryxSend + Debug + ?Sized + 'static, H: Debug + ZeroCopySend> {
+    pub publisher: Publisher<Ipc, P, H>,
+    notifier: Notifier<Ipc>,
+    what: &'static str,
+}
+
+impl<P: IceoryxSend + Debug + ?Sized + 'static, H: Debug + ZeroCopySend> Output<P, H> {
+    pub fn new(
+        process: &Process,
+        data_service: &str,
+        what: &'static str,
+        publisher: Publisher<Ipc, P, H>,
+    ) -> Result<Output<P, H>, IpcError> {
+        let notifier = open::notifier(&process.node, &process.deployment, data_service)?;
+        Ok(Output {
+            publisher,
+            notifier,
+            what,
+        })
+    }
+
+    /// Wake the consumers after a send.
+    pub fn notify(&self) -> Result<(), IpcError> {
+        self.notifier
+            .notify()
+            .map(|_| ())
+            .ctx(|| format!("notify {}", self.what))
+    }
+}
+
+/// The newest valid grasp history on `control/history`, and the episode it belongs to. The
+/// sampler conditions its belief on it and the planner avoids repeating failed grasps; both use
+/// it only for frames of the same episode.
+pub struct LatestHistory {
+    input: Input<Subscriber<Ipc, [HistoryEntry], HistoryHeader>>,
+    entries: Vec<HistoryEntry>,
+    episode: Option<u32>,
+}
+
+impl LatestHistory {
+    pub fn subscribe(process: &Process) -> Result<LatestHistory, IpcError> {
+        let factory = open::history(&process.node, &process.deployment)?;
+        Ok(LatestHistory {
+            input: Input::subscribe(
+                process,
+                &factory,
+                jumble_types::services::CONTROL_HISTORY,
+                "grasp history",
+            )?,
+            entries: Vec::new(),
+            episode: None,
+        })
+    }
+
+    /// Take every pending history; keep the newest valid one, drop and count the others.
+    pub fn refresh(&mut self, drops: &mut Drops) -> Result<(), IpcError> {
+        let mut pending = Vec::new();
+        self.input.drain(|s| pending.push(s))?;
+        for sample in pending {
+            let Some(sample) = self.input.checked(drops, sample, |s| validate_history(s)) else {
+                continue;
+            };
+            self.entries.clear();
+            self.entries.extend_from_slice(sample.payload());
+            self.episode = Some(sample.user_header().episode);
+        }
+        Ok(())
+    }
+
+    /// The history of `episode`; empty when the newest history is of another episode.
+    pub fn for_episode(&self, episode: u32) -> &[HistoryEntry] {
+        if self.episode == Some(episode) {
+            &self.entries
+        } else {
+            &[]
+        }
+    }
+}
+
+fn validate_history(
+    sample: &Sample<Ipc, [HistoryEntry], HistoryHeader>,
+) -> Result<(), jumble_types::WireError> {
+    let entries = sample.payload();
+    sample.user_header().validate(entries.len())?;
+    entries.iter().try_for_each(|e| e.validate())
+}
+
+/// The clock of one unit of work (a frame, a belief, an action) against its budget.
+#[derive(Clone, Copy, Debug)]
+pub struct Budget {
+    pub started: Instant,
+    pub budget_ms: f64,
+}
+
+impl Budget {
+    pub fn start(budget_ms: f64) -> Budget {
+        Budget {
+            started: Instant::now(),
+            budget_ms,
+        }
+    }
+
+    /// The instant by which the work must be done, keeping `reserve_ms` of the budget for
+    /// what follows it (writing and publishing the answer); at least `floor_ms` from the start.
+    pub fn deadline(&self, reserve_ms: f64, floor_ms: f64) -> Instant {
+        let ms = (self.budget_ms - reserve_ms).max(floor_ms).max(0.0);
+        self.started + Duration::from_secs_f64(ms / 1e3)
+    }
+
+    pub fn elapsed_ms(&self) -> f64 {
+        self.started.elapsed().as_secs_f64() * 1e3
+    }
+
+    pub fn missed(&self) -> bool {
+        self.elapsed_ms() > self.budget_ms
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reason_classes_ignore_the_numbers() {
+        assert_eq!(
+            reason_class("camera/points payload: length 3, expected 4"),
+            "camera/points payload: length"
+        );
+        assert_eq!(
+            reason_class("wire version 7 (this build speaks 1)"),
+            "wire version"
+        );
+        assert_eq!(reason_class("no valid return"), "no valid return");
+    }
+
+    #[test]
+    fn drops_are_counted_per_reason() {
+        let mut drops = Drops::default();
+        assert_eq!(
+            drops.record("camera frame", "wire version 7 (this build speaks 1)"),
+            1
+        );
+        assert_eq!(
+            drops.record("camera frame", "wire version 9 (this build speaks 1)"),
+            2
+        );
+        assert_eq!(drops.record("belief", "section `points`: out of bounds"), 1);
+        assert_eq!(drops.total(), 3);
+        assert_eq!(drops.by_reason()["camera frame: wire version"], 2);
+    }
+
+    #[test]
+    fn a_budget_keeps_its_reserve_and_floor() {
+        let b = Budget::start(100.0);
+        let d = b.deadline(10.0, 1.0) - b.started;
+        assert_eq!(d, Duration::from_millis(90));
+        let tight = Budget::start(5.0);
+        assert_eq!(
+            tight.deadline(10.0, 1.0) - tight.started,
+            Duration::from_millis(1)
+        );
+        assert!(!b.missed());
+    }
+}
+
+/// The harness on real shared memory: each test has its own deployment (own iceoryx2 prefix).
+#[cfg(test)]
+mod ipc_tests {
+    use super::*;
+    use jumble_types::messages::{PlanAction, WIRE_VERSION};
+    use jumble_types::services;
+
+    fn deployment(test: &str) -> Deployment {
+        Deployment::new(format!("h{}{test}", std::process::id())).unwrap()
+    }
+
+    fn action(frame_id: u64, version: u32) -> PlanAction {
+        PlanAction {
+            version,
+            frame_id,
+            ..bytemuck::Zeroable::zeroed()
+        }
+    }
+
+    #[test]
+    fn the_newest_valid_sample_is_taken_and_a_bad_one_is_dropped_and_counted() {
+        let d = deployment("newest");
+        let mut consumer = Process::open(&d, "consumer").unwrap();
+        let producer = Process::open(&d, "producer").unwrap();
+        let sub = open::action(&consumer.node, &d)
+            .unwrap()
+            .subscriber_builder()
+            .create()
+            .unwrap();
+        let input = Input::new(&consumer, services::PLAN_ACTION, "action", sub).unwrap();
+        let publisher = open::action(&producer.node, &d)
+            .unwrap()
+            .publisher_builder()
+            .create()
+            .unwrap();
+        let out = Output::new(&producer, services::PLAN_ACTION, "action", publisher).unwrap();
+        let validate = |s: &Sample<Ipc, PlanAction, ()>| s.payload().validate();
+
+        for frame in [1, 2, 3] {
+            out.publisher
+                .send_copy(action(frame, WIRE_VERSION))
+                .unwrap();
+        }
+        out.notify().unwrap();
+        assert!(consumer.wait(&input, Duration::from_secs(1)));
+        let newest = input.newest(&mut consumer.drops, validate).unwrap();
+        assert_eq!(
+            newest.map(|s| s.payload().frame_id),
+            Some(3),
+            "older samples are skipped"
+        );
+        assert_eq!(consumer.drops.total(), 0);
+
+        out.publisher
+            .send_copy(action(4, WIRE_VERSION + 1))
+            .unwrap();
+        out.notify().unwrap();
+        assert!(
+            input
+                .newest(&mut consumer.drops, validate)
+                .unwrap()
+                .is_none()
+        );
+        assert_eq!(consumer.drops.total(), 1);
+        assert_eq!(
+            consumer.drops.by_reason().keys().next().unwrap(),
+            "action: wire version"
+        );
+
+        // Nothing pending: no sample, nothing counted.
+        assert!(
+            input
+                .newest(&mut consumer.drops, validate)
+                .unwrap()
+                .is_none()
+        );
+        assert_eq!(consumer.drops.total(), 1);
+    }
+
+    #[test]
+    fn a_malformed_history_is_dropped_and_the_last_good_one_kept() {
+        let d = deployment("history");
+        let mut consumer = Process::open(&d, "consumer").unwrap();
+        let producer = Process::open(&d, "producer").unwrap();
+        let mut history = LatestHistory::subscribe(&consumer).unwrap();
+        let publisher =
+            open::history_publisher(&open::history(&producer.node, &d).unwrap()).unwrap();
+        let send = |header: HistoryHeader, entries: &[HistoryEntry]| {
+            let mut sample = publisher.loan_slice_uninit(entries.len()).unwrap();
+            *sample.user_header_mut() = header;
+            sample.write_from_slice(entries).send().unwrap();
+        };
+        let good = HistoryHeader {
+            version: WIRE_VERSION,
+            episode: 7,
+            ..bytemuck::Zeroable::zeroed()
+        };
+        let entry = HistoryEntry {
+            command_id: 3,
+            step: 0,
+            episode: 7,
+            ..bytemuck::Zeroable::zeroed()
+        };
+        send(good, &[entry]);
+        history.refresh(&mut consumer.drops).unwrap();
+        assert_eq!(history.for_episode(7).len(), 1);
+        assert!(
+            history.for_episode(6).is_empty(),
+            "another episode's history is not used"
+        );
+        assert_eq!(consumer.drops.total(), 0);
+        // A non-finite reward: dropped, the episode-7 history stays.
+        send(
+            HistoryHeader {
+                episode: 8,
+                cumulative_reward: f32::NAN,
+                ..good
+            },
+            &[],
+        );
+        history.refresh(&mut consumer.drops).unwrap();
+        assert_eq!(consumer.drops.total(), 1);
+        assert_eq!(history.for_episode(7).len(), 1);
+        assert!(history.for_episode(8).is_empty());
+    }
+}
