@@ -428,7 +428,7 @@ fn a_replayed_recording_without_labels_drives_the_learned_pipeline() {
         let frame = frame.expect("recorded frame reads back");
         jumble_sensor::pcd::write_frame(
             jumble_sensor::pcd::frame_path(&plain, n),
-            &frame.meta,
+            &frame.header,
             &frame.points,
             None,
         )

@@ -8,13 +8,13 @@
 pub mod pcd;
 
 use anyhow::Context;
-use jumble_sim::{Camera, Catalogue, Location, ObjectPose, ObjectState, SimConfig, WorldSnapshot};
+use jumble_ipc::StatsReporter;
 use jumble_ipc::{self as ipc, IpcContext};
+use jumble_sim::{Camera, Catalogue, Location, ObjectPose, ObjectState, SimConfig, WorldSnapshot};
 use jumble_types::messages::{
     CameraHeader, LabelHeader, MAX_CLOUD_POINTS, WIRE_VERSION, WorldObject,
 };
 use jumble_types::services::{self, Deployment};
-use jumble_ipc::StatsReporter;
 use jumble_types::time::monotonic_ns;
 use jumble_types::{LABEL_BACKGROUND, PointXYZRGB};
 use rand::SeedableRng;
@@ -190,13 +190,8 @@ fn run_sim(args: &SensorArgs, sim: &SimConfig, catalogue: &Catalogue) -> anyhow:
         *points.user_header_mut() = header;
         if let Some(dir) = &args.record {
             let path = dir.join(format!("{frame_id:020}.pcd"));
-            pcd::write_frame(
-                &path,
-                &pcd::RecordedFrameMeta::from_camera_header(&header),
-                points.payload(),
-                Some(labels.payload()),
-            )
-            .with_context(|| format!("record {}", path.display()))?;
+            pcd::write_frame(&path, &header, points.payload(), Some(labels.payload()))
+                .with_context(|| format!("record {}", path.display()))?;
         }
         // Labels first: the oracle sampler pairs them with the frame when the frame arrives.
         labels.send().ctx(|| "send labels".into())?;
@@ -270,9 +265,7 @@ fn run_replay(
         let started = Instant::now();
         let n = frame.points.len();
         let frame_id = monotonic_ns();
-        let mut header = frame
-            .meta
-            .to_camera_header(frame.labels.is_some(), frame_id);
+        let mut header = frame.camera_header(frame_id);
         header.frame_id = frame_id;
         if let Err(e) = header.validate(n) {
             dropped += 1;
