@@ -9,7 +9,7 @@ use super::records::{
 use super::sidecar::read_sidecar;
 use super::{MetaSource, PcdError, PcdProblem, ReplayDefaults, ReplayedFrame, check_dimensions};
 use jumble_types::{InstanceLabel, PointXYZRGB, Pose};
-use pcd_rs::{DataKind, DynReader, DynRecord, PcdMeta};
+use pcd_rs::{DataKind, DynReader, DynRecord, PcdMeta, Schema};
 use std::path::Path;
 
 /// Largest PCD file read (a 1280x1024 ascii cloud with a few extra fields is well below this);
@@ -57,6 +57,7 @@ pub(super) fn read_limited(path: &Path, max: u64) -> Result<Vec<u8>, PcdProblem>
     std::fs::read(path).map_err(PcdProblem::Io)
 }
 
+/// The points of a file, camera-frame; [`read_frame`] adds the header (sidecar or defaults).
 struct DecodedCloud {
     width: u32,
     height: u32,
@@ -64,6 +65,8 @@ struct DecodedCloud {
     labels: Option<Vec<InstanceLabel>>,
 }
 
+/// The cloud in a PCD file's bytes. The header is checked in full (format, dimensions, fields,
+/// record size, enough binary data, viewpoint) before any point is decoded.
 fn decode_pcd(bytes: &[u8]) -> Result<DecodedCloud, PcdProblem> {
     let (data_offset, data_kind) = find_data_section(bytes)?;
     if data_kind == "binary_compressed" {
@@ -88,17 +91,8 @@ fn decode_pcd(bytes: &[u8]) -> Result<DecodedCloud, PcdProblem> {
     }
     let mut cloud = CloudBuilder::new(&meta, &layout)?;
     match meta.data {
-        // Decoded straight from the bytes: pcd-rs' DynRecord allocates per field and point,
-        // which is several times slower on a full frame.
         DataKind::Binary => {
-            let offsets = field_offsets(&meta.field_defs);
-            let records = data.chunks_exact(record_bytes as usize);
-            for (index, record) in records.take(cloud.capacity()).enumerate() {
-                let index = index as u64;
-                let raw = raw_from_binary(record, &layout, &offsets, &meta.field_defs)
-                    .ok_or_else(|| mismatch(index))?;
-                cloud.push(index, raw)?;
-            }
+            decode_binary(data, &meta.field_defs, record_bytes, &layout, &mut cloud)?
         }
         DataKind::Ascii => decode_ascii(reader, &layout, &mut cloud)?,
     }
@@ -117,6 +111,26 @@ fn check_header(meta: &PcdMeta) -> Result<FieldLayout, PcdProblem> {
         });
     }
     layout_fields(&meta.field_defs)
+}
+
+/// The binary records (`record_bytes` each), decoded straight from the bytes: pcd-rs'
+/// `DynRecord` allocates per field and point, which is several times slower on a full frame.
+fn decode_binary(
+    data: &[u8],
+    schema: &Schema,
+    record_bytes: u64,
+    layout: &FieldLayout,
+    cloud: &mut CloudBuilder,
+) -> Result<(), PcdProblem> {
+    let offsets = field_offsets(schema);
+    let records = data.chunks_exact(record_bytes as usize);
+    for (index, record) in records.take(cloud.capacity()).enumerate() {
+        let index = index as u64;
+        let raw =
+            raw_from_binary(record, layout, &offsets, schema).ok_or_else(|| mismatch(index))?;
+        cloud.push(index, raw)?;
+    }
+    Ok(())
 }
 
 /// The ascii records, through pcd-rs.

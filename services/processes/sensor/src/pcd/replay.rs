@@ -3,7 +3,7 @@
 use super::{MetaSource, PcdError, PcdProblem, ReplayDefaults, ReplayedFrame, read_frame};
 use std::path::{Path, PathBuf};
 
-/// The `*.pcd` files of a directory, in name order (zero-pad names, see [`frame_path`]).
+/// The `*.pcd` files of a directory, in name order (zero-pad names, see [`frame_path`](super::frame_path)).
 #[derive(Clone, Debug)]
 pub struct ReplayDirectory {
     dir: PathBuf,
