@@ -323,7 +323,7 @@ impl LatestHistory {
         let mut pending = Vec::new();
         self.input.drain(|s| pending.push(s))?;
         for sample in pending {
-            let Some(sample) = self.input.checked(drops, sample, |s| validate_history(s)) else {
+            let Some(sample) = self.input.checked(drops, sample, validate_history) else {
                 continue;
             };
             self.entries.clear();

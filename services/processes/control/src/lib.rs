@@ -255,7 +255,7 @@ impl Controller {
         }
         let steps = self.log.episode_entries(ep).len() as u32;
         if action.kind == ACTION_STOP {
-            if !self.newest.is_some_and(|n| n.frame_id == action.frame_id) {
+            if self.newest.is_none_or(|n| n.frame_id != action.frame_id) {
                 return Ok(None);
             }
             self.log.append(HistoryRecord::EpisodeEnd {

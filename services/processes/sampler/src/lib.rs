@@ -9,7 +9,7 @@ pub mod belief;
 pub mod patches;
 pub mod publish;
 
-use jumble_ipc::{self as ipc, Budget, Input, IpcContext, LatestHistory, Output, Process};
+use jumble_ipc::{self as ipc, Budget, Input, LatestHistory, Output, Process};
 use jumble_types::CameraFrame;
 use jumble_types::belief::{HiddenRecord, PerceptionMode, pair_index};
 use jumble_types::messages::{CameraHeader, HistoryEntry};

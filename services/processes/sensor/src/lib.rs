@@ -245,13 +245,8 @@ fn render_frame(
     *points.user_header_mut() = *header;
     if let Some(dir) = &args.record {
         let path = dir.join(format!("{:020}.pcd", header.frame_id));
-        pcd::write_frame(
-            &path,
-            &pcd::RecordedFrameMeta::from_camera_header(header),
-            points.payload(),
-            Some(labels.payload()),
-        )
-        .with_context(|| format!("record {}", path.display()))?;
+        pcd::write_frame(&path, header, points.payload(), Some(labels.payload()))
+            .with_context(|| format!("record {}", path.display()))?;
     }
     labels.send().ctx(|| "send labels".into())?;
     points.send().ctx(|| "send frame".into())?;
@@ -312,9 +307,7 @@ fn run_replay(
         published_steps = Some(executed_steps);
         let header = CameraHeader {
             frame_id,
-            ..frame
-                .meta
-                .to_camera_header(frame.labels.is_some(), frame_id)
+            ..frame.camera_header(frame_id)
         };
         if let Err(e) = header.validate(frame.points.len()) {
             process.drops.record("replayed frame", e);
