@@ -15,7 +15,7 @@
 //! Only an iceoryx2 failure (the shared memory itself is gone) ends the loop with an error, and
 //! the supervisor restarts the process.
 
-use crate::open::{self, Ipc, IpcContext, IpcError};
+use crate::open::{self, Ipc, IpcContext, IpcError, OpenTopic};
 use crate::stats::StatsReporter;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -23,7 +23,6 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
-use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use jumble_types::messages::{HistoryEntry, HistoryHeader};
 use jumble_types::services::Deployment;
 use std::collections::BTreeMap;
@@ -94,6 +93,28 @@ impl Process {
         self.name
     }
 
+    /// Subscribe to `topic`, waking on its event.
+    pub fn subscribe<T: OpenTopic>(&self, topic: &T) -> Result<TopicInput<T>, IpcError>
+    where
+        Subscriber<Ipc, T::Payload, T::Header>: Receive,
+    {
+        let subscriber = topic
+            .open(&self.node, &self.deployment)?
+            .subscriber_builder()
+            .create()
+            .ctx(|| format!("{} subscriber", topic.name()))?;
+        Input::new(self, topic.name(), topic.what(), subscriber)
+    }
+
+    /// Publish on `topic`, notifying its event after each send.
+    pub fn publish<T: OpenTopic>(
+        &self,
+        topic: &T,
+    ) -> Result<Output<T::Payload, T::Header>, IpcError> {
+        let publisher = topic.publisher(&topic.open(&self.node, &self.deployment)?)?;
+        Output::new(self, topic.name(), topic.what(), publisher)
+    }
+
     /// Sleep until `wake`'s event fires or `timeout` passes. False once the process was asked
     /// to terminate (SIGINT/SIGTERM): the loop ends.
     pub fn wait(&self, wake: &impl Wake, timeout: Duration) -> bool {
@@ -162,34 +183,16 @@ where
     }
 }
 
+/// The [`Input`] of a topic's subscriber.
+pub type TopicInput<T> =
+    Input<Subscriber<Ipc, <T as OpenTopic>::Payload, <T as OpenTopic>::Header>>;
+
 /// A subscription to a data service and the listener of its event service.
 pub struct Input<S> {
     pub subscriber: S,
     listener: Listener<Ipc>,
     /// What one sample is, for logs and drop counts ("camera frame").
     what: &'static str,
-}
-
-impl<P, H> Input<Subscriber<Ipc, P, H>>
-where
-    P: Debug + IceoryxSend + ?Sized + 'static,
-    H: Debug + ZeroCopySend,
-    Subscriber<Ipc, P, H>: Receive,
-{
-    /// Subscribe to the service `factory` opened (`data_service` is its name in
-    /// `jumble_types::services`, whose event wakes the process).
-    pub fn subscribe(
-        process: &Process,
-        factory: &PubSubFactory<Ipc, P, H>,
-        data_service: &str,
-        what: &'static str,
-    ) -> Result<Self, IpcError> {
-        let subscriber = factory
-            .subscriber_builder()
-            .create()
-            .ctx(|| format!("{what} subscriber"))?;
-        Input::new(process, data_service, what, subscriber)
-    }
 }
 
 impl<S: Receive> Input<S> {
@@ -305,14 +308,8 @@ pub struct LatestHistory {
 
 impl LatestHistory {
     pub fn subscribe(process: &Process) -> Result<LatestHistory, IpcError> {
-        let factory = open::history(&process.node, &process.deployment)?;
         Ok(LatestHistory {
-            input: Input::subscribe(
-                process,
-                &factory,
-                jumble_types::services::CONTROL_HISTORY,
-                "grasp history",
-            )?,
+            input: process.subscribe(&open::HISTORY)?,
             entries: Vec::new(),
             episode: None,
         })

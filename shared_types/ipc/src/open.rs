@@ -1,8 +1,8 @@
 //! The iceoryx2 services of jumble, opened the same way by every process: one node per process
 //! with the deployment's file prefix, and one opener per service so that every process opens a
 //! service with the same quality-of-service settings (iceoryx2 refuses to open a service with
-//! incompatible settings). The settings of every publish-subscribe service are one table below
-//! ([`PubSub`] constants), next to the opener that uses them.
+//! incompatible settings). Every publish-subscribe service is one [`Topic`] constant below: its
+//! name, payload, user header and quality of service in one place.
 //!
 //! Each data service has a companion event service (`<name>/event`): a producer notifies it
 //! after sending, so consumers sleep in `Listener::timed_wait` instead of polling.
@@ -22,7 +22,9 @@ use jumble_types::messages::{
     MAX_WORLD_OBJECTS, PlanAction, StageSample, StatsHeader, WorldHeader, WorldObject,
 };
 use jumble_types::services::{self, Deployment};
+use std::borrow::Cow;
 use std::fmt::Debug;
+use std::marker::PhantomData;
 use std::time::Duration;
 
 /// The iceoryx2 service variant used everywhere (inter-process, shared memory).
@@ -107,195 +109,293 @@ fn service_name(deployment: &Deployment, name: &str) -> Result<ServiceName, IpcE
 const MAX_NODES: usize = 16;
 
 /// The quality of service of one publish-subscribe service. Every process opens a service with
-/// the same values (iceoryx2 refuses incompatible ones), so they live here, one row a service.
-#[derive(Clone, Copy)]
-struct PubSub {
+/// the same values (iceoryx2 refuses incompatible ones), so they live here, in [`Topic`] rows.
+#[derive(Clone, Copy, Debug)]
+pub struct PubSub {
     /// Samples a subscriber buffers; with safe overflow the oldest is dropped when full.
-    buffer: usize,
+    pub buffer: usize,
     /// Samples a subscriber may hold at once (iceoryx2's default when `None`).
-    borrowed: Option<usize>,
+    pub borrowed: Option<usize>,
     /// Samples a late subscriber receives on connecting.
-    history: usize,
-    subscribers: usize,
+    pub history: usize,
+    pub subscribers: usize,
+    /// Elements a publisher may loan in one slice (slice payloads).
+    pub max_len: usize,
+    /// Samples a publisher may have loaned at once (iceoryx2's default when `None`).
+    pub loaned: Option<usize>,
 }
 
-impl PubSub {
-    fn apply<P: Debug + IceoryxSend + ?Sized, H: Debug + ZeroCopySend>(
-        self,
-        builder: PubSubBuilder<P, H, Ipc>,
-    ) -> PubSubBuilder<P, H, Ipc> {
-        let builder = builder
-            .enable_safe_overflow(true)
-            .subscriber_max_buffer_size(self.buffer)
-            .history_size(self.history)
-            .max_publishers(2)
-            .max_subscribers(self.subscribers)
-            .max_nodes(MAX_NODES);
-        match self.borrowed {
-            Some(n) => builder.subscriber_max_borrowed_samples(n),
-            None => builder,
+/// One publish-subscribe service of jumble: its name, what one sample is (for logs and drop
+/// counts), payload `P`, user header `H`, and its quality of service. The table of every
+/// service is the constants below; [`Topic::open`] opens one.
+pub struct Topic<P: ?Sized, H> {
+    pub service: Cow<'static, str>,
+    pub what: &'static str,
+    pub qos: PubSub,
+    /// Payload alignment when the payload is raw bytes holding typed sections.
+    pub align: Option<usize>,
+    types: PhantomData<fn(&P, &H)>,
+}
+
+impl<P: ?Sized, H> Topic<P, H> {
+    const fn new(service: &'static str, what: &'static str, qos: PubSub) -> Topic<P, H> {
+        Topic {
+            service: Cow::Borrowed(service),
+            what,
+            qos,
+            align: None,
+            types: PhantomData,
         }
+    }
+
+    const fn aligned(mut self, align: usize) -> Topic<P, H> {
+        self.align = Some(align);
+        self
     }
 }
 
-const CAMERA_QOS: PubSub = PubSub {
+impl<P: Debug + IceoryxSend + ?Sized, H: Debug + ZeroCopySend> Topic<P, H> {
+    fn builder(
+        &self,
+        node: &Node<Ipc>,
+        d: &Deployment,
+    ) -> Result<PubSubBuilder<P, H, Ipc>, IpcError> {
+        let q = self.qos;
+        let mut builder = node
+            .service_builder(&service_name(d, &self.service)?)
+            .publish_subscribe::<P>()
+            .user_header::<H>()
+            .enable_safe_overflow(true)
+            .subscriber_max_buffer_size(q.buffer)
+            .history_size(q.history)
+            .max_publishers(2)
+            .max_subscribers(q.subscribers)
+            .max_nodes(MAX_NODES);
+        if let Some(n) = q.borrowed {
+            builder = builder.subscriber_max_borrowed_samples(n);
+        }
+        if let Some(align) = self.align {
+            let align = Alignment::new(align).ok_or_else(|| IpcError {
+                context: format!("{} alignment", self.service),
+                detail: "not a power of two".into(),
+            })?;
+            builder = builder.payload_alignment(align);
+        }
+        Ok(builder)
+    }
+}
+
+/// Opening a [`Topic`], whether its payload is a slice or a fixed-size value.
+pub trait OpenTopic {
+    type Payload: Debug + IceoryxSend + ?Sized + 'static;
+    type Header: Debug + ZeroCopySend;
+    fn name(&self) -> &str;
+    /// What one sample is, for logs and drop counts.
+    fn what(&self) -> &'static str;
+    /// Open (or create) the service.
+    fn open(
+        &self,
+        node: &Node<Ipc>,
+        d: &Deployment,
+    ) -> Result<PubSubFactory<Ipc, Self::Payload, Self::Header>, IpcError>;
+    /// A publisher with the topic's limits.
+    fn publisher(
+        &self,
+        service: &PubSubFactory<Ipc, Self::Payload, Self::Header>,
+    ) -> Result<Publisher<Ipc, Self::Payload, Self::Header>, IpcError>;
+}
+
+impl<P: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend> OpenTopic for Topic<[P], H> {
+    type Payload = [P];
+    type Header = H;
+    fn name(&self) -> &str {
+        &self.service
+    }
+    fn what(&self) -> &'static str {
+        self.what
+    }
+    fn open(
+        &self,
+        node: &Node<Ipc>,
+        d: &Deployment,
+    ) -> Result<PubSubFactory<Ipc, [P], H>, IpcError> {
+        self.builder(node, d)?
+            .open_or_create()
+            .ctx(|| format!("open {}", self.service))
+    }
+    /// Slices of up to `qos.max_len` elements.
+    fn publisher(
+        &self,
+        service: &PubSubFactory<Ipc, [P], H>,
+    ) -> Result<Publisher<Ipc, [P], H>, IpcError> {
+        let mut builder = service
+            .publisher_builder()
+            .initial_max_slice_len(self.qos.max_len);
+        if let Some(n) = self.qos.loaned {
+            builder = builder.max_loaned_samples(n);
+        }
+        builder
+            .create()
+            .ctx(|| format!("{} publisher", self.service))
+    }
+}
+
+impl<P: Debug + IceoryxSend + ZeroCopySend + 'static, H: Debug + ZeroCopySend> OpenTopic
+    for Topic<P, H>
+{
+    type Payload = P;
+    type Header = H;
+    fn name(&self) -> &str {
+        &self.service
+    }
+    fn what(&self) -> &'static str {
+        self.what
+    }
+    fn open(&self, node: &Node<Ipc>, d: &Deployment) -> Result<PubSubFactory<Ipc, P, H>, IpcError> {
+        self.builder(node, d)?
+            .open_or_create()
+            .ctx(|| format!("open {}", self.service))
+    }
+    fn publisher(
+        &self,
+        service: &PubSubFactory<Ipc, P, H>,
+    ) -> Result<Publisher<Ipc, P, H>, IpcError> {
+        service
+            .publisher_builder()
+            .create()
+            .ctx(|| format!("{} publisher", self.service))
+    }
+}
+
+/// Newest-frame services: a subscriber keeps two and may hold both while working.
+const FRAMES: PubSub = PubSub {
     buffer: 2,
     borrowed: Some(2),
     history: 1,
     subscribers: 8,
+    max_len: MAX_CLOUD_POINTS,
+    loaned: Some(2),
 };
-const LABELS_QOS: PubSub = PubSub {
-    buffer: 4,
-    ..CAMERA_QOS
-};
-const BELIEF_QOS: PubSub = CAMERA_QOS;
-const ACTION_QOS: PubSub = PubSub {
+/// Small control messages: a few buffered, the last one replayed to a late subscriber.
+const CONTROL: PubSub = PubSub {
     buffer: 4,
     borrowed: None,
     history: 1,
     subscribers: 8,
+    max_len: 1,
+    loaned: None,
 };
-const HISTORY_QOS: PubSub = PubSub {
-    buffer: 8,
-    ..ACTION_QOS
-};
-const WORLD_QOS: PubSub = HISTORY_QOS;
-const STATS_QOS: PubSub = PubSub {
-    buffer: 64,
-    borrowed: None,
-    history: 0,
-    subscribers: 4,
-};
-
-/// The builder of publish-subscribe service `name` with payload `P`, user header `H` and the
-/// service's quality of service.
-fn pub_sub<P: Debug + IceoryxSend + ?Sized, H: Debug + ZeroCopySend>(
-    node: &Node<Ipc>,
-    d: &Deployment,
-    name: &str,
-    qos: PubSub,
-) -> Result<PubSubBuilder<P, H, Ipc>, IpcError> {
-    let builder = node
-        .service_builder(&service_name(d, name)?)
-        .publish_subscribe::<P>()
-        .user_header::<H>();
-    Ok(qos.apply(builder))
-}
-
-/// A publisher of slices up to `max_len` elements, with at most `loaned` samples out at once
-/// (iceoryx2's default when `None`).
-fn slice_publisher<P: Debug + ZeroCopySend, H: Debug + ZeroCopySend>(
-    service: &PubSubFactory<Ipc, [P], H>,
-    max_len: usize,
-    loaned: Option<usize>,
-    what: &str,
-) -> Result<Publisher<Ipc, [P], H>, IpcError> {
-    let builder = service.publisher_builder().initial_max_slice_len(max_len);
-    let builder = match loaned {
-        Some(n) => builder.max_loaned_samples(n),
-        None => builder,
-    };
-    builder.create().ctx(|| format!("{what} publisher"))
-}
 
 /// `camera/points`: organized clouds of at most a 1280x1024 camera.
-pub fn camera(node: &Node<Ipc>, d: &Deployment) -> Result<CameraService, IpcError> {
-    pub_sub::<[PointXYZRGB], CameraHeader>(node, d, services::CAMERA_POINTS, CAMERA_QOS)?
-        .open_or_create()
-        .ctx(|| "open camera/points".into())
-}
-
-pub fn camera_publisher(
-    service: &CameraService,
-) -> Result<Publisher<Ipc, [PointXYZRGB], CameraHeader>, IpcError> {
-    slice_publisher(service, MAX_CLOUD_POINTS, Some(2), "camera")
-}
-
+pub const CAMERA: Topic<[PointXYZRGB], CameraHeader> =
+    Topic::new(services::CAMERA_POINTS, "camera frame", FRAMES);
 /// `sim/labels`: the ground-truth instance label of every pixel (simulation only).
-pub fn labels(node: &Node<Ipc>, d: &Deployment) -> Result<LabelService, IpcError> {
-    pub_sub::<[u16], LabelHeader>(node, d, services::SIM_LABELS, LABELS_QOS)?
-        .open_or_create()
-        .ctx(|| "open sim/labels".into())
-}
-
-pub fn labels_publisher(
-    service: &LabelService,
-) -> Result<Publisher<Ipc, [u16], LabelHeader>, IpcError> {
-    slice_publisher(service, MAX_CLOUD_POINTS, None, "labels")
-}
-
+pub const LABELS: Topic<[u16], LabelHeader> = Topic::new(
+    services::SIM_LABELS,
+    "labels",
+    PubSub {
+        buffer: 4,
+        loaned: None,
+        ..FRAMES
+    },
+);
 /// `belief/particles`: one belief message as bytes, its sections 16-byte aligned.
-pub fn belief(node: &Node<Ipc>, d: &Deployment) -> Result<BeliefService, IpcError> {
-    let align = Alignment::new(SECTION_ALIGN).ok_or_else(|| IpcError {
-        context: "belief alignment".into(),
-        detail: "not a power of two".into(),
-    })?;
-    pub_sub::<[u8], BeliefHeader>(node, d, services::BELIEF_PARTICLES, BELIEF_QOS)?
-        .payload_alignment(align)
-        .open_or_create()
-        .ctx(|| "open belief/particles".into())
-}
-
-pub fn belief_publisher(
-    service: &BeliefService,
-) -> Result<Publisher<Ipc, [u8], BeliefHeader>, IpcError> {
-    slice_publisher(service, MAX_BELIEF_BYTES, Some(2), "belief")
-}
-
+pub const BELIEF: Topic<[u8], BeliefHeader> = Topic::new(
+    services::BELIEF_PARTICLES,
+    "belief",
+    PubSub {
+        max_len: MAX_BELIEF_BYTES,
+        ..FRAMES
+    },
+)
+.aligned(SECTION_ALIGN);
 /// `plan/action`: the planner's decision on one belief.
-pub fn action(node: &Node<Ipc>, d: &Deployment) -> Result<ActionService, IpcError> {
-    pub_sub::<PlanAction, ()>(node, d, services::PLAN_ACTION, ACTION_QOS)?
-        .open_or_create()
-        .ctx(|| "open plan/action".into())
-}
-
+pub const ACTION: Topic<PlanAction, ()> = Topic::new(services::PLAN_ACTION, "action", CONTROL);
 /// `control/history`: the grasp history of the current episode.
-pub fn history(node: &Node<Ipc>, d: &Deployment) -> Result<HistoryService, IpcError> {
-    pub_sub::<[HistoryEntry], HistoryHeader>(node, d, services::CONTROL_HISTORY, HISTORY_QOS)?
-        .open_or_create()
-        .ctx(|| "open control/history".into())
-}
-
-pub fn history_publisher(
-    service: &HistoryService,
-) -> Result<Publisher<Ipc, [HistoryEntry], HistoryHeader>, IpcError> {
-    slice_publisher(service, MAX_HISTORY, None, "history")
-}
-
+pub const HISTORY: Topic<[HistoryEntry], HistoryHeader> = Topic::new(
+    services::CONTROL_HISTORY,
+    "grasp history",
+    PubSub {
+        buffer: 8,
+        max_len: MAX_HISTORY,
+        ..CONTROL
+    },
+);
 /// `sim/world`: the simulated world after every change (simulation only).
+pub const WORLD: Topic<[WorldObject], WorldHeader> = Topic::new(
+    services::SIM_WORLD,
+    "world state",
+    PubSub {
+        buffer: 8,
+        max_len: MAX_WORLD_OBJECTS,
+        ..CONTROL
+    },
+);
+
+/// `stats/<process>`: the stage timings of one process (one service per process, so a
+/// function of the process name rather than a constant).
+pub fn stats_topic(process: &str) -> Topic<[StageSample], StatsHeader> {
+    Topic {
+        service: Cow::Owned(services::stats_service(process)),
+        ..Topic::new(
+            "stats",
+            "stats",
+            PubSub {
+                buffer: 64,
+                borrowed: None,
+                history: 0,
+                subscribers: 4,
+                max_len: MAX_STAGES_PER_MESSAGE,
+                loaned: None,
+            },
+        )
+    }
+}
+
+pub fn camera(node: &Node<Ipc>, d: &Deployment) -> Result<CameraService, IpcError> {
+    CAMERA.open(node, d)
+}
+pub fn camera_publisher(
+    s: &CameraService,
+) -> Result<Publisher<Ipc, [PointXYZRGB], CameraHeader>, IpcError> {
+    CAMERA.publisher(s)
+}
+pub fn labels(node: &Node<Ipc>, d: &Deployment) -> Result<LabelService, IpcError> {
+    LABELS.open(node, d)
+}
+pub fn labels_publisher(s: &LabelService) -> Result<Publisher<Ipc, [u16], LabelHeader>, IpcError> {
+    LABELS.publisher(s)
+}
+pub fn belief(node: &Node<Ipc>, d: &Deployment) -> Result<BeliefService, IpcError> {
+    BELIEF.open(node, d)
+}
+pub fn belief_publisher(s: &BeliefService) -> Result<Publisher<Ipc, [u8], BeliefHeader>, IpcError> {
+    BELIEF.publisher(s)
+}
+pub fn action(node: &Node<Ipc>, d: &Deployment) -> Result<ActionService, IpcError> {
+    ACTION.open(node, d)
+}
+pub fn action_publisher(s: &ActionService) -> Result<Publisher<Ipc, PlanAction, ()>, IpcError> {
+    ACTION.publisher(s)
+}
+pub fn history(node: &Node<Ipc>, d: &Deployment) -> Result<HistoryService, IpcError> {
+    HISTORY.open(node, d)
+}
+pub fn history_publisher(
+    s: &HistoryService,
+) -> Result<Publisher<Ipc, [HistoryEntry], HistoryHeader>, IpcError> {
+    HISTORY.publisher(s)
+}
 pub fn world(node: &Node<Ipc>, d: &Deployment) -> Result<WorldService, IpcError> {
-    pub_sub::<[WorldObject], WorldHeader>(node, d, services::SIM_WORLD, WORLD_QOS)?
-        .open_or_create()
-        .ctx(|| "open sim/world".into())
+    WORLD.open(node, d)
 }
-
 pub fn world_publisher(
-    service: &WorldService,
+    s: &WorldService,
 ) -> Result<Publisher<Ipc, [WorldObject], WorldHeader>, IpcError> {
-    slice_publisher(service, MAX_WORLD_OBJECTS, None, "world")
+    WORLD.publisher(s)
 }
-
-/// `stats/<process>`: the stage timings of one process.
 pub fn stats(node: &Node<Ipc>, d: &Deployment, process: &str) -> Result<StatsService, IpcError> {
-    let name = services::stats_service(process);
-    pub_sub::<[StageSample], StatsHeader>(node, d, &name, STATS_QOS)?
-        .open_or_create()
-        .ctx(|| format!("open stats/{process}"))
-}
-
-pub fn action_publisher(
-    service: &ActionService,
-) -> Result<Publisher<Ipc, PlanAction, ()>, IpcError> {
-    service
-        .publisher_builder()
-        .create()
-        .ctx(|| "action publisher".into())
-}
-
-pub fn stats_publisher(
-    service: &StatsService,
-) -> Result<Publisher<Ipc, [StageSample], StatsHeader>, IpcError> {
-    slice_publisher(service, MAX_STAGES_PER_MESSAGE, None, "stats")
+    stats_topic(process).open(node, d)
 }
 
 /// A request-response service with one server and a short queue: a command is answered

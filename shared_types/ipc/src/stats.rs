@@ -1,6 +1,6 @@
 //! Per-stage latency reporting on `stats/<process>`, and the matching tracing spans.
 
-use crate::open::{self as ipc, Ipc, IpcContext, IpcError};
+use crate::open::{self as ipc, Ipc, IpcContext, IpcError, OpenTopic};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
 use jumble_types::messages::{MAX_STAGES_PER_MESSAGE, StageSample, StatsHeader, WIRE_VERSION};
@@ -16,9 +16,10 @@ pub struct StatsReporter {
 
 impl StatsReporter {
     pub fn new(node: &Node<Ipc>, deployment: &Deployment, process: &str) -> Result<Self, IpcError> {
-        let service = ipc::stats(node, deployment, process)?;
+        let topic = ipc::stats_topic(process);
+        let service = topic.open(node, deployment)?;
         Ok(StatsReporter {
-            publisher: ipc::stats_publisher(&service)?,
+            publisher: topic.publisher(&service)?,
             pending: Vec::with_capacity(MAX_STAGES_PER_MESSAGE),
             prefix: process.to_string(),
         })

@@ -6,7 +6,7 @@ pub mod history;
 
 use anyhow::Context;
 use history::{HistoryLog, HistoryRecord};
-use jumble_ipc::{self as ipc, Input, Ipc, IpcContext, Output, Process};
+use jumble_ipc::{self as ipc, Ipc, IpcContext, Output, Process};
 use jumble_types::messages::{
     ACTION_STOP, CameraHeader, GraspCommand, GraspOutcome, HistoryEntry, HistoryHeader,
     MAX_HISTORY, PlanAction, WIRE_VERSION, decode_reason,
@@ -136,18 +136,8 @@ pub fn run(args: ControlArgs) -> anyhow::Result<()> {
 
     let mut process = Process::open(&d, "control")?;
     let node = &process.node;
-    let actions = Input::subscribe(
-        &process,
-        &ipc::action(node, &d)?,
-        services::PLAN_ACTION,
-        "action",
-    )?;
-    let frames = Input::subscribe(
-        &process,
-        &ipc::camera(node, &d)?,
-        services::CAMERA_POINTS,
-        "camera frame",
-    )?;
+    let actions = process.subscribe(&ipc::ACTION)?;
+    let frames = process.subscribe(&ipc::CAMERA)?;
     let arm = Arm {
         client: ipc::grasp(node, &d)?
             .client_builder()
@@ -156,12 +146,7 @@ pub fn run(args: ControlArgs) -> anyhow::Result<()> {
         notifier: ipc::notifier(node, &d, services::ARM_GRASP)?,
         timeout_ms: config.arm_timeout_ms,
     };
-    let history = Output::new(
-        &process,
-        services::CONTROL_HISTORY,
-        "grasp history",
-        ipc::history_publisher(&ipc::history(node, &d)?)?,
-    )?;
+    let history = process.publish(&ipc::HISTORY)?;
     let mut control = Controller {
         log,
         config,

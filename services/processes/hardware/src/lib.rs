@@ -350,12 +350,7 @@ pub fn run(args: HardwareArgs) -> anyhow::Result<()> {
         .ctx(|| "sim/episode server".into())?;
     // Clients notify `arm/grasp`'s event after a request to either service.
     let inbox = ipc::listener(node, &d, services::ARM_GRASP)?;
-    let world = Output::new(
-        &process,
-        services::SIM_WORLD,
-        "world",
-        ipc::world_publisher(&ipc::world(node, &d)?)?,
-    )?;
+    let world = process.publish(&ipc::WORLD)?;
     publish_world(&world, &arm)?;
 
     while process.wait(&inbox, Duration::from_millis(100)) {

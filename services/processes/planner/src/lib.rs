@@ -5,10 +5,10 @@
 pub mod manipulation;
 pub mod policy;
 
-use jumble_ipc::{self as ipc, Budget, Input, IpcContext, LatestHistory, Output, Process};
+use jumble_ipc::{self as ipc, Budget, IpcContext, LatestHistory, Process};
 use jumble_types::belief::BeliefView;
 use jumble_types::messages::{ACTION_STOP, PlanAction, WIRE_VERSION};
-use jumble_types::services::{self, Deployment};
+use jumble_types::services::Deployment;
 use jumble_types::time::monotonic_ns;
 use policy::{Decision, PlannerConfig, plan};
 use std::time::Duration;
@@ -27,19 +27,9 @@ pub fn run(args: PlannerArgs) -> anyhow::Result<()> {
     } = args;
     let model = jumble_grasp::GraspModel::new(config.grasp.clone())?;
     let mut process = Process::open(&d, "planner")?;
-    let beliefs = Input::subscribe(
-        &process,
-        &ipc::belief(&process.node, &d)?,
-        services::BELIEF_PARTICLES,
-        "belief",
-    )?;
+    let beliefs = process.subscribe(&ipc::BELIEF)?;
     let mut history = LatestHistory::subscribe(&process)?;
-    let actions = Output::new(
-        &process,
-        services::PLAN_ACTION,
-        "action",
-        ipc::action_publisher(&ipc::action(&process.node, &d)?)?,
-    )?;
+    let actions = process.publish(&ipc::ACTION)?;
 
     while process.wait(&beliefs, Duration::from_millis(200)) {
         history.refresh(&mut process.drops)?;

@@ -9,11 +9,11 @@ pub mod belief;
 pub mod patches;
 pub mod publish;
 
-use jumble_ipc::{self as ipc, Budget, Input, LatestHistory, Output, Process};
+use jumble_ipc::{self as ipc, Budget, LatestHistory, Process};
 use jumble_types::CameraFrame;
 use jumble_types::belief::{HiddenRecord, PerceptionMode, pair_index};
 use jumble_types::messages::{CameraHeader, HistoryEntry};
-use jumble_types::services::{self, Deployment};
+use jumble_types::services::Deployment;
 use patches::{NO_PATCH, PatchSet, build_patches};
 pub use publish::publish_belief;
 use serde::{Deserialize, Serialize};
@@ -115,26 +115,10 @@ pub fn run(args: SamplerArgs) -> anyhow::Result<()> {
     } = args;
     let mut stage = Stage::new(&config, grasp)?;
     let mut process = Process::open(&d, "sampler")?;
-    let node = &process.node;
-    let frames = Input::subscribe(
-        &process,
-        &ipc::camera(node, &d)?,
-        services::CAMERA_POINTS,
-        "camera frame",
-    )?;
-    let labels = Input::subscribe(
-        &process,
-        &ipc::labels(node, &d)?,
-        services::SIM_LABELS,
-        "labels",
-    )?;
+    let frames = process.subscribe(&ipc::CAMERA)?;
+    let labels = process.subscribe(&ipc::LABELS)?;
     let mut history = LatestHistory::subscribe(&process)?;
-    let beliefs = Output::new(
-        &process,
-        services::BELIEF_PARTICLES,
-        "belief",
-        ipc::belief_publisher(&ipc::belief(node, &d)?)?,
-    )?;
+    let beliefs = process.publish(&ipc::BELIEF)?;
     let mut truth: Option<(u64, Vec<u16>)> = None;
 
     while process.wait(&frames, Duration::from_millis(200)) {

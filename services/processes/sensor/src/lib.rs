@@ -9,12 +9,12 @@ pub mod pcd;
 
 use anyhow::Context;
 use iceoryx2::port::publisher::Publisher;
-use jumble_ipc::{self as ipc, Input, Ipc, IpcContext, Output, Process};
+use jumble_ipc::{self as ipc, Ipc, IpcContext, Output, Process};
 use jumble_sim::{Camera, Catalogue, Location, ObjectPose, ObjectState, SimConfig, WorldSnapshot};
 use jumble_types::messages::{
     CameraHeader, LabelHeader, MAX_CLOUD_POINTS, WIRE_VERSION, WorldHeader, WorldObject,
 };
-use jumble_types::services::{self, Deployment};
+use jumble_types::services::Deployment;
 use jumble_types::time::monotonic_ns;
 use jumble_types::{LABEL_BACKGROUND, PointXYZRGB};
 use rand::SeedableRng;
@@ -102,12 +102,7 @@ impl CameraOut {
     fn open(process: &Process) -> anyhow::Result<CameraOut> {
         let (node, d) = (&process.node, &process.deployment);
         Ok(CameraOut {
-            frames: Output::new(
-                process,
-                services::CAMERA_POINTS,
-                "camera frame",
-                ipc::camera_publisher(&ipc::camera(node, d)?)?,
-            )?,
+            frames: process.publish(&ipc::CAMERA)?,
             labels: ipc::labels_publisher(&ipc::labels(node, d)?)?,
         })
     }
@@ -152,12 +147,7 @@ fn run_sim(args: &SensorArgs, sim: &SimConfig, catalogue: &Catalogue) -> anyhow:
         "camera {width}x{height} exceeds the wire capacity"
     );
     let mut process = Process::open(d, "sensor")?;
-    let worlds = Input::subscribe(
-        &process,
-        &ipc::world(&process.node, d)?,
-        services::SIM_WORLD,
-        "world state",
-    )?;
+    let worlds = process.subscribe(&ipc::WORLD)?;
     let out = CameraOut::open(&process)?;
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(args.config.noise_seed ^ monotonic_ns());
     let mut world: Option<(WorldHeader, WorldSnapshot)> = None;
@@ -264,12 +254,7 @@ fn run_replay(
     let d = &args.deployment;
     let replay = pcd::ReplayDirectory::open(dir)?;
     let mut process = Process::open(d, "sensor")?;
-    let history = Input::subscribe(
-        &process,
-        &ipc::history(&process.node, d)?,
-        services::CONTROL_HISTORY,
-        "grasp history",
-    )?;
+    let history = process.subscribe(&ipc::HISTORY)?;
     let out = CameraOut::open(&process)?;
     let mut frames = replay.frames(defaults);
     let mut executed_steps = 0u64;
