@@ -17,6 +17,7 @@
 //! [`BeliefCounts::layout`] computes offsets for a writer; [`BeliefView::parse`] validates every field of
 //! a received message before handing out typed slices.
 
+use crate::domain::wire_codes;
 use crate::error::{WireError, fail_if, item_fails_if};
 use crate::geometry::{Aabb, Pose};
 use crate::messages::{WIRE_VERSION, check_calibration, finite3};
@@ -49,25 +50,21 @@ pub const MAX_BELIEF_BYTES: usize = {
 // The publisher reserves this much shared memory once per loan slot; keep it bounded.
 const _: () = assert!(MAX_BELIEF_BYTES < 16 * 1024 * 1024);
 
-/// How the patches and probabilities were made.
-#[repr(u8)]
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum PerceptionMode {
-    /// Patches and the single composition from ground-truth labels (an upper bound).
-    Oracle = 0,
-    /// Oversegmentation + learned pair probabilities + MCMC.
-    Learned = 1,
+wire_codes! {
+    /// How the patches and probabilities were made.
+    pub enum PerceptionMode: u8, field "perception" {
+        /// Patches and the single composition from ground-truth labels (an upper bound).
+        Oracle = 0 => "oracle",
+        /// Oversegmentation + learned pair probabilities + MCMC.
+        Learned = 1 => "learned",
+    }
 }
 
 /// Offset and byte length of one section inside the payload.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::Section")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::Section"))]
 pub struct Section {
     pub offset: u32,
     pub len: u32,
@@ -94,11 +91,8 @@ const SECTION_NAMES: [&str; N_SECTIONS] = [
 /// User header of `belief/particles`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::BeliefHeader")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::BeliefHeader"))]
 pub struct BeliefHeader {
     pub version: u32,
     pub n_patches: u32,
@@ -137,11 +131,8 @@ crate::messages::zeroed_default!(BeliefHeader);
 /// One oversegmentation patch (all coordinates in the world frame).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::PatchRecord")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::PatchRecord"))]
 pub struct PatchRecord {
     pub centroid: [f32; 3],
     pub normal: [f32; 3],
@@ -174,11 +165,8 @@ impl PatchRecord {
 /// One point of a patch: world-frame position and the pixel it came from (`v * width + u`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::PatchPoint")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::PatchPoint"))]
 pub struct PatchPoint {
     pub xyz: [f32; 3],
     pub pixel: u32,
@@ -187,11 +175,8 @@ pub struct PatchPoint {
 /// A possible direct connection between two patches (`a < b`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::EdgeRecord")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::EdgeRecord"))]
 pub struct EdgeRecord {
     pub a: u16,
     pub b: u16,
@@ -200,11 +185,8 @@ pub struct EdgeRecord {
 /// One weighted composition. Its per-patch labels are the `index`-th row of the labels section.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::ParticleRecord")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::ParticleRecord"))]
 pub struct ParticleRecord {
     pub weight: f32,
     pub n_hypotheses: u16,
@@ -216,11 +198,8 @@ pub struct ParticleRecord {
 /// A hallucinated hidden object behind one hypothesis of one particle.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::HiddenRecord")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::HiddenRecord"))]
 pub struct HiddenRecord {
     pub behind_hypothesis: u16,
     pub _pad: u16,
@@ -459,11 +438,7 @@ impl<'a> BeliefView<'a> {
     fn validate_header(&self) -> Result<(), WireError> {
         let h = self.header;
         check_calibration(&h.world_from_camera, &h.workspace)?;
-        fail_if(
-            h.perception > PerceptionMode::Learned as u8,
-            "perception",
-            "unknown perception mode",
-        )?;
+        PerceptionMode::from_code(h.perception)?;
         fail_if(
             !h.min_ess.is_finite() || !h.elapsed_ms.is_finite() || h.table_z.is_infinite(),
             "sampler stats",

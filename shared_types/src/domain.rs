@@ -1,56 +1,133 @@
 //! The domain vocabulary every crate shares: the two tasks of the paper's Sec. VI, where a
-//! grasped object goes, what became of a grasp, and the task's reward rule. The simulator scores
-//! with [`reward`] and the planner's model predicts with it, so the two can never disagree.
+//! grasped object goes and where an object is, what became of a grasp, and the task's reward
+//! rule. The simulator scores with [`reward`] and the planner's model predicts with it, so the
+//! two can never disagree.
+//!
+//! Each of these crosses process boundaries as a code: [`wire_codes!`] declares the enum, its
+//! codes and names once, and a code that is not one of them is an error naming the field.
 
 use crate::error::WireError;
 
-/// The two tasks of the paper's Sec. VI.
-#[repr(u32)]
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Task {
-    /// Move as many objects off the table as possible.
-    Clearing = 0,
-    /// Put fully red objects into the red box; other objects may be moved aside.
-    Search = 1,
+/// Declare a fieldless enum with explicit wire codes: `from_code` (an unknown code is a
+/// [`WireError::Field`] naming `$field`), `code`, `name` (the serde name) and `ALL`.
+macro_rules! wire_codes {
+    (
+        $(#[$meta:meta])*
+        pub enum $name:ident: $repr:ident, field $field:literal {
+            $( $(#[$vmeta:meta])* $variant:ident = $code:literal => $text:literal, )+
+        }
+    ) => {
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+        #[repr($repr)]
+        $(#[$meta])*
+        pub enum $name {
+            $( $(#[$vmeta])* #[serde(rename = $text)] $variant = $code, )+
+        }
+
+        impl $name {
+            pub const ALL: [$name; [$($text),+].len()] = [$($name::$variant),+];
+
+            /// The value of a wire code; an unknown code is an error, never a default.
+            pub fn from_code(code: $repr) -> Result<$name, WireError> {
+                match code {
+                    $( $code => Ok($name::$variant), )+
+                    _ => Err(WireError::Field {
+                        field: $field,
+                        reason: concat!("unknown ", $field, " code"),
+                    }),
+                }
+            }
+
+            pub fn code(self) -> $repr {
+                self as $repr
+            }
+
+            /// The name configuration files and logs use.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $( $name::$variant => $text, )+
+                }
+            }
+
+            /// The value of a name as [`Self::name`] spells it.
+            pub fn parse(name: &str) -> Option<$name> {
+                Self::ALL.into_iter().find(|v| v.name() == name)
+            }
+        }
+
+        impl std::fmt::Display for $name {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(self.name())
+            }
+        }
+    };
+}
+pub(crate) use wire_codes;
+
+wire_codes! {
+    /// The two tasks of the paper's Sec. VI.
+    pub enum Task: u32, field "task" {
+        /// Move as many objects off the table as possible.
+        Clearing = 0 => "clearing",
+        /// Put fully red objects into the red box; other objects may be moved aside.
+        Search = 1 => "search",
+    }
 }
 
-impl Task {
-    pub const ALL: [Task; 2] = [Task::Clearing, Task::Search];
-
-    /// The task's code on the wire.
-    pub fn code(self) -> u32 {
-        self as u32
+wire_codes! {
+    /// Where a grasped object is taken.
+    pub enum Destination: u8, field "destination" {
+        /// Off the table (table clearing; moving aside in search).
+        Away = 0 => "away",
+        RedBox = 1 => "red_box",
+        GreenBox = 2 => "green_box",
     }
+}
 
-    /// The task of a wire code; an unknown code is an error, never a default.
-    pub fn from_code(code: u32) -> Result<Task, WireError> {
-        match code {
-            0 => Ok(Task::Clearing),
-            1 => Ok(Task::Search),
-            _ => Err(WireError::Field {
-                field: "task",
-                reason: "unknown task code (0 clearing, 1 search)",
-            }),
-        }
+wire_codes! {
+    /// Where an object of the simulated world is.
+    pub enum Location: u8, field "location" {
+        OnTable = 0 => "on_table",
+        RedBox = 1 => "red_box",
+        GreenBox = 2 => "green_box",
+        /// Moved off the table to somewhere that is not a box (table clearing), or fell off it.
+        Away = 3 => "away",
     }
+}
 
-    pub fn name(self) -> &'static str {
+impl Location {
+    /// Where an object that left the table went; `None` while it is on the table.
+    pub fn destination(self) -> Option<Destination> {
         match self {
-            Task::Clearing => "clearing",
-            Task::Search => "search",
+            Location::OnTable => None,
+            Location::RedBox => Some(Destination::RedBox),
+            Location::GreenBox => Some(Destination::GreenBox),
+            Location::Away => Some(Destination::Away),
         }
-    }
-
-    /// The task of a name as [`Task::name`] spells it.
-    pub fn parse(name: &str) -> Option<Task> {
-        Task::ALL.into_iter().find(|t| t.name() == name)
     }
 }
 
-impl std::fmt::Display for Task {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
+impl From<Destination> for Location {
+    fn from(destination: Destination) -> Location {
+        match destination {
+            Destination::RedBox => Location::RedBox,
+            Destination::GreenBox => Location::GreenBox,
+            Destination::Away => Location::Away,
+        }
+    }
+}
+
+wire_codes! {
+    /// What became of a grasp command.
+    pub enum GraspStatus: u8, field "status" {
+        Success = 0 => "success",
+        Failure = 1 => "failure",
+        /// The command was refused before anything moved (unsafe or malformed).
+        Rejected = 2 => "rejected",
+        /// The arm reported an internal fault.
+        Fault = 3 => "fault",
+        /// No answer within the timeout (set by the client, never sent by the arm).
+        Timeout = 4 => "timeout",
     }
 }
 
@@ -68,78 +145,6 @@ pub fn reward(task: Task, fully_red: bool, destination: Destination) -> i32 {
             Destination::RedBox => -1,
             Destination::GreenBox | Destination::Away => 0,
         },
-    }
-}
-
-/// Where a grasped object is taken.
-#[repr(u8)]
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Destination {
-    /// Off the table (table clearing).
-    Away = 0,
-    RedBox = 1,
-    GreenBox = 2,
-}
-
-impl Destination {
-    pub fn from_u8(v: u8) -> Result<Self, WireError> {
-        match v {
-            0 => Ok(Destination::Away),
-            1 => Ok(Destination::RedBox),
-            2 => Ok(Destination::GreenBox),
-            _ => Err(WireError::Field {
-                field: "destination",
-                reason: "unknown destination code",
-            }),
-        }
-    }
-    pub fn name(self) -> &'static str {
-        match self {
-            Destination::Away => "away",
-            Destination::RedBox => "red_box",
-            Destination::GreenBox => "green_box",
-        }
-    }
-}
-
-/// What became of a grasp command.
-#[repr(u8)]
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum GraspStatus {
-    Success = 0,
-    Failure = 1,
-    /// The command was refused before anything moved (unsafe or malformed).
-    Rejected = 2,
-    /// The arm reported an internal fault.
-    Fault = 3,
-    /// No answer within the timeout (set by the client, never sent by the arm).
-    Timeout = 4,
-}
-
-impl GraspStatus {
-    pub fn from_u8(v: u8) -> Result<Self, WireError> {
-        match v {
-            0 => Ok(GraspStatus::Success),
-            1 => Ok(GraspStatus::Failure),
-            2 => Ok(GraspStatus::Rejected),
-            3 => Ok(GraspStatus::Fault),
-            4 => Ok(GraspStatus::Timeout),
-            _ => Err(WireError::Field {
-                field: "status",
-                reason: "unknown grasp status",
-            }),
-        }
-    }
-    pub fn name(self) -> &'static str {
-        match self {
-            GraspStatus::Success => "success",
-            GraspStatus::Failure => "failure",
-            GraspStatus::Rejected => "rejected",
-            GraspStatus::Fault => "fault",
-            GraspStatus::Timeout => "timeout",
-        }
     }
 }
 
@@ -182,9 +187,9 @@ mod tests {
             Destination::RedBox,
             Destination::GreenBox,
         ] {
-            assert_eq!(Destination::from_u8(d as u8), Ok(d));
+            assert_eq!(Destination::from_code(d.code()), Ok(d));
         }
-        assert!(Destination::from_u8(3).is_err());
+        assert!(Destination::from_code(3).is_err());
         for s in [
             GraspStatus::Success,
             GraspStatus::Failure,
@@ -192,8 +197,21 @@ mod tests {
             GraspStatus::Fault,
             GraspStatus::Timeout,
         ] {
-            assert_eq!(GraspStatus::from_u8(s as u8), Ok(s));
+            assert_eq!(GraspStatus::from_code(s.code()), Ok(s));
         }
-        assert!(GraspStatus::from_u8(5).is_err());
+        assert!(GraspStatus::from_code(5).is_err());
+        for l in Location::ALL {
+            assert_eq!(Location::from_code(l.code()), Ok(l));
+            assert_eq!(Location::parse(l.name()), Some(l));
+        }
+        assert!(Location::from_code(4).is_err());
+    }
+
+    #[test]
+    fn serde_names_are_the_wire_names() {
+        let json = serde_json::to_string(&[Destination::RedBox, Destination::Away]).unwrap();
+        assert_eq!(json, r#"["red_box","away"]"#);
+        let t: Task = serde_json::from_str(r#""search""#).unwrap();
+        assert_eq!(t, Task::Search);
     }
 }

@@ -9,7 +9,8 @@ use serde::{Deserialize, Serialize};
 /// An axis-aligned box in the world frame (metres, z up).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, Serialize, Deserialize)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::Aabb"))]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::Aabb"))]
 pub struct Aabb {
     pub min: [f32; 3],
     pub max: [f32; 3],
@@ -43,11 +44,8 @@ impl Aabb {
 /// Pinhole intrinsics in pixels.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, Serialize, Deserialize)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::Intrinsics")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::Intrinsics"))]
 pub struct Intrinsics {
     pub fx: f32,
     pub fy: f32,
@@ -80,7 +78,8 @@ impl Intrinsics {
 /// Applying it maps a point expressed in the source frame into the target frame.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, Serialize, Deserialize)]
-#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend), type_name("jumble::Pose"))]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::Pose"))]
 pub struct Pose {
     pub m: [f32; 12],
 }
@@ -171,11 +170,8 @@ impl Pose {
 /// colour as RGBA.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::PointXYZRGB")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::PointXYZRGB"))]
 pub struct PointXYZRGB {
     pub x: f32,
     pub y: f32,

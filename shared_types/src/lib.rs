@@ -20,7 +20,7 @@ pub mod messages;
 pub mod services;
 pub mod time;
 
-pub use domain::{Destination, GraspStatus, Task, reward};
+pub use domain::{Destination, GraspStatus, Location, Task, reward};
 pub use error::WireError;
 pub use frame::CameraFrame;
 pub use geometry::{Aabb, InstanceLabel, Intrinsics, LABEL_BACKGROUND, PointXYZRGB, Pose};

@@ -4,7 +4,7 @@
 //! Every type is `#[repr(C)]`, has no implicit padding (explicit `_pad` fields, checked by
 //! `bytemuck::Pod`), and has a `validate()` that a receiver calls before trusting it.
 
-use crate::domain::{Destination, GraspStatus, Task};
+use crate::domain::{Destination, GraspStatus, Location, Task, wire_codes};
 use crate::error::{WireError, fail_if};
 use crate::geometry::{Aabb, Intrinsics, Pose};
 use bytemuck::{Pod, Zeroable};
@@ -98,11 +98,8 @@ fn check_image(
 /// User header of `camera/points` (payload: `[PointXYZRGB]`, `width * height` long).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::CameraHeader")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::CameraHeader"))]
 pub struct CameraHeader {
     pub version: u32,
     pub width: u32,
@@ -151,11 +148,8 @@ impl CameraHeader {
 /// User header of `sim/labels` (payload: `[u16]` instance labels, `width * height` long).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::LabelHeader")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::LabelHeader"))]
 pub struct LabelHeader {
     pub version: u32,
     pub width: u32,
@@ -175,11 +169,8 @@ impl LabelHeader {
 /// A top-down parallel-jaw grasp in the world frame.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable, serde::Serialize, serde::Deserialize)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::Grasp")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::Grasp"))]
 pub struct Grasp {
     /// Grasp centre (between the finger tips) in the world frame.
     pub centre: [f32; 3],
@@ -206,15 +197,14 @@ impl Grasp {
     }
 }
 
-/// Which policy produced an action.
-#[repr(u8)]
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum PolicyKind {
-    BestSegmentation = 0,
-    MaximumUtility = 1,
-    Pomdp = 2,
-    PomdpHallucination = 3,
+wire_codes! {
+    /// Which of the paper's four methods produced an action (Sec. V-B).
+    pub enum PolicyKind: u8, field "policy" {
+        BestSegmentation = 0 => "best-segmentation",
+        MaximumUtility = 1 => "maximum-utility",
+        Pomdp = 2 => "pomdp",
+        PomdpHallucination = 3 => "pomdp-hallucination",
+    }
 }
 
 pub const ACTION_GRASP: u8 = 0;
@@ -223,11 +213,8 @@ pub const ACTION_STOP: u8 = 1;
 /// Payload of `plan/action`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::PlanAction")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::PlanAction"))]
 pub struct PlanAction {
     pub version: u32,
     /// [`ACTION_GRASP`] or [`ACTION_STOP`].
@@ -260,7 +247,7 @@ impl PlanAction {
     pub fn validate(&self) -> Result<(), WireError> {
         check_version(self.version)?;
         fail_if(self.kind > ACTION_STOP, "kind", "unknown action kind")?;
-        Destination::from_u8(self.destination)?;
+        Destination::from_code(self.destination)?;
         fail_if(
             self.policy > PolicyKind::PomdpHallucination as u8,
             "policy",
@@ -289,18 +276,15 @@ impl PlanAction {
     }
 
     pub fn destination(&self) -> Destination {
-        Destination::from_u8(self.destination).unwrap_or(Destination::Away)
+        Destination::from_code(self.destination).unwrap_or(Destination::Away)
     }
 }
 
 /// Request of `arm/grasp`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::GraspCommand")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::GraspCommand"))]
 pub struct GraspCommand {
     pub version: u32,
     pub destination: u8,
@@ -317,7 +301,7 @@ pub struct GraspCommand {
 impl GraspCommand {
     pub fn validate(&self) -> Result<(), WireError> {
         check_version(self.version)?;
-        Destination::from_u8(self.destination)?;
+        Destination::from_code(self.destination)?;
         self.grasp.validate()?;
         fail_if(
             !self.opening.is_finite() || self.opening <= 0.0,
@@ -333,11 +317,8 @@ pub const REASON_LEN: usize = 64;
 /// Request of `sim/episode`: start episode `episode` of `task` from scene `seed`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, bytemuck::Pod, bytemuck::Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::EpisodeRequest")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::EpisodeRequest"))]
 pub struct EpisodeRequest {
     pub version: u32,
     pub episode: u32,
@@ -350,11 +331,8 @@ pub struct EpisodeRequest {
 /// Reply of `sim/episode`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::EpisodeReply")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::EpisodeReply"))]
 pub struct EpisodeReply {
     pub version: u32,
     pub episode: u32,
@@ -409,11 +387,8 @@ pub fn decode_reason(bytes: &[u8; REASON_LEN]) -> String {
 /// Response of `arm/grasp`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::GraspOutcome")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::GraspOutcome"))]
 pub struct GraspOutcome {
     pub version: u32,
     /// [`GraspStatus`] code.
@@ -431,7 +406,7 @@ pub struct GraspOutcome {
 impl GraspOutcome {
     pub fn validate(&self) -> Result<(), WireError> {
         check_version(self.version)?;
-        GraspStatus::from_u8(self.status)?;
+        GraspStatus::from_code(self.status)?;
         fail_if(
             !self.closing_width.is_finite()
                 || !self.duration_ms.is_finite()
@@ -442,7 +417,7 @@ impl GraspOutcome {
         Ok(())
     }
     pub fn status(&self) -> GraspStatus {
-        GraspStatus::from_u8(self.status).unwrap_or(GraspStatus::Fault)
+        GraspStatus::from_code(self.status).unwrap_or(GraspStatus::Fault)
     }
 }
 
@@ -450,11 +425,8 @@ impl GraspOutcome {
 /// the persisted `history.jsonl`). The belief sampler conditions on the failed ones (Eq. 2).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::HistoryEntry")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::HistoryEntry"))]
 pub struct HistoryEntry {
     pub command_id: u64,
     pub frame_id: u64,
@@ -472,8 +444,8 @@ pub struct HistoryEntry {
 impl HistoryEntry {
     pub fn validate(&self) -> Result<(), WireError> {
         self.grasp.validate()?;
-        GraspStatus::from_u8(self.status)?;
-        Destination::from_u8(self.destination)?;
+        GraspStatus::from_code(self.status)?;
+        Destination::from_code(self.destination)?;
         fail_if(
             !self.target_occlusion.is_finite() || !self.reward.is_finite(),
             "history entry",
@@ -486,11 +458,8 @@ impl HistoryEntry {
 /// User header of `control/history` (payload: `[HistoryEntry]` of the current episode).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::HistoryHeader")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::HistoryHeader"))]
 pub struct HistoryHeader {
     pub version: u32,
     pub episode: u32,
@@ -524,25 +493,11 @@ impl HistoryHeader {
 
 pub const MAX_HISTORY: usize = 256;
 
-/// Where an object is in the simulated world.
-#[repr(u8)]
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ObjectLocation {
-    OnTable = 0,
-    RedBox = 1,
-    GreenBox = 2,
-    Away = 3,
-}
-
 /// One object of `sim/world`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::WorldObject")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::WorldObject"))]
 pub struct WorldObject {
     /// Instance label (>= 1).
     pub id: u32,
@@ -558,11 +513,8 @@ pub struct WorldObject {
 /// User header of `sim/world` (payload: `[WorldObject]`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::WorldHeader")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::WorldHeader"))]
 pub struct WorldHeader {
     pub version: u32,
     pub episode: u32,
@@ -611,7 +563,7 @@ impl WorldHeader {
                 "not a unit quaternion",
             )?;
             fail_if(
-                o.location > ObjectLocation::Away as u8,
+                Location::from_code(o.location).is_err(),
                 "world object location",
                 "unknown location",
             )?;
@@ -626,11 +578,8 @@ pub const STAGE_NAME_LEN: usize = 24;
 /// One measured stage of one frame (`stats/<process>`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::StageSample")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::StageSample"))]
 pub struct StageSample {
     pub frame_id: u64,
     pub duration_ns: u64,
@@ -682,11 +631,8 @@ impl StageSample {
 /// User header of `stats/<process>` (payload: `[StageSample]`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-#[cfg_attr(
-    feature = "zero-copy",
-    derive(ZeroCopySend),
-    type_name("jumble::StatsHeader")
-)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::StatsHeader"))]
 pub struct StatsHeader {
     pub version: u32,
     pub _pad: u32,

@@ -4,13 +4,15 @@
 use crate::config::{JumbleConfig, TaskArg};
 use crate::supervisor::Supervisor;
 use anyhow::Context;
-use jumble_planner::policy::TaskKind;
-use jumble_types::{Destination, GraspStatus};
-use jumble_types::belief::{BeliefHeader, BeliefView};
 use jumble_ipc::{self as ipc, IpcContext};
+use jumble_planner::policy::TaskKind;
+use jumble_types::belief::{BeliefHeader, BeliefView};
 use jumble_types::messages::EpisodeRequest;
-use jumble_types::messages::{CameraHeader, HistoryEntry, PlanAction, PolicyKind, WIRE_VERSION, decode_reason};
+use jumble_types::messages::{
+    CameraHeader, HistoryEntry, PlanAction, PolicyKind, WIRE_VERSION, decode_reason,
+};
 use jumble_types::services::{self, Deployment};
+use jumble_types::{Destination, GraspStatus};
 use jumble_types::{PointXYZRGB, messages::StageSample};
 use serde_json::{Value, json};
 use std::collections::{BTreeMap, VecDeque};
@@ -438,8 +440,8 @@ fn step_line(entry: &HistoryEntry, stages: &[StageSample]) -> Value {
             .unwrap_or(false);
         missed.insert(process, json!(was || s.missed == 1));
     }
-    let status = GraspStatus::from_u8(entry.status).unwrap_or(GraspStatus::Fault);
-    let destination = Destination::from_u8(entry.destination).unwrap_or(Destination::Away);
+    let status = GraspStatus::from_code(entry.status).unwrap_or(GraspStatus::Fault);
+    let destination = Destination::from_code(entry.destination).unwrap_or(Destination::Away);
     json!({
         "episode": entry.episode,
         "step": entry.step,

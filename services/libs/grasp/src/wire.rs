@@ -3,7 +3,7 @@
 use crate::config::HistoryConfig;
 use crate::model::{GraspHistory, GraspRecord};
 use crate::synthesis::GraspCandidate;
-use jumble_types::{GraspStatus};
+use jumble_types::GraspStatus;
 use jumble_types::messages::HistoryEntry;
 
 /// The executed grasps (successes and failures; refused or timed-out commands moved nothing
@@ -12,7 +12,7 @@ use jumble_types::messages::HistoryEntry;
 pub fn history_from_entries(entries: &[HistoryEntry], tolerance: &HistoryConfig) -> GraspHistory {
     let mut history = GraspHistory::new();
     for e in entries {
-        let status = GraspStatus::from_u8(e.status).unwrap_or(GraspStatus::Fault);
+        let status = GraspStatus::from_code(e.status).unwrap_or(GraspStatus::Fault);
         if !matches!(status, GraspStatus::Success | GraspStatus::Failure) {
             continue;
         }

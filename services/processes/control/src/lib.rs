@@ -305,7 +305,7 @@ impl Controller {
             yaw: action.grasp.yaw,
             width: action.grasp.width,
             grasp_z: action.grasp.grasp_z,
-            destination: Destination::from_u8(action.destination).unwrap_or(Destination::Away),
+            destination: Destination::from_code(action.destination).unwrap_or(Destination::Away),
             target_occlusion: action.target_occlusion,
             status,
             reason,

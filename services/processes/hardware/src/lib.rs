@@ -233,7 +233,7 @@ impl SimArm {
             return Ok(outcome);
         }
         let destination =
-            Destination::from_u8(command.destination).map_err(|e| anyhow::anyhow!("{e}"))?;
+            Destination::from_code(command.destination).map_err(|e| anyhow::anyhow!("{e}"))?;
         let request = GraspRequest {
             centre: command.grasp.centre,
             yaw: command.grasp.yaw,
