@@ -444,37 +444,32 @@ fn a_replayed_recording_without_labels_drives_the_learned_pipeline() {
     .expect("config");
     let name = format!("rp{}", std::process::id());
     let control_dir = tmp.path().join("control");
-    let spawn = |args: &[&str]| {
+    // One of the processes, with the test's config and deployment; stderr kept when asked.
+    let spawn = |args: &[&std::ffi::OsStr], stderr: Stdio| {
         jumble()
             .args(args)
             .arg("--config")
             .arg(&cfg)
             .args(["--deployment", &name])
             .stdout(Stdio::null())
-            .stderr(Stdio::null())
+            .stderr(stderr)
             .spawn()
             .expect("spawn service")
     };
-    let mut others = [spawn(&["sampler"]), spawn(&["planner"])];
-    let mut control = jumble()
-        .args(["control", "--deployment", &name, "--run-dir"])
-        .arg(&control_dir)
-        .arg("--config")
-        .arg(&cfg)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("control");
+    let os = |s: &'static str| std::ffi::OsStr::new(s);
+    let mut others = [
+        spawn(&[os("sampler")], Stdio::null()),
+        spawn(&[os("planner")], Stdio::null()),
+    ];
+    let mut control = spawn(
+        &[os("control"), os("--run-dir"), control_dir.as_os_str()],
+        Stdio::null(),
+    );
     std::thread::sleep(Duration::from_millis(500));
-    let sensor = jumble()
-        .args(["sensor", "--deployment", &name, "--config"])
-        .arg(&cfg)
-        .arg("--replay")
-        .arg(&plain)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("sensor");
+    let sensor = spawn(
+        &[os("sensor"), os("--replay"), plain.as_os_str()],
+        Stdio::piped(),
+    );
     let history = control_dir.join("history.jsonl");
     let steps = || {
         std::fs::read_to_string(&history)
