@@ -1,27 +1,40 @@
 //! The one configuration file of a deployment (TOML). Every process reads the same file and
 //! takes its own section; unknown keys anywhere are an error that names them.
 
+use crate::error::{BadInput, CliError};
 use anyhow::Context;
 use jumble_control::ControlConfig;
 use jumble_planner::policy::PlannerConfig;
 use jumble_sampler::SamplerConfig;
 use jumble_sensor::SensorConfig;
 use jumble_sim::SimConfig;
+use jumble_types::Task;
 use jumble_types::services::Deployment;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
+/// `--task clearing|search`: [`Task`] as a command-line value (clap's `ValueEnum` cannot be
+/// implemented on a type of another crate).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum TaskArg {
     Clearing,
     Search,
 }
 
+impl From<TaskArg> for Task {
+    fn from(task: TaskArg) -> Task {
+        match task {
+            TaskArg::Clearing => Task::Clearing,
+            TaskArg::Search => Task::Search,
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ExperimentConfig {
-    pub task: TaskArg,
+    /// `task = "clearing"` or `"search"`.
+    pub task: Task,
     pub episodes: u32,
     pub seed: u64,
     /// An episode that has not ended after this long is cut off (and reported).
@@ -33,7 +46,7 @@ pub struct ExperimentConfig {
 impl Default for ExperimentConfig {
     fn default() -> Self {
         ExperimentConfig {
-            task: TaskArg::Clearing,
+            task: Task::Clearing,
             episodes: 3,
             seed: 1,
             episode_timeout_s: 120.0,
@@ -55,17 +68,21 @@ pub struct JumbleConfig {
 }
 
 impl JumbleConfig {
-    /// The defaults, or the file when one is given.
-    pub fn load(path: Option<&Path>) -> anyhow::Result<Self> {
+    /// The defaults, or the file when one is given. Every failure is bad input: the file
+    /// cannot be read, is not TOML of these sections, or holds a value out of range.
+    pub fn load(path: Option<&Path>) -> Result<Self, CliError> {
         let config = match path {
             None => JumbleConfig::default(),
             Some(p) => {
                 let text = std::fs::read_to_string(p)
-                    .with_context(|| format!("read config {}", p.display()))?;
-                toml::from_str(&text).map_err(|e| anyhow::anyhow!("config {}: {e}", p.display()))?
+                    .with_context(|| format!("read config {}", p.display()))
+                    .bad_input()?;
+                toml::from_str(&text)
+                    .map_err(|e| anyhow::anyhow!("config {}: {e}", p.display()))
+                    .bad_input()?
             }
         };
-        config.validate()?;
+        config.validate().bad_input()?;
         Ok(config)
     }
 

@@ -1,12 +1,15 @@
 //! The `jumble` command line: every process, the launcher, and the tools.
 //!
 //! Each subcommand lives in its own module under `commands/` with an `Args` struct (clap) and a
-//! `run(args) -> anyhow::Result<ExitCode>`; this file only dispatches.
+//! `run(args) -> CliResult`; this file only dispatches, and [`error`] maps the outcome to the
+//! exit code (0 done, 1 runtime failure, 2 bad input, 130 interrupted).
 
 pub mod commands;
 pub mod config;
-pub mod supervisor;
+pub mod error;
 pub mod telemetry;
+
+pub use error::{BadInput, CliError, CliResult, Exit};
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -66,14 +69,16 @@ pub fn main() -> ExitCode {
         Command::Sample(args) => commands::sample::run(args),
         Command::BenchIpc(args) => commands::bench_ipc::run(args),
         Command::Latency(args) => commands::latency::run(args),
-        Command::TrainPairs(args) => commands::train_pairs::run(args),
-        Command::EvalPerception(args) => commands::eval_perception::run(args),
+        Command::TrainPairs(args) => return exit_code(commands::train_pairs::run(args)),
+        Command::EvalPerception(args) => return exit_code(commands::eval_perception::run(args)),
     };
     match result {
-        Ok(code) => code,
-        Err(err) => {
-            eprintln!("jumble: error: {err:#}");
-            ExitCode::FAILURE
-        }
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => err.report(),
     }
+}
+
+/// train-pairs and eval-perception print their own bad-input message and return its code.
+fn exit_code(result: anyhow::Result<ExitCode>) -> ExitCode {
+    result.unwrap_or_else(|err| CliError::from(err).report())
 }

@@ -4,11 +4,14 @@
 //! The same subcommand with the hidden `--role echo ...` arguments is the echo peer the
 //! benchmark spawns.
 use std::path::PathBuf;
-use std::process::{Command, ExitCode};
+use std::process::Command;
 
+use super::print_stdout;
+use crate::error::{CliError, CliResult, Exit};
 use anyhow::Context;
 use jumble_profiling::bench_ipc::{
-    BenchConfig, DEFAULT_SIZES, EchoSpec, flags, format_table, parse_size, run_bench, run_echo,
+    BenchConfig, BenchError, DEFAULT_SIZES, EchoSpec, flags, format_table, parse_size, run_bench,
+    run_echo,
 };
 
 #[derive(clap::Args, Debug)]
@@ -71,10 +74,24 @@ fn echo_spec(args: Args) -> anyhow::Result<EchoSpec> {
     Ok(spec)
 }
 
-pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+/// The benchmark's errors with their exit codes: an argument it cannot use is bad input, a
+/// termination signal is an interruption, anything else a runtime failure.
+fn cli_error(err: BenchError, context: &str) -> CliError {
+    let exit = match err {
+        BenchError::InvalidArgument(_) => Exit::BadInput,
+        BenchError::Interrupted => Exit::Interrupted,
+        _ => Exit::Failure,
+    };
+    CliError {
+        exit,
+        error: anyhow::Error::new(err).context(context.to_owned()),
+    }
+}
+
+pub fn run(args: Args) -> CliResult {
     if args.role.is_some() {
-        run_echo(&echo_spec(args)?).context("bench-ipc echo peer")?;
-        return Ok(ExitCode::SUCCESS);
+        run_echo(&echo_spec(args)?).map_err(|e| cli_error(e, "bench-ipc echo peer"))?;
+        return Ok(());
     }
     let config = BenchConfig {
         sizes: args.sizes,
@@ -88,7 +105,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         command.arg("bench-ipc").args(spec.to_args());
         command
     })
-    .context("bench-ipc")?;
+    .map_err(|e| cli_error(e, "bench-ipc"))?;
     if args.json {
         print_stdout(&format!("{}\n", serde_json::to_string_pretty(&results)?))?;
     } else {
@@ -100,20 +117,5 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             config.warmup
         ))?;
     }
-    Ok(ExitCode::SUCCESS)
-}
-
-/// Writes the report to stdout; a closed pipe (`| head`) is not an error.
-fn print_stdout(text: &str) -> anyhow::Result<()> {
-    use std::io::Write;
-    let mut stdout = std::io::stdout().lock();
-    match stdout
-        .write_all(text.as_bytes())
-        .and_then(|()| stdout.flush())
-    {
-        Err(err) if err.kind() != std::io::ErrorKind::BrokenPipe => {
-            Err(anyhow::Error::new(err).context("cannot write to stdout"))
-        }
-        _ => Ok(()),
-    }
+    Ok(())
 }

@@ -1,8 +1,9 @@
 //! `jumble latency RUN_DIR`: per-stage latency percentiles of a run and the Fig. 18-style plot
 //! `RUN_DIR/latency.svg` (mean running time per time step, stacked by process).
 use std::path::PathBuf;
-use std::process::ExitCode;
 
+use super::print_stdout;
+use crate::error::{BadInput, CliResult};
 use jumble_profiling::{format_table, read_run_dir, report_json, summarize, write_latency_svg};
 
 #[derive(clap::Args, Debug)]
@@ -15,8 +16,9 @@ pub struct Args {
     json: bool,
 }
 
-pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let steps = read_run_dir(&args.run_dir)?;
+pub fn run(args: Args) -> CliResult {
+    // Every failure to read the run directory is about the directory the user named.
+    let steps = read_run_dir(&args.run_dir).bad_input()?;
     if steps.skipped_truncated_lines > 0 {
         eprintln!(
             "jumble: warning: skipped {} truncated line(s) at the end of {} (a crashed run?)",
@@ -36,20 +38,5 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             plot.display()
         ))?;
     }
-    Ok(ExitCode::SUCCESS)
-}
-
-/// Writes the report to stdout; a closed pipe (`| head`) is not an error.
-fn print_stdout(text: &str) -> anyhow::Result<()> {
-    use std::io::Write;
-    let mut stdout = std::io::stdout().lock();
-    match stdout
-        .write_all(text.as_bytes())
-        .and_then(|()| stdout.flush())
-    {
-        Err(err) if err.kind() != std::io::ErrorKind::BrokenPipe => {
-            Err(anyhow::Error::new(err).context("cannot write to stdout"))
-        }
-        _ => Ok(()),
-    }
+    Ok(())
 }

@@ -6,13 +6,14 @@
 //! deadline misses. Progress goes to stderr. For Tiger it also prints the conditional
 //! Monte-Carlo estimate of the same expected return (see `jumble_pomdp::ExactFilter`), whose
 //! standard error is about 7 times smaller than the sampled return's.
-use std::process::ExitCode;
 use std::time::Duration;
 
-use anyhow::{Context, bail};
+use crate::ensure_input;
+use crate::error::{BadInput, CliError, CliResult};
+use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
-use jumble_pomdp::EvalConfig;
 use jumble_pomdp::suite::{self, Overrides, Problem, SolverKind};
+use jumble_pomdp::{EvalConfig, EvalReport};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -68,61 +69,11 @@ pub struct Args {
     json: bool,
 }
 
-pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let problem: Problem = args.problem.parse().context("--problem")?;
-    let solver: SolverKind = args.solver.parse().context("--solver")?;
-    if args.budget_ms == 0 {
-        bail!("--budget-ms must be at least 1");
-    }
-    if args.episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    if args.threads == 0 {
-        bail!("--threads must be at least 1");
-    }
-    if args.particles == 0 {
-        bail!("--particles must be at least 1");
-    }
-    if let Some(c) = args.exploration
-        && !(c.is_finite() && c >= 0.0)
-    {
-        bail!("--exploration must be a finite number >= 0, got {c}");
-    }
-    if !args.prior_value.is_finite() {
-        bail!("--prior-value must be finite, got {}", args.prior_value);
-    }
-    for (flag, value) in [
-        ("--width", args.width),
-        ("--depth", args.depth),
-        ("--samples-per-node", args.samples_per_node),
-    ] {
-        if value == Some(0) {
-            bail!("{flag} must be at least 1");
-        }
-    }
-    let max_steps = args
-        .max_steps
-        .unwrap_or_else(|| problem.default_max_steps());
-    if max_steps == 0 {
-        bail!("--max-steps must be at least 1");
-    }
-    let config = EvalConfig {
-        episodes: args.episodes,
-        budget: Duration::from_millis(args.budget_ms),
-        max_steps,
-        particles: args.particles,
-        belief_share: 0.1,
-        seed: args.seed,
-        threads: args.threads,
-    };
-    let overrides = Overrides {
-        exploration: args.exploration,
-        preferred_prior: args.prior_count.map(|count| (count, args.prior_value)),
-        width: args.width,
-        depth: args.depth,
-        samples_per_node: args.samples_per_node,
-        leaf_rollout_steps: args.leaf_rollout_steps,
-    };
+pub fn run(args: Args) -> CliResult {
+    let problem: Problem = args.problem.parse().context("--problem").bad_input()?;
+    let solver: SolverKind = args.solver.parse().context("--solver").bad_input()?;
+    let config = eval_config(&args, problem)?;
+    let overrides = overrides(&args)?;
     let progress = ProgressBar::new(args.episodes as u64);
     let style =
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} episodes {msg}")
@@ -140,15 +91,91 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     })
     .with_context(|| format!("running {solver} on {problem}"))?;
     progress.finish_and_clear();
-
+    let run = Run {
+        problem,
+        solver,
+        budget_ms: args.budget_ms,
+        config: &config,
+        report: &report,
+    };
     if args.json {
-        let value = serde_json::json!({
-            "problem": problem.to_string(),
-            "solver": solver.to_string(),
-            "budget_ms": args.budget_ms,
-            "max_steps": max_steps,
-            "threads": config.threads,
-            "seed": args.seed,
+        println!("{}", run.json());
+    } else {
+        run.print();
+    }
+    Ok(())
+}
+
+/// The evaluation the flags ask for; a flag out of range is bad input.
+fn eval_config(args: &Args, problem: Problem) -> Result<EvalConfig, CliError> {
+    ensure_input!(args.budget_ms > 0, "--budget-ms must be at least 1");
+    ensure_input!(args.episodes > 0, "--episodes must be at least 1");
+    ensure_input!(args.threads > 0, "--threads must be at least 1");
+    ensure_input!(args.particles > 0, "--particles must be at least 1");
+    let max_steps = args
+        .max_steps
+        .unwrap_or_else(|| problem.default_max_steps());
+    ensure_input!(max_steps > 0, "--max-steps must be at least 1");
+    Ok(EvalConfig {
+        episodes: args.episodes,
+        budget: Duration::from_millis(args.budget_ms),
+        max_steps,
+        particles: args.particles,
+        belief_share: 0.1,
+        seed: args.seed,
+        threads: args.threads,
+    })
+}
+
+/// The solver settings the flags override.
+fn overrides(args: &Args) -> Result<Overrides, CliError> {
+    if let Some(c) = args.exploration {
+        ensure_input!(
+            c.is_finite() && c >= 0.0,
+            "--exploration must be a finite number >= 0, got {c}"
+        );
+    }
+    ensure_input!(
+        args.prior_value.is_finite(),
+        "--prior-value must be finite, got {}",
+        args.prior_value
+    );
+    for (flag, value) in [
+        ("--width", args.width),
+        ("--depth", args.depth),
+        ("--samples-per-node", args.samples_per_node),
+    ] {
+        ensure_input!(value != Some(0), "{flag} must be at least 1");
+    }
+    Ok(Overrides {
+        exploration: args.exploration,
+        preferred_prior: args.prior_count.map(|count| (count, args.prior_value)),
+        width: args.width,
+        depth: args.depth,
+        samples_per_node: args.samples_per_node,
+        leaf_rollout_steps: args.leaf_rollout_steps,
+    })
+}
+
+/// A finished evaluation and what it was run with, for printing.
+struct Run<'a> {
+    problem: Problem,
+    solver: SolverKind,
+    budget_ms: u64,
+    config: &'a EvalConfig,
+    report: &'a EvalReport,
+}
+
+impl Run<'_> {
+    fn json(&self) -> serde_json::Value {
+        let report = self.report;
+        serde_json::json!({
+            "problem": self.problem.to_string(),
+            "solver": self.solver.to_string(),
+            "budget_ms": self.budget_ms,
+            "max_steps": self.config.max_steps,
+            "threads": self.config.threads,
+            "seed": self.config.seed,
             "mean_return": report.mean_return,
             "stderr": report.stderr,
             "conditional": report.conditional.map(|c| serde_json::json!({
@@ -166,16 +193,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             "deadline_misses": report.deadline_misses,
             "deprived_updates": report.deprived_updates,
             "terminated_episodes": report.terminated_episodes,
-        });
-        println!("{value}");
-    } else {
-        let unit = match solver {
+        })
+    }
+
+    fn print(&self) {
+        let report = self.report;
+        let unit = match self.solver {
             SolverKind::Pomcp => "simulations",
             SolverKind::Ppgi => "passes",
         };
         println!(
-            "{solver} on {problem}, {} ms per step, {} episodes, {} steps",
-            args.budget_ms, report.episodes, report.steps
+            "{} on {}, {} ms per step, {} episodes, {} steps",
+            self.solver, self.problem, self.budget_ms, report.episodes, report.steps
         );
         println!(
             "  mean discounted return  {:.3} +- {:.3} (standard error)",
@@ -202,5 +231,4 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             report.terminated_episodes, report.episodes
         );
     }
-    Ok(ExitCode::SUCCESS)
 }

@@ -9,17 +9,14 @@
 //! bad options.
 use std::io::Write;
 use std::path::PathBuf;
-use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
+use crate::error::{BadInput, CliError, CliResult};
 use anyhow::Context;
 use jumble_composition::{
     Composition, CompositionSampler, ProblemFile, SampleResult, SamplerConfig, SamplerStats,
 };
 use serde::Serialize;
-
-/// Exit code for a problem file or option that cannot be used.
-const EXIT_BAD_INPUT: u8 = 2;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -65,34 +62,22 @@ struct OutputStats<'a> {
     sampler: &'a SamplerStats,
 }
 
-fn bad_input(message: String) -> ExitCode {
-    eprintln!("jumble sample: {message}");
-    ExitCode::from(EXIT_BAD_INPUT)
-}
-
-pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let text = match std::fs::read_to_string(&args.problem) {
-        Ok(text) => text,
-        Err(e) => {
-            return Ok(bad_input(format!(
-                "cannot read problem file {}: {e}",
-                args.problem.display()
-            )));
-        }
-    };
-    let file: ProblemFile = match serde_json::from_str(&text) {
-        Ok(file) => file,
-        Err(e) => {
-            return Ok(bad_input(format!(
+pub fn run(args: Args) -> CliResult {
+    let text = std::fs::read_to_string(&args.problem)
+        .with_context(|| format!("cannot read problem file {}", args.problem.display()))
+        .bad_input()?;
+    let file: ProblemFile = serde_json::from_str(&text)
+        .map_err(|e| {
+            anyhow::anyhow!(
                 "{}: not a valid problem file ({e}); expected {{\"n\": N, \"p_same\": [[...], ...], \"edges\": [[a, b], ...]}}",
                 args.problem.display()
-            )));
-        }
-    };
-    let problem = match file.into_problem() {
-        Ok(problem) => problem,
-        Err(e) => return Ok(bad_input(format!("{}: {e}", args.problem.display()))),
-    };
+            )
+        })
+        .bad_input()?;
+    let problem = file
+        .into_problem()
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.problem.display()))
+        .bad_input()?;
     let config = SamplerConfig {
         samples: args.samples,
         n_ess: args.ess,
@@ -101,24 +86,24 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         seed: args.seed,
         ..SamplerConfig::default()
     };
-    if let Err(e) = config.validate() {
-        return Ok(bad_input(format!("bad option: {e}")));
-    }
+    config
+        .validate()
+        .map_err(|e| anyhow::anyhow!("bad option: {e}"))
+        .bad_input()?;
     let deadline = match args.budget_ms {
         None => None,
         Some(ms) if (0.0..1e9).contains(&ms) => {
             Some(Instant::now() + Duration::from_secs_f64(ms / 1e3))
         }
         Some(ms) => {
-            return Ok(bad_input(format!(
+            return Err(CliError::bad_input(anyhow::anyhow!(
                 "--budget-ms must be a number of milliseconds >= 0, got {ms}"
             )));
         }
     };
-    let result: SampleResult = match CompositionSampler::sample(&problem, &config, deadline) {
-        Ok(result) => result,
-        Err(e) => return Ok(bad_input(format!("bad option: {e}"))),
-    };
+    let result: SampleResult = CompositionSampler::sample(&problem, &config, deadline)
+        .map_err(|e| anyhow::anyhow!("bad option: {e}"))
+        .bad_input()?;
     if result.stats.overran_deadline {
         eprintln!(
             "jumble sample: overran the {} ms budget by {:.3} ms",
@@ -145,12 +130,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 .context("writing to standard output")?;
         }
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::error::Exit;
 
     fn args(problem: PathBuf, out: Option<PathBuf>) -> Args {
         Args {
@@ -179,8 +165,7 @@ mod tests {
         let problem = write("good.json", GOOD);
         let out =
             std::env::temp_dir().join(format!("jumble-sample-{}-out.json", std::process::id()));
-        let code = run(args(problem.clone(), Some(out.clone()))).expect("runs");
-        assert_eq!(code, ExitCode::SUCCESS);
+        run(args(problem.clone(), Some(out.clone()))).expect("runs");
         let value: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&out).expect("output")).expect("json");
         let compositions = value["compositions"].as_array().expect("array");
@@ -228,14 +213,13 @@ mod tests {
         ];
         for (name, text) in cases {
             let path = write(&format!("{name}.json"), &text);
-            let code = run(args(path.clone(), None)).expect("runs");
-            assert_eq!(code, ExitCode::from(EXIT_BAD_INPUT), "{name}");
+            let err = run(args(path.clone(), None)).expect_err(name);
+            assert_eq!(err.exit, Exit::BadInput, "{name}");
+            assert_eq!(err.exit.code(), 2, "{name}");
             let _ = std::fs::remove_file(path);
         }
         let missing = std::env::temp_dir().join("jumble-sample-does-not-exist.json");
-        assert_eq!(
-            run(args(missing, None)).expect("runs"),
-            ExitCode::from(EXIT_BAD_INPUT)
-        );
+        let err = run(args(missing, None)).expect_err("missing file");
+        assert_eq!(err.exit, Exit::BadInput);
     }
 }

@@ -2,10 +2,10 @@
 //! PC a camera or arm driver can replace ours behind the same services.
 
 use crate::config::JumbleConfig;
+use crate::error::{BadInput, CliError, CliResult};
 use crate::telemetry;
 use jumble_types::services::Deployment;
 use std::path::PathBuf;
-use std::process::ExitCode;
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct Common {
@@ -21,13 +21,22 @@ pub struct Common {
 }
 
 impl Common {
-    fn load(&self) -> anyhow::Result<(JumbleConfig, Deployment)> {
+    /// Starts the process's logging and tracing, reads its config, and runs `service` on it
+    /// with the deployment (the flag's, else the config's).
+    fn serve(
+        &self,
+        process: &str,
+        service: impl FnOnce(JumbleConfig, Deployment) -> anyhow::Result<()>,
+    ) -> CliResult {
+        let _t = telemetry::init(process, self.trace_dir.as_deref())?;
         let config = JumbleConfig::load(self.config.as_deref())?;
         let deployment = match &self.deployment {
-            Some(name) => Deployment::new(name.clone()).map_err(anyhow::Error::msg)?,
+            Some(name) => Deployment::new(name.clone())
+                .map_err(|e| anyhow::anyhow!("--deployment {name:?}: {e}"))
+                .bad_input()?,
             None => config.deployment.clone(),
         };
-        Ok((config, deployment))
+        service(config, deployment).map_err(CliError::from)
     }
 }
 
@@ -43,29 +52,41 @@ pub struct SensorArgs {
     pub record: Option<PathBuf>,
 }
 
-pub fn sensor(args: SensorArgs) -> anyhow::Result<ExitCode> {
-    let _t = telemetry::init("sensor", args.common.trace_dir.as_deref())?;
-    let (config, deployment) = args.common.load()?;
-    let source = match &args.replay {
-        Some(dir) => jumble_sensor::Source::Replay {
-            dir: dir.clone(),
-            defaults: jumble_sensor::pcd::ReplayDefaults::default(),
-        },
-        None => jumble_sensor::Source::Sim {
-            sim: Box::new(config.sim.clone()),
-            catalogue: jumble_sim::Catalogue::embedded()?,
-        },
-    };
-    if let Some(dir) = &args.record {
-        std::fs::create_dir_all(dir)?;
-    }
-    jumble_sensor::run(jumble_sensor::SensorArgs {
-        deployment,
-        config: config.sensor,
-        source,
-        record: args.record,
-    })?;
-    Ok(ExitCode::SUCCESS)
+pub fn sensor(args: SensorArgs) -> CliResult {
+    let replay = args.replay.is_some();
+    let result = args.common.serve("sensor", |config, deployment| {
+        let source = match &args.replay {
+            Some(dir) => jumble_sensor::Source::Replay {
+                dir: dir.clone(),
+                defaults: jumble_sensor::pcd::ReplayDefaults::default(),
+            },
+            None => jumble_sensor::Source::Sim {
+                sim: Box::new(config.sim.clone()),
+                catalogue: jumble_sim::Catalogue::embedded()?,
+            },
+        };
+        if let Some(dir) = &args.record {
+            std::fs::create_dir_all(dir)?;
+        }
+        jumble_sensor::run(jumble_sensor::SensorArgs {
+            deployment,
+            config: config.sensor,
+            source,
+            record: args.record,
+        })
+    });
+    // A replayed file that is not a usable PCD is the user's input, not a runtime failure.
+    result.map_err(|err| {
+        let bad_file = err
+            .error
+            .chain()
+            .any(|cause| cause.is::<jumble_sensor::pcd::PcdError>());
+        if replay && bad_file {
+            CliError::bad_input(err.error)
+        } else {
+            err
+        }
+    })
 }
 
 #[derive(clap::Args, Debug)]
@@ -74,25 +95,23 @@ pub struct ServiceArgs {
     pub common: Common,
 }
 
-pub fn sampler(args: ServiceArgs) -> anyhow::Result<ExitCode> {
-    let _t = telemetry::init("sampler", args.common.trace_dir.as_deref())?;
-    let (config, deployment) = args.common.load()?;
-    jumble_sampler::run(jumble_sampler::SamplerArgs {
-        deployment,
-        config: config.sampler,
-        grasp: config.planner.grasp,
-    })?;
-    Ok(ExitCode::SUCCESS)
+pub fn sampler(args: ServiceArgs) -> CliResult {
+    args.common.serve("sampler", |config, deployment| {
+        jumble_sampler::run(jumble_sampler::SamplerArgs {
+            deployment,
+            config: config.sampler,
+            grasp: config.planner.grasp,
+        })
+    })
 }
 
-pub fn planner(args: ServiceArgs) -> anyhow::Result<ExitCode> {
-    let _t = telemetry::init("planner", args.common.trace_dir.as_deref())?;
-    let (config, deployment) = args.common.load()?;
-    jumble_planner::run(jumble_planner::PlannerArgs {
-        deployment,
-        config: config.planner,
-    })?;
-    Ok(ExitCode::SUCCESS)
+pub fn planner(args: ServiceArgs) -> CliResult {
+    args.common.serve("planner", |config, deployment| {
+        jumble_planner::run(jumble_planner::PlannerArgs {
+            deployment,
+            config: config.planner,
+        })
+    })
 }
 
 #[derive(clap::Args, Debug)]
@@ -104,25 +123,23 @@ pub struct StatefulArgs {
     pub run_dir: PathBuf,
 }
 
-pub fn control(args: StatefulArgs) -> anyhow::Result<ExitCode> {
-    let _t = telemetry::init("control", args.common.trace_dir.as_deref())?;
-    let (config, deployment) = args.common.load()?;
-    jumble_control::run(jumble_control::ControlArgs {
-        deployment,
-        config: config.control,
-        run_dir: args.run_dir,
-    })?;
-    Ok(ExitCode::SUCCESS)
+pub fn control(args: StatefulArgs) -> CliResult {
+    args.common.serve("control", |config, deployment| {
+        jumble_control::run(jumble_control::ControlArgs {
+            deployment,
+            config: config.control,
+            run_dir: args.run_dir,
+        })
+    })
 }
 
-pub fn hardware(args: StatefulArgs) -> anyhow::Result<ExitCode> {
-    let _t = telemetry::init("hardware", args.common.trace_dir.as_deref())?;
-    let (config, deployment) = args.common.load()?;
-    jumble_hardware::run(jumble_hardware::HardwareArgs {
-        deployment,
-        sim: config.sim,
-        catalogue: jumble_sim::Catalogue::embedded()?,
-        run_dir: args.run_dir,
-    })?;
-    Ok(ExitCode::SUCCESS)
+pub fn hardware(args: StatefulArgs) -> CliResult {
+    args.common.serve("hardware", |config, deployment| {
+        jumble_hardware::run(jumble_hardware::HardwareArgs {
+            deployment,
+            sim: config.sim,
+            catalogue: jumble_sim::Catalogue::embedded()?,
+            run_dir: args.run_dir,
+        })
+    })
 }

@@ -1,6 +1,9 @@
-//! Starts the five processes (each `jumble <service> ...`), restarts one that dies, and shuts
-//! them all down cleanly (SIGTERM, then SIGKILL after a grace period).
+//! The launcher: starts the five processes (each `jumble <service> ...`), restarts one that
+//! dies, shuts them all down cleanly (SIGTERM, then SIGKILL after a grace period), and removes
+//! what they left in shared memory.
 
+use super::rundir::RunDir;
+use jumble_ipc as ipc;
 use jumble_types::services::{Deployment, PROCESSES};
 use std::collections::BTreeMap;
 use std::fs::OpenOptions;
@@ -9,6 +12,83 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+
+/// The running system of one `jumble run`: its processes and the Ctrl-C flag.
+pub struct Launch {
+    pub deployment: Deployment,
+    pub supervisor: Supervisor,
+    /// Set on Ctrl-C.
+    stop: Arc<AtomicBool>,
+}
+
+impl Launch {
+    /// Installs the Ctrl-C handler and starts the processes on the run directory's config.
+    pub fn start(
+        run_dir: &RunDir,
+        deployment: &Deployment,
+        record: Option<&Path>,
+    ) -> anyhow::Result<Self> {
+        use anyhow::Context;
+        let stop = Arc::new(AtomicBool::new(false));
+        {
+            let stop = stop.clone();
+            ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
+                .context("install the Ctrl-C handler")?;
+        }
+        let supervisor = Supervisor::start(
+            run_dir.path(),
+            &run_dir.config_path(),
+            deployment,
+            record,
+            stop.clone(),
+        )?;
+        Ok(Launch {
+            deployment: deployment.clone(),
+            supervisor,
+            stop,
+        })
+    }
+
+    /// Whether Ctrl-C was pressed.
+    pub fn interrupted(&self) -> bool {
+        self.stop.load(Ordering::SeqCst)
+    }
+
+    /// Stops the processes, removes their shared memory, and gives each one's restart count.
+    pub fn finish(&mut self) -> BTreeMap<String, u32> {
+        let restarts = self.supervisor.restarts();
+        self.supervisor.shutdown();
+        let cleaned = ipc::cleanup_dead_nodes(&self.deployment).unwrap_or(0);
+        let leftovers = remove_shm_debris(&self.deployment);
+        if cleaned > 0 || leftovers > 0 {
+            tracing::info!(cleaned, leftovers, "cleaned up shared memory");
+        }
+        restarts
+    }
+}
+
+/// Shared-memory files of this deployment that survived its processes (there should be none).
+fn remove_shm_debris(d: &Deployment) -> usize {
+    let prefix = d.iceoryx_prefix();
+    let mut removed = 0;
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        let Ok(rd) = std::fs::read_dir(dir) else {
+            continue;
+        };
+        for entry in rd.flatten() {
+            if entry.file_name().to_string_lossy().starts_with(&prefix) {
+                let p = entry.path();
+                let ok = if p.is_dir() {
+                    std::fs::remove_dir_all(&p).is_ok()
+                } else {
+                    std::fs::remove_file(&p).is_ok()
+                };
+                removed += usize::from(ok);
+            }
+        }
+    }
+    removed
+}
 
 struct Managed {
     name: &'static str,
@@ -120,13 +200,6 @@ impl Supervisor {
         self.procs
             .iter()
             .map(|p| (p.name.to_string(), p.restarts))
-            .collect()
-    }
-
-    pub fn pids(&self) -> Vec<(&'static str, u32)> {
-        self.procs
-            .iter()
-            .filter_map(|p| p.child.as_ref().map(|c| (p.name, c.id())))
             .collect()
     }
 

@@ -1,0 +1,307 @@
+//! The run directory: `config.toml` (the effective config), `steps.jsonl` (one line per executed
+//! step), `frames/` (a PNG per step), `summary.json` and `latency.svg`, and `trace.json` merged
+//! from the processes' traces in `trace/`. The processes write `logs/` and their own state.
+
+use super::episode::{EpisodeResult, mean_reward};
+use crate::config::JumbleConfig;
+use crate::error::CliError;
+use anyhow::Context;
+use jumble_types::belief::{BeliefHeader, BeliefView, PerceptionMode};
+use jumble_types::messages::{CameraHeader, HistoryEntry, PlanAction, StageSample};
+use jumble_types::{Destination, GraspStatus, PointXYZRGB};
+use serde_json::{Value, json};
+use std::collections::{BTreeMap, VecDeque};
+use std::fs::File;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+pub struct RunDir {
+    path: PathBuf,
+}
+
+impl RunDir {
+    /// Creates the directory and writes the effective config; a directory that already holds a
+    /// run is refused.
+    pub fn create(out: &Path, config: &JumbleConfig) -> Result<RunDir, CliError> {
+        if out.join("steps.jsonl").exists() {
+            return Err(CliError::bad_input(anyhow::anyhow!(
+                "{} already holds a run (steps.jsonl); choose another --out or remove it",
+                out.display()
+            )));
+        }
+        for sub in ["logs", "trace", "frames"] {
+            std::fs::create_dir_all(out.join(sub))
+                .with_context(|| format!("create {}", out.join(sub).display()))?;
+        }
+        let run_dir = RunDir {
+            path: out.to_path_buf(),
+        };
+        let config_path = run_dir.config_path();
+        std::fs::write(&config_path, config.to_toml()?)
+            .with_context(|| format!("write {}", config_path.display()))?;
+        Ok(run_dir)
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The effective config every process reads.
+    pub fn config_path(&self) -> PathBuf {
+        self.path.join("config.toml")
+    }
+
+    pub fn steps(&self) -> anyhow::Result<StepsFile> {
+        let path = self.path.join("steps.jsonl");
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .with_context(|| format!("open {}", path.display()))?;
+        Ok(StepsFile { file })
+    }
+
+    /// Draws the step's picture into `frames/`; a failure is logged, never the end of the run.
+    pub fn draw_frame(&self, recent: &Recent, entry: &HistoryEntry) {
+        let path = self
+            .path
+            .join("frames")
+            .join(format!("e{:03}_s{:02}.png", entry.episode, entry.step));
+        if let Err(err) = draw_step(recent, entry, &path) {
+            tracing::warn!(error = %err, "could not draw the step picture");
+        }
+    }
+
+    /// `summary.json` (the latency summary of steps.jsonl, the episodes, the mean reward and
+    /// the restarts) and, when a step was executed, `latency.svg`.
+    pub fn write_summary(
+        &self,
+        episodes: &[EpisodeResult],
+        restarts: &BTreeMap<String, u32>,
+    ) -> anyhow::Result<()> {
+        let steps = jumble_profiling::read_steps(self.path.join("steps.jsonl")).unwrap_or_default();
+        let latency = jumble_profiling::summarize(&steps);
+        let mut summary = jumble_profiling::summary_json(&latency);
+        if let Value::Object(map) = &mut summary {
+            map.insert(
+                "episodes".into(),
+                json!(
+                    episodes
+                        .iter()
+                        .map(|e| json!({"reward": e.reward, "steps": e.steps, "end": e.end}))
+                        .collect::<Vec<_>>()
+                ),
+            );
+            map.insert("mean_reward".into(), json!(mean_reward(episodes)));
+            map.insert("restarts".into(), json!(restarts));
+        }
+        let path = self.path.join("summary.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
+            .with_context(|| format!("write {}", path.display()))?;
+        if !steps.is_empty() {
+            jumble_profiling::write_latency_svg(&self.path.join("latency.svg"), &steps).ok();
+        }
+        Ok(())
+    }
+
+    /// `trace.json` from the processes' traces; a failure is logged.
+    pub fn merge_traces(&self) {
+        merge_traces(&self.path.join("trace"), &self.path.join("trace.json"))
+            .unwrap_or_else(|e| tracing::warn!(error = %e, "trace merge"));
+    }
+}
+
+/// `steps.jsonl`, appended and flushed line by line so that a crashed run keeps its steps.
+pub struct StepsFile {
+    file: File,
+}
+
+impl StepsFile {
+    pub fn write(&mut self, entry: &HistoryEntry, stages: &[StageSample]) -> anyhow::Result<()> {
+        writeln!(self.file, "{}", step_line(entry, stages)).context("write steps.jsonl")?;
+        self.file.flush().context("flush steps.jsonl")
+    }
+}
+
+/// One step: the action, its outcome and reward, and every stage's latency (ms) and deadline
+/// misses per process.
+fn step_line(entry: &HistoryEntry, stages: &[StageSample]) -> Value {
+    let mut latency = serde_json::Map::new();
+    let mut missed = serde_json::Map::new();
+    for s in stages {
+        let Ok(name) = s.name() else { continue };
+        latency.insert(name.to_string(), json!(s.duration_ns as f64 / 1e6));
+        let process = name.split('.').next().unwrap_or(name).to_string();
+        let was = missed
+            .get(&process)
+            .and_then(Value::as_bool)
+            .unwrap_or(false);
+        missed.insert(process, json!(was || s.missed == 1));
+    }
+    let status = GraspStatus::from_u8(entry.status).unwrap_or(GraspStatus::Fault);
+    let destination = Destination::from_u8(entry.destination).unwrap_or(Destination::Away);
+    json!({
+        "episode": entry.episode,
+        "step": entry.step,
+        "frame_id": entry.frame_id,
+        "action": {
+            "kind": "grasp",
+            "centre": entry.grasp.centre,
+            "yaw": entry.grasp.yaw,
+            "width": entry.grasp.width,
+            "grasp_z": entry.grasp.grasp_z,
+            "destination": destination.name(),
+            "target_occlusion": entry.target_occlusion,
+        },
+        "outcome": status.name(),
+        "moved_object": entry.moved_object,
+        "reward": entry.reward,
+        "latency_ms": latency,
+        "deadline_missed": missed,
+    })
+}
+
+/// The frames, beliefs and actions of the last few frames, kept to draw the step pictures.
+#[derive(Default)]
+pub struct Recent {
+    frames: VecDeque<(CameraHeader, Vec<PointXYZRGB>)>,
+    /// The belief bytes in 16-byte aligned storage (the belief sections' alignment), and
+    /// their length.
+    beliefs: VecDeque<(BeliefHeader, Vec<u128>, usize)>,
+    actions: VecDeque<PlanAction>,
+}
+
+const RECENT: usize = 4;
+
+fn push<T>(q: &mut VecDeque<T>, v: T) {
+    if q.len() == RECENT {
+        q.pop_front();
+    }
+    q.push_back(v);
+}
+
+impl Recent {
+    pub fn frame(&mut self, header: CameraHeader, points: &[PointXYZRGB]) {
+        push(&mut self.frames, (header, points.to_vec()));
+    }
+
+    pub fn belief(&mut self, header: BeliefHeader, bytes: &[u8]) {
+        let mut buf = vec![0u128; bytes.len().div_ceil(16)];
+        bytemuck::cast_slice_mut::<u128, u8>(&mut buf)[..bytes.len()].copy_from_slice(bytes);
+        push(&mut self.beliefs, (header, buf, bytes.len()));
+    }
+
+    pub fn action(&mut self, action: PlanAction) {
+        push(&mut self.actions, action);
+    }
+}
+
+/// The camera image with the best composition and the grasp drawn; in the learned mode also
+/// the paper's Fig. 11 panel beside it: every patch coloured, the most likely composition
+/// outlined, patch ids.
+fn draw_step(recent: &Recent, entry: &HistoryEntry, path: &Path) -> anyhow::Result<()> {
+    let (header, points) = recent
+        .frames
+        .iter()
+        .find(|(h, _)| h.frame_id == entry.frame_id)
+        .context("the frame of this step was not kept")?;
+    let camera = jumble_viz::camera_image(header.width, header.height, points)?;
+    let mut img = camera.clone();
+    let mut patches_panel = None;
+    if let Some((bh, buf, len)) = recent
+        .beliefs
+        .iter()
+        .find(|(h, _, _)| h.frame_id == entry.frame_id)
+    {
+        let bytes = &bytemuck::cast_slice::<u128, u8>(buf)[..*len];
+        if let Ok(view) = BeliefView::parse(bh, bytes) {
+            jumble_viz::draw_belief(&mut img, &view, view.header.best_particle as usize)?;
+            if view.header.perception == PerceptionMode::Learned as u8 {
+                let mut panel = camera.clone();
+                jumble_viz::draw_patches(&mut panel, &view)?;
+                jumble_viz::draw_patch_ids(&mut panel, &view)?;
+                patches_panel = Some(panel);
+            }
+        }
+    }
+    let grasp = recent
+        .actions
+        .iter()
+        .find(|a| a.frame_id == entry.frame_id)
+        .map_or(entry.grasp, |a| a.grasp);
+    jumble_viz::draw_grasp(
+        &mut img,
+        &grasp,
+        &header.intrinsics,
+        &header.world_from_camera,
+    );
+    if let Some(panel) = patches_panel {
+        img = jumble_viz::hstack(&img, &panel);
+    }
+    jumble_viz::save_png(&img, path)?;
+    Ok(())
+}
+
+/// A process's Chrome trace: its name (the file stem), its start on the shared monotonic clock
+/// (0 when unknown), and its events.
+struct ProcessTrace {
+    name: String,
+    start_ns: u64,
+    events: Vec<Value>,
+}
+
+fn read_trace(path: &Path) -> anyhow::Result<ProcessTrace> {
+    let name = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let start_ns: u64 = std::fs::read_to_string(path.with_extension("start"))
+        .ok()
+        .and_then(|s| s.trim().parse().ok())
+        .unwrap_or(0);
+    let text = std::fs::read_to_string(path)?;
+    // A process killed with -9 leaves an unterminated array: close it.
+    let events: Vec<Value> = serde_json::from_str(&text)
+        .or_else(|_| serde_json::from_str(&format!("{}]", text.trim_end().trim_end_matches(','))))
+        .unwrap_or_default();
+    Ok(ProcessTrace {
+        name,
+        start_ns,
+        events,
+    })
+}
+
+/// Merge the per-process Chrome traces into one, on the shared monotonic clock.
+fn merge_traces(dir: &Path, out: &Path) -> anyhow::Result<()> {
+    let mut traces = Vec::new();
+    for entry in std::fs::read_dir(dir)?.flatten() {
+        let path = entry.path();
+        if path.extension().is_some_and(|x| x == "json") {
+            traces.push(read_trace(&path)?);
+        }
+    }
+    let t0 = traces
+        .iter()
+        .map(|t| t.start_ns)
+        .filter(|&s| s > 0)
+        .min()
+        .unwrap_or(0);
+    let mut merged = Vec::new();
+    for (pid, trace) in traces.into_iter().enumerate() {
+        let offset_us = trace.start_ns.saturating_sub(t0) as f64 / 1e3;
+        merged.push(
+            json!({"name": "process_name", "ph": "M", "pid": pid, "args": {"name": trace.name}}),
+        );
+        for mut ev in trace.events {
+            if let Value::Object(m) = &mut ev {
+                if let Some(ts) = m.get("ts").and_then(Value::as_f64) {
+                    m.insert("ts".into(), json!(ts + offset_us));
+                }
+                m.insert("pid".into(), json!(pid));
+            }
+            merged.push(ev);
+        }
+    }
+    std::fs::write(out, serde_json::to_string(&merged)?)?;
+    Ok(())
+}
