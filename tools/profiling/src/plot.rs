@@ -227,15 +227,7 @@ mod tests {
     use super::*;
 
     fn record(episode: u64, step: u64, latencies: &[(&str, f64)]) -> StepRecord {
-        StepRecord {
-            episode,
-            step,
-            frame_id: None,
-            outcome: None,
-            reward: None,
-            latency_ms: latencies.iter().map(|&(k, v)| (k.to_owned(), v)).collect(),
-            deadline_missed: BTreeMap::new(),
-        }
+        StepRecord::for_test(episode, step, latencies, &[])
     }
 
     fn synthetic_run() -> Vec<StepRecord> {

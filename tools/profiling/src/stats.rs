@@ -333,23 +333,6 @@ pub fn format_table(summary: &LatencySummary) -> String {
 mod tests {
     use super::*;
 
-    fn record(
-        episode: u64,
-        step: u64,
-        latencies: &[(&str, f64)],
-        missed: &[(&str, bool)],
-    ) -> StepRecord {
-        StepRecord {
-            episode,
-            step,
-            frame_id: None,
-            outcome: None,
-            reward: None,
-            latency_ms: latencies.iter().map(|&(k, v)| (k.to_owned(), v)).collect(),
-            deadline_missed: missed.iter().map(|&(k, v)| (k.to_owned(), v)).collect(),
-        }
-    }
-
     /// The sample at rank ceil(q n), the definition HDR histograms implement.
     fn sorted_quantile(sorted: &[f64], q: f64) -> f64 {
         let rank = ((q * sorted.len() as f64).ceil() as usize).max(1);
@@ -379,7 +362,7 @@ mod tests {
             let unit = (state >> 11) as f64 / (1u64 << 53) as f64;
             let ms = 0.05 * (1.0 + unit * 9.0).powi(4); // 0.05 ms .. 500 ms
             samples.push(ms);
-            records.push(record(
+            records.push(StepRecord::for_test(
                 i / 100,
                 i % 100,
                 &[("planner.solver", ms), ("sampler.total", 1.0)],
@@ -404,7 +387,7 @@ mod tests {
 
     #[test]
     fn stages_are_in_pipeline_order_with_total_last() {
-        let records = [record(
+        let records = [StepRecord::for_test(
             0,
             0,
             &[
@@ -446,8 +429,8 @@ mod tests {
     #[test]
     fn summary_json_has_exactly_the_launcher_shape() {
         let records = [
-            record(0, 0, &[("sampler.total", 20.5)], &[("planner", true)]),
-            record(0, 1, &[("sampler.total", 10.25)], &[("planner", false)]),
+            StepRecord::for_test(0, 0, &[("sampler.total", 20.5)], &[("planner", true)]),
+            StepRecord::for_test(0, 1, &[("sampler.total", 10.25)], &[("planner", false)]),
         ];
         let value = summary_json(&summarize(&records));
         let top: Vec<&str> = value
@@ -477,7 +460,7 @@ mod tests {
     #[test]
     fn percentiles_never_exceed_the_exact_max_and_mean_is_exact() {
         let records: Vec<StepRecord> = (0..10)
-            .map(|i| record(0, i, &[("control.total", 310.0)], &[]))
+            .map(|i| StepRecord::for_test(0, i, &[("control.total", 310.0)], &[]))
             .collect();
         let stats = summarize(&records).stages[&StageName::new("control.total")];
         assert_eq!((stats.p50, stats.p90, stats.p99), (310.0, 310.0, 310.0));
@@ -486,7 +469,7 @@ mod tests {
 
     #[test]
     fn json_report_lists_stages_in_pipeline_order() {
-        let records = [record(
+        let records = [StepRecord::for_test(
             0,
             0,
             &[
@@ -510,7 +493,7 @@ mod tests {
 
     #[test]
     fn table_columns_are_aligned() {
-        let records = [record(
+        let records = [StepRecord::for_test(
             0,
             0,
             &[("sensor.render", 12.1), ("planner.grasp_synthesis", 1234.5)],

@@ -65,6 +65,25 @@ pub struct StepRecord {
 }
 
 impl StepRecord {
+    /// A record of step `step` of `episode` with these stage latencies and deadline misses.
+    #[cfg(test)]
+    pub(crate) fn for_test(
+        episode: u64,
+        step: u64,
+        latencies: &[(&str, f64)],
+        missed: &[(&str, bool)],
+    ) -> StepRecord {
+        StepRecord {
+            episode,
+            step,
+            frame_id: None,
+            outcome: None,
+            reward: None,
+            latency_ms: latencies.iter().map(|&(k, v)| (k.to_owned(), v)).collect(),
+            deadline_missed: missed.iter().map(|&(k, v)| (k.to_owned(), v)).collect(),
+        }
+    }
+
     /// Rejects values serde accepts but the statistics cannot use.
     fn validate(&self) -> Result<(), String> {
         for (stage, &ms) in &self.latency_ms {

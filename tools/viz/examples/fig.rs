@@ -4,10 +4,9 @@
 //!
 //! `cargo run -p jumble-viz --example fig -- [OUT.png]` (default `fig.png`).
 
-use bytemuck::Zeroable;
-use jumble_types::belief::{BeliefHeader, BeliefView, ParticleRecord, PatchPoint, PatchRecord};
 use jumble_types::messages::Grasp;
 use jumble_types::{Intrinsics, PointXYZRGB, Pose};
+use jumble_viz::synthetic::{Rect, RectBelief};
 use jumble_viz::{
     camera_image, draw_belief, draw_grasp, draw_hypothesis_ids, draw_patch_ids, draw_patches,
     hstack, save_png, vstack,
@@ -17,9 +16,6 @@ const W: u32 = 640;
 const H: u32 = 480;
 /// The camera looks straight down from 1 m above the table.
 const CAMERA_HEIGHT: f32 = 1.0;
-
-/// A pixel rectangle (u0, v0, u1, v1), half-open.
-type Rect = (u32, u32, u32, u32);
 
 /// Patches as pixel rectangles with their colour.
 const PATCHES: [(Rect, [u8; 3]); 6] = [
@@ -78,48 +74,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
     }
 
-    // The belief: patch points carry their pixel index.
-    let mut patches = Vec::new();
-    let mut patch_points = Vec::new();
-    for ((u0, v0, u1, v1), _) in PATCHES {
-        let start = patch_points.len() as u32;
-        for v in v0..v1 {
-            for u in u0..u1 {
-                patch_points.push(PatchPoint {
-                    xyz: [0.0; 3],
-                    pixel: v * W + u,
-                });
-            }
-        }
-        let mut p = PatchRecord::zeroed();
-        p.point_start = start;
-        p.point_count = patch_points.len() as u32 - start;
-        patches.push(p);
+    // The belief: a patch per rectangle, the particles' weights as listed.
+    let rects = PATCHES.map(|(rect, _)| rect);
+    let compositions = PARTICLES.map(|(labels, _)| labels);
+    let compositions: Vec<&[u16]> = compositions.iter().map(|l| &l[..]).collect();
+    let mut belief = RectBelief::new(W, H, &rects, &compositions);
+    for (particle, (_, weight)) in belief.particles.iter_mut().zip(PARTICLES) {
+        particle.weight = weight;
     }
-    let particles: Vec<_> = PARTICLES
-        .iter()
-        .map(|(labels, weight)| ParticleRecord {
-            weight: *weight,
-            n_hypotheses: labels.iter().max().map_or(0, |m| m + 1),
-            n_hidden: 0,
-            hidden_start: 0,
-        })
-        .collect();
-    let labels: Vec<u16> = PARTICLES.iter().flat_map(|(l, _)| *l).collect();
-    let mut header = BeliefHeader::zeroed();
-    header.width = W;
-    header.height = H;
-    header.best_particle = 0;
-    let view = BeliefView {
-        header: &header,
-        patches: &patches,
-        points: &patch_points,
-        pairs: &[],
-        edges: &[],
-        particles: &particles,
-        labels: &labels,
-        hidden: &[],
-    };
+    let view = belief.view();
 
     let camera = camera_image(W, H, &points)?;
 

@@ -9,9 +9,13 @@
 //! * [`draw_patch_ids`] / [`draw_hypothesis_ids`]: small numbers (a built-in 3x5 pixel font).
 //! * [`draw_grasp`]: the black finger line and the two fingers of a top grasp (Fig. 7).
 //! * [`hstack`], [`vstack`], [`save_png`].
+//! * [`synthetic::RectBelief`]: a belief made of pixel rectangles, for pictures and tests
+//!   without a perception run.
 //!
 //! Drawing never panics on bad input: a view whose pixel indices fall outside the image, a
 //! grasp that projects far outside it or behind the camera -- everything is clipped or skipped.
+
+pub mod synthetic;
 
 use image::{Rgb, RgbImage};
 use jumble_types::belief::BeliefView;
@@ -517,87 +521,13 @@ pub fn save_png(img: &RgbImage, path: impl AsRef<Path>) -> Result<(), VizError> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use bytemuck::Zeroable;
-    use jumble_types::belief::{BeliefHeader, ParticleRecord, PatchPoint, PatchRecord};
-
-    /// Owned storage behind a synthetic [`BeliefView`]: rectangles of pixels as patches.
-    struct Synthetic {
-        header: BeliefHeader,
-        patches: Vec<PatchRecord>,
-        points: Vec<PatchPoint>,
-        particles: Vec<ParticleRecord>,
-        labels: Vec<u16>,
-    }
-
-    impl Synthetic {
-        /// `rects` = (u0, v0, u1, v1) half-open; `compositions` = per-particle patch labels.
-        fn new(
-            width: u32,
-            height: u32,
-            rects: &[(u32, u32, u32, u32)],
-            compositions: &[&[u16]],
-        ) -> Self {
-            let mut header = BeliefHeader::zeroed();
-            header.width = width;
-            header.height = height;
-            let mut patches = Vec::new();
-            let mut points = Vec::new();
-            for &(u0, v0, u1, v1) in rects {
-                let start = points.len() as u32;
-                for v in v0..v1 {
-                    for u in u0..u1 {
-                        points.push(PatchPoint {
-                            xyz: [0.0; 3],
-                            pixel: v * width + u,
-                        });
-                    }
-                }
-                let mut p = PatchRecord::zeroed();
-                p.point_start = start;
-                p.point_count = points.len() as u32 - start;
-                patches.push(p);
-            }
-            let particles = compositions
-                .iter()
-                .map(|labels| ParticleRecord {
-                    weight: 1.0 / compositions.len() as f32,
-                    n_hypotheses: labels.iter().max().map_or(0, |m| m + 1),
-                    n_hidden: 0,
-                    hidden_start: 0,
-                })
-                .collect();
-            let labels = compositions
-                .iter()
-                .flat_map(|l| l.iter().copied())
-                .collect();
-            Synthetic {
-                header,
-                patches,
-                points,
-                particles,
-                labels,
-            }
-        }
-
-        fn view(&self) -> BeliefView<'_> {
-            BeliefView {
-                header: &self.header,
-                patches: &self.patches,
-                points: &self.points,
-                pairs: &[],
-                edges: &[],
-                particles: &self.particles,
-                labels: &self.labels,
-                hidden: &[],
-            }
-        }
-    }
+    use crate::synthetic::RectBelief;
 
     const GREY: Rgb<u8> = Rgb([128, 128, 128]);
 
     /// Left block = patch 0, right block split into top (1) and bottom (2).
-    fn two_blocks(compositions: &[&[u16]]) -> Synthetic {
-        Synthetic::new(
+    fn two_blocks(compositions: &[&[u16]]) -> RectBelief {
+        RectBelief::new(
             20,
             10,
             &[(0, 0, 10, 10), (10, 0, 20, 5), (10, 5, 20, 10)],
@@ -654,7 +584,7 @@ mod tests {
     #[test]
     fn unlabelled_pixels_border_counts_but_image_edge_does_not() {
         // One patch in the middle of empty pixels: a closed 2-px outline inside it.
-        let s = Synthetic::new(12, 12, &[(3, 3, 9, 9)], &[&[0]]);
+        let s = RectBelief::new(12, 12, &[(3, 3, 9, 9)], &[&[0]]);
         let mut img = RgbImage::from_pixel(12, 12, GREY);
         draw_belief(&mut img, &s.view(), 0).unwrap();
         for (u, v, pixel) in img.enumerate_pixels() {
@@ -668,7 +598,7 @@ mod tests {
             assert_eq!(*pixel, want, "pixel ({u}, {v})");
         }
         // A patch covering the whole image has no border at all.
-        let s = Synthetic::new(6, 4, &[(0, 0, 6, 4)], &[&[0]]);
+        let s = RectBelief::new(6, 4, &[(0, 0, 6, 4)], &[&[0]]);
         let mut img = RgbImage::from_pixel(6, 4, GREY);
         draw_belief(&mut img, &s.view(), 0).unwrap();
         assert!(img.pixels().all(|p| *p == GREY));
@@ -810,7 +740,7 @@ mod tests {
     #[test]
     fn ids_sit_on_their_region() {
         // Hypothesis 0 is two separate blocks: its mean pixel (9, 4) is outside it.
-        let s = Synthetic::new(40, 10, &[(0, 0, 4, 10), (36, 0, 40, 10)], &[&[0, 0]]);
+        let s = RectBelief::new(40, 10, &[(0, 0, 4, 10), (36, 0, 40, 10)], &[&[0, 0]]);
         let mut img = RgbImage::from_pixel(40, 10, GREY);
         draw_hypothesis_ids(&mut img, &s.view(), 0).unwrap();
         // The number's 10 x 14 box is centred on (3, 4), the owned pixel nearest to the mean:

@@ -10,8 +10,8 @@ use iceoryx2::prelude::*;
 
 use super::spin::spin_until;
 use super::{
-    BenchConfig, BenchError, EchoSpec, IpcLatency, LatencyRecorder, Peer, READY, STOP, Transport,
-    ack_word, expected_ack, payload_byte,
+    BenchConfig, BenchError, EchoSpec, IpcLatency, Peer, READY, STOP, Transport, ack_word,
+    measure_sizes, payload_byte,
 };
 
 fn iox_error<E: Debug>(context: &'static str) -> impl FnOnce(E) -> BenchError {
@@ -180,14 +180,15 @@ pub(super) fn measure(
 
     let mut peer = Peer::spawn(spec, spawn_peer)?;
     let timeout = Some(config.peer_timeout);
+    let mut check = || {
+        session.check_termination()?;
+        peer.check_alive()
+    };
     let ready = spin_until(
         &|| "the iceoryx2 echo peer to start".to_owned(),
         timeout,
         || receive_ack(&subscriber),
-        &mut || {
-            session.check_termination()?;
-            peer.check_alive()
-        },
+        &mut check,
     )?;
     if ready != READY {
         return Err(BenchError::BadAck {
@@ -196,38 +197,17 @@ pub(super) fn measure(
             got: ready,
         });
     }
-
-    let mut sequence: u64 = 0;
-    for &bytes in &config.sizes {
-        let mut recorder = LatencyRecorder::new();
-        for round in 0..config.warmup + config.iterations {
-            let mut started = Instant::now();
-            send_ping(&publisher, sequence, bytes, &mut started)?;
-            let ack = spin_until(
-                &|| format!("the acknowledgement of a {bytes} B iceoryx2 message"),
-                timeout,
-                || receive_ack(&subscriber),
-                &mut || {
-                    session.check_termination()?;
-                    peer.check_alive()
-                },
-            )?;
-            let round_trip = started.elapsed();
-            let expected = expected_ack(sequence, bytes);
-            if ack != expected {
-                return Err(BenchError::BadAck {
-                    sequence,
-                    expected,
-                    got: ack,
-                });
-            }
-            if round >= config.warmup {
-                recorder.record_round_trip(round_trip);
-            }
-            sequence += 1;
-        }
-        results.push(recorder.finish(Transport::Iceoryx2, bytes));
-    }
+    measure_sizes(config, Transport::Iceoryx2, results, |sequence, bytes| {
+        let mut started = Instant::now();
+        send_ping(&publisher, sequence, bytes, &mut started)?;
+        let ack = spin_until(
+            &|| format!("the acknowledgement of a {bytes} B iceoryx2 message"),
+            timeout,
+            || receive_ack(&subscriber),
+            &mut check,
+        )?;
+        Ok((started.elapsed(), ack))
+    })?;
     let mut unused = Instant::now();
     send_ping(&publisher, STOP, 1, &mut unused)?;
     peer.finish(config.peer_timeout)

@@ -548,6 +548,39 @@ impl Drop for Peer {
     }
 }
 
+/// The measurement common to both transports: for every size, `warmup` then `iterations`
+/// round trips, each checked against its expected acknowledgement. `round_trip(sequence,
+/// bytes)` sends message `sequence` of `bytes` bytes and returns its round-trip time and the
+/// acknowledgement that came back.
+fn measure_sizes(
+    config: &BenchConfig,
+    transport: Transport,
+    results: &mut Vec<IpcLatency>,
+    mut round_trip: impl FnMut(u64, usize) -> Result<(Duration, u64), BenchError>,
+) -> Result<(), BenchError> {
+    let mut sequence: u64 = 0;
+    for &bytes in &config.sizes {
+        let mut recorder = LatencyRecorder::new();
+        for round in 0..config.warmup + config.iterations {
+            let (elapsed, ack) = round_trip(sequence, bytes)?;
+            let expected = expected_ack(sequence, bytes);
+            if ack != expected {
+                return Err(BenchError::BadAck {
+                    sequence,
+                    expected,
+                    got: ack,
+                });
+            }
+            if round >= config.warmup {
+                recorder.record_round_trip(elapsed);
+            }
+            sequence += 1;
+        }
+        results.push(recorder.finish(transport, bytes));
+    }
+    Ok(())
+}
+
 /// Collects one-way latencies (half round trips) of one size.
 struct LatencyRecorder {
     one_way_ns: Histogram<u64>,

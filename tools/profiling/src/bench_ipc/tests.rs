@@ -58,6 +58,16 @@ fn shm_entries() -> BTreeSet<String> {
         .unwrap_or_default()
 }
 
+/// No shared memory of a benchmark run appeared in /dev/shm since `before`.
+fn assert_no_new_bench_shm(before: &BTreeSet<String>) {
+    let leftover: Vec<String> = shm_entries()
+        .difference(before)
+        .filter(|n| n.starts_with("jbipc_"))
+        .cloned()
+        .collect();
+    assert!(leftover.is_empty(), "debris in /dev/shm: {leftover:?}");
+}
+
 fn temp_entries() -> BTreeSet<String> {
     std::fs::read_dir(std::env::temp_dir())
         .map(|dir| {
@@ -119,12 +129,7 @@ fn small_run_measures_both_transports_and_cleans_up() {
         !shm_during.borrow().is_empty(),
         "expected iceoryx2 segments with the run prefix in /dev/shm during the run"
     );
-    let leftover: Vec<String> = shm_entries()
-        .difference(&shm_before)
-        .filter(|n| n.starts_with("jbipc_"))
-        .cloned()
-        .collect();
-    assert!(leftover.is_empty(), "debris in /dev/shm: {leftover:?}");
+    assert_no_new_bench_shm(&shm_before);
     let temp_leftover: Vec<String> = temp_entries().difference(&temp_before).cloned().collect();
     assert!(
         temp_leftover.is_empty(),
@@ -159,12 +164,7 @@ fn a_peer_crashing_mid_run_is_an_error_and_leaves_no_shared_memory() {
         ),
         "{err}"
     );
-    let leftover: Vec<String> = shm_entries()
-        .difference(&shm_before)
-        .filter(|n| n.starts_with("jbipc_"))
-        .cloned()
-        .collect();
-    assert!(leftover.is_empty(), "debris in /dev/shm: {leftover:?}");
+    assert_no_new_bench_shm(&shm_before);
 }
 
 #[test]

@@ -13,13 +13,36 @@ use std::time::{Duration, Instant};
 use super::iox::Session;
 use super::spin::spin_until;
 use super::{
-    BenchConfig, BenchError, EchoSpec, IpcLatency, LatencyRecorder, Peer, STOP, Transport,
-    ack_word, expected_ack, payload_byte,
+    BenchConfig, BenchError, EchoSpec, IpcLatency, Peer, STOP, Transport, ack_word, measure_sizes,
+    payload_byte,
 };
 
 const HEADER_BYTES: usize = 16;
 
 type Check<'a> = dyn FnMut() -> Result<(), BenchError> + 'a;
+
+/// One non-blocking `read` or `write`: the bytes moved, `None` when it would block, an error
+/// when the peer has gone (`Ok(0)`, reported as `gone`) or the call failed.
+fn nonblocking(
+    result: std::io::Result<usize>,
+    gone: (&str, ErrorKind),
+    failed: &str,
+) -> Result<Option<usize>, BenchError> {
+    match result {
+        Ok(0) => Err(BenchError::Io {
+            context: gone.0.to_owned(),
+            source: gone.1.into(),
+        }),
+        Ok(n) => Ok(Some(n)),
+        Err(err) if matches!(err.kind(), ErrorKind::WouldBlock | ErrorKind::Interrupted) => {
+            Ok(None)
+        }
+        Err(source) => Err(BenchError::Io {
+            context: failed.to_owned(),
+            source,
+        }),
+    }
+}
 
 fn write_all_spinning(
     stream: &mut UnixStream,
@@ -33,21 +56,12 @@ fn write_all_spinning(
         written += spin_until(
             &|| format!("the socket to accept {} more bytes", pending.len()),
             timeout,
-            || match stream.write(pending) {
-                Ok(0) => Err(BenchError::Io {
-                    context: "the socket peer stopped reading".to_owned(),
-                    source: ErrorKind::WriteZero.into(),
-                }),
-                Ok(n) => Ok(Some(n)),
-                Err(err)
-                    if matches!(err.kind(), ErrorKind::WouldBlock | ErrorKind::Interrupted) =>
-                {
-                    Ok(None)
-                }
-                Err(source) => Err(BenchError::Io {
-                    context: "cannot write to the socket".to_owned(),
-                    source,
-                }),
+            || {
+                nonblocking(
+                    stream.write(pending),
+                    ("the socket peer stopped reading", ErrorKind::WriteZero),
+                    "cannot write to the socket",
+                )
             },
             check,
         )?;
@@ -68,21 +82,15 @@ fn read_exact_spinning(
         filled += spin_until(
             &|| format!("{} more bytes from the socket", total - filled),
             timeout,
-            || match stream.read(pending) {
-                Ok(0) => Err(BenchError::Io {
-                    context: "the socket peer closed the connection".to_owned(),
-                    source: ErrorKind::UnexpectedEof.into(),
-                }),
-                Ok(n) => Ok(Some(n)),
-                Err(err)
-                    if matches!(err.kind(), ErrorKind::WouldBlock | ErrorKind::Interrupted) =>
-                {
-                    Ok(None)
-                }
-                Err(source) => Err(BenchError::Io {
-                    context: "cannot read from the socket".to_owned(),
-                    source,
-                }),
+            || {
+                nonblocking(
+                    stream.read(pending),
+                    (
+                        "the socket peer closed the connection",
+                        ErrorKind::UnexpectedEof,
+                    ),
+                    "cannot read from the socket",
+                )
             },
             check,
         )?;
@@ -114,6 +122,10 @@ pub(super) fn measure(
         .map_err(BenchError::io("cannot make the listener non-blocking"))?;
     let mut peer = Peer::spawn(spec, spawn_peer)?;
     let timeout = Some(config.peer_timeout);
+    let mut check = || {
+        session.check_termination()?;
+        peer.check_alive()
+    };
     let (mut stream, _) = spin_until(
         &|| "the socket echo peer to connect".to_owned(),
         timeout,
@@ -127,10 +139,7 @@ pub(super) fn measure(
                 source,
             }),
         },
-        &mut || {
-            session.check_termination()?;
-            peer.check_alive()
-        },
+        &mut check,
     )?;
     // An accepted socket does not inherit O_NONBLOCK from the listener on Linux.
     stream
@@ -138,44 +147,19 @@ pub(super) fn measure(
         .map_err(BenchError::io("cannot make the socket non-blocking"))?;
 
     let mut message = vec![0u8; HEADER_BYTES + spec.max_bytes];
-    let mut sequence: u64 = 0;
-    for &bytes in &config.sizes {
-        let mut recorder = LatencyRecorder::new();
+    measure_sizes(config, Transport::UnixSocket, results, |sequence, bytes| {
         let message = &mut message[..HEADER_BYTES + bytes];
-        for round in 0..config.warmup + config.iterations {
-            message[..HEADER_BYTES].copy_from_slice(&header(sequence, bytes));
-            for (index, byte) in message[HEADER_BYTES..].iter_mut().enumerate() {
-                *byte = payload_byte(index, sequence);
-            }
-            let mut check = || {
-                session.check_termination()?;
-                peer.check_alive()
-            };
-            let started = Instant::now();
-            write_all_spinning(&mut stream, message, timeout, &mut check)?;
-            let mut ack = [0u8; 8];
-            read_exact_spinning(&mut stream, &mut ack, timeout, &mut check)?;
-            let round_trip = started.elapsed();
-            let ack = u64::from_le_bytes(ack);
-            let expected = expected_ack(sequence, bytes);
-            if ack != expected {
-                return Err(BenchError::BadAck {
-                    sequence,
-                    expected,
-                    got: ack,
-                });
-            }
-            if round >= config.warmup {
-                recorder.record_round_trip(round_trip);
-            }
-            sequence += 1;
+        message[..HEADER_BYTES].copy_from_slice(&header(sequence, bytes));
+        for (index, byte) in message[HEADER_BYTES..].iter_mut().enumerate() {
+            *byte = payload_byte(index, sequence);
         }
-        results.push(recorder.finish(Transport::UnixSocket, bytes));
-    }
-    write_all_spinning(&mut stream, &header(STOP, 0), timeout, &mut || {
-        session.check_termination()?;
-        peer.check_alive()
+        let started = Instant::now();
+        write_all_spinning(&mut stream, message, timeout, &mut check)?;
+        let mut ack = [0u8; 8];
+        read_exact_spinning(&mut stream, &mut ack, timeout, &mut check)?;
+        Ok((started.elapsed(), u64::from_le_bytes(ack)))
     })?;
+    write_all_spinning(&mut stream, &header(STOP, 0), timeout, &mut check)?;
     peer.finish(config.peer_timeout)
 }
 
