@@ -232,3 +232,37 @@ impl Run<'_> {
         );
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::error::Exit;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: Args,
+    }
+
+    fn args(flags: &[&str]) -> Args {
+        let base = ["pomdp", "--problem", "tiger", "--solver", "pomcp"];
+        Cli::parse_from(base.iter().chain(flags)).args
+    }
+
+    #[test]
+    fn flags_out_of_range_are_bad_input() {
+        let problem: Problem = "tiger".parse().expect("tiger");
+        assert!(eval_config(&args(&["--budget-ms", "5"]), problem).is_ok());
+        for flags in [
+            &["--budget-ms", "0"][..],
+            &["--budget-ms", "5", "--threads", "0"][..],
+            &["--budget-ms", "5", "--max-steps", "0"][..],
+        ] {
+            let err = eval_config(&args(flags), problem).expect_err("refused");
+            assert_eq!(err.exit, Exit::BadInput, "{flags:?}");
+        }
+        let err = overrides(&args(&["--budget-ms", "5", "--width", "0"])).expect_err("refused");
+        assert_eq!(err.exit, Exit::BadInput);
+    }
+}

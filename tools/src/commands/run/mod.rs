@@ -162,3 +162,52 @@ fn effective_config(args: &Args) -> Result<JumbleConfig, CliError> {
     config.validate().bad_input()?;
     Ok(config)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::error::Exit;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: Args,
+    }
+
+    fn args(flags: &[&str]) -> Args {
+        Cli::parse_from(std::iter::once("run").chain(flags.iter().copied())).args
+    }
+
+    #[test]
+    fn flags_override_the_config_and_the_task_sets_the_move_limit() {
+        let config = effective_config(&args(&["--task", "search", "--seed", "9", "--no-frames"]))
+            .expect("valid flags");
+        assert_eq!(config.experiment.task, Task::Search);
+        assert_eq!(config.experiment.seed, 9);
+        assert!(!config.experiment.frames);
+        assert_eq!(config.planner.task, TaskKind::Search);
+        assert_eq!(
+            config.control.max_moves,
+            config.sim.episode.search_max_moves
+        );
+        assert!(
+            config
+                .deployment
+                .name
+                .ends_with(&std::process::id().to_string())
+        );
+    }
+
+    #[test]
+    fn unusable_flags_are_bad_input() {
+        for flags in [
+            &["--episodes", "0"][..],
+            &["--perception", "oracle", "--policy", "pomdp-hallucination"][..],
+            &["--config", "/nonexistent/jumble.toml"][..],
+        ] {
+            let err = effective_config(&args(flags)).expect_err("refused");
+            assert_eq!(err.exit, Exit::BadInput, "{flags:?}: {:#}", err.error);
+        }
+    }
+}
