@@ -237,17 +237,11 @@ impl Run<'_> {
 mod tests {
     use super::*;
     use crate::error::Exit;
-    use clap::Parser;
-
-    #[derive(Parser)]
-    struct Cli {
-        #[command(flatten)]
-        args: Args,
-    }
 
     fn args(flags: &[&str]) -> Args {
         let base = ["pomdp", "--problem", "tiger", "--solver", "pomcp"];
-        Cli::parse_from(base.iter().chain(flags)).args
+        let argv: Vec<&str> = base.iter().chain(flags).copied().collect();
+        crate::commands::parse_args(&argv)
     }
 
     #[test]

@@ -167,16 +167,12 @@ fn effective_config(args: &Args) -> Result<JumbleConfig, CliError> {
 mod tests {
     use super::*;
     use crate::error::Exit;
-    use clap::Parser;
-
-    #[derive(Parser)]
-    struct Cli {
-        #[command(flatten)]
-        args: Args,
-    }
 
     fn args(flags: &[&str]) -> Args {
-        Cli::parse_from(std::iter::once("run").chain(flags.iter().copied())).args
+        let argv: Vec<&str> = std::iter::once("run")
+            .chain(flags.iter().copied())
+            .collect();
+        crate::commands::parse_args(&argv)
     }
 
     #[test]
