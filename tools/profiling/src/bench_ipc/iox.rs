@@ -1,7 +1,6 @@
 //! The iceoryx2 side: zero-copy slices out, an 8-byte acknowledgement back.
 
 use std::fmt::Debug;
-use std::process::Command;
 use std::time::{Duration, Instant};
 
 use iceoryx2::port::publisher::Publisher;
@@ -10,8 +9,7 @@ use iceoryx2::prelude::*;
 
 use super::spin::spin_until;
 use super::{
-    BenchConfig, BenchError, EchoSpec, IpcLatency, Peer, READY, STOP, Transport, ack_word,
-    measure_sizes, payload_byte,
+    Bench, BenchError, EchoSpec, IpcLatency, Peer, READY, STOP, Transport, ack_word, payload_byte,
 };
 
 fn iox_error<E: Debug>(context: &'static str) -> impl FnOnce(E) -> BenchError {
@@ -100,20 +98,10 @@ impl Session {
             .service_builder(&Self::service_name(spec, "pong")?)
             .publish_subscribe::<u64>();
         if create {
-            let ping = ping
-                .max_publishers(1)
-                .max_subscribers(1)
-                .history_size(0)
-                .subscriber_max_buffer_size(1)
-                .subscriber_max_borrowed_samples(1)
+            let ping = one_in_flight(ping)
                 .create()
                 .map_err(iox_error("cannot create the ping service"))?;
-            let pong = pong
-                .max_publishers(1)
-                .max_subscribers(1)
-                .history_size(0)
-                .subscriber_max_buffer_size(1)
-                .subscriber_max_borrowed_samples(1)
+            let pong = one_in_flight(pong)
                 .create()
                 .map_err(iox_error("cannot create the pong service"))?;
             Ok((ping, pong))
@@ -127,6 +115,23 @@ impl Session {
             Ok((ping, pong))
         }
     }
+}
+
+/// The quality of service of both channels: one publisher, one subscriber with a single
+/// buffer slot, no history.
+fn one_in_flight<P, H>(
+    builder: iceoryx2::service::builder::publish_subscribe::Builder<P, H, ipc::Service>,
+) -> iceoryx2::service::builder::publish_subscribe::Builder<P, H, ipc::Service>
+where
+    P: Debug + IceoryxSend + ?Sized,
+    H: Debug + ZeroCopySend,
+{
+    builder
+        .max_publishers(1)
+        .max_subscribers(1)
+        .history_size(0)
+        .subscriber_max_buffer_size(1)
+        .subscriber_max_borrowed_samples(1)
 }
 
 type PingService =
@@ -159,13 +164,11 @@ fn send_ping(
 
 /// Measures every size over iceoryx2 against a freshly spawned peer.
 pub(super) fn measure(
-    session: &Session,
-    config: &BenchConfig,
+    bench: &Bench<'_>,
     spec: &EchoSpec,
-    spawn_peer: &dyn Fn(&EchoSpec) -> Command,
     results: &mut Vec<IpcLatency>,
 ) -> Result<(), BenchError> {
-    let (ping, pong) = session.services(spec, true)?;
+    let (ping, pong) = bench.session.services(spec, true)?;
     let publisher = ping
         .publisher_builder()
         .initial_max_slice_len(spec.max_bytes)
@@ -178,10 +181,10 @@ pub(super) fn measure(
         .create()
         .map_err(iox_error("cannot create the acknowledgement subscriber"))?;
 
-    let mut peer = Peer::spawn(spec, spawn_peer)?;
-    let timeout = Some(config.peer_timeout);
+    let mut peer = Peer::spawn(spec, bench.spawn_peer)?;
+    let timeout = Some(bench.config.peer_timeout);
     let mut check = || {
-        session.check_termination()?;
+        bench.session.check_termination()?;
         peer.check_alive()
     };
     let ready = spin_until(
@@ -197,7 +200,7 @@ pub(super) fn measure(
             got: ready,
         });
     }
-    measure_sizes(config, Transport::Iceoryx2, results, |sequence, bytes| {
+    bench.measure_sizes(Transport::Iceoryx2, results, |sequence, bytes| {
         let mut started = Instant::now();
         send_ping(&publisher, sequence, bytes, &mut started)?;
         let ack = spin_until(
@@ -210,7 +213,7 @@ pub(super) fn measure(
     })?;
     let mut unused = Instant::now();
     send_ping(&publisher, STOP, 1, &mut unused)?;
-    peer.finish(config.peer_timeout)
+    peer.finish(bench.config.peer_timeout)
 }
 
 /// The iceoryx2 echo peer: acknowledges each slice with its first and last byte, read in

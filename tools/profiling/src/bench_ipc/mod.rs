@@ -387,22 +387,13 @@ pub fn run_bench(
     // One node for the whole run: it owns the signal handler (so Ctrl-C during either
     // transport ends the run cleanly) and sees the nodes a killed peer leaves behind.
     let session = iox::Session::create(&spec_for(Transport::Iceoryx2))?;
-    let outcome = iox::measure(
-        &session,
+    let bench = Bench {
+        session: &session,
         config,
-        &spec_for(Transport::Iceoryx2),
         spawn_peer,
-        &mut results,
-    )
-    .and_then(|()| {
-        uds::measure(
-            &session,
-            config,
-            &spec_for(Transport::UnixSocket),
-            spawn_peer,
-            &mut results,
-        )
-    });
+    };
+    let outcome = iox::measure(&bench, &spec_for(Transport::Iceoryx2), &mut results)
+        .and_then(|()| uds::measure(&bench, &spec_for(Transport::UnixSocket), &mut results));
     // Whatever happened, the peers are gone now: remove what a killed one left behind.
     session.remove_stale_resources();
     session.close();
@@ -548,37 +539,47 @@ impl Drop for Peer {
     }
 }
 
-/// The measurement common to both transports: for every size, `warmup` then `iterations`
-/// round trips, each checked against its expected acknowledgement. `round_trip(sequence,
-/// bytes)` sends message `sequence` of `bytes` bytes and returns its round-trip time and the
-/// acknowledgement that came back.
-fn measure_sizes(
-    config: &BenchConfig,
-    transport: Transport,
-    results: &mut Vec<IpcLatency>,
-    mut round_trip: impl FnMut(u64, usize) -> Result<(Duration, u64), BenchError>,
-) -> Result<(), BenchError> {
-    let mut sequence: u64 = 0;
-    for &bytes in &config.sizes {
-        let mut recorder = LatencyRecorder::new();
-        for round in 0..config.warmup + config.iterations {
-            let (elapsed, ack) = round_trip(sequence, bytes)?;
-            let expected = expected_ack(sequence, bytes);
-            if ack != expected {
-                return Err(BenchError::BadAck {
-                    sequence,
-                    expected,
-                    got: ack,
-                });
+/// What the two transports' measurements share: the run's iceoryx2 session (termination
+/// signals, clean-up), what to measure, and how to start an echo peer.
+struct Bench<'a> {
+    session: &'a iox::Session,
+    config: &'a BenchConfig,
+    spawn_peer: &'a dyn Fn(&EchoSpec) -> Command,
+}
+
+impl Bench<'_> {
+    /// For every size, `warmup` then `iterations` round trips, each checked against its
+    /// expected acknowledgement. `round_trip(sequence, bytes)` sends message `sequence` of
+    /// `bytes` bytes and returns its round-trip time and the acknowledgement that came back.
+    fn measure_sizes(
+        &self,
+        transport: Transport,
+        results: &mut Vec<IpcLatency>,
+        mut round_trip: impl FnMut(u64, usize) -> Result<(Duration, u64), BenchError>,
+    ) -> Result<(), BenchError> {
+        let config = self.config;
+        let mut sequence: u64 = 0;
+        for &bytes in &config.sizes {
+            let mut recorder = LatencyRecorder::new();
+            for round in 0..config.warmup + config.iterations {
+                let (elapsed, ack) = round_trip(sequence, bytes)?;
+                let expected = expected_ack(sequence, bytes);
+                if ack != expected {
+                    return Err(BenchError::BadAck {
+                        sequence,
+                        expected,
+                        got: ack,
+                    });
+                }
+                if round >= config.warmup {
+                    recorder.record_round_trip(elapsed);
+                }
+                sequence += 1;
             }
-            if round >= config.warmup {
-                recorder.record_round_trip(elapsed);
-            }
-            sequence += 1;
+            results.push(recorder.finish(transport, bytes));
         }
-        results.push(recorder.finish(transport, bytes));
+        Ok(())
     }
-    Ok(())
 }
 
 /// Collects one-way latencies (half round trips) of one size.

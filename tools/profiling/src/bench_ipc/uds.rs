@@ -7,14 +7,11 @@
 
 use std::io::{ErrorKind, Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
-use std::process::Command;
 use std::time::{Duration, Instant};
 
-use super::iox::Session;
 use super::spin::spin_until;
 use super::{
-    BenchConfig, BenchError, EchoSpec, IpcLatency, Peer, STOP, Transport, ack_word, measure_sizes,
-    payload_byte,
+    Bench, BenchError, EchoSpec, IpcLatency, Peer, STOP, Transport, ack_word, payload_byte,
 };
 
 const HEADER_BYTES: usize = 16;
@@ -107,10 +104,8 @@ fn header(sequence: u64, bytes: usize) -> [u8; HEADER_BYTES] {
 
 /// Measures every size over a Unix domain socket against a freshly spawned peer.
 pub(super) fn measure(
-    session: &Session,
-    config: &BenchConfig,
+    bench: &Bench<'_>,
     spec: &EchoSpec,
-    spawn_peer: &dyn Fn(&EchoSpec) -> Command,
     results: &mut Vec<IpcLatency>,
 ) -> Result<(), BenchError> {
     let listener = UnixListener::bind(&spec.socket_path).map_err(BenchError::io(format!(
@@ -120,10 +115,10 @@ pub(super) fn measure(
     listener
         .set_nonblocking(true)
         .map_err(BenchError::io("cannot make the listener non-blocking"))?;
-    let mut peer = Peer::spawn(spec, spawn_peer)?;
-    let timeout = Some(config.peer_timeout);
+    let mut peer = Peer::spawn(spec, bench.spawn_peer)?;
+    let timeout = Some(bench.config.peer_timeout);
     let mut check = || {
-        session.check_termination()?;
+        bench.session.check_termination()?;
         peer.check_alive()
     };
     let (mut stream, _) = spin_until(
@@ -147,7 +142,7 @@ pub(super) fn measure(
         .map_err(BenchError::io("cannot make the socket non-blocking"))?;
 
     let mut message = vec![0u8; HEADER_BYTES + spec.max_bytes];
-    measure_sizes(config, Transport::UnixSocket, results, |sequence, bytes| {
+    bench.measure_sizes(Transport::UnixSocket, results, |sequence, bytes| {
         let message = &mut message[..HEADER_BYTES + bytes];
         message[..HEADER_BYTES].copy_from_slice(&header(sequence, bytes));
         for (index, byte) in message[HEADER_BYTES..].iter_mut().enumerate() {
@@ -160,7 +155,7 @@ pub(super) fn measure(
         Ok((started.elapsed(), u64::from_le_bytes(ack)))
     })?;
     write_all_spinning(&mut stream, &header(STOP, 0), timeout, &mut check)?;
-    peer.finish(config.peer_timeout)
+    peer.finish(bench.config.peer_timeout)
 }
 
 /// The socket echo peer: reads each payload in full and acknowledges its first and last byte.
