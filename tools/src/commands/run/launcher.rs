@@ -3,6 +3,7 @@
 //! what they left in shared memory.
 
 use super::rundir::RunDir;
+use anyhow::Context;
 use jumble_ipc as ipc;
 use jumble_types::services::{Deployment, PROCESSES};
 use std::collections::BTreeMap;
@@ -28,7 +29,6 @@ impl Launch {
         deployment: &Deployment,
         record: Option<&Path>,
     ) -> anyhow::Result<Self> {
-        use anyhow::Context;
         let stop = Arc::new(AtomicBool::new(false));
         {
             let stop = stop.clone();
