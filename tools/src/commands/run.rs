@@ -4,8 +4,7 @@
 use crate::config::{JumbleConfig, TaskArg};
 use crate::supervisor::Supervisor;
 use anyhow::Context;
-use jumble_planner::policy::TaskKind;
-use jumble_types::{Destination, GraspStatus};
+use jumble_types::{Destination, GraspStatus, Task};
 use jumble_types::belief::{BeliefHeader, BeliefView};
 use jumble_ipc::{self as ipc, IpcContext};
 use jumble_types::messages::EpisodeRequest;
@@ -129,8 +128,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         config.experiment.frames = false;
     }
     config.planner.task = match config.experiment.task {
-        TaskArg::Clearing => TaskKind::Clearing,
-        TaskArg::Search => TaskKind::Search,
+        TaskArg::Clearing => Task::Clearing,
+        TaskArg::Search => Task::Search,
     };
     config.control.max_moves = match config.experiment.task {
         TaskArg::Clearing => config.sim.episode.clearing_max_moves,

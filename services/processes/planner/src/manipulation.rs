@@ -15,10 +15,10 @@
 //! it is grasped with a fixed success probability, and only inside the plan: the executed first
 //! action is always a real grasp of the restricted set, or stop.
 //!
-//! Rewards follow the tasks: clearing +1 per object moved away; search +1 for a red object in
-//! the red box, -1 for any other object there, 0 for moving an object aside.
+//! Rewards are the task's rule [`jumble_types::reward`], the one the simulator scores with.
 
 use jumble_pomdp::{PomdpModel, SimRng, Transition};
+use jumble_types::{Destination, Task};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -27,23 +27,14 @@ pub const MAX_HYPOTHESES: usize = 64;
 /// Grasps a problem may hold (failed sets are 32-bit masks; the paper's set has 20).
 pub const MAX_GRASPS: usize = 32;
 
-/// Which task's rewards apply.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Task {
-    /// +1 per object moved away.
-    Clearing,
-    /// +1 per red object in the red box, -1 per other object there, 0 aside.
-    Search,
-}
-
-/// Where a lifted object goes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum Place {
-    /// Off the table, out of the task (clearing's destination; search's "aside").
-    Away,
-    /// Search's target box.
-    RedBox,
+/// The destinations the model plans with, per task. The green box is left out on purpose: it
+/// earns nothing in either task (the same as moving aside, [`Destination::Away`]), so offering
+/// it would only widen the action set the solvers search.
+fn destinations(task: Task) -> &'static [Destination] {
+    match task {
+        Task::Clearing => &[Destination::Away],
+        Task::Search => &[Destination::RedBox, Destination::Away],
+    }
 }
 
 /// A POMDP action.
@@ -53,15 +44,15 @@ pub enum ManipulationAction {
     Grasp {
         /// Index into [`ManipulationProblem::grasps`].
         grasp: u8,
-        /// Destination.
-        to: Place,
+        /// Destination (one of the task's planned destinations).
+        to: Destination,
     },
     /// Grasp the object revealed behind hypothesis `behind` (only legal once revealed).
     GraspRevealed {
         /// The hypothesis that hid it.
         behind: u8,
-        /// Destination.
-        to: Place,
+        /// Destination (one of the task's planned destinations).
+        to: Destination,
     },
     /// End the episode.
     Stop,
@@ -340,26 +331,13 @@ impl ManipulationPomdp {
         self.grasps
     }
 
-    /// The destinations the task offers.
-    fn places(&self) -> &'static [Place] {
-        match self.task {
-            Task::Clearing => &[Place::Away],
-            Task::Search => &[Place::RedBox, Place::Away],
-        }
+    fn reward(&self, red: bool, to: Destination) -> f64 {
+        f64::from(jumble_types::reward(self.task, red, to))
     }
 
-    fn reward(&self, red: bool, to: Place) -> f64 {
-        match (self.task, to) {
-            (Task::Clearing, _) => 1.0,
-            (Task::Search, Place::RedBox) => {
-                if red {
-                    1.0
-                } else {
-                    -1.0
-                }
-            }
-            (Task::Search, Place::Away) => 0.0,
-        }
+    /// Whether hypothesis `h` was observed red.
+    fn is_red(&self, h: usize) -> bool {
+        self.red & (1 << h) != 0
     }
 
     /// The hypothesis still on the table that grasp `grasp` is most likely to lift in `state`,
@@ -389,8 +367,7 @@ impl ManipulationPomdp {
                 continue;
             }
             if let Some((h, p)) = self.target(state, g) {
-                let red = self.red & (1 << h) != 0;
-                let (to, value) = self.best_place(red, p, ASIDE);
+                let (to, value) = self.best_destination(self.is_red(h), p, ASIDE);
                 if value > best.1 {
                     best = (ManipulationAction::Grasp { grasp: g as u8, to }, value);
                 }
@@ -401,7 +378,7 @@ impl ManipulationPomdp {
             let h = revealed.trailing_zeros() as usize;
             revealed &= revealed - 1;
             let red = state.hidden_red & (1 << h) != 0;
-            let (to, value) = self.best_place(red, self.config.revealed_grasp_success, ASIDE);
+            let (to, value) = self.best_destination(red, self.config.revealed_grasp_success, ASIDE);
             if value > best.1 {
                 best = (
                     ManipulationAction::GraspRevealed {
@@ -415,11 +392,22 @@ impl ManipulationPomdp {
         best.0
     }
 
-    fn best_place(&self, red: bool, p: f64, aside: f64) -> (Place, f64) {
-        match self.task {
-            Task::Clearing => (Place::Away, p),
-            Task::Search if red => (Place::RedBox, p),
-            Task::Search => (Place::Away, p * aside),
+    /// Where an object lifted with probability `p` is best put, and the expected reward of
+    /// doing so; a move that earns nothing is worth `p * aside` instead (moving aside may
+    /// uncover something).
+    fn best_destination(&self, red: bool, p: f64, aside: f64) -> (Destination, f64) {
+        let mut best = (Destination::Away, f64::NEG_INFINITY);
+        for &to in destinations(self.task) {
+            let reward = self.reward(red, to);
+            if reward > best.1 {
+                best = (to, reward);
+            }
+        }
+        let (to, reward) = best;
+        if reward > 0.0 {
+            (to, p * reward)
+        } else {
+            (to, p * aside)
         }
     }
 }
@@ -525,7 +513,7 @@ impl PomdpModel for ManipulationPomdp {
                                 hypothesis: h as u8,
                                 behind,
                             },
-                            reward: self.reward(self.red & (1 << h) != 0, to),
+                            reward: self.reward(self.is_red(h), to),
                             terminal: false,
                         }
                     }
@@ -559,7 +547,7 @@ impl PomdpModel for ManipulationPomdp {
     fn legal_actions(&self, state: &ManipulationState, out: &mut Vec<ManipulationAction>) {
         out.clear();
         for g in 0..self.grasps {
-            for &to in self.places() {
+            for &to in destinations(self.task) {
                 out.push(ManipulationAction::Grasp { grasp: g as u8, to });
             }
         }
@@ -567,7 +555,7 @@ impl PomdpModel for ManipulationPomdp {
         while revealed != 0 {
             let h = revealed.trailing_zeros();
             revealed &= revealed - 1;
-            for &to in self.places() {
+            for &to in destinations(self.task) {
                 out.push(ManipulationAction::GraspRevealed {
                     behind: h as u8,
                     to,
@@ -594,7 +582,7 @@ impl PomdpModel for ManipulationPomdp {
         let g = rng.random_range(0..self.grasps);
         match self.target(state, g) {
             Some((h, p)) if state.failed & (1 << g) == 0 => {
-                let (to, _) = self.best_place(self.red & (1 << h) != 0, p, 0.0);
+                let (to, _) = self.best_destination(self.is_red(h), p, 0.0);
                 Some(ManipulationAction::Grasp { grasp: g as u8, to })
             }
             _ => Some(self.greedy(state)),
@@ -666,7 +654,7 @@ mod tests {
             let mut state = model.sample_initial_state(&mut rng);
             let action = ManipulationAction::Grasp {
                 grasp: 0,
-                to: Place::Away,
+                to: Destination::Away,
             };
             let t = model.step(&mut state, action, &mut rng);
             trials += 1;
@@ -768,7 +756,7 @@ mod tests {
                         action,
                         ManipulationAction::Grasp {
                             grasp: 0,
-                            to: Place::Away
+                            to: Destination::Away
                         },
                         "the occluder goes aside first"
                     );
@@ -777,7 +765,7 @@ mod tests {
                         !matches!(
                             action,
                             ManipulationAction::Grasp {
-                                to: Place::RedBox,
+                                to: Destination::RedBox,
                                 ..
                             }
                         ),
@@ -816,7 +804,7 @@ mod tests {
                 action,
                 ManipulationAction::Grasp {
                     grasp: 1,
-                    to: Place::RedBox
+                    to: Destination::RedBox
                 }
             );
         }
@@ -845,7 +833,7 @@ mod tests {
         );
         let reveal = ManipulationAction::GraspRevealed {
             behind: 0,
-            to: Place::RedBox,
+            to: Destination::RedBox,
         };
         assert_eq!(
             model.step(&mut state, reveal, &mut rng).observation,
@@ -855,7 +843,7 @@ mod tests {
             &mut state,
             ManipulationAction::Grasp {
                 grasp: 0,
-                to: Place::Away,
+                to: Destination::Away,
             },
             &mut rng,
         );

@@ -4,32 +4,28 @@
 
 use crate::manipulation::{
     self, HiddenObject, ManipulationAction, ManipulationConfig, ManipulationPomdp,
-    ManipulationProblem, Place, ProblemParticle,
+    ManipulationProblem, ProblemParticle,
 };
 use jumble_grasp::{
     GraspHistory, GraspModel, GraspModelConfig, PatchBorder, PatchCloud, hypothesis_occlusion,
 };
-use jumble_pomdp::{OnlineSolver, ParticleBelief, Pomcp, PomcpConfig, Ppgi, PpgiConfig, SimRng};
-use jumble_types::{Destination};
+use jumble_pomdp::{
+    OnlineSolver, ParticleBelief, PlanError, PlanStats, Pomcp, PomcpConfig, Ppgi, PpgiConfig,
+    SimRng,
+};
 use jumble_types::belief::BeliefView;
 use jumble_types::messages::{ACTION_GRASP, ACTION_STOP, Grasp, HistoryEntry, PolicyKind};
+use jumble_types::{Destination, Task, reward};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
 use std::time::{Duration, Instant};
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum TaskKind {
-    Clearing,
-    Search,
-}
-
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PlannerConfig {
     pub policy: PolicyKind,
-    pub task: TaskKind,
+    pub task: Task,
     /// Hard budget per belief (ms).
     pub budget_ms: f64,
     /// A grasp whose success probability is below this is not worth trying: stop instead.
@@ -99,7 +95,7 @@ impl Default for PlannerConfig {
     fn default() -> Self {
         PlannerConfig {
             policy: PolicyKind::BestSegmentation,
-            task: TaskKind::Clearing,
+            task: Task::Clearing,
             budget_ms: 200.0,
             min_success: 0.05,
             red_fraction: 0.8,
@@ -355,10 +351,10 @@ fn expected_outcome(
 }
 
 /// Where the greedy policies put what they lift: away in clearing, the red box in search.
-fn greedy_destination(task: TaskKind) -> Destination {
+fn greedy_destination(task: Task) -> Destination {
     match task {
-        TaskKind::Clearing => Destination::Away,
-        TaskKind::Search => Destination::RedBox,
+        Task::Clearing => Destination::Away,
+        Task::Search => Destination::RedBox,
     }
 }
 
@@ -426,23 +422,101 @@ impl Prepared {
             }
         }
         let threshold = match config.task {
-            TaskKind::Clearing => config.min_success as f64,
-            TaskKind::Search => 0.0,
+            Task::Clearing => config.min_success as f64,
+            Task::Search => 0.0,
         };
         best.filter(|b| b.1 > threshold)
     }
 
-    /// Per hypothesis, the task's reward for moving it to `destination` (the simulator's:
-    /// clearing +1; search +1 for red in the red box, -1 for anything else there, 0 elsewhere).
-    fn rewards(&self, task: TaskKind, destination: Destination) -> Vec<f32> {
-        match (task, destination) {
-            (TaskKind::Clearing, _) => vec![1.0; self.hyps.len()],
-            (TaskKind::Search, Destination::RedBox) => self
-                .red
-                .iter()
-                .map(|&r| if r { 1.0 } else { -1.0 })
-                .collect(),
-            (TaskKind::Search, _) => vec![0.0; self.hyps.len()],
+    /// Per hypothesis, the task's reward for moving it to `destination` ([`reward`], the rule
+    /// the simulator scores with; an observed-red hypothesis counts as fully red).
+    fn rewards(&self, task: Task, destination: Destination) -> Vec<f32> {
+        self.red
+            .iter()
+            .map(|&red| reward(task, red, destination) as f32)
+            .collect()
+    }
+
+    /// The manipulation POMDP of this belief: the restricted action set's success rows over
+    /// the kept hypotheses, and per particle its hypotheses (with their hidden objects when
+    /// `hallucinate`).
+    fn manipulation_problem(
+        &self,
+        view: &BeliefView<'_>,
+        task: Task,
+        hallucinate: bool,
+    ) -> ManipulationProblem {
+        let n = self.hyps.len();
+        let mut success = Vec::with_capacity(self.actions.len() * n);
+        for &a in &self.actions {
+            success.extend((0..n).map(|h| self.eval.success.get(a, h)));
+        }
+        let particles = self
+            .per_particle
+            .iter()
+            .enumerate()
+            .map(|(k, ids)| ProblemParticle {
+                weight: view.particles[k].weight as f64,
+                hypotheses: ids.iter().map(|&(_, h)| h).collect(),
+                hidden: if hallucinate {
+                    hidden_objects(view, k, ids)
+                } else {
+                    Vec::new()
+                },
+            })
+            .collect();
+        ManipulationProblem {
+            task,
+            red: self.red.clone(),
+            success,
+            grasps: self.actions.len(),
+            particles,
+        }
+    }
+
+    /// The decision for the action the POMDP solver chose; its value and success are the
+    /// grasp's expected immediate outcome over the belief.
+    fn pomdp_decision(
+        &self,
+        view: &BeliefView<'_>,
+        config: &PlannerConfig,
+        action: ManipulationAction,
+        stats: &PlanStats,
+    ) -> Decision {
+        let solver_ms = stats.elapsed.as_secs_f64() * 1e3;
+        match action {
+            ManipulationAction::Grasp {
+                grasp,
+                to: destination,
+            } => {
+                let Some(&a) = self.actions.get(grasp as usize) else {
+                    return Decision::stop("the POMDP chose a grasp outside the action set");
+                };
+                let reward = self.rewards(config.task, destination);
+                let (value, success) =
+                    expected_outcome(view, &self.per_particle, &self.eval.success, a, &reward);
+                let reason = format!(
+                    "POMDP ({:?}, {} iterations): grasp of hypothesis {a} to {destination:?}, \
+                     success {success:.2}",
+                    config.pomdp.solver, stats.iterations
+                );
+                let mut d =
+                    self.grasp_decision(a, destination, success, value, stats.iterations, reason);
+                d.solver_ms = solver_ms;
+                d
+            }
+            ManipulationAction::Stop => {
+                let mut d = Decision::stop(format!(
+                    "the POMDP values stopping highest ({} iterations)",
+                    stats.iterations
+                ));
+                d.iterations = stats.iterations;
+                d.solver_ms = solver_ms;
+                d
+            }
+            ManipulationAction::GraspRevealed { .. } => {
+                Decision::stop("the POMDP chose a grasp of an object not yet revealed")
+            }
         }
     }
 
@@ -493,6 +567,22 @@ impl Prepared {
             reason,
         }
     }
+}
+
+/// The hidden objects the sampler placed behind the hypotheses of particle `k` that were kept
+/// (`ids`: the particle's (label, kept index) pairs), for the model.
+fn hidden_objects(view: &BeliefView<'_>, k: usize, ids: &[(u16, usize)]) -> Vec<HiddenObject> {
+    view.hidden_of(k)
+        .iter()
+        .filter_map(|r| {
+            let (_, h) = ids.iter().find(|(l, _)| *l == r.behind_hypothesis)?;
+            Some(HiddenObject {
+                behind: *h,
+                p_exists: (r.p_exists as f64).clamp(0.0, 1.0),
+                p_red: (r.p_attribute as f64).clamp(0.0, 1.0),
+            })
+        })
+        .collect()
 }
 
 /// The paper's "maximum utility" (Sec. VI-B/C): the grasp with the highest expected immediate
@@ -546,45 +636,7 @@ pub fn plan_pomdp(
     if prepared.actions.is_empty() {
         return Decision::stop("no grasp in the restricted action set");
     }
-    let n = prepared.hyps.len();
-    let mut success = Vec::with_capacity(prepared.actions.len() * n);
-    for &a in &prepared.actions {
-        success.extend((0..n).map(|h| prepared.eval.success.get(a, h)));
-    }
-    let particles = prepared
-        .per_particle
-        .iter()
-        .enumerate()
-        .map(|(k, ids)| ProblemParticle {
-            weight: view.particles[k].weight as f64,
-            hypotheses: ids.iter().map(|&(_, h)| h).collect(),
-            hidden: if hallucinate {
-                view.hidden_of(k)
-                    .iter()
-                    .filter_map(|r| {
-                        let (_, h) = ids.iter().find(|(l, _)| *l == r.behind_hypothesis)?;
-                        Some(HiddenObject {
-                            behind: *h,
-                            p_exists: (r.p_exists as f64).clamp(0.0, 1.0),
-                            p_red: (r.p_attribute as f64).clamp(0.0, 1.0),
-                        })
-                    })
-                    .collect()
-            } else {
-                Vec::new()
-            },
-        })
-        .collect();
-    let problem = ManipulationProblem {
-        task: match config.task {
-            TaskKind::Clearing => manipulation::Task::Clearing,
-            TaskKind::Search => manipulation::Task::Search,
-        },
-        red: prepared.red.clone(),
-        success,
-        grasps: prepared.actions.len(),
-        particles,
-    };
+    let problem = prepared.manipulation_problem(view, config.task, hallucinate);
     let pomdp = match ManipulationPomdp::new(problem, config.pomdp.model) {
         Ok(m) => m,
         Err(e) => return Decision::stop(format!("manipulation POMDP: {e}")),
@@ -599,11 +651,30 @@ pub fn plan_pomdp(
     if Instant::now() + Duration::from_millis(1) >= solve_until {
         return greedy_fallback("no time left for the POMDP solver");
     }
+    let (action, stats) = match solve(&pomdp, settings, seed, solve_until) {
+        Ok(p) => p,
+        Err(e) => return greedy_fallback(&format!("POMDP solver: {e}")),
+    };
+    if stats.iterations == 0 && settings.solver == SolverChoice::Ppgi {
+        // Not one full PPGI pass fitted: the root may still hold its untried initial action.
+        return greedy_fallback("no complete PPGI pass within the budget");
+    }
+    prepared.pomdp_decision(view, config, action, &stats)
+}
+
+/// Plans on `pomdp` with the configured solver until `until`, from a belief of
+/// `settings.particles` states drawn with `seed` (the solver's stream starts from it too).
+fn solve(
+    pomdp: &ManipulationPomdp,
+    settings: &PomdpPolicyConfig,
+    seed: u64,
+    until: Instant,
+) -> Result<(ManipulationAction, PlanStats), PlanError> {
     let mut rng = SimRng::seed_from_u64(seed);
-    let belief = ParticleBelief::from_initial(&pomdp, settings.particles.max(1), &mut rng);
-    let planned = match settings.solver {
+    let belief = ParticleBelief::from_initial(pomdp, settings.particles.max(1), &mut rng);
+    match settings.solver {
         SolverChoice::Ppgi => Ppgi::new(
-            &pomdp,
+            pomdp,
             PpgiConfig {
                 width: settings.width,
                 depth: settings.depth,
@@ -615,64 +686,15 @@ pub fn plan_pomdp(
                 ..PpgiConfig::default()
             },
         )
-        .plan(&belief, solve_until),
+        .plan(&belief, until),
         SolverChoice::Pomcp => Pomcp::new(
-            &pomdp,
+            pomdp,
             PomcpConfig {
                 seed,
                 ..PomcpConfig::default()
             },
         )
-        .plan(&belief, solve_until),
-    };
-    let (action, stats) = match planned {
-        Ok(p) => p,
-        Err(e) => return greedy_fallback(&format!("POMDP solver: {e}")),
-    };
-    let solver_ms = stats.elapsed.as_secs_f64() * 1e3;
-    if stats.iterations == 0 && settings.solver == SolverChoice::Ppgi {
-        // Not one full PPGI pass fitted: the root may still hold its untried initial action.
-        return greedy_fallback("no complete PPGI pass within the budget");
-    }
-    match action {
-        ManipulationAction::Grasp { grasp, to } => {
-            let Some(&a) = prepared.actions.get(grasp as usize) else {
-                return Decision::stop("the POMDP chose a grasp outside the action set");
-            };
-            let destination = match (config.task, to) {
-                (TaskKind::Search, Place::RedBox) => Destination::RedBox,
-                _ => Destination::Away,
-            };
-            let reward = prepared.rewards(config.task, destination);
-            let (value, success) = expected_outcome(
-                view,
-                &prepared.per_particle,
-                &prepared.eval.success,
-                a,
-                &reward,
-            );
-            let reason = format!(
-                "POMDP ({:?}, {} iterations): grasp of hypothesis {a} to {destination:?}, \
-                 success {success:.2}",
-                settings.solver, stats.iterations
-            );
-            let mut d =
-                prepared.grasp_decision(a, destination, success, value, stats.iterations, reason);
-            d.solver_ms = solver_ms;
-            d
-        }
-        ManipulationAction::Stop => {
-            let mut d = Decision::stop(format!(
-                "the POMDP values stopping highest ({} iterations)",
-                stats.iterations
-            ));
-            d.iterations = stats.iterations;
-            d.solver_ms = solver_ms;
-            d
-        }
-        ManipulationAction::GraspRevealed { .. } => {
-            Decision::stop("the POMDP chose a grasp of an object not yet revealed")
-        }
+        .plan(&belief, until),
     }
 }
 
@@ -695,8 +717,8 @@ pub fn plan_best_segmentation(
         Err(why) => return Decision::stop(why),
     };
     let (destination, eligible): (Destination, Vec<bool>) = match config.task {
-        TaskKind::Clearing => (Destination::Away, vec![true; hyps.len()]),
-        TaskKind::Search => (
+        Task::Clearing => (Destination::Away, vec![true; hyps.len()]),
+        Task::Search => (
             Destination::RedBox,
             hyps.iter()
                 .map(|h| hypothesis_redness(view, h) >= config.red_fraction)
@@ -729,10 +751,8 @@ pub fn plan_best_segmentation(
     }
     let Some((i, p)) = choice else {
         return Decision::stop(match config.task {
-            TaskKind::Clearing => "no graspable hypothesis in the most likely composition",
-            TaskKind::Search => {
-                "no graspable hypothesis observed red in the most likely composition"
-            }
+            Task::Clearing => "no graspable hypothesis in the most likely composition",
+            Task::Search => "no graspable hypothesis observed red in the most likely composition",
         });
     };
     let Ok(g) = &eval.grasps[i] else {
@@ -887,7 +907,7 @@ mod tests {
 
     fn decide(
         policy: PolicyKind,
-        task: TaskKind,
+        task: Task,
         boxes: &[SyntheticBox],
         red: &[bool],
         particles: &[(f32, Vec<u16>)],
@@ -902,9 +922,21 @@ mod tests {
         )
     }
 
+    /// Clearing in the paper's Fig. 13 scene: two touching bricks, which the most likely
+    /// composition (0.6) merges into one hypothesis and the other (0.4) keeps apart.
+    fn decide_on_touching_bricks(policy: PolicyKind) -> Decision {
+        decide(
+            policy,
+            Task::Clearing,
+            &[brick(-0.016), brick(0.016)],
+            &[false, false],
+            &[(0.6, vec![0, 0]), (0.4, vec![0, 1])],
+        )
+    }
+
     fn decide_with_hidden(
         policy: PolicyKind,
-        task: TaskKind,
+        task: Task,
         boxes: &[SyntheticBox],
         red: &[bool],
         particles: &[(f32, Vec<u16>)],
@@ -932,7 +964,7 @@ mod tests {
     fn best_segmentation_grasps_a_lone_brick_across_its_narrow_side() {
         let d = decide(
             PolicyKind::BestSegmentation,
-            TaskKind::Clearing,
+            Task::Clearing,
             &[brick(0.0)],
             &[false],
             &[(1.0, vec![0])],
@@ -955,27 +987,13 @@ mod tests {
     /// still grasps one brick, which exists in the other compositions.
     #[test]
     fn maximum_utility_grasps_where_best_segmentation_stops() {
-        let boxes = [brick(-0.016), brick(0.016)];
-        let particles = [(0.6, vec![0, 0]), (0.4, vec![0, 1])];
-        let best = decide(
-            PolicyKind::BestSegmentation,
-            TaskKind::Clearing,
-            &boxes,
-            &[false, false],
-            &particles,
-        );
+        let best = decide_on_touching_bricks(PolicyKind::BestSegmentation);
         assert_eq!(
             best.kind, ACTION_STOP,
             "best segmentation should stop: {}",
             best.reason
         );
-        let mu = decide(
-            PolicyKind::MaximumUtility,
-            TaskKind::Clearing,
-            &boxes,
-            &[false, false],
-            &particles,
-        );
+        let mu = decide_on_touching_bricks(PolicyKind::MaximumUtility);
         assert_eq!(mu.kind, ACTION_GRASP, "{}", mu.reason);
         assert!(mu.grasp.width <= 0.04);
         assert!(
@@ -990,30 +1008,18 @@ mod tests {
         let boxes = [brick(-0.05), brick(0.05)];
         let particles = [(1.0, vec![0, 1])];
         for policy in [PolicyKind::BestSegmentation, PolicyKind::MaximumUtility] {
-            let d = decide(policy, TaskKind::Search, &boxes, &[false, true], &particles);
+            let d = decide(policy, Task::Search, &boxes, &[false, true], &particles);
             assert_eq!(d.kind, ACTION_GRASP, "{policy:?}: {}", d.reason);
             assert_eq!(d.destination, Destination::RedBox);
             assert!(d.grasp.centre[0] > 0.0, "{policy:?} grasped the blue brick");
-            let none = decide(
-                policy,
-                TaskKind::Search,
-                &boxes,
-                &[false, false],
-                &particles,
-            );
+            let none = decide(policy, Task::Search, &boxes, &[false, false], &particles);
             assert_eq!(none.kind, ACTION_STOP, "{policy:?} with no red object");
         }
     }
 
     #[test]
     fn an_empty_belief_stops() {
-        let d = decide(
-            PolicyKind::MaximumUtility,
-            TaskKind::Clearing,
-            &[],
-            &[],
-            &[],
-        );
+        let d = decide(PolicyKind::MaximumUtility, Task::Clearing, &[], &[], &[]);
         assert_eq!(d.kind, ACTION_STOP);
     }
 
@@ -1022,16 +1028,8 @@ mod tests {
     /// Fig. 13 again: planning over the belief, the POMDP policies grasp a brick too.
     #[test]
     fn the_pomdp_policies_grasp_where_best_segmentation_stops() {
-        let boxes = [brick(-0.016), brick(0.016)];
-        let particles = [(0.6, vec![0, 0]), (0.4, vec![0, 1])];
         for policy in POMDP_POLICIES {
-            let d = decide(
-                policy,
-                TaskKind::Clearing,
-                &boxes,
-                &[false, false],
-                &particles,
-            );
+            let d = decide_on_touching_bricks(policy);
             assert_eq!(d.kind, ACTION_GRASP, "{policy:?}: {}", d.reason);
             assert!(d.grasp.width <= 0.04);
             assert!(d.iterations > 0, "{policy:?} planned: {}", d.reason);
@@ -1043,7 +1041,7 @@ mod tests {
         let boxes = [brick(-0.05), brick(0.05)];
         let particles = [(1.0, vec![0, 1])];
         for policy in POMDP_POLICIES {
-            let d = decide(policy, TaskKind::Search, &boxes, &[false, true], &particles);
+            let d = decide(policy, Task::Search, &boxes, &[false, true], &particles);
             assert_eq!(d.kind, ACTION_GRASP, "{policy:?}: {}", d.reason);
             assert_eq!(d.destination, Destination::RedBox, "{}", d.reason);
             assert!(d.grasp.centre[0] > 0.0, "{policy:?} grasped the blue brick");
@@ -1065,14 +1063,7 @@ mod tests {
             p_exists: 0.9,
         }]];
         let go = |policy| {
-            decide_with_hidden(
-                policy,
-                TaskKind::Search,
-                &boxes,
-                &[false],
-                &particles,
-                &hidden,
-            )
+            decide_with_hidden(policy, Task::Search, &boxes, &[false], &particles, &hidden)
         };
         let d = go(PolicyKind::PomdpHallucination);
         assert_eq!(d.kind, ACTION_GRASP, "{}", d.reason);
@@ -1102,7 +1093,7 @@ mod tests {
         let view = BeliefView::parse(&h, bytes).expect("valid belief");
         let config = PlannerConfig {
             policy: PolicyKind::Pomdp,
-            task: TaskKind::Search,
+            task: Task::Search,
             ..PlannerConfig::default()
         };
         let model = GraspModel::new(config.grasp.clone()).expect("model");
