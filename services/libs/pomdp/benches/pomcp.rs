@@ -10,6 +10,7 @@ use criterion::{BenchmarkGroup, Criterion, Throughput, criterion_group, criterio
 use jumble_pomdp::models::rocksample::RockSample;
 use jumble_pomdp::models::tiger::Tiger;
 use jumble_pomdp::{OnlineSolver, ParticleBelief, Pomcp, PomcpConfig, SimRng};
+use jumble_types::time::thread_cpu_ns;
 use rand::SeedableRng;
 
 const SIMULATIONS: u64 = 20_000;
@@ -19,27 +20,14 @@ struct ThreadCpuTime {
     wall: WallTime,
 }
 
-fn thread_cpu_nanos() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; the clock id is a constant supported by Linux.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    if rc != 0 {
-        return 0;
-    }
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
-
 impl Measurement for ThreadCpuTime {
     type Intermediate = u64;
     type Value = u64;
     fn start(&self) -> u64 {
-        thread_cpu_nanos()
+        thread_cpu_ns()
     }
     fn end(&self, start: u64) -> u64 {
-        thread_cpu_nanos().saturating_sub(start)
+        thread_cpu_ns().saturating_sub(start)
     }
     fn add(&self, a: &u64, b: &u64) -> u64 {
         a + b

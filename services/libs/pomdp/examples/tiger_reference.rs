@@ -5,8 +5,8 @@
 //! `cargo run --release -p jumble-pomdp --example tiger_reference -- EPISODES SEED`
 use std::time::Duration;
 
+use jumble_pomdp::EvalConfig;
 use jumble_pomdp::models::tiger::{OptimalPolicy, Tiger};
-use jumble_pomdp::{EvalConfig, evaluate};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -22,14 +22,7 @@ fn main() {
         seed,
         threads: 1,
     };
-    let report = evaluate(
-        &model,
-        &config,
-        |_| OptimalPolicy::default(),
-        Some(&model),
-        &|_, _| {},
-    )
-    .expect("runs");
+    let report = OptimalPolicy::evaluate(&model, &config).expect("runs");
     let conditional = report.conditional.unwrap_or_default();
     println!(
         "optimal policy, {episodes} episodes, seed {seed}: sampled {:.3} +- {:.3}, conditional {:.3} +- {:.3}",

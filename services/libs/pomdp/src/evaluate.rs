@@ -440,14 +440,7 @@ mod tiger_value_tests {
             seed: 42,
             threads: 1,
         };
-        let report = evaluate(
-            &model,
-            &config,
-            |_| OptimalPolicy::default(),
-            Some(&model),
-            &|_, _| {},
-        )
-        .expect("runs");
+        let report = OptimalPolicy::evaluate(&model, &config).expect("runs");
         let exact = counting_policy_value(&model, config.max_steps);
         let conditional = report.conditional.expect("Tiger has an exact filter");
         assert!(

@@ -119,3 +119,54 @@ pub trait PomdpModel {
         None
     }
 }
+
+/// A discounted return summed step by step.
+pub(crate) struct DiscountedReturn {
+    /// The return so far.
+    pub total: f64,
+    /// The discount the next step's reward gets.
+    pub discount: f64,
+    gamma: f64,
+}
+
+impl DiscountedReturn {
+    pub fn new(gamma: f64) -> Self {
+        DiscountedReturn {
+            total: 0.0,
+            discount: 1.0,
+            gamma,
+        }
+    }
+
+    /// Adds one step's reward; false when the episode ended with that step.
+    pub fn add(&mut self, reward: f64, terminal: bool) -> bool {
+        self.total += self.discount * reward;
+        if terminal {
+            return false;
+        }
+        self.discount *= self.gamma;
+        true
+    }
+}
+
+/// Discounted return of at most `steps` steps of the model's rollout policy from `state` (the
+/// value both solvers give a state beyond what they search).
+pub(crate) fn rollout_return<M: PomdpModel>(
+    model: &M,
+    state: &mut M::State,
+    steps: usize,
+    scratch: &mut Vec<M::Action>,
+    rng: &mut SimRng,
+) -> f64 {
+    let mut ret = DiscountedReturn::new(model.discount());
+    for _ in 0..steps {
+        let Some(action) = model.rollout_action(state, scratch, rng) else {
+            break;
+        };
+        let t = model.step(state, action, rng);
+        if !ret.add(t.reward, t.terminal) {
+            break;
+        }
+    }
+    ret.total
+}

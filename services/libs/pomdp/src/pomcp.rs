@@ -17,7 +17,7 @@ use rand::SeedableRng;
 
 use crate::arena::ChunkedArena;
 use crate::belief::ParticleBelief;
-use crate::model::{PomdpModel, SimRng};
+use crate::model::{PomdpModel, SimRng, rollout_return};
 use crate::{OnlineSolver, PlanError, PlanStats};
 
 const NONE: u32 = u32::MAX;
@@ -280,26 +280,15 @@ impl<'m, M: PomdpModel> Pomcp<'m, M> {
         n.first_action + best as u32
     }
 
-    fn rollout(&mut self, state: &mut M::State, mut depth: usize) -> f64 {
-        let gamma = self.model.discount();
-        let mut total = 0.0;
-        let mut discount = 1.0;
-        while depth < self.config.max_depth {
-            let Some(action) =
-                self.model
-                    .rollout_action(state, &mut self.rollout_scratch, &mut self.rng)
-            else {
-                break;
-            };
-            let t = self.model.step(state, action, &mut self.rng);
-            total += discount * t.reward;
-            if t.terminal {
-                break;
-            }
-            discount *= gamma;
-            depth += 1;
-        }
-        total
+    /// The rollout policy's return from a new leaf at tree depth `depth`, down to `max_depth`.
+    fn rollout(&mut self, state: &mut M::State, depth: usize) -> f64 {
+        rollout_return(
+            self.model,
+            state,
+            self.config.max_depth.saturating_sub(depth),
+            &mut self.rollout_scratch,
+            &mut self.rng,
+        )
     }
 
     /// One simulation from `state` at the root; returns the tree depth reached.
@@ -488,9 +477,20 @@ impl<M: PomdpModel> OnlineSolver<M> for Pomcp<'_, M> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::models::bandit::Bandit;
+    use crate::models::bandit::{Bandit, best_arm};
     use crate::models::rocksample::RockSample;
     use crate::models::tiger::{Tiger, TigerAction, TigerObservation};
+
+    /// POMCP with the default settings and solver seed `seed`.
+    fn seeded<M: PomdpModel>(model: &M, seed: u64) -> Pomcp<'_, M> {
+        Pomcp::new(
+            model,
+            PomcpConfig {
+                seed,
+                ..Default::default()
+            },
+        )
+    }
 
     fn listen_left(
         model: &Tiger,
@@ -513,21 +513,8 @@ mod tests {
 
     #[test]
     fn picks_the_best_bandit_arm() {
-        let model = Bandit {
-            payoffs: vec![1.0, 5.0, 3.0],
-            preferred: Vec::new(),
-        };
-        let mut pomcp = Pomcp::new(
-            &model,
-            PomcpConfig {
-                seed: 1,
-                ..Default::default()
-            },
-        );
-        let belief = ParticleBelief::from_particles(vec![()]).expect("non-empty");
-        let (action, stats) = pomcp
-            .plan(&belief, Instant::now() + Duration::from_millis(20))
-            .expect("plans");
+        let model = Bandit::three_arms();
+        let (action, stats) = best_arm(&mut seeded(&model, 1));
         assert_eq!(action, 1);
         assert!(
             stats.iterations > 100,
@@ -538,10 +525,8 @@ mod tests {
 
     /// Silver's prior (10 visits at value 1.0) comes from Go, where values are win rates in
     /// [0, 1] and 1.0 is optimistic. Ported to RockSample, whose returns are 5-20, it became a
-    /// penalty on exactly the preferred actions: a preferred arm paying 5 still averaged
-    /// (10 + 5k) / (10 + k) after k pulls and lost to a non-preferred arm paying 3. (On
-    /// RockSample(7,8), dropping it raised the return from 17.8 to 21.4, paired difference
-    /// 3.6 +- 0.65 over 50 worlds; an optimistic (10, 20) prior scored 20.0.)
+    /// penalty on exactly the preferred actions: a preferred arm paying 5 still averages
+    /// (10 + 5k) / (10 + k) after k pulls and loses to a non-preferred arm paying 3.
     #[test]
     fn the_default_prior_does_not_handicap_a_better_preferred_action() {
         let model = Bandit {
@@ -550,13 +535,7 @@ mod tests {
         };
         let belief = ParticleBelief::from_particles(vec![()]).expect("non-empty");
         for seed in 0..5 {
-            let mut pomcp = Pomcp::new(
-                &model,
-                PomcpConfig {
-                    seed,
-                    ..Default::default()
-                },
-            );
+            let mut pomcp = seeded(&model, seed);
             pomcp.run_simulations(&belief, 40).expect("plans");
             let (action, _) = pomcp.plan(&belief, Instant::now()).expect("plans");
             let values = pomcp.root_action_values();
@@ -571,13 +550,7 @@ mod tests {
         let model = Tiger::default();
         let mut rng = SimRng::seed_from_u64(2);
         let uniform = ParticleBelief::from_initial(&model, 2000, &mut rng);
-        let mut pomcp = Pomcp::new(
-            &model,
-            PomcpConfig {
-                seed: 2,
-                ..Default::default()
-            },
-        );
+        let mut pomcp = seeded(&model, 2);
         let (first, _) = pomcp
             .plan(&uniform, Instant::now() + Duration::from_millis(50))
             .expect("plans");
@@ -590,13 +563,7 @@ mod tests {
         // stream wherever the clock stopped it.
         let belief = listen_left(&model, 3);
         for seed in 0..6 {
-            let mut pomcp = Pomcp::new(
-                &model,
-                PomcpConfig {
-                    seed,
-                    ..Default::default()
-                },
-            );
+            let mut pomcp = seeded(&model, seed);
             pomcp.run_simulations(&belief, 100_000).expect("plans");
             let (action, _) = pomcp.plan(&belief, Instant::now()).expect("plans");
             assert_eq!(
@@ -613,13 +580,7 @@ mod tests {
         let model = Tiger::default();
         let mut rng = SimRng::seed_from_u64(3);
         let belief = ParticleBelief::from_initial(&model, 500, &mut rng);
-        let mut pomcp = Pomcp::new(
-            &model,
-            PomcpConfig {
-                seed: 3,
-                ..Default::default()
-            },
-        );
+        let mut pomcp = seeded(&model, 3);
         let (action, stats) = pomcp
             .plan(&belief, Instant::now() + Duration::from_millis(20))
             .expect("plans");

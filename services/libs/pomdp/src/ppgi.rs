@@ -24,8 +24,9 @@
 //! Nodes first reached take the rollout policy's action, so the initial graph is as good as the
 //! rollout policy. Anytime: passes repeat until the deadline; the clock is read every few
 //! samples of a node evaluation, a node cut short is left unchanged, and when only the root's
-//! (measured) cost is left the pass skips to the root, which decides the executed action. After a real step the graph is
-//! shifted one layer (the edge followed becomes the new root) and a new last layer is appended.
+//! (measured) cost is left the pass skips to the root, which decides the executed action. After
+//! a real step the graph is shifted one layer (the edge followed becomes the new root) and a new
+//! last layer is appended.
 //! Beyond the last layer values come from `leaf_rollout_steps` steps of the model's rollout
 //! policy (0 = no tail value).
 
@@ -34,7 +35,7 @@ use std::time::{Duration, Instant};
 use rand::{Rng, SeedableRng};
 
 use crate::belief::ParticleBelief;
-use crate::model::{PomdpModel, SimRng};
+use crate::model::{DiscountedReturn, PomdpModel, SimRng, rollout_return};
 use crate::{OnlineSolver, PlanError, PlanStats};
 
 /// PPGI parameters.
@@ -226,19 +227,15 @@ impl<'m, M: PomdpModel> Ppgi<'m, M> {
         }
         let mut rng = SimRng::seed_from_u64(seed);
         let mut scratch = Vec::new();
+        let continuation = Continuation {
+            model: self.model,
+            layers: &self.layers,
+            leaf_steps: self.config.leaf_rollout_steps,
+        };
         let mut total = 0.0;
         for _ in 0..simulations {
             let mut state = belief.sample(&mut rng).clone();
-            total += graph_value(
-                self.model,
-                &self.layers,
-                0,
-                self.root,
-                &mut state,
-                self.config.leaf_rollout_steps,
-                &mut scratch,
-                &mut rng,
-            );
+            total += continuation.value_from(0, self.root, &mut state, &mut scratch, &mut rng);
         }
         total / simulations as f64
     }
@@ -415,30 +412,7 @@ impl<'m, M: PomdpModel> Ppgi<'m, M> {
         let gamma = self.model.discount();
         let has_next = layer + 1 < self.config.depth;
         let width = if has_next { self.config.width } else { 1 };
-        let leaf_steps = self.config.leaf_rollout_steps;
-        self.samples.clear();
-        {
-            let states = &self.particles[layer][node];
-            // The root decides the action actually executed: it gets the larger sample.
-            let wanted = if layer == 0 {
-                self.config.root_samples.max(self.config.samples_per_node)
-            } else {
-                self.config.samples_per_node
-            };
-            if states.len() <= wanted {
-                self.samples.extend(states.iter().cloned());
-            } else {
-                for _ in 0..wanted {
-                    self.samples
-                        .push(states[self.rng.random_range(0..states.len())].clone());
-                }
-            }
-        }
-        let count = self.samples.len();
-        self.streams.clear();
-        for _ in 0..count {
-            self.streams.push(self.rng.random::<u64>());
-        }
+        self.draw_node_samples(layer, node);
         self.model.legal_actions(&self.samples[0], &mut self.legal);
         let (current_action, current_default) = {
             let n = &self.layers[layer][node];
@@ -446,9 +420,11 @@ impl<'m, M: PomdpModel> Ppgi<'m, M> {
             self.current_edges.extend(n.edges.iter().copied());
             (n.action, n.default_next)
         };
-        let mut best_value = f64::NEG_INFINITY;
-        let mut best_action = current_action;
-        let mut best_default = current_default;
+        let mut best = Candidate {
+            value: f64::NEG_INFINITY,
+            action: current_action,
+            default_next: current_default,
+        };
         let mut current_value = f64::NEG_INFINITY;
         self.best_edges.clear();
         let mut actions = std::mem::take(&mut self.legal);
@@ -456,165 +432,264 @@ impl<'m, M: PomdpModel> Ppgi<'m, M> {
             actions.push(current_action);
         }
         for &action in &actions {
-            if Instant::now() >= deadline {
+            if !self.step_samples(action, layer, width, deadline) {
                 self.legal = actions;
                 return None;
             }
-            self.rewards.clear();
-            self.observations.clear();
-            self.terminal.clear();
-            self.values.clear();
-            self.values.resize(count * width, 0.0);
-            for j in 0..count {
-                // One sample costs `width` graph simulations: reading the clock here bounds the
-                // overrun to that, even at the root where every forward particle is a sample.
-                if j % 4 == 3 && Instant::now() >= deadline {
-                    self.legal = actions;
-                    return None;
-                }
-                let mut next = self.samples[j].clone();
-                let mut stream = SimRng::seed_from_u64(self.streams[j]);
-                let t = self.model.step(&mut next, action, &mut stream);
-                self.rewards.push(t.reward);
-                self.observations.push(t.observation);
-                self.terminal.push(t.terminal);
-                if t.terminal {
-                    continue;
-                }
-                let continuation_seed = stream.random::<u64>();
-                for q in 0..width {
-                    let mut state = next.clone();
-                    let mut crn = SimRng::seed_from_u64(continuation_seed);
-                    self.values[j * width + q] = if has_next {
-                        graph_value(
-                            self.model,
-                            &self.layers,
-                            layer + 1,
-                            q as u32,
-                            &mut state,
-                            leaf_steps,
-                            &mut self.rollout_scratch,
-                            &mut crn,
-                        )
-                    } else {
-                        leaf_value(
-                            self.model,
-                            &mut state,
-                            leaf_steps,
-                            &mut self.rollout_scratch,
-                            &mut crn,
-                        )
-                    };
-                }
-            }
             if action == current_action {
-                self.current_per_sample.clear();
-                for j in 0..count {
-                    let mut v = self.rewards[j];
-                    if !self.terminal[j] {
-                        let q = if has_next {
-                            let o = self.observations[j];
-                            self.current_edges
-                                .iter()
-                                .find(|&&(eo, _)| eo == o)
-                                .map_or(current_default, |&(_, q)| q)
-                                as usize
-                        } else {
-                            0
-                        };
-                        v += gamma * self.values[j * width + q.min(width - 1)];
-                    }
-                    self.current_per_sample.push(v);
-                }
-                current_value = mean(&self.current_per_sample);
+                current_value =
+                    self.current_configuration_value(has_next, width, current_default, gamma);
             }
-            // Group samples by observation; keep the most frequent groups, merge the rest into
-            // one overflow group served by the default edge.
-            self.groups.clear();
-            self.group_of.clear();
-            for j in 0..count {
-                let o = self.observations[j];
-                let g = match self.groups.iter().position(|&(go, _)| go == o) {
-                    Some(g) => g,
-                    None => {
-                        self.groups.push((o, 0));
-                        self.groups.len() - 1
-                    }
-                };
-                if !self.terminal[j] {
-                    self.groups[g].1 += 1;
-                }
-                self.group_of.push(g);
-            }
-            let limit = self.config.max_observation_edges;
-            let kept = self.groups.len().min(limit);
-            if self.groups.len() > limit {
-                // Rank groups by frequency; rank[g] < kept means g keeps its own edge.
-                let mut order: Vec<usize> = (0..self.groups.len()).collect();
-                order.sort_by(|&a, &b| self.groups[b].1.cmp(&self.groups[a].1));
-                let mut rank = vec![0usize; self.groups.len()];
-                for (r, &g) in order.iter().enumerate() {
-                    rank[g] = r;
-                }
-                for g in self.group_of.iter_mut() {
-                    *g = rank[*g].min(kept);
-                }
-                let reordered: Vec<_> = order.iter().map(|&g| self.groups[g]).collect();
-                self.groups.clear();
-                self.groups.extend(reordered);
-            }
-            let buckets = kept + 1;
-            self.group_sums.clear();
-            self.group_sums.resize(buckets * width, 0.0);
-            self.overall_sums.clear();
-            self.overall_sums.resize(width, 0.0);
-            for j in 0..count {
-                if self.terminal[j] {
-                    continue;
-                }
-                let g = self.group_of[j].min(kept);
-                for q in 0..width {
-                    self.group_sums[g * width + q] += self.values[j * width + q];
-                    self.overall_sums[q] += self.values[j * width + q];
-                }
-            }
-            let mut chosen = [0u32; 64];
-            for (g, slot) in chosen.iter_mut().enumerate().take(buckets) {
-                *slot = argmax(&self.group_sums[g * width..(g + 1) * width]).0 as u32;
-            }
-            self.candidate_per_sample.clear();
-            for j in 0..count {
-                let mut v = self.rewards[j];
-                if !self.terminal[j] {
-                    let q = chosen[self.group_of[j].min(kept)] as usize;
-                    v += gamma * self.values[j * width + q];
-                }
-                self.candidate_per_sample.push(v);
-            }
-            let value = mean(&self.candidate_per_sample);
-            if value > best_value {
-                best_value = value;
-                best_action = action;
+            let kept = self.group_observations();
+            let chosen = self.best_next_nodes(kept, width);
+            let value = self.candidate_value(&chosen, kept, width, gamma);
+            if value > best.value {
+                best.value = value;
+                best.action = action;
                 std::mem::swap(&mut self.best_per_sample, &mut self.candidate_per_sample);
-                self.best_edges.clear();
-                if has_next {
-                    for (group, &next) in self.groups.iter().zip(chosen.iter()).take(kept) {
-                        self.best_edges.push((group.0, next));
-                    }
-                    let overflow_used = self.group_of.iter().any(|&g| g >= kept);
-                    best_default = if overflow_used {
-                        chosen[kept]
-                    } else {
-                        argmax(&self.overall_sums).0 as u32
-                    };
-                } else {
-                    best_default = 0;
-                }
+                best.default_next = self.record_best_edges(has_next, &chosen, kept);
             }
         }
         self.legal = actions;
-        // Replace only on an in-sample improvement that is also significant on the paired
-        // per-sample differences: never worse on the node's own samples.
+        let accept = self.is_significant_gain(best.value, current_value);
+        if accept {
+            let target = &mut self.layers[layer][node];
+            target.fresh = false;
+            target.action = best.action;
+            target.edges.clear();
+            target.edges.extend(self.best_edges.iter().copied());
+            target.default_next = best.default_next;
+        }
+        Some(accept)
+    }
+
+    /// Draws the node's evaluation sample into `samples` (all its particles if there are few
+    /// enough), and one random stream seed per sample into `streams`.
+    fn draw_node_samples(&mut self, layer: usize, node: usize) {
+        self.samples.clear();
+        let states = &self.particles[layer][node];
+        // The root decides the action actually executed: it gets the larger sample.
+        let wanted = if layer == 0 {
+            self.config.root_samples.max(self.config.samples_per_node)
+        } else {
+            self.config.samples_per_node
+        };
+        if states.len() <= wanted {
+            self.samples.extend(states.iter().cloned());
+        } else {
+            for _ in 0..wanted {
+                self.samples
+                    .push(states[self.rng.random_range(0..states.len())].clone());
+            }
+        }
+        self.streams.clear();
+        for _ in 0..self.samples.len() {
+            self.streams.push(self.rng.random::<u64>());
+        }
+    }
+
+    /// Steps every sample once with `action` (its reward, observation and end go to
+    /// `rewards`, `observations`, `terminal`) and values continuing from each of the `width`
+    /// nodes of the next layer (or the leaf rollout after the last layer) into `values`, all on
+    /// the sample's own stream. False if the deadline passed.
+    fn step_samples(
+        &mut self,
+        action: M::Action,
+        layer: usize,
+        width: usize,
+        deadline: Instant,
+    ) -> bool {
+        if Instant::now() >= deadline {
+            return false;
+        }
+        let has_next = layer + 1 < self.config.depth;
+        let count = self.samples.len();
+        let continuation = Continuation {
+            model: self.model,
+            layers: &self.layers,
+            leaf_steps: self.config.leaf_rollout_steps,
+        };
+        self.rewards.clear();
+        self.observations.clear();
+        self.terminal.clear();
+        self.values.clear();
+        self.values.resize(count * width, 0.0);
+        for j in 0..count {
+            // One sample costs `width` graph simulations: reading the clock here bounds the
+            // overrun to that, even at the root where every forward particle is a sample.
+            if j % 4 == 3 && Instant::now() >= deadline {
+                return false;
+            }
+            let mut next = self.samples[j].clone();
+            let mut stream = SimRng::seed_from_u64(self.streams[j]);
+            let t = self.model.step(&mut next, action, &mut stream);
+            self.rewards.push(t.reward);
+            self.observations.push(t.observation);
+            self.terminal.push(t.terminal);
+            if t.terminal {
+                continue;
+            }
+            let continuation_seed = stream.random::<u64>();
+            for q in 0..width {
+                let mut state = next.clone();
+                let mut crn = SimRng::seed_from_u64(continuation_seed);
+                self.values[j * width + q] = if has_next {
+                    continuation.value_from(
+                        layer + 1,
+                        q as u32,
+                        &mut state,
+                        &mut self.rollout_scratch,
+                        &mut crn,
+                    )
+                } else {
+                    continuation.beyond_graph(&mut state, &mut self.rollout_scratch, &mut crn)
+                };
+            }
+        }
+        true
+    }
+
+    /// The mean value of the node's current configuration (its edges in `current_edges`,
+    /// `current_default`) on the stepped samples; per-sample values go to `current_per_sample`.
+    fn current_configuration_value(
+        &mut self,
+        has_next: bool,
+        width: usize,
+        current_default: u32,
+        gamma: f64,
+    ) -> f64 {
+        self.current_per_sample.clear();
+        for j in 0..self.samples.len() {
+            let mut v = self.rewards[j];
+            if !self.terminal[j] {
+                let q = if has_next {
+                    let o = self.observations[j];
+                    self.current_edges
+                        .iter()
+                        .find(|&&(eo, _)| eo == o)
+                        .map_or(current_default, |&(_, q)| q) as usize
+                } else {
+                    0
+                };
+                v += gamma * self.values[j * width + q.min(width - 1)];
+            }
+            self.current_per_sample.push(v);
+        }
+        mean(&self.current_per_sample)
+    }
+
+    /// Groups the stepped samples by observation into `groups` (observation, non-terminal
+    /// count) and `group_of` (per sample); when there are more than `max_observation_edges`
+    /// groups, the most frequent keep their own edge and the rest share one overflow group
+    /// served by the default edge. Returns the number of groups kept.
+    fn group_observations(&mut self) -> usize {
+        self.groups.clear();
+        self.group_of.clear();
+        for j in 0..self.samples.len() {
+            let o = self.observations[j];
+            let g = match self.groups.iter().position(|&(go, _)| go == o) {
+                Some(g) => g,
+                None => {
+                    self.groups.push((o, 0));
+                    self.groups.len() - 1
+                }
+            };
+            if !self.terminal[j] {
+                self.groups[g].1 += 1;
+            }
+            self.group_of.push(g);
+        }
+        let limit = self.config.max_observation_edges;
+        let kept = self.groups.len().min(limit);
+        if self.groups.len() > limit {
+            // Rank groups by frequency; rank[g] < kept means g keeps its own edge.
+            let mut order: Vec<usize> = (0..self.groups.len()).collect();
+            order.sort_by(|&a, &b| self.groups[b].1.cmp(&self.groups[a].1));
+            let mut rank = vec![0usize; self.groups.len()];
+            for (r, &g) in order.iter().enumerate() {
+                rank[g] = r;
+            }
+            for g in self.group_of.iter_mut() {
+                *g = rank[*g].min(kept);
+            }
+            let reordered: Vec<_> = order.iter().map(|&g| self.groups[g]).collect();
+            self.groups.clear();
+            self.groups.extend(reordered);
+        }
+        kept
+    }
+
+    /// For each of the `kept` groups and the overflow group, the next-layer node with the
+    /// highest summed value over the group's samples (sums in `group_sums`, and over all
+    /// samples in `overall_sums`).
+    fn best_next_nodes(&mut self, kept: usize, width: usize) -> [u32; 64] {
+        let buckets = kept + 1;
+        self.group_sums.clear();
+        self.group_sums.resize(buckets * width, 0.0);
+        self.overall_sums.clear();
+        self.overall_sums.resize(width, 0.0);
+        for j in 0..self.samples.len() {
+            if self.terminal[j] {
+                continue;
+            }
+            let g = self.group_of[j].min(kept);
+            for q in 0..width {
+                self.group_sums[g * width + q] += self.values[j * width + q];
+                self.overall_sums[q] += self.values[j * width + q];
+            }
+        }
+        let mut chosen = [0u32; 64];
+        for (g, slot) in chosen.iter_mut().enumerate().take(buckets) {
+            *slot = argmax(&self.group_sums[g * width..(g + 1) * width]).0 as u32;
+        }
+        chosen
+    }
+
+    /// The mean value of the stepped action followed by the `chosen` next nodes; per-sample
+    /// values go to `candidate_per_sample`.
+    fn candidate_value(
+        &mut self,
+        chosen: &[u32; 64],
+        kept: usize,
+        width: usize,
+        gamma: f64,
+    ) -> f64 {
+        self.candidate_per_sample.clear();
+        for j in 0..self.samples.len() {
+            let mut v = self.rewards[j];
+            if !self.terminal[j] {
+                let q = chosen[self.group_of[j].min(kept)] as usize;
+                v += gamma * self.values[j * width + q];
+            }
+            self.candidate_per_sample.push(v);
+        }
+        mean(&self.candidate_per_sample)
+    }
+
+    /// Keeps the `chosen` edges of the kept groups in `best_edges` and returns the default
+    /// edge: the overflow group's choice if some sample fell into it, else the node best over
+    /// all samples.
+    fn record_best_edges(&mut self, has_next: bool, chosen: &[u32; 64], kept: usize) -> u32 {
+        self.best_edges.clear();
+        if !has_next {
+            return 0;
+        }
+        for (group, &next) in self.groups.iter().zip(chosen.iter()).take(kept) {
+            self.best_edges.push((group.0, next));
+        }
+        let overflow_used = self.group_of.iter().any(|&g| g >= kept);
+        if overflow_used {
+            chosen[kept]
+        } else {
+            argmax(&self.overall_sums).0 as u32
+        }
+    }
+
+    /// Replace only on an in-sample improvement that is also significant on the paired
+    /// per-sample differences (`best_per_sample` against `current_per_sample`): never worse on
+    /// the node's own samples.
+    fn is_significant_gain(&self, best_value: f64, current_value: f64) -> bool {
+        let count = self.samples.len();
         let gain = best_value - current_value;
         let tolerance = 1e-9 * (1.0 + current_value.abs());
         let mut accept = gain > tolerance;
@@ -626,15 +701,7 @@ impl<'m, M: PomdpModel> Ppgi<'m, M> {
             let standard_error = (sum_sq / (count - 1) as f64 / count as f64).sqrt();
             accept = gain > self.config.acceptance_z * standard_error;
         }
-        if accept {
-            let target = &mut self.layers[layer][node];
-            target.fresh = false;
-            target.action = best_action;
-            target.edges.clear();
-            target.edges.extend(self.best_edges.iter().copied());
-            target.default_next = best_default;
-        }
-        Some(accept)
+        accept
     }
 }
 
@@ -656,58 +723,54 @@ fn argmax(values: &[f64]) -> (usize, f64) {
     best
 }
 
-/// Discounted return of following the graph from (`layer`, `node`) in `state`, plus the leaf
-/// rollout beyond the last layer.
-#[allow(clippy::too_many_arguments)]
-fn graph_value<M: PomdpModel>(
-    model: &M,
-    layers: &[Vec<GraphNode<M::Action, M::Observation>>],
-    layer: usize,
-    node: u32,
-    state: &mut M::State,
-    leaf_steps: usize,
-    scratch: &mut Vec<M::Action>,
-    rng: &mut SimRng,
-) -> f64 {
-    let gamma = model.discount();
-    let mut total = 0.0;
-    let mut discount = 1.0;
-    let mut node = node as usize;
-    for graph_layer in &layers[layer..] {
-        let graph_node = &graph_layer[node];
-        let t = model.step(state, graph_node.action, rng);
-        total += discount * t.reward;
-        if t.terminal {
-            return total;
-        }
-        discount *= gamma;
-        node = graph_node.next(t.observation) as usize;
-    }
-    total + discount * leaf_value(model, state, leaf_steps, scratch, rng)
+/// The best configuration a node evaluation has found so far (its edges are in `best_edges`).
+struct Candidate<A> {
+    value: f64,
+    action: A,
+    default_next: u32,
 }
 
-fn leaf_value<M: PomdpModel>(
-    model: &M,
-    state: &mut M::State,
-    steps: usize,
-    scratch: &mut Vec<M::Action>,
-    rng: &mut SimRng,
-) -> f64 {
-    let gamma = model.discount();
-    let mut total = 0.0;
-    let mut discount = 1.0;
-    for _ in 0..steps {
-        let Some(action) = model.rollout_action(state, scratch, rng) else {
-            break;
-        };
-        let t = model.step(state, action, rng);
-        total += discount * t.reward;
-        if t.terminal {
-            break;
+/// What running the policy from a state needs: the graph below a node, then `leaf_steps` steps
+/// of the model's rollout policy beyond the last layer.
+struct Continuation<'g, M: PomdpModel> {
+    model: &'g M,
+    layers: &'g [Vec<GraphNode<M::Action, M::Observation>>],
+    leaf_steps: usize,
+}
+
+impl<M: PomdpModel> Continuation<'_, M> {
+    /// Discounted return of following the graph from (`layer`, `node`) in `state`, plus the
+    /// leaf rollout beyond the last layer.
+    fn value_from(
+        &self,
+        layer: usize,
+        node: u32,
+        state: &mut M::State,
+        scratch: &mut Vec<M::Action>,
+        rng: &mut SimRng,
+    ) -> f64 {
+        let mut ret = DiscountedReturn::new(self.model.discount());
+        let mut node = node as usize;
+        for graph_layer in &self.layers[layer..] {
+            let graph_node = &graph_layer[node];
+            let t = self.model.step(state, graph_node.action, rng);
+            if !ret.add(t.reward, t.terminal) {
+                return ret.total;
+            }
+            node = graph_node.next(t.observation) as usize;
         }
-        discount *= gamma;
+        ret.total + ret.discount * self.beyond_graph(state, scratch, rng)
     }
-    total
+
+    /// Discounted return of the leaf rollout from `state`.
+    fn beyond_graph(
+        &self,
+        state: &mut M::State,
+        scratch: &mut Vec<M::Action>,
+        rng: &mut SimRng,
+    ) -> f64 {
+        rollout_return(self.model, state, self.leaf_steps, scratch, rng)
+    }
 }
 
 impl<M: PomdpModel> OnlineSolver<M> for Ppgi<'_, M> {
@@ -785,7 +848,7 @@ impl<M: PomdpModel> OnlineSolver<M> for Ppgi<'_, M> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::models::bandit::Bandit;
+    use crate::models::bandit::{Bandit, best_arm};
     use crate::models::rocksample::RockSample;
     use crate::models::tiger::{Tiger, TigerAction, TigerObservation, TigerSide};
 
@@ -807,10 +870,7 @@ mod tests {
 
     #[test]
     fn picks_the_best_bandit_arm() {
-        let model = Bandit {
-            payoffs: vec![1.0, 5.0, 3.0],
-            preferred: Vec::new(),
-        };
+        let model = Bandit::three_arms();
         let mut ppgi = Ppgi::new(
             &model,
             PpgiConfig {
@@ -818,10 +878,7 @@ mod tests {
                 ..Default::default()
             },
         );
-        let belief = ParticleBelief::from_particles(vec![()]).expect("non-empty");
-        let (action, _) = ppgi
-            .plan(&belief, Instant::now() + Duration::from_millis(20))
-            .expect("plans");
+        let (action, _) = best_arm(&mut ppgi);
         assert_eq!(action, 1);
     }
 

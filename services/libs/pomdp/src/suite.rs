@@ -70,14 +70,9 @@ impl fmt::Display for Problem {
 
 impl Problem {
     /// The default step cap. Tiger never terminates, so an episode is a fixed horizon of 100
-    /// steps from the uniform belief with reset after every opening; its expected discounted
-    /// return under the optimal policy is 19.37 - 0.95^100 * E[V(b_100)] ~ 19.25, i.e. the
-    /// published infinite-horizon value 19.37 up to 0.12 (checked by a test running the
-    /// closed-form optimal policy through [`crate::evaluate`]). The per-episode standard
-    /// deviation is ~31 (rare -100s), so a standard error of 0.5 needs ~4000 episodes; the
-    /// conditional Monte-Carlo estimate (Tiger's [`ExactFilter`]) has a per-episode standard
-    /// deviation of ~4.5 and needs ~80.
-    /// RockSample episodes end at the exit and are capped at 200 steps.
+    /// steps, whose optimal expected discounted return (about 19.25) is within 0.12 of the
+    /// published infinite-horizon value 19.37. RockSample episodes end at the exit and are
+    /// capped at 200 steps.
     pub fn default_max_steps(self) -> usize {
         match self {
             Problem::Tiger => 100,
@@ -119,18 +114,16 @@ impl fmt::Display for SolverKind {
 /// POMCP settings used for `problem`.
 pub fn pomcp_config(problem: Problem) -> PomcpConfig {
     match problem {
-        // c = 250 (about twice the reward range): at the reward range (110) the tree listens
-        // once too often after two consistent listens in 1 of 5 cases (open 25.07 vs listen
-        // 24.38) and gives up 0.9 of value; at 15-40 early unlucky -100s lock listening in.
-        // Tuned with `examples/tiger_decisions` (value gap against the exact Q*): 110 -> 0.91,
-        // 180 -> 0.48, 250 -> 0.19-0.58 over three seeds, 500 -> 1.18, 1000 -> 47.
+        // c = 250, about twice the reward range: at the reward range the tree sometimes
+        // listens once too often after two consistent listens, and much smaller constants let
+        // an early unlucky -100 lock listening in.
         Problem::Tiger => PomcpConfig {
             exploration: Some(250.0),
             ..PomcpConfig::default()
         },
-        // c = 20 (reward range), legal actions in the tree, Silver's preferred actions in the
-        // rollouts. His tree prior (10 visits at value 1.0) is off: on returns of 5-20 it
-        // penalises the preferred actions (17.8 vs 21.4 at 100 ms on RockSample(7,8)).
+        // c = 20 (the reward range), legal actions in the tree, Silver's preferred actions in
+        // the rollouts; his tree prior (10 visits at value 1.0) is off because on returns of
+        // 5-20 it penalises exactly the preferred actions.
         Problem::RockSample { .. } => PomcpConfig::default(),
     }
 }

@@ -1,5 +1,9 @@
 //! A one-step bandit for solver tests: three arms with fixed payoffs, then the episode ends.
+use std::time::{Duration, Instant};
+
+use crate::belief::ParticleBelief;
 use crate::model::{PomdpModel, SimRng, Transition};
+use crate::{OnlineSolver, PlanStats};
 use rand::Rng;
 
 /// Arm `i` pays `payoffs[i]` plus uniform noise in [-1, 1], then terminates. The arms in
@@ -7,6 +11,24 @@ use rand::Rng;
 pub(crate) struct Bandit {
     pub(crate) payoffs: Vec<f64>,
     pub(crate) preferred: Vec<usize>,
+}
+
+impl Bandit {
+    /// Arms paying 1, 5 and 3, none preferred: arm 1 is best.
+    pub(crate) fn three_arms() -> Bandit {
+        Bandit {
+            payoffs: vec![1.0, 5.0, 3.0],
+            preferred: Vec::new(),
+        }
+    }
+}
+
+/// What `solver` picks on a bandit after planning for 20 ms.
+pub(crate) fn best_arm<S: OnlineSolver<Bandit>>(solver: &mut S) -> (usize, PlanStats) {
+    let belief = ParticleBelief::from_particles(vec![()]).expect("non-empty");
+    solver
+        .plan(&belief, Instant::now() + Duration::from_millis(20))
+        .expect("plans")
 }
 
 impl PomdpModel for Bandit {

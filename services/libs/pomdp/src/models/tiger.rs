@@ -12,7 +12,7 @@ use rand::Rng;
 use std::time::Instant;
 
 use crate::belief::ParticleBelief;
-use crate::evaluate::ExactFilter;
+use crate::evaluate::{EvalConfig, EvalError, EvalReport, ExactFilter, evaluate};
 use crate::model::{PomdpModel, SimRng, Transition};
 use crate::{OnlineSolver, PlanError, PlanStats};
 
@@ -217,8 +217,7 @@ impl PomdpModel for Tiger {
     /// knowledge, read from the observable summary in the state, never from the hidden side).
     /// A uniformly random rollout opens a door two steps in three, so its return has a standard
     /// deviation of hundreds; always listening values every leaf at -1 / (1 - gamma) = -20,
-    /// which undervalues the reset after an opening and so biases the tree toward opening late
-    /// (POMCP at 100 ms then scored 17.5 on 120 worlds where the optimal policy scores 18.7).
+    /// which undervalues the reset after an opening and so biases the tree toward opening late.
     fn rollout_action(
         &self,
         state: &TigerState,
@@ -303,6 +302,21 @@ impl ExactFilter<Tiger> for Tiger {
 #[derive(Clone, Copy, Debug, Default)]
 pub struct OptimalPolicy {
     heard: i8,
+}
+
+impl OptimalPolicy {
+    /// The optimal policy's report on `model` through [`evaluate`], with the exact filter (so
+    /// the report carries the conditional estimate): the reference for a solver run on the
+    /// same worlds, which `config.seed` fixes.
+    pub fn evaluate(model: &Tiger, config: &EvalConfig) -> Result<EvalReport, EvalError> {
+        evaluate(
+            model,
+            config,
+            |_| OptimalPolicy::default(),
+            Some(model),
+            &|_, _| {},
+        )
+    }
 }
 
 impl OnlineSolver<Tiger> for OptimalPolicy {
