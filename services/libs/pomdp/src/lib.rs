@@ -21,6 +21,30 @@ pub mod pomcp;
 pub mod ppgi;
 pub mod suite;
 
+#[cfg(test)]
+mod test_support {
+    use std::time::{Duration, Instant};
+
+    use crate::{OnlineSolver, ParticleBelief, PlanStats, PomdpModel};
+
+    /// Plans once with `budget` and checks that `plan` returned within it.
+    pub(crate) fn plan_within<M: PomdpModel, S: OnlineSolver<M>>(
+        solver: &mut S,
+        belief: &ParticleBelief<M::State>,
+        budget: Duration,
+    ) -> (M::Action, PlanStats) {
+        let start = Instant::now();
+        let planned = solver.plan(belief, start + budget).expect("plans");
+        // Loose: test machines are shared and unoptimised; the CLI runs give hard numbers.
+        assert!(
+            start.elapsed() < budget + Duration::from_millis(100),
+            "took {:?}",
+            start.elapsed()
+        );
+        planned
+    }
+}
+
 use std::time::{Duration, Instant};
 
 pub use belief::{ParticleBelief, UpdateOutcome};

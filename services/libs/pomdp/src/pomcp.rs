@@ -480,6 +480,7 @@ mod tests {
     use crate::models::bandit::{Bandit, best_arm};
     use crate::models::rocksample::RockSample;
     use crate::models::tiger::{Tiger, TigerAction, TigerObservation};
+    use crate::test_support::plan_within;
 
     /// POMCP with the default settings and solver seed `seed`.
     fn seeded<M: PomdpModel>(model: &M, seed: u64) -> Pomcp<'_, M> {
@@ -490,6 +491,20 @@ mod tests {
                 ..Default::default()
             },
         )
+    }
+
+    /// A POMCP seeded with `seed` after exactly `simulations` simulations from `belief` (no
+    /// clock, so the result is reproducible), and the action it then picks.
+    fn after_simulations<'m, M: PomdpModel>(
+        model: &'m M,
+        belief: &ParticleBelief<M::State>,
+        seed: u64,
+        simulations: u64,
+    ) -> (Pomcp<'m, M>, M::Action) {
+        let mut pomcp = seeded(model, seed);
+        pomcp.run_simulations(belief, simulations).expect("plans");
+        let (action, _) = pomcp.plan(belief, Instant::now()).expect("plans");
+        (pomcp, action)
     }
 
     fn listen_left(
@@ -535,9 +550,7 @@ mod tests {
         };
         let belief = ParticleBelief::from_particles(vec![()]).expect("non-empty");
         for seed in 0..5 {
-            let mut pomcp = seeded(&model, seed);
-            pomcp.run_simulations(&belief, 40).expect("plans");
-            let (action, _) = pomcp.plan(&belief, Instant::now()).expect("plans");
+            let (pomcp, action) = after_simulations(&model, &belief, seed, 40);
             let values = pomcp.root_action_values();
             assert_eq!(action, 1, "seed {seed}: {values:?}");
             let (_, _, value) = values[1];
@@ -563,9 +576,7 @@ mod tests {
         // stream wherever the clock stopped it.
         let belief = listen_left(&model, 3);
         for seed in 0..6 {
-            let mut pomcp = seeded(&model, seed);
-            pomcp.run_simulations(&belief, 100_000).expect("plans");
-            let (action, _) = pomcp.plan(&belief, Instant::now()).expect("plans");
+            let (pomcp, action) = after_simulations(&model, &belief, seed, 100_000);
             assert_eq!(
                 action,
                 TigerAction::OpenRight,
@@ -605,15 +616,7 @@ mod tests {
         let belief = ParticleBelief::from_initial(&model, 500, &mut rng);
         let mut pomcp = Pomcp::new(&model, PomcpConfig::default());
         for _ in 0..20 {
-            let start = Instant::now();
-            let budget = Duration::from_millis(2);
-            let (_, stats) = pomcp.plan(&belief, start + budget).expect("plans");
-            // Loose: test machines are shared and unoptimised; the CLI runs give hard numbers.
-            assert!(
-                start.elapsed() < budget + Duration::from_millis(100),
-                "took {:?}",
-                start.elapsed()
-            );
+            let (_, stats) = plan_within(&mut pomcp, &belief, Duration::from_millis(2));
             assert!(stats.iterations > 0);
         }
         // A deadline already in the past still yields a legal action.

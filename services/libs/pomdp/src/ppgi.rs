@@ -558,24 +558,22 @@ impl<'m, M: PomdpModel> Ppgi<'m, M> {
         current_default: u32,
         gamma: f64,
     ) -> f64 {
-        self.current_per_sample.clear();
-        for j in 0..self.samples.len() {
-            let mut v = self.rewards[j];
-            if !self.terminal[j] {
-                let q = if has_next {
-                    let o = self.observations[j];
-                    self.current_edges
-                        .iter()
-                        .find(|&&(eo, _)| eo == o)
-                        .map_or(current_default, |&(_, q)| q) as usize
-                } else {
-                    0
-                };
-                v += gamma * self.values[j * width + q.min(width - 1)];
-            }
-            self.current_per_sample.push(v);
-        }
-        mean(&self.current_per_sample)
+        let mut per_sample = std::mem::take(&mut self.current_per_sample);
+        let next = |j: usize| {
+            let q = if has_next {
+                let o = self.observations[j];
+                self.current_edges
+                    .iter()
+                    .find(|&&(eo, _)| eo == o)
+                    .map_or(current_default, |&(_, q)| q) as usize
+            } else {
+                0
+            };
+            q.min(width - 1)
+        };
+        let value = self.sample_values(width, gamma, next, &mut per_sample);
+        self.current_per_sample = per_sample;
+        value
     }
 
     /// Groups the stepped samples by observation into `groups` (observation, non-terminal
@@ -654,16 +652,31 @@ impl<'m, M: PomdpModel> Ppgi<'m, M> {
         width: usize,
         gamma: f64,
     ) -> f64 {
-        self.candidate_per_sample.clear();
+        let mut per_sample = std::mem::take(&mut self.candidate_per_sample);
+        let next = |j: usize| chosen[self.group_of[j].min(kept)] as usize;
+        let value = self.sample_values(width, gamma, next, &mut per_sample);
+        self.candidate_per_sample = per_sample;
+        value
+    }
+
+    /// Per stepped sample (into `out`) the value of its step followed by next-layer node
+    /// `next(j)`; returns their mean.
+    fn sample_values(
+        &self,
+        width: usize,
+        gamma: f64,
+        next: impl Fn(usize) -> usize,
+        out: &mut Vec<f64>,
+    ) -> f64 {
+        out.clear();
         for j in 0..self.samples.len() {
             let mut v = self.rewards[j];
             if !self.terminal[j] {
-                let q = chosen[self.group_of[j].min(kept)] as usize;
-                v += gamma * self.values[j * width + q];
+                v += gamma * self.values[j * width + next(j)];
             }
-            self.candidate_per_sample.push(v);
+            out.push(v);
         }
-        mean(&self.candidate_per_sample)
+        mean(out)
     }
 
     /// Keeps the `chosen` edges of the kept groups in `best_edges` and returns the default
@@ -851,6 +864,7 @@ mod tests {
     use crate::models::bandit::{Bandit, best_arm};
     use crate::models::rocksample::RockSample;
     use crate::models::tiger::{Tiger, TigerAction, TigerObservation, TigerSide};
+    use crate::test_support::plan_within;
 
     fn tiger_config(seed: u64) -> PpgiConfig {
         PpgiConfig {
@@ -971,14 +985,7 @@ mod tests {
         };
         let mut ppgi = Ppgi::new(&model, config);
         for _ in 0..10 {
-            let start = Instant::now();
-            let budget = Duration::from_millis(3);
-            let (action, _) = ppgi.plan(&belief, start + budget).expect("plans");
-            assert!(
-                start.elapsed() < budget + Duration::from_millis(100),
-                "took {:?}",
-                start.elapsed()
-            );
+            let (action, _) = plan_within(&mut ppgi, &belief, Duration::from_millis(3));
             ppgi.advance(action, crate::models::rocksample::RockObservation::None);
             assert_eq!(ppgi.layers.len(), 12);
         }

@@ -358,6 +358,32 @@ fn greedy_destination(task: Task) -> Destination {
     }
 }
 
+/// How many distinct hypotheses, and grasps in the restricted action set, a belief-wide policy
+/// considers.
+#[derive(Clone, Copy, Debug)]
+struct Limits {
+    hypotheses: usize,
+    actions: usize,
+}
+
+impl Limits {
+    /// The configured limits.
+    fn of(config: &PlannerConfig) -> Limits {
+        Limits {
+            hypotheses: config.max_hypotheses,
+            actions: config.max_actions,
+        }
+    }
+
+    /// The configured limits within what the manipulation POMDP holds (its sets are bit masks).
+    fn pomdp(config: &PlannerConfig) -> Limits {
+        Limits {
+            hypotheses: config.max_hypotheses.clamp(1, manipulation::MAX_HYPOTHESES),
+            actions: config.max_actions.clamp(1, manipulation::MAX_GRASPS),
+        }
+    }
+}
+
 /// What the belief-wide policies work on: the most probable distinct hypotheses, their grasps
 /// and success matrix, and the restricted action set (Eq. 3).
 struct Prepared {
@@ -378,8 +404,7 @@ impl Prepared {
         history: &[HistoryEntry],
         model: &GraspModel,
         config: &PlannerConfig,
-        max_hypotheses: usize,
-        max_actions: usize,
+        limits: Limits,
     ) -> Result<Prepared, String> {
         if view.particles.is_empty() || view.patches.is_empty() {
             return Err("empty belief: nothing on the table".into());
@@ -388,9 +413,9 @@ impl Prepared {
             hyps,
             prob,
             per_particle,
-        } = distinct_hypotheses(view, max_hypotheses);
+        } = distinct_hypotheses(view, limits.hypotheses);
         let (eval, occlusions) = evaluate_hypotheses(view, &hyps, history, model, config)?;
-        let actions = jumble_grasp::restricted_action_set(&eval.success, &prob, max_actions)
+        let actions = jumble_grasp::restricted_action_set(&eval.success, &prob, limits.actions)
             .map_err(|e| format!("restricted action set: {e}"))?
             .chosen;
         let red = hyps
@@ -595,14 +620,7 @@ pub fn plan_maximum_utility(
     model: &GraspModel,
     config: &PlannerConfig,
 ) -> Decision {
-    let prepared = match Prepared::new(
-        view,
-        history,
-        model,
-        config,
-        config.max_hypotheses,
-        config.max_actions,
-    ) {
+    let prepared = match Prepared::new(view, history, model, config, Limits::of(config)) {
         Ok(p) => p,
         Err(why) => return Decision::stop(why),
     };
@@ -622,14 +640,7 @@ pub fn plan_pomdp(
     hallucinate: bool,
     deadline: Instant,
 ) -> Decision {
-    let prepared = match Prepared::new(
-        view,
-        history,
-        model,
-        config,
-        config.max_hypotheses.clamp(1, manipulation::MAX_HYPOTHESES),
-        config.max_actions.clamp(1, manipulation::MAX_GRASPS),
-    ) {
+    let prepared = match Prepared::new(view, history, model, config, Limits::pomdp(config)) {
         Ok(p) => p,
         Err(why) => return Decision::stop(why),
     };
