@@ -11,7 +11,6 @@ mod rundir;
 
 use crate::config::{JumbleConfig, TaskArg};
 use crate::error::{BadInput, CliError, CliResult};
-use jumble_planner::policy::TaskKind;
 use jumble_types::Task;
 use jumble_types::messages::PolicyKind;
 use jumble_types::services::Deployment;
@@ -146,10 +145,7 @@ fn effective_config(args: &Args) -> Result<JumbleConfig, CliError> {
         config.sampler.belief.hallucinate = true;
     }
     let task = config.experiment.task;
-    config.planner.task = match task {
-        Task::Clearing => TaskKind::Clearing,
-        Task::Search => TaskKind::Search,
-    };
+    config.planner.task = task;
     config.control.max_moves = match task {
         Task::Clearing => config.sim.episode.clearing_max_moves,
         Task::Search => config.sim.episode.search_max_moves,
@@ -182,7 +178,7 @@ mod tests {
         assert_eq!(config.experiment.task, Task::Search);
         assert_eq!(config.experiment.seed, 9);
         assert!(!config.experiment.frames);
-        assert_eq!(config.planner.task, TaskKind::Search);
+        assert_eq!(config.planner.task, Task::Search);
         assert_eq!(
             config.control.max_moves,
             config.sim.episode.search_max_moves
