@@ -18,6 +18,15 @@ pub enum TaskArg {
     Search,
 }
 
+impl From<TaskArg> for jumble_types::Task {
+    fn from(task: TaskArg) -> Self {
+        match task {
+            TaskArg::Clearing => jumble_types::Task::Clearing,
+            TaskArg::Search => jumble_types::Task::Search,
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ExperimentConfig {

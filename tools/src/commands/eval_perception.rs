@@ -5,34 +5,17 @@
 //! pair ROC AUC, Brier score and ECE (10 bins) for the possible direct connections and for all
 //! pairs, and per-stage timings. `--json` prints one object (`purity`, `patches_per_object`,
 //! `pair_auc`, `brier`, `ece`, `ms_p50`, ..., and `by_task`). Exit code 2 for bad options or
-//! input files.
+//! input files (the model, the configs).
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use jumble_perception::eval::{DEFAULT_EVAL_SEED, EvalMetrics, EvalOptions, evaluate};
-use jumble_perception::train::TrainError;
-use jumble_perception::{PairModel, PerceptionConfig};
-use jumble_types::Task;
+use jumble_lab::eval::{DEFAULT_EVAL_SEED, EvalOptions, evaluate};
+use jumble_perception::{EvalMetrics, PairModel};
 
-const EXIT_BAD_INPUT: u8 = 2;
+use super::scene_inputs::{SceneArgs, bad_input, lab_failure, progress, score};
 
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum TaskArg {
-    Clearing,
-    Search,
-    Both,
-}
-
-impl TaskArg {
-    pub fn tasks(self) -> Vec<Task> {
-        match self {
-            TaskArg::Clearing => vec![Task::Clearing],
-            TaskArg::Search => vec![Task::Search],
-            TaskArg::Both => vec![Task::Clearing, Task::Search],
-        }
-    }
-}
+const COMMAND: &str = "eval-perception";
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -42,18 +25,11 @@ pub struct Args {
     /// First simulator seed (must not overlap the model's training seeds).
     #[arg(long, default_value_t = DEFAULT_EVAL_SEED)]
     seed: u64,
-    /// Pair model file (default: the shipped model).
+    /// Pair model file (JSON; default: the shipped model).
     #[arg(long)]
     model: Option<PathBuf>,
-    /// Simulator config (JSON `SimConfig` fields, missing fields take defaults), e.g. denser
-    /// scenes: `{"scene": {"clearing_objects": [16, 20]}}`.
-    #[arg(long)]
-    sim_config: Option<PathBuf>,
-    /// Perception config (JSON, `PerceptionConfig` fields).
-    #[arg(long)]
-    config: Option<PathBuf>,
-    #[arg(long, value_enum, default_value_t = TaskArg::Both)]
-    task: TaskArg,
+    #[command(flatten)]
+    inputs: SceneArgs,
     /// Hide the table height from the pipeline (RANSAC plane, as for replayed real frames).
     #[arg(long)]
     unknown_table: bool,
@@ -65,13 +41,7 @@ pub struct Args {
     quiet: bool,
 }
 
-fn bad_input(message: impl std::fmt::Display) -> ExitCode {
-    eprintln!("jumble eval-perception: {message}");
-    ExitCode::from(EXIT_BAD_INPUT)
-}
-
 fn print_metrics(name: &str, m: &EvalMetrics) {
-    let show = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.4}"));
     println!(
         "{name}: {} frames, {:.1} patches/frame",
         m.frames, m.patches_per_frame
@@ -88,17 +58,17 @@ fn print_metrics(name: &str, m: &EvalMetrics) {
         "  connections: {} pairs ({} same): AUC {}, Brier {}, ECE {}",
         m.connection_pairs,
         m.connection_positives,
-        show(m.pair_auc),
-        show(m.brier),
-        show(m.ece)
+        score(m.pair_auc),
+        score(m.brier),
+        score(m.ece)
     );
     println!(
         "  all pairs: {} pairs ({} same): AUC {}, Brier {}, ECE {}",
         m.all_pairs,
         m.all_positives,
-        show(m.pair_auc_all),
-        show(m.brier_all),
-        show(m.ece_all)
+        score(m.pair_auc_all),
+        score(m.brier_all),
+        score(m.ece_all)
     );
     println!(
         "  best segmentation: precision {:.3}, recall {:.3}, objects split {:.3} merged {:.3} (of {})",
@@ -123,65 +93,45 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let model = match &args.model {
         Some(path) => match PairModel::load(path) {
             Ok(m) => m,
-            Err(e) => return Ok(bad_input(e)),
+            Err(e) => return Ok(bad_input(COMMAND, e)),
         },
         None => PairModel::embedded().context("the shipped pair model")?,
     };
-    let perception = match &args.config {
-        Some(path) => match super::train_pairs::read_config(path) {
-            Ok(c) => c,
-            Err(e) => return Ok(bad_input(e)),
-        },
-        None => PerceptionConfig::default(),
-    };
-    let tasks = args.task.tasks();
-    let sim = match &args.sim_config {
-        Some(path) => match super::train_pairs::read_sim_config(path) {
-            Ok(c) => c,
-            Err(e) => return Ok(bad_input(e)),
-        },
-        None => jumble_sim::SimConfig::default(),
+    let inputs = match args.inputs.load() {
+        Ok(inputs) => inputs,
+        Err(e) => return Ok(bad_input(COMMAND, e)),
     };
     let opts = EvalOptions {
         scenes: args.scenes,
         seed: args.seed,
-        tasks,
+        tasks: inputs.tasks,
         unknown_table: args.unknown_table,
-        perception,
-        sim,
+        perception: inputs.perception,
+        sim: inputs.sim,
     };
-    let quiet = args.quiet;
-    let mut progress = |line: &str| {
-        if !quiet {
-            eprintln!("{line}");
-        }
-    };
-    let report = match evaluate(&model, &opts, &mut progress) {
+    let report = match evaluate(&model, &opts, &mut progress(args.quiet)) {
         Ok(r) => r,
-        Err(TrainError::Options { option, reason }) => {
-            return Ok(bad_input(format!("--{option}: {reason}")));
-        }
-        Err(e) => return Err(e).context("evaluating perception"),
+        Err(e) => return lab_failure(COMMAND, e, "evaluating perception"),
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        println!(
-            "held-out seeds {}..{} per task (model trained on seeds {}..{}){}",
-            report.seed,
-            report.seed + report.scenes_per_task as u64,
-            report.model_training_seed,
-            report.model_training_seed + report.model_training_scenes as u64,
-            if report.unknown_table {
-                ", table height unknown (RANSAC)"
-            } else {
-                ""
-            }
-        );
-        print_metrics("all tasks", &report.overall);
-        for t in &report.by_task {
-            print_metrics(&t.task, &t.metrics);
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "held-out seeds {}..{} per task (model trained on seeds {}..{}){}",
+        report.seed,
+        report.seed + report.scenes_per_task as u64,
+        report.model_training_seed,
+        report.model_training_seed + report.model_training_scenes as u64,
+        if report.unknown_table {
+            ", table height unknown (RANSAC)"
+        } else {
+            ""
         }
+    );
+    print_metrics("all tasks", &report.overall);
+    for t in &report.by_task {
+        print_metrics(&t.task, &t.metrics);
     }
     Ok(ExitCode::SUCCESS)
 }

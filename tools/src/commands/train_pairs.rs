@@ -1,6 +1,6 @@
 //! `jumble train-pairs`: fit the patch-pair same-object model on simulated scenes with ground
 //! truth and write it as a small JSON file (the shipped default is
-//! services/perception/data/pair_model.json). Scene i uses simulator seed `seed + i`,
+//! services/libs/perception/data/pair_model.json). Scene i uses simulator seed `seed + i`,
 //! alternating table clearing and object search (`--task` to train on one task only); the
 //! output is deterministic for a seed.
 //! Keep training seeds disjoint from the evaluation seeds (`eval-perception` refuses overlaps).
@@ -9,10 +9,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use jumble_perception::PerceptionConfig;
-use jumble_perception::train::{DEFAULT_TRAIN_SEED, TrainError, TrainOptions, train};
+use jumble_lab::train::{DEFAULT_TRAIN_SEED, TrainOptions, train};
 
-const EXIT_BAD_INPUT: u8 = 2;
+use super::scene_inputs::{SceneArgs, bad_input, lab_failure, progress, score};
+
+const COMMAND: &str = "train-pairs";
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -25,16 +26,8 @@ pub struct Args {
     /// Where to write the model (JSON).
     #[arg(long)]
     out: PathBuf,
-    /// Simulator config (JSON `SimConfig` fields, missing fields take defaults), e.g. denser
-    /// scenes: `{"scene": {"clearing_objects": [16, 20]}}`.
-    #[arg(long)]
-    sim_config: Option<PathBuf>,
-    /// Perception config (JSON, `PerceptionConfig` fields; missing fields take defaults).
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Tasks of the training scenes (cycled).
-    #[arg(long, value_enum, default_value_t = super::eval_perception::TaskArg::Both)]
-    task: super::eval_perception::TaskArg,
+    #[command(flatten)]
+    inputs: SceneArgs,
     /// Fraction of the scenes held out from the weights to fit the Platt calibration.
     #[arg(long, default_value_t = 0.25)]
     calibration_fraction: f64,
@@ -49,107 +42,64 @@ pub struct Args {
     quiet: bool,
 }
 
-fn bad_input(message: impl std::fmt::Display) -> ExitCode {
-    eprintln!("jumble train-pairs: {message}");
-    ExitCode::from(EXIT_BAD_INPUT)
-}
-
-/// Read a `PerceptionConfig` JSON file (shared with `eval-perception`).
-pub fn read_config(path: &std::path::Path) -> Result<PerceptionConfig, String> {
-    let text =
-        std::fs::read_to_string(path).map_err(|e| format!("reading {}: {e}", path.display()))?;
-    let config: PerceptionConfig =
-        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-    config
-        .validate()
-        .map_err(|e| format!("{}: {e}", path.display()))?;
-    Ok(config)
-}
-
-/// Read a simulator config JSON file (shared with `eval-perception`).
-pub fn read_sim_config(path: &std::path::Path) -> Result<jumble_sim::SimConfig, String> {
-    let text =
-        std::fs::read_to_string(path).map_err(|e| format!("reading {}: {e}", path.display()))?;
-    let config: jumble_sim::SimConfig =
-        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-    config
-        .validate()
-        .map_err(|e| format!("{}: {e}", path.display()))?;
-    Ok(config)
-}
-
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let perception = match &args.config {
-        Some(path) => match read_config(path) {
-            Ok(c) => c,
-            Err(e) => return Ok(bad_input(e)),
-        },
-        None => PerceptionConfig::default(),
+    let inputs = match args.inputs.load() {
+        Ok(inputs) => inputs,
+        Err(e) => return Ok(bad_input(COMMAND, e)),
     };
-    if !(args.l2.is_finite() && args.l2 >= 0.0) {
-        return Ok(bad_input("--l2 must be finite and >= 0"));
+    // Refuse an output in a missing directory before training rather than after.
+    let dir = args.out.parent().filter(|d| !d.as_os_str().is_empty());
+    if let Some(dir) = dir.filter(|d| !d.is_dir()) {
+        return Ok(bad_input(
+            COMMAND,
+            format!(
+                "--out {}: no directory {}",
+                args.out.display(),
+                dir.display()
+            ),
+        ));
     }
-    let sim = match &args.sim_config {
-        Some(path) => match super::train_pairs::read_sim_config(path) {
-            Ok(c) => c,
-            Err(e) => return Ok(bad_input(e)),
-        },
-        None => jumble_sim::SimConfig::default(),
-    };
     let opts = TrainOptions {
         scenes: args.scenes,
         seed: args.seed,
         calibration_fraction: args.calibration_fraction,
         l2: args.l2,
-        tasks: args.task.tasks(),
-        perception,
-        sim,
+        tasks: inputs.tasks,
+        perception: inputs.perception,
+        sim: inputs.sim,
         ..TrainOptions::default()
     };
-    let quiet = args.quiet;
-    let mut progress = |line: &str| {
-        if !quiet {
-            eprintln!("{line}");
-        }
-    };
-    let (model, report) = match train(&opts, &mut progress) {
+    let (model, report) = match train(&opts, &mut progress(args.quiet)) {
         Ok(r) => r,
-        Err(TrainError::Options { option, reason }) => {
-            return Ok(bad_input(format!(
-                "--{}: {reason}",
-                option.replace('_', "-")
-            )));
-        }
-        Err(e) => return Err(e).context("training the pair model"),
+        Err(e) => return lab_failure(COMMAND, e, "training the pair model"),
     };
     model
         .save(&args.out)
         .with_context(|| format!("writing {}", args.out.display()))?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        let show = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.4}"));
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "trained on {} scenes ({} fit, {} calibration) in {:.1} s -> {}",
+        report.scenes,
+        report.fit_scenes,
+        report.calibration_scenes,
+        report.elapsed_s,
+        args.out.display()
+    );
+    for (name, s) in [
+        ("connections", &report.connected),
+        ("other pairs", &report.other),
+    ] {
         println!(
-            "trained on {} scenes ({} fit, {} calibration) in {:.1} s -> {}",
-            report.scenes,
-            report.fit_scenes,
-            report.calibration_scenes,
-            report.elapsed_s,
-            args.out.display()
+            "  held-out {name}: {} pairs ({} same), AUC {}, Brier {}, ECE {}",
+            s.pairs,
+            s.positives,
+            score(s.auc),
+            score(s.brier),
+            score(s.ece)
         );
-        for (name, s) in [
-            ("connections", &report.connected),
-            ("other pairs", &report.other),
-        ] {
-            println!(
-                "  held-out {name}: {} pairs ({} same), AUC {}, Brier {}, ECE {}",
-                s.pairs,
-                s.positives,
-                show(s.auc),
-                show(s.brier),
-                show(s.ece)
-            );
-        }
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -4,9 +4,18 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use jumble_perception::Perception;
-use jumble_perception::train::render_scene;
-use jumble_sim::{Catalogue, Frame, SimConfig};
-use jumble_types::Task;
+use jumble_sim::{Catalogue, Frame, Scene, SimConfig};
+use jumble_types::{CameraFrame, Task};
+use rand::SeedableRng;
+use rand_xoshiro::Xoshiro256PlusPlus;
+
+/// The scene of (`task`, `seed`) rendered with the render-noise seed jumble-lab's scenes use, so
+/// that these are the frames `jumble eval-perception` sees for the same seeds.
+fn render(sim: &SimConfig, catalogue: &Catalogue, task: Task, seed: u64) -> Frame {
+    let world = Scene::generate(sim, catalogue, task, seed).expect("scene");
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ 0xF4A3_E5C1_0B1D_2C37);
+    world.camera().render_frame(&world.snapshot(), &mut rng)
+}
 
 fn frames() -> Vec<(Frame, Task)> {
     let sim = SimConfig::default();
@@ -18,12 +27,7 @@ fn frames() -> Vec<(Frame, Task)> {
         (Task::Search, 3_000_003),
     ]
     .into_iter()
-    .map(|(task, seed)| {
-        (
-            render_scene(&sim, &catalogue, task, seed).expect("scene"),
-            task,
-        )
-    })
+    .map(|(task, seed)| (render(&sim, &catalogue, task, seed), task))
     .collect()
 }
 
@@ -37,18 +41,18 @@ fn bench(c: &mut Criterion) {
     for (k, (frame, task)) in recorded.iter().enumerate() {
         for (label, table_z) in [("known_table", 0.0f32), ("ransac_table", f32::NAN)] {
             let name = format!("{task:?}_{k}_{label}");
+            let view = CameraFrame {
+                points: &frame.points,
+                width: frame.width as usize,
+                height: frame.height as usize,
+                world_from_camera: frame.world_from_camera,
+                workspace,
+                table_z,
+            };
             group.bench_function(name, |b| {
                 b.iter(|| {
                     perception
-                        .process_into(
-                            &frame.points,
-                            frame.width as usize,
-                            frame.height as usize,
-                            &frame.world_from_camera,
-                            &workspace,
-                            table_z,
-                            &mut out,
-                        )
+                        .process_into(&view, &mut out)
                         .expect("valid frame");
                     std::hint::black_box(out.pair_probabilities.len())
                 })

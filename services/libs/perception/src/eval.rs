@@ -1,6 +1,8 @@
-//! Evaluation on held-out simulated scenes (`jumble eval-perception`).
+//! Measuring the perception against ground-truth labels: patch purity, splits and merges, the
+//! best segmentation the pair probabilities give, and the pair scores (jumble-lab runs it over
+//! held-out simulated scenes for `jumble eval-perception`).
 //!
-//! Definitions (all pooled over the frames of a task):
+//! Definitions (all pooled over the frames given):
 //! * purity: mean over patches of the fraction of its pixels carrying its majority label;
 //! * patches per object: mean over objects that are the majority of at least one patch of the
 //!   number of such patches;
@@ -16,43 +18,14 @@
 
 use std::collections::HashMap;
 
-use jumble_sim::{Catalogue, SimConfig};
-use jumble_types::Task;
 use serde::Serialize;
 
 use crate::metrics::{
     ReliabilityBin, brier, expected_calibration_error, percentile, reliability, roc_auc,
 };
-use crate::train::{TrainError, patch_majorities, render_scene};
-use crate::{PairModel, Perception, PerceptionConfig, PerceptionOutput, StageTimings};
-
-/// Default first evaluation seed (training uses 1_000_000 and up).
-pub const DEFAULT_EVAL_SEED: u64 = 2_000_000;
-
-#[derive(Clone, Debug)]
-pub struct EvalOptions {
-    /// Scenes per task.
-    pub scenes: u32,
-    pub seed: u64,
-    pub tasks: Vec<Task>,
-    /// Pass NaN as the table height so that the RANSAC plane is used (as for real frames).
-    pub unknown_table: bool,
-    pub perception: PerceptionConfig,
-    pub sim: SimConfig,
-}
-
-impl Default for EvalOptions {
-    fn default() -> Self {
-        EvalOptions {
-            scenes: 50,
-            seed: DEFAULT_EVAL_SEED,
-            tasks: vec![Task::Clearing, Task::Search],
-            unknown_table: false,
-            perception: PerceptionConfig::default(),
-            sim: SimConfig::default(),
-        }
-    }
-}
+use crate::segment::find;
+use crate::truth::patch_majorities;
+use crate::{NO_PATCH, PerceptionOutput, StageTimings};
 
 /// Median per-stage timings (ms).
 #[derive(Clone, Debug, Default, Serialize)]
@@ -100,28 +73,9 @@ pub struct EvalMetrics {
     pub stage_ms_p50: StageMedians,
 }
 
-#[derive(Clone, Debug, Serialize)]
-pub struct TaskMetrics {
-    pub task: String,
-    #[serde(flatten)]
-    pub metrics: EvalMetrics,
-}
-
-/// The evaluation report: the metrics over all tasks at the top level, then per task.
-#[derive(Clone, Debug, Serialize)]
-pub struct EvalReport {
-    pub scenes_per_task: u32,
-    pub seed: u64,
-    pub unknown_table: bool,
-    pub model_training_seed: u64,
-    pub model_training_scenes: u32,
-    #[serde(flatten)]
-    pub overall: EvalMetrics,
-    pub by_task: Vec<TaskMetrics>,
-}
-
-#[derive(Default)]
-struct Acc {
+/// The running evaluation of a set of frames.
+#[derive(Clone, Debug, Default)]
+pub struct Evaluation {
     frames: usize,
     purity_sum: f64,
     pure: usize,
@@ -142,8 +96,9 @@ struct Acc {
     timings: Vec<StageTimings>,
 }
 
-impl Acc {
-    fn merge(&mut self, o: &Acc) {
+impl Evaluation {
+    /// Pool the frames of `o` into these.
+    pub fn merge(&mut self, o: &Evaluation) {
         self.frames += o.frames;
         self.purity_sum += o.purity_sum;
         self.pure += o.pure;
@@ -165,7 +120,9 @@ impl Acc {
         self.timings.extend_from_slice(&o.timings);
     }
 
-    fn add_frame(&mut self, out: &PerceptionOutput, labels: &[u16], min_pixels: u32) {
+    /// Score one processed frame against its per-pixel instance `labels`; objects with fewer
+    /// than `min_pixels` segmented pixels are not counted.
+    pub fn add_frame(&mut self, out: &PerceptionOutput, labels: &[u16], min_pixels: u32) {
         self.frames += 1;
         self.truncated += usize::from(out.truncated);
         self.timings.push(out.timings);
@@ -190,7 +147,7 @@ impl Acc {
         // Label histogram per patch: (patch, label) -> pixels.
         let mut cells: HashMap<(u16, u16), u32> = HashMap::new();
         for (&p, &l) in out.patch_of_pixel.iter().zip(labels) {
-            if p != crate::NO_PATCH {
+            if p != NO_PATCH {
                 *cells.entry((p, l)).or_default() += 1;
             }
         }
@@ -202,13 +159,6 @@ impl Acc {
 
         // Best segmentation: components over connections with P > 0.5.
         let mut parent: Vec<u32> = (0..n as u32).collect();
-        fn find(p: &mut [u32], mut x: u32) -> u32 {
-            while p[x as usize] != x {
-                p[x as usize] = p[p[x as usize] as usize];
-                x = p[x as usize];
-            }
-            x
-        }
         for e in &out.connections {
             if out.pair(e.a as usize, e.b as usize) > 0.5 {
                 let (ra, rb) = (find(&mut parent, e.a as u32), find(&mut parent, e.b as u32));
@@ -239,7 +189,8 @@ impl Acc {
         }
     }
 
-    fn metrics(&self) -> EvalMetrics {
+    /// The metrics of the frames so far.
+    pub fn metrics(&self) -> EvalMetrics {
         let frames = self.frames.max(1) as f64;
         let stage = |f: fn(&StageTimings) -> f64| {
             let v: Vec<f64> = self.timings.iter().map(f).collect();
@@ -344,94 +295,4 @@ fn segmentation_scores(
         }
     }
     (split, merged, segments, matched, counted)
-}
-
-/// Evaluate `model` on `opts.scenes` held-out scenes per task. Refuses seeds that overlap the
-/// model's training seeds. `progress` receives one line per scene.
-pub fn evaluate(
-    model: &PairModel,
-    opts: &EvalOptions,
-    progress: &mut dyn FnMut(&str),
-) -> Result<EvalReport, TrainError> {
-    if opts.scenes == 0 {
-        return Err(TrainError::Options {
-            option: "scenes",
-            reason: "at least 1".into(),
-        });
-    }
-    if opts.tasks.is_empty() {
-        return Err(TrainError::Options {
-            option: "tasks",
-            reason: "at least one task".into(),
-        });
-    }
-    let end = opts
-        .seed
-        .checked_add(opts.scenes as u64)
-        .ok_or(TrainError::Options {
-            option: "seed",
-            reason: "seed + scenes overflows".into(),
-        })?;
-    let t = &model.training;
-    let train_end = t.seed.saturating_add(t.scenes as u64);
-    if t.scenes > 0 && opts.seed < train_end && t.seed < end {
-        return Err(TrainError::Options {
-            option: "seed",
-            reason: format!(
-                "evaluation seeds {}..{end} overlap the model's training seeds {}..{train_end}",
-                opts.seed, t.seed
-            ),
-        });
-    }
-    let catalogue = Catalogue::embedded().map_err(|e| TrainError::Sim {
-        seed: opts.seed,
-        message: e.to_string(),
-    })?;
-    let mut perception = Perception::new(opts.perception.clone(), model.clone())?;
-    let workspace = opts.sim.workspace.aabb();
-    let table_z = if opts.unknown_table {
-        f32::NAN
-    } else {
-        workspace.min[2]
-    };
-    let mut overall = Acc::default();
-    let mut by_task = Vec::new();
-    for &task in &opts.tasks {
-        let mut acc = Acc::default();
-        for i in 0..opts.scenes {
-            let seed = opts.seed + i as u64;
-            let frame = render_scene(&opts.sim, &catalogue, task, seed)?;
-            let out = perception.process(
-                &frame.points,
-                frame.width as usize,
-                frame.height as usize,
-                &frame.world_from_camera,
-                &workspace,
-                table_z,
-            )?;
-            acc.add_frame(&out, &frame.labels, opts.perception.min_patch_pixels);
-            progress(&format!(
-                "{task:?} scene {}/{} seed {seed}: {} patches, {} connections, {:.1} ms",
-                i + 1,
-                opts.scenes,
-                out.patches.len(),
-                out.connections.len(),
-                out.timings.total_ms
-            ));
-        }
-        overall.merge(&acc);
-        by_task.push(TaskMetrics {
-            task: format!("{task:?}").to_lowercase(),
-            metrics: acc.metrics(),
-        });
-    }
-    Ok(EvalReport {
-        scenes_per_task: opts.scenes,
-        seed: opts.seed,
-        unknown_table: opts.unknown_table,
-        model_training_seed: t.seed,
-        model_training_scenes: t.scenes,
-        overall: overall.metrics(),
-        by_task,
-    })
 }

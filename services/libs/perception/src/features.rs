@@ -9,6 +9,7 @@ use crate::graph::{
     COMMON_OCCLUDER, CONNECTION, HIST_BINS, NEIGHBOUR_3D, PatchGraph, PatchSummary, TOUCHING,
 };
 use crate::preprocess::{dot, norm, sub};
+use crate::segment::chroma;
 
 /// Feature names, in vector order (stored in the model file and checked on load).
 pub const FEATURE_NAMES: [&str; 30] = [
@@ -45,15 +46,6 @@ pub const FEATURE_NAMES: [&str; 30] = [
 ];
 
 pub const N_FEATURES: usize = FEATURE_NAMES.len();
-
-fn chroma(c: [f32; 3]) -> [f32; 2] {
-    let s = c[0] + c[1] + c[2];
-    if s > 0.05 {
-        [c[0] / s, c[1] / s]
-    } else {
-        [1.0 / 3.0, 1.0 / 3.0]
-    }
-}
 
 /// Write the features of pair (a, b), a != b, into `out` (length [`N_FEATURES`]).
 pub fn pair_features(g: &PatchGraph, a: usize, b: usize, out: &mut [f32]) {

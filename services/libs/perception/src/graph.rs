@@ -10,12 +10,12 @@
 //! patch or to no patch, or when the line runs into a longer stretch of invalid pixels; it is
 //! occluded when that neighbour is nearer to the camera by more than `occlusion_step`.
 
+use jumble_types::CameraFrame;
 use jumble_types::belief::{MAX_EDGES, pair_index};
-use jumble_types::{PointXYZRGB, Pose};
 
 use crate::normals::NormalScratch;
-use crate::preprocess::{Preprocessed, dot, norm, sub};
-use crate::segment::rgb;
+use crate::preprocess::{Preprocessed, Roi, dot, norm, sub};
+use crate::segment::{chroma, rgb};
 use crate::{NO_PATCH, PatchInfo, PerceptionConfig};
 
 /// Chromaticity histogram: (r, g) / (r + g + b) on a HIST_SIDE x HIST_SIDE grid.
@@ -197,99 +197,229 @@ impl PatchGraph {
     }
 }
 
-struct LineCtx<'a> {
-    cfg: &'a PerceptionConfig,
-    points: &'a [PointXYZRGB],
-    pre: &'a Preprocessed,
-    ns: &'a NormalScratch,
-    patch_of_pixel: &'a [u16],
-    n: usize,
+/// What the graph is built from: the frame, its preprocessing and normals, and the patch map.
+pub struct GraphInput<'a> {
+    pub cfg: &'a PerceptionConfig,
+    pub frame: &'a CameraFrame<'a>,
+    pub pre: &'a Preprocessed,
+    pub ns: &'a NormalScratch,
+    /// Patch id per image pixel, [`NO_PATCH`] where there is none.
+    pub patch_of_pixel: &'a [u16],
+    /// Patches in the map (ids 0..n).
+    pub n: usize,
 }
 
 const BORDER: u8 = 1;
 const OCCLUDED: u8 = 2;
 
-#[allow(clippy::too_many_arguments)]
-pub fn build(
-    cfg: &PerceptionConfig,
-    points: &[PointXYZRGB],
-    pre: &Preprocessed,
-    ns: &NormalScratch,
-    patch_of_pixel: &[u16],
-    n: usize,
-    world_from_camera: &Pose,
-    g: &mut PatchGraph,
-) {
-    g.n = n;
-    g.patches.clear();
-    g.patches.resize(n, PatchSummary::empty());
-    g.adjacency.clear();
-    g.occluders.clear();
-    g.occluders.resize(n, Vec::new());
-    g.connections.clear();
-    g.dropped_connections = 0;
-    let n_pairs = n * n.saturating_sub(1) / 2;
-    g.flags.clear();
-    g.flags.resize(n_pairs, 0);
-    g.adj_index.clear();
-    g.adj_index.resize(n_pairs, NO_ADJ);
-    let Some(roi) = pre.roi else { return };
-    if n == 0 {
+/// Build the patch graph of one segmented frame into `g`.
+pub fn build(input: &GraphInput, g: &mut PatchGraph) {
+    g.reset(input.n);
+    let Some(roi) = input.pre.roi else { return };
+    if input.n == 0 {
         return;
     }
-    let (width, height) = (pre.width, pre.height);
     g.border_flags.clear();
-    g.border_flags.resize(ns.rw * ns.rh, 0);
+    g.border_flags.resize(input.ns.rw * input.ns.rh, 0);
+    let sums = accumulate_patches(input, roi, g);
+    g.summarise_patches(&sums, input.frame.world_from_camera.translation());
+    scan_borders(input, roi, g);
+    count_border_pixels(input, roi, g);
+    g.adjacency.sort_by_key(|e| (e.a, e.b));
+    for (k, e) in g.adjacency.iter().enumerate() {
+        g.adj_index[pair_index(input.n, e.a as usize, e.b as usize)] = k as u32;
+    }
+    let occludees = g.relate_neighbours(input.cfg);
+    g.select_connections(&occludees);
+}
 
-    // 1. Per-patch sums: count, xyz, xx xy xz yy yz zz (world, f64 for the covariance).
+/// Per-patch sums besides the point moments (which stay in the graph's scratch).
+struct PatchSums {
+    rgb: Vec<[f32; 3]>,
+    curvature: Vec<f32>,
+    depth: Vec<f32>,
+    area: Vec<f32>,
+}
+
+impl PatchGraph {
+    /// An empty graph of `n` patches: no statistics, relations or connections yet.
+    fn reset(&mut self, n: usize) {
+        self.n = n;
+        self.patches.clear();
+        self.patches.resize(n, PatchSummary::empty());
+        self.adjacency.clear();
+        self.occluders.clear();
+        self.occluders.resize(n, Vec::new());
+        self.connections.clear();
+        self.dropped_connections = 0;
+        let n_pairs = n * n.saturating_sub(1) / 2;
+        self.flags.clear();
+        self.flags.resize(n_pairs, 0);
+        self.adj_index.clear();
+        self.adj_index.resize(n_pairs, NO_ADJ);
+    }
+
+    /// Centroid, plane normal (towards `eye`), shape and the means of each patch from its sums.
+    fn summarise_patches(&mut self, sums: &PatchSums, eye: [f32; 3]) {
+        for k in 0..self.n {
+            let s = self.sums[k];
+            let m = s[0].max(1.0);
+            let (c, cov) = moments_covariance(&s, m);
+            let p = &mut self.patches[k];
+            p.count = s[0] as u32;
+            p.centroid = [c[0] as f32, c[1] as f32, c[2] as f32];
+            let eig = cov.symmetric_eigen();
+            let mut order = [0usize, 1, 2];
+            order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
+            let l: Vec<f64> = order.iter().map(|&i| eig.eigenvalues[i].max(0.0)).collect();
+            let total = l[0] + l[1] + l[2];
+            p.plane_curvature = if total > 0.0 {
+                (l[0] / total) as f32
+            } else {
+                0.0
+            };
+            p.extent = [l[2].sqrt() as f32, l[1].sqrt() as f32];
+            let col = eig.eigenvectors.column(order[0]);
+            let mut nrm = [col[0] as f32, col[1] as f32, col[2] as f32];
+            if !nrm.iter().all(|x| x.is_finite()) || norm(nrm) < 0.5 {
+                nrm = [0.0, 0.0, 1.0];
+            }
+            if dot(nrm, sub(eye, p.centroid)) < 0.0 {
+                nrm = [-nrm[0], -nrm[1], -nrm[2]];
+            }
+            p.normal = nrm;
+            let inv = 1.0 / m as f32;
+            let rgb = sums.rgb[k];
+            p.mean_rgb = [
+                (rgb[0] * inv).clamp(0.0, 1.0),
+                (rgb[1] * inv).clamp(0.0, 1.0),
+                (rgb[2] * inv).clamp(0.0, 1.0),
+            ];
+            for h in p.hist.iter_mut() {
+                *h *= inv;
+            }
+            p.mean_curvature = sums.curvature[k] * inv;
+            p.depth = sums.depth[k] * inv;
+            p.area = sums.area[k];
+            p.moments = s;
+        }
+    }
+
+    /// Flags of the touching pairs (3D neighbours), the occlusion relations along their borders;
+    /// returns `occludees[k]`, the patches k occludes (sorted).
+    fn relate_neighbours(&mut self, cfg: &PerceptionConfig) -> Vec<Vec<u16>> {
+        let n = self.n;
+        let mut occludees: Vec<Vec<u16>> = vec![Vec::new(); n];
+        for e in self.adjacency.iter_mut() {
+            let k = pair_index(n, e.a as usize, e.b as usize);
+            self.flags[k] |= TOUCHING;
+            if e.rms_step() < cfg.neighbour_step {
+                self.flags[k] |= NEIGHBOUR_3D;
+                e.neighbour_3d = true;
+            }
+            if e.a_front >= cfg.min_occluding_pixels && e.a_front > e.b_front {
+                self.occluders[e.b as usize].push(e.a);
+                occludees[e.a as usize].push(e.b);
+                e.front = Some(e.a);
+            } else if e.b_front >= cfg.min_occluding_pixels && e.b_front > e.a_front {
+                self.occluders[e.a as usize].push(e.b);
+                occludees[e.b as usize].push(e.a);
+                e.front = Some(e.b);
+            }
+        }
+        for list in self.occluders.iter_mut().chain(occludees.iter_mut()) {
+            list.sort_unstable();
+        }
+        occludees
+    }
+
+    /// The possible direct connections: touching pairs and pairs occluded by a common patch,
+    /// at most [`MAX_EDGES`] of them.
+    fn select_connections(&mut self, occludees: &[Vec<u16>]) {
+        let n = self.n;
+        for list in occludees {
+            for (x, &i) in list.iter().enumerate() {
+                for &j in &list[x + 1..] {
+                    self.flags[pair_index(n, i as usize, j as usize)] |= COMMON_OCCLUDER;
+                }
+            }
+        }
+        let mut touching = Vec::new();
+        let mut common = Vec::new();
+        for a in 0..n {
+            for b in a + 1..n {
+                let f = self.flags[pair_index(n, a, b)];
+                if f & TOUCHING != 0 {
+                    touching.push((a as u16, b as u16));
+                } else if f & COMMON_OCCLUDER != 0 {
+                    common.push((a as u16, b as u16));
+                }
+            }
+        }
+        // Over the cap: keep the touching pairs with the longest borders first, then the
+        // common-occluder pairs in order.
+        if touching.len() + common.len() > MAX_EDGES {
+            self.dropped_connections = touching.len() + common.len() - MAX_EDGES;
+            let border = |&(a, b): &(u16, u16)| {
+                self.adj_index[pair_index(n, a as usize, b as usize)] as usize
+            };
+            touching.sort_by(|x, y| {
+                self.adjacency[border(y)]
+                    .pairs
+                    .cmp(&self.adjacency[border(x)].pairs)
+                    .then(x.cmp(y))
+            });
+            touching.truncate(MAX_EDGES);
+            common.truncate(MAX_EDGES - touching.len());
+        }
+        self.connections.extend(touching);
+        self.connections.extend(common);
+        self.connections.sort_unstable();
+        for &(a, b) in &self.connections {
+            self.flags[pair_index(n, a as usize, b as usize)] |= CONNECTION;
+        }
+    }
+}
+
+/// Per-patch sums over the rectangle: the point moments (world, f64 for the covariance) into
+/// `g.sums`, the bounding boxes and chromaticity histograms into `g.patches`, and the colour,
+/// curvature, depth and area sums returned.
+fn accumulate_patches(input: &GraphInput, roi: Roi, g: &mut PatchGraph) -> PatchSums {
+    let (n, pre, ns, points) = (input.n, input.pre, input.ns, input.frame.points);
     g.sums.clear();
     g.sums.resize(n, [0.0; 10]);
-    let mut rgb_sum = vec![[0.0f32; 3]; n];
-    let mut curv_sum = vec![0.0f32; n];
-    let mut depth_sum = vec![0.0f32; n];
-    let mut area_sum = vec![0.0f32; n];
+    let mut sums = PatchSums {
+        rgb: vec![[0.0f32; 3]; n],
+        curvature: vec![0.0f32; n],
+        depth: vec![0.0f32; n],
+        area: vec![0.0f32; n],
+    };
     for v in roi.v0..=roi.v1 {
         for u in roi.u0..=roi.u1 {
-            let px = v * width + u;
-            let id = patch_of_pixel[px];
+            let px = v * pre.width + u;
+            let id = input.patch_of_pixel[px];
             if id == NO_PATCH {
                 continue;
             }
             let k = id as usize;
             let w = pre.world[px];
-            let s = &mut g.sums[k];
-            let (x, y, z) = (w[0] as f64, w[1] as f64, w[2] as f64);
-            s[0] += 1.0;
-            s[1] += x;
-            s[2] += y;
-            s[3] += z;
-            s[4] += x * x;
-            s[5] += x * y;
-            s[6] += x * z;
-            s[7] += y * y;
-            s[8] += y * z;
-            s[9] += z * z;
+            add_moments(&mut g.sums[k], w);
             let c = rgb(&points[px]);
-            for a in 0..3 {
-                rgb_sum[k][a] += c[a];
+            for (sum, ca) in sums.rgb[k].iter_mut().zip(c) {
+                *sum += ca;
             }
             let p = &mut g.patches[k];
             for (a, &wa) in w.iter().enumerate() {
                 p.bbox_min[a] = p.bbox_min[a].min(wa);
                 p.bbox_max[a] = p.bbox_max[a].max(wa);
             }
-            let s3 = c[0] + c[1] + c[2];
-            let (cr, cg) = if s3 > 0.05 {
-                (c[0] / s3, c[1] / s3)
-            } else {
-                (1.0 / 3.0, 1.0 / 3.0)
-            };
+            let [cr, cg] = chroma(c);
             let bin = |x: f32| ((x * HIST_SIDE as f32) as usize).min(HIST_SIDE - 1);
             p.hist[bin(cr) * HIST_SIDE + bin(cg)] += 1.0;
             let i = ns.index(u, v);
-            curv_sum[k] += if ns.valid[i] { ns.curvature[i] } else { 0.0 };
+            sums.curvature[k] += if ns.valid[i] { ns.curvature[i] } else { 0.0 };
             let pt = points[px];
-            depth_sum[k] += pt.z;
+            sums.depth[k] += pt.z;
             // Footprint of the pixel on the surface: (z / f)^2 / cos(angle to the ray).
             let cos = if ns.valid[i] {
                 (dot(ns.normal[i], pt.xyz()) / norm(pt.xyz()).max(1e-6))
@@ -298,63 +428,33 @@ pub fn build(
             } else {
                 1.0
             };
-            let foot = pt.z / cfg.focal_px;
-            area_sum[k] += foot * foot / cos;
+            let foot = pt.z / input.cfg.focal_px;
+            sums.area[k] += foot * foot / cos;
         }
     }
-    let eye = world_from_camera.translation();
-    for k in 0..n {
-        let s = g.sums[k];
-        let m = s[0].max(1.0);
-        let (c, cov) = moments_covariance(&s, m);
-        let p = &mut g.patches[k];
-        p.count = s[0] as u32;
-        p.centroid = [c[0] as f32, c[1] as f32, c[2] as f32];
-        let eig = cov.symmetric_eigen();
-        let mut order = [0usize, 1, 2];
-        order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
-        let l: Vec<f64> = order.iter().map(|&i| eig.eigenvalues[i].max(0.0)).collect();
-        let total = l[0] + l[1] + l[2];
-        p.plane_curvature = if total > 0.0 {
-            (l[0] / total) as f32
-        } else {
-            0.0
-        };
-        p.extent = [l[2].sqrt() as f32, l[1].sqrt() as f32];
-        let col = eig.eigenvectors.column(order[0]);
-        let mut nrm = [col[0] as f32, col[1] as f32, col[2] as f32];
-        if !nrm.iter().all(|x| x.is_finite()) || norm(nrm) < 0.5 {
-            nrm = [0.0, 0.0, 1.0];
-        }
-        if dot(nrm, sub(eye, p.centroid)) < 0.0 {
-            nrm = [-nrm[0], -nrm[1], -nrm[2]];
-        }
-        p.normal = nrm;
-        let inv = 1.0 / m as f32;
-        p.mean_rgb = [
-            (rgb_sum[k][0] * inv).clamp(0.0, 1.0),
-            (rgb_sum[k][1] * inv).clamp(0.0, 1.0),
-            (rgb_sum[k][2] * inv).clamp(0.0, 1.0),
-        ];
-        for h in p.hist.iter_mut() {
-            *h *= inv;
-        }
-        p.mean_curvature = curv_sum[k] * inv;
-        p.depth = depth_sum[k] * inv;
-        p.area = area_sum[k];
-        p.moments = s;
-    }
+    sums
+}
 
-    // 2. Borders, row by row and column by column over the rectangle plus a margin.
-    let ctx = LineCtx {
-        cfg,
-        points,
-        pre,
-        ns,
-        patch_of_pixel,
-        n,
-    };
-    let margin = cfg.gap_pixels as usize + 1;
+/// Add point `w` to the moment sums `[count, x, y, z, xx, xy, xz, yy, yz, zz]`.
+#[inline]
+fn add_moments(s: &mut [f64; 10], w: [f32; 3]) {
+    let (x, y, z) = (w[0] as f64, w[1] as f64, w[2] as f64);
+    s[0] += 1.0;
+    s[1] += x;
+    s[2] += y;
+    s[3] += z;
+    s[4] += x * x;
+    s[5] += x * y;
+    s[6] += x * z;
+    s[7] += y * y;
+    s[8] += y * z;
+    s[9] += z * z;
+}
+
+/// Borders, row by row and column by column over the rectangle plus a margin.
+fn scan_borders(input: &GraphInput, roi: Roi, g: &mut PatchGraph) {
+    let (width, height) = (input.pre.width, input.pre.height);
+    let margin = input.cfg.gap_pixels as usize + 1;
     let (ua, ub) = (
         roi.u0.saturating_sub(margin),
         (roi.u1 + margin).min(width - 1),
@@ -364,89 +464,26 @@ pub fn build(
         (roi.v1 + margin).min(height - 1),
     );
     for v in roi.v0..=roi.v1 {
-        scan_line(&ctx, g, (ua..=ub).map(|u| v * width + u), ua == 0);
+        scan_line(input, g, (ua..=ub).map(|u| v * width + u), ua == 0);
     }
     for u in roi.u0..=roi.u1 {
-        scan_line(&ctx, g, (va..=vb).map(|v| v * width + u), va == 0);
+        scan_line(input, g, (va..=vb).map(|v| v * width + u), va == 0);
     }
+}
+
+/// Each patch's border pixels, and how many of them are occluded.
+fn count_border_pixels(input: &GraphInput, roi: Roi, g: &mut PatchGraph) {
     for v in roi.v0..=roi.v1 {
         for u in roi.u0..=roi.u1 {
-            let id = patch_of_pixel[v * width + u];
+            let id = input.patch_of_pixel[v * input.pre.width + u];
             if id == NO_PATCH {
                 continue;
             }
-            let f = g.border_flags[ns.index(u, v)];
+            let f = g.border_flags[input.ns.index(u, v)];
             let p = &mut g.patches[id as usize];
             p.border_total += u32::from(f & BORDER != 0);
             p.border_occluded += u32::from(f & OCCLUDED != 0);
         }
-    }
-    g.adjacency.sort_by_key(|e| (e.a, e.b));
-    for (k, e) in g.adjacency.iter().enumerate() {
-        g.adj_index[pair_index(n, e.a as usize, e.b as usize)] = k as u32;
-    }
-
-    // 3. Occlusion relations, 3D neighbours, possible direct connections.
-    let mut occludees: Vec<Vec<u16>> = vec![Vec::new(); n];
-    for e in g.adjacency.iter_mut() {
-        let k = pair_index(n, e.a as usize, e.b as usize);
-        g.flags[k] |= TOUCHING;
-        if e.rms_step() < cfg.neighbour_step {
-            g.flags[k] |= NEIGHBOUR_3D;
-            e.neighbour_3d = true;
-        }
-        if e.a_front >= cfg.min_occluding_pixels && e.a_front > e.b_front {
-            g.occluders[e.b as usize].push(e.a);
-            occludees[e.a as usize].push(e.b);
-            e.front = Some(e.a);
-        } else if e.b_front >= cfg.min_occluding_pixels && e.b_front > e.a_front {
-            g.occluders[e.a as usize].push(e.b);
-            occludees[e.b as usize].push(e.a);
-            e.front = Some(e.b);
-        }
-    }
-    for list in g.occluders.iter_mut().chain(occludees.iter_mut()) {
-        list.sort_unstable();
-    }
-    for list in &occludees {
-        for (x, &i) in list.iter().enumerate() {
-            for &j in &list[x + 1..] {
-                g.flags[pair_index(n, i as usize, j as usize)] |= COMMON_OCCLUDER;
-            }
-        }
-    }
-    let mut touching = Vec::new();
-    let mut common = Vec::new();
-    for a in 0..n {
-        for b in a + 1..n {
-            let f = g.flags[pair_index(n, a, b)];
-            if f & TOUCHING != 0 {
-                touching.push((a as u16, b as u16));
-            } else if f & COMMON_OCCLUDER != 0 {
-                common.push((a as u16, b as u16));
-            }
-        }
-    }
-    // Over the cap: keep the touching pairs with the longest borders first, then the
-    // common-occluder pairs in order.
-    if touching.len() + common.len() > MAX_EDGES {
-        g.dropped_connections = touching.len() + common.len() - MAX_EDGES;
-        let border =
-            |&(a, b): &(u16, u16)| g.adj_index[pair_index(n, a as usize, b as usize)] as usize;
-        touching.sort_by(|x, y| {
-            g.adjacency[border(y)]
-                .pairs
-                .cmp(&g.adjacency[border(x)].pairs)
-                .then(x.cmp(y))
-        });
-        touching.truncate(MAX_EDGES);
-        common.truncate(MAX_EDGES - touching.len());
-    }
-    g.connections.extend(touching);
-    g.connections.extend(common);
-    g.connections.sort_unstable();
-    for &(a, b) in &g.connections {
-        g.flags[pair_index(n, a as usize, b as usize)] |= CONNECTION;
     }
 }
 
@@ -469,7 +506,7 @@ pub(crate) fn moments_covariance(s: &[f64; 10], m: f64) -> ([f64; 3], nalgebra::
 }
 
 fn scan_line(
-    ctx: &LineCtx,
+    ctx: &GraphInput,
     g: &mut PatchGraph,
     pixels: impl Iterator<Item = usize>,
     starts_at_image_edge: bool,
@@ -479,7 +516,7 @@ fn scan_line(
     let mut last_pos = 0usize;
     for (pos, px) in pixels.enumerate() {
         last_pos = pos;
-        if !ctx.points[px].is_valid() {
+        if !ctx.frame.points[px].is_valid() {
             continue;
         }
         match prev {
@@ -503,7 +540,7 @@ fn scan_line(
 }
 
 #[inline]
-fn mark(ctx: &LineCtx, g: &mut PatchGraph, px: usize, flag: u8) {
+fn mark(ctx: &GraphInput, g: &mut PatchGraph, px: usize, flag: u8) {
     if ctx.patch_of_pixel[px] == NO_PATCH {
         return;
     }
@@ -512,12 +549,12 @@ fn mark(ctx: &LineCtx, g: &mut PatchGraph, px: usize, flag: u8) {
     g.border_flags[i] |= flag;
 }
 
-fn handle_pair(ctx: &LineCtx, g: &mut PatchGraph, p: usize, q: usize, bridged: bool) {
+fn handle_pair(ctx: &GraphInput, g: &mut PatchGraph, p: usize, q: usize, bridged: bool) {
     let (ip, iq) = (ctx.patch_of_pixel[p], ctx.patch_of_pixel[q]);
     if ip == iq {
         return;
     }
-    let (zp, zq) = (ctx.points[p].z, ctx.points[q].z);
+    let (zp, zq) = (ctx.frame.points[p].z, ctx.frame.points[q].z);
     let step = ctx.cfg.occlusion_step;
     let p_occluded = zq < zp - step;
     let q_occluded = zp < zq - step;
@@ -542,9 +579,9 @@ fn handle_pair(ctx: &LineCtx, g: &mut PatchGraph, p: usize, q: usize, bridged: b
         ctx.ns.index(pa % width, pa / width),
         ctx.ns.index(pb % width, pb / width),
     );
-    let (za, zb) = (ctx.points[pa].z, ctx.points[pb].z);
-    let ca = rgb(&ctx.points[pa]);
-    let cb = rgb(&ctx.points[pb]);
+    let (za, zb) = (ctx.frame.points[pa].z, ctx.frame.points[pb].z);
+    let ca = rgb(&ctx.frame.points[pa]);
+    let cb = rgb(&ctx.frame.points[pb]);
     let dc = sub(ca, cb);
     let dist = norm(sub(ctx.pre.world[pa], ctx.pre.world[pb]));
     let e = &mut g.adjacency[g.adj_index[k] as usize];

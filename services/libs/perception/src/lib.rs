@@ -13,8 +13,9 @@
 //! 5. [`features`] + [`model`]: patch-pair features and a calibrated logistic model giving
 //!    P(same object) for every pair.
 //!
-//! [`train`](mod@train) fits the model on simulated scenes; [`eval`] measures it on held-out
-//! scenes.
+//! [`train`] fits the model on labelled pair examples, [`eval`] measures the pipeline against
+//! ground-truth labels ([`truth`]). Where the labelled frames come from (simulated scenes) is
+//! jumble-lab's business, so this crate links no simulator.
 
 pub mod eval;
 pub mod features;
@@ -25,18 +26,19 @@ pub mod normals;
 pub mod preprocess;
 pub mod segment;
 pub mod train;
+pub mod truth;
 
 use std::time::Instant;
 
+use jumble_types::CameraFrame;
 use jumble_types::belief::{EdgeRecord, MAX_EDGES, MAX_PATCHES, pair_index};
-use jumble_types::{Aabb, PointXYZRGB, Pose};
 use serde::{Deserialize, Serialize};
 
-pub use eval::{EvalOptions, EvalReport, evaluate};
+pub use eval::{EvalMetrics, Evaluation};
 pub use graph::{PatchAdjacency, PatchGraph, PatchSummary};
 pub use model::{ModelError, PairModel};
 pub use preprocess::{Plane, PlaneSource};
-pub use train::{TrainOptions, TrainReport, train};
+pub use train::{HeldOutScores, PairExamples, PairFit, Split};
 
 /// No patch at this pixel (the same sentinel as the sampler's patch map).
 pub const NO_PATCH: u16 = u16::MAX;
@@ -347,89 +349,37 @@ impl Perception {
         &self.graph
     }
 
-    /// Process one frame: `points` row-major `width * height`, camera frame, NaN = no return;
-    /// `table_z` the table height in the world frame, NaN when unknown (a RANSAC plane is
-    /// fitted then).
+    /// Process one frame: `frame.points` row-major `width * height`, camera frame, NaN = no
+    /// return; `frame.table_z` the table height in the world frame, NaN when unknown (a RANSAC
+    /// plane is fitted then).
     pub fn process(
         &mut self,
-        points: &[PointXYZRGB],
-        width: usize,
-        height: usize,
-        world_from_camera: &Pose,
-        workspace: &Aabb,
-        table_z: f32,
+        frame: &CameraFrame<'_>,
     ) -> Result<PerceptionOutput, PerceptionError> {
         let mut out = PerceptionOutput::default();
-        self.process_into(
-            points,
-            width,
-            height,
-            world_from_camera,
-            workspace,
-            table_z,
-            &mut out,
-        )?;
+        self.process_into(frame, &mut out)?;
         Ok(out)
     }
 
     /// [`Perception::process`] into a reused output (no allocation once the buffers have grown).
-    #[allow(clippy::too_many_arguments)]
     pub fn process_into(
         &mut self,
-        points: &[PointXYZRGB],
-        width: usize,
-        height: usize,
-        world_from_camera: &Pose,
-        workspace: &Aabb,
-        table_z: f32,
+        frame: &CameraFrame<'_>,
         out: &mut PerceptionOutput,
     ) -> Result<(), PerceptionError> {
-        let expected = width
-            .checked_mul(height)
-            .ok_or(PerceptionError::FrameSize {
-                width,
-                height,
-                expected: usize::MAX,
-                got: points.len(),
-            })?;
-        if points.len() != expected {
-            return Err(PerceptionError::FrameSize {
-                width,
-                height,
-                expected,
-                got: points.len(),
-            });
-        }
-        if !world_from_camera.is_rigid(1e-3) {
-            return Err(PerceptionError::Pose);
-        }
-        if !workspace.is_valid() {
-            return Err(PerceptionError::Workspace);
-        }
-        if table_z.is_infinite() {
-            return Err(PerceptionError::TableZ);
-        }
+        check_frame(frame)?;
         let start = Instant::now();
         let cfg = &self.config;
 
-        preprocess::preprocess(
-            cfg,
-            points,
-            width,
-            height,
-            world_from_camera,
-            workspace,
-            table_z,
-            &mut self.pre,
-        );
+        preprocess::preprocess(cfg, frame, &mut self.pre);
         let t_pre = Instant::now();
 
-        normals::compute(cfg, points, &self.pre, &mut self.normals);
+        normals::compute(cfg, frame.points, &self.pre, &mut self.normals);
         let t_normals = Instant::now();
 
         let seg = segment::segment(
             cfg,
-            points,
+            frame.points,
             &self.pre,
             &self.normals,
             &mut self.seg,
@@ -437,63 +387,24 @@ impl Perception {
         );
         let t_seg = Instant::now();
 
-        graph::build(
+        let input = graph::GraphInput {
             cfg,
-            points,
-            &self.pre,
-            &self.normals,
-            &out.patch_of_pixel,
-            seg.n_patches,
-            world_from_camera,
-            &mut self.graph,
-        );
+            frame,
+            pre: &self.pre,
+            ns: &self.normals,
+            patch_of_pixel: &out.patch_of_pixel,
+            n: seg.n_patches,
+        };
+        graph::build(&input, &mut self.graph);
         let t_graph = Instant::now();
 
-        let n = seg.n_patches;
-        out.pair_probabilities.clear();
-        out.pair_probabilities
-            .resize(n * n.saturating_sub(1) / 2, 0.0);
-        let nf = features::N_FEATURES;
-        self.features.resize(nf, 0.0);
-        for a in 0..n {
-            for b in a + 1..n {
-                let k = pair_index(n, a, b);
-                let connected = self.graph.is_connection(a, b);
-                features::pair_features(&self.graph, a, b, &mut self.features[..nf]);
-                out.pair_probabilities[k] = self.model.probability(&self.features[..nf], connected);
-            }
-        }
+        self.pair_probabilities(&mut out.pair_probabilities);
         let t_pairs = Instant::now();
 
-        out.width = width;
-        out.height = height;
+        out.width = frame.width;
+        out.height = frame.height;
         out.plane = self.pre.plane;
-        out.patches.clear();
-        out.patches
-            .extend(self.graph.patches.iter().map(|p| p.info()));
-        out.adjacency.clear();
-        out.adjacency.extend_from_slice(&self.graph.adjacency);
-        out.occluders.clear();
-        out.occluders.extend(self.graph.occluders.iter().cloned());
-        out.connections.clear();
-        out.connections.extend(
-            self.graph
-                .connections
-                .iter()
-                .map(|&(a, b)| EdgeRecord { a, b }),
-        );
-        out.dropped_connections = self.graph.dropped_connections;
-        out.dropped_patches = seg.dropped;
-        out.truncated = seg.dropped > 0 || out.dropped_connections > 0;
-        if out.truncated {
-            tracing::warn!(
-                dropped_patches = seg.dropped,
-                dropped_connections = out.dropped_connections,
-                max_patches = MAX_PATCHES,
-                max_edges = MAX_EDGES,
-                "perception output truncated to the belief message caps"
-            );
-        }
+        out.copy_graph(&self.graph, seg.dropped);
         let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
         out.timings = StageTimings {
             preprocess_ms: ms(start, t_pre),
@@ -505,11 +416,88 @@ impl Perception {
         };
         Ok(())
     }
+
+    /// P(same object) of every pair of the last graph, upper triangle row-major.
+    fn pair_probabilities(&mut self, probabilities: &mut Vec<f32>) {
+        let n = self.graph.n;
+        probabilities.clear();
+        probabilities.resize(n * n.saturating_sub(1) / 2, 0.0);
+        let nf = features::N_FEATURES;
+        self.features.resize(nf, 0.0);
+        for a in 0..n {
+            for b in a + 1..n {
+                let k = pair_index(n, a, b);
+                let connected = self.graph.is_connection(a, b);
+                features::pair_features(&self.graph, a, b, &mut self.features[..nf]);
+                probabilities[k] = self.model.probability(&self.features[..nf], connected);
+            }
+        }
+    }
+}
+
+/// The frame's size, pose, workspace and table height are usable.
+fn check_frame(frame: &CameraFrame<'_>) -> Result<(), PerceptionError> {
+    let (width, height, got) = (frame.width, frame.height, frame.points.len());
+    let expected = width
+        .checked_mul(height)
+        .ok_or(PerceptionError::FrameSize {
+            width,
+            height,
+            expected: usize::MAX,
+            got,
+        })?;
+    if got != expected {
+        return Err(PerceptionError::FrameSize {
+            width,
+            height,
+            expected,
+            got,
+        });
+    }
+    if !frame.world_from_camera.is_rigid(1e-3) {
+        return Err(PerceptionError::Pose);
+    }
+    if !frame.workspace.is_valid() {
+        return Err(PerceptionError::Workspace);
+    }
+    if frame.table_z.is_infinite() {
+        return Err(PerceptionError::TableZ);
+    }
+    Ok(())
+}
+
+impl PerceptionOutput {
+    /// The patches, relations and connections of `graph`, and the truncation counts (with a
+    /// warning when anything was dropped for the message caps).
+    fn copy_graph(&mut self, graph: &PatchGraph, dropped_patches: usize) {
+        self.patches.clear();
+        self.patches.extend(graph.patches.iter().map(|p| p.info()));
+        self.adjacency.clear();
+        self.adjacency.extend_from_slice(&graph.adjacency);
+        self.occluders.clear();
+        self.occluders.extend(graph.occluders.iter().cloned());
+        self.connections.clear();
+        self.connections
+            .extend(graph.connections.iter().map(|&(a, b)| EdgeRecord { a, b }));
+        self.dropped_connections = graph.dropped_connections;
+        self.dropped_patches = dropped_patches;
+        self.truncated = dropped_patches > 0 || self.dropped_connections > 0;
+        if self.truncated {
+            tracing::warn!(
+                dropped_patches,
+                dropped_connections = self.dropped_connections,
+                max_patches = MAX_PATCHES,
+                max_edges = MAX_EDGES,
+                "perception output truncated to the belief message caps"
+            );
+        }
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use jumble_types::{Aabb, PointXYZRGB, Pose};
 
     const W: usize = 640;
     const H: usize = 480;
@@ -570,10 +558,21 @@ mod tests {
         })
     }
 
+    /// A W x H frame seen from [`down_pose`] over [`workspace`].
+    fn view(points: &[PointXYZRGB], table_z: f32) -> CameraFrame<'_> {
+        CameraFrame {
+            points,
+            width: W,
+            height: H,
+            world_from_camera: down_pose(),
+            workspace: workspace(),
+            table_z,
+        }
+    }
+
     fn run(pts: &[PointXYZRGB], table_z: f32) -> PerceptionOutput {
         let mut p = Perception::with_defaults().expect("shipped model");
-        p.process(pts, W, H, &down_pose(), &workspace(), table_z)
-            .expect("valid frame")
+        p.process(&view(pts, table_z)).expect("valid frame")
     }
 
     fn check_invariants(out: &PerceptionOutput) {
@@ -649,7 +648,10 @@ mod tests {
         let mut p = Perception::with_defaults().expect("shipped model");
         let far = Aabb::new([5.0, 5.0, 0.0], [6.0, 6.0, 1.0]);
         let out = p
-            .process(&pts, W, H, &down_pose(), &far, 0.0)
+            .process(&CameraFrame {
+                workspace: far,
+                ..view(&pts, 0.0)
+            })
             .expect("valid frame");
         check_invariants(&out);
         assert!(out.patches.is_empty() && out.pair_probabilities.is_empty());
@@ -657,9 +659,7 @@ mod tests {
 
         let nan = vec![PointXYZRGB::INVALID; W * H];
         for table_z in [0.0, f32::NAN] {
-            let out = p
-                .process(&nan, W, H, &down_pose(), &workspace(), table_z)
-                .expect("valid frame");
+            let out = p.process(&view(&nan, table_z)).expect("valid frame");
             check_invariants(&out);
             assert!(out.patches.is_empty() && out.connections.is_empty());
         }
@@ -671,9 +671,7 @@ mod tests {
                 (0.5, TABLE)
             })
         });
-        let out = p
-            .process(&single, W, H, &down_pose(), &workspace(), 0.0)
-            .expect("valid frame");
+        let out = p.process(&view(&single, 0.0)).expect("valid frame");
         check_invariants(&out);
         assert_eq!(out.patches.len(), 1);
         assert!(out.pair_probabilities.is_empty() && out.connections.is_empty());
@@ -705,34 +703,53 @@ mod tests {
     fn bad_frames_are_typed_errors() {
         let pts = boxes();
         let mut p = Perception::with_defaults().expect("shipped model");
-        let ws = workspace();
+        let frame = view(&pts, 0.0);
         assert!(matches!(
-            p.process(&pts[..100], W, H, &down_pose(), &ws, 0.0),
+            p.process(&view(&pts[..100], 0.0)),
             Err(PerceptionError::FrameSize { .. })
         ));
         assert!(matches!(
-            p.process(&pts, usize::MAX, 2, &down_pose(), &ws, 0.0),
+            p.process(&CameraFrame {
+                width: usize::MAX,
+                height: 2,
+                ..frame
+            }),
             Err(PerceptionError::FrameSize { .. })
         ));
         let mut bad = down_pose();
         bad.m[0] = f32::NAN;
         assert_eq!(
-            p.process(&pts, W, H, &bad, &ws, 0.0).err(),
+            p.process(&CameraFrame {
+                world_from_camera: bad,
+                ..frame
+            })
+            .err(),
             Some(PerceptionError::Pose)
         );
         let flat = Aabb::new([0.0; 3], [1.0, 1.0, 0.0]);
         assert_eq!(
-            p.process(&pts, W, H, &down_pose(), &flat, 0.0).err(),
+            p.process(&CameraFrame {
+                workspace: flat,
+                ..frame
+            })
+            .err(),
             Some(PerceptionError::Workspace)
         );
         assert_eq!(
-            p.process(&pts, W, H, &down_pose(), &ws, f32::INFINITY)
-                .err(),
+            p.process(&CameraFrame {
+                table_z: f32::INFINITY,
+                ..frame
+            })
+            .err(),
             Some(PerceptionError::TableZ)
         );
         // Zero-sized frames are fine and empty.
         let out = p
-            .process(&[], 0, 0, &down_pose(), &ws, 0.0)
+            .process(&CameraFrame {
+                width: 0,
+                height: 0,
+                ..view(&[], 0.0)
+            })
             .expect("empty frame");
         assert!(out.patches.is_empty());
     }

@@ -175,7 +175,7 @@ pub struct PairModel {
 
 impl PairModel {
     /// A model that says 0.5 for every pair (all weights zero): for computing features only.
-    pub(crate) fn neutral() -> PairModel {
+    pub fn neutral() -> PairModel {
         let zero = LogisticModel {
             mean: vec![0.0; N_FEATURES],
             scale: vec![1.0; N_FEATURES],
@@ -360,91 +360,13 @@ pub fn fit_logistic(
             "both classes are needed ({pos} positives of {n})"
         )));
     }
-    // Standardisation (weighted).
-    let wsum: f64 = weight.iter().map(|&w| w as f64).sum();
-    let mut mean = vec![0.0f64; d];
-    let mut var = vec![0.0f64; d];
-    for (r, &w) in weight.iter().enumerate() {
-        for k in 0..d {
-            mean[k] += w as f64 * x[r * d + k] as f64 / wsum;
-        }
-    }
-    for (r, &w) in weight.iter().enumerate() {
-        for k in 0..d {
-            let e = x[r * d + k] as f64 - mean[k];
-            var[k] += w as f64 * e * e / wsum;
-        }
-    }
-    let scale: Vec<f64> = var
-        .iter()
-        .map(|&v| if v.sqrt() > 1e-6 { v.sqrt() } else { 1.0 })
-        .collect();
-    let dim = d + 1;
-    let mut beta = nalgebra::DVector::<f64>::zeros(dim);
-    let prior = (y
-        .iter()
-        .zip(weight)
-        .filter(|(b, _)| **b)
-        .map(|(_, &w)| w as f64)
-        .sum::<f64>()
-        / wsum)
-        .clamp(1e-6, 1.0 - 1e-6);
-    beta[d] = (prior / (1.0 - prior)).ln();
-    let mut z = vec![0.0f64; dim];
-    // The penalty is per unit of total sample weight, so it does not depend on the data size.
-    let lambda = l2 * wsum;
-    // Penalised negative log-likelihood, for the step-size control of the damped Newton steps.
-    let loss = |beta: &nalgebra::DVector<f64>, z: &mut [f64]| -> f64 {
-        let mut total = 0.0;
-        for r in 0..n {
-            for k in 0..d {
-                z[k] = (x[r * d + k] as f64 - mean[k]) / scale[k];
-            }
-            z[d] = 1.0;
-            let s: f64 = (0..dim).map(|k| beta[k] * z[k]).sum();
-            // log(1 + e^s) - y s, computed stably.
-            let softplus = if s > 0.0 {
-                s + (-s).exp().ln_1p()
-            } else {
-                s.exp().ln_1p()
-            };
-            total += weight[r] as f64 * (softplus - if y[r] { s } else { 0.0 });
-        }
-        let penalty: f64 = (0..d).map(|k| beta[k] * beta[k]).sum();
-        total + 0.5 * lambda * penalty
-    };
-    let mut current = loss(&beta, &mut z);
+    let problem = LogisticProblem::new(x, d, y, weight, l2);
+    let mut beta = nalgebra::DVector::<f64>::zeros(d + 1);
+    beta[d] = problem.prior_log_odds();
+    let mut z = vec![0.0f64; d + 1];
+    let mut current = problem.loss(&beta, &mut z);
     for _iter in 0..50 {
-        let mut h = nalgebra::DMatrix::<f64>::zeros(dim, dim);
-        let mut grad = nalgebra::DVector::<f64>::zeros(dim);
-        for r in 0..n {
-            for k in 0..d {
-                z[k] = (x[r * d + k] as f64 - mean[k]) / scale[k];
-            }
-            z[d] = 1.0;
-            let s: f64 = (0..dim).map(|k| beta[k] * z[k]).sum();
-            let p = sigmoid(s);
-            let w = weight[r] as f64;
-            let resid = w * (p - if y[r] { 1.0 } else { 0.0 });
-            let curv = w * (p * (1.0 - p)).max(1e-10);
-            for i in 0..dim {
-                grad[i] += resid * z[i];
-                let ci = curv * z[i];
-                for j in i..dim {
-                    h[(i, j)] += ci * z[j];
-                }
-            }
-        }
-        for i in 0..dim {
-            for j in 0..i {
-                h[(i, j)] = h[(j, i)];
-            }
-        }
-        for k in 0..d {
-            grad[k] += lambda * beta[k];
-            h[(k, k)] += lambda;
-        }
-        h[(d, d)] += 1e-9 * wsum;
+        let (h, grad) = problem.newton_system(&beta, &mut z);
         let Some(chol) = h.cholesky() else {
             return Err(ModelError::Fit("singular Hessian".into()));
         };
@@ -455,7 +377,7 @@ pub fn fit_logistic(
         let mut accepted = false;
         for _halving in 0..30 {
             let trial = &beta - t * &step;
-            let l = loss(&trial, &mut z);
+            let l = problem.loss(&trial, &mut z);
             if l.is_finite() && l <= current {
                 beta = trial;
                 current = l;
@@ -472,13 +394,142 @@ pub fn fit_logistic(
         return Err(ModelError::Fit("weights diverged".into()));
     }
     Ok(LogisticModel {
-        mean: mean.iter().map(|&m| m as f32).collect(),
-        scale: scale.iter().map(|&s| s as f32).collect(),
+        mean: problem.mean.iter().map(|&m| m as f32).collect(),
+        scale: problem.scale.iter().map(|&s| s as f32).collect(),
         weights: (0..d).map(|k| beta[k] as f32).collect(),
         bias: beta[d] as f32,
         platt_a: 1.0,
         platt_b: 0.0,
     })
+}
+
+/// The penalised logistic regression on weighted, standardised rows: coefficients
+/// `beta[..d]` on the features, `beta[d]` the intercept.
+struct LogisticProblem<'a> {
+    x: &'a [f32],
+    d: usize,
+    y: &'a [bool],
+    weight: &'a [f32],
+    wsum: f64,
+    /// Weighted column means and standard deviations (1 for a constant column).
+    mean: Vec<f64>,
+    scale: Vec<f64>,
+    /// The L2 penalty, per unit of total sample weight so that it does not depend on the data
+    /// size.
+    lambda: f64,
+}
+
+impl<'a> LogisticProblem<'a> {
+    fn new(x: &'a [f32], d: usize, y: &'a [bool], weight: &'a [f32], l2: f64) -> Self {
+        let wsum: f64 = weight.iter().map(|&w| w as f64).sum();
+        let mut mean = vec![0.0f64; d];
+        let mut var = vec![0.0f64; d];
+        for (r, &w) in weight.iter().enumerate() {
+            for k in 0..d {
+                mean[k] += w as f64 * x[r * d + k] as f64 / wsum;
+            }
+        }
+        for (r, &w) in weight.iter().enumerate() {
+            for k in 0..d {
+                let e = x[r * d + k] as f64 - mean[k];
+                var[k] += w as f64 * e * e / wsum;
+            }
+        }
+        let scale = var
+            .iter()
+            .map(|&v| if v.sqrt() > 1e-6 { v.sqrt() } else { 1.0 })
+            .collect();
+        LogisticProblem {
+            x,
+            d,
+            y,
+            weight,
+            wsum,
+            mean,
+            scale,
+            lambda: l2 * wsum,
+        }
+    }
+
+    /// Log-odds of the weighted positive fraction: the intercept to start from.
+    fn prior_log_odds(&self) -> f64 {
+        let prior = (self
+            .y
+            .iter()
+            .zip(self.weight)
+            .filter(|(b, _)| **b)
+            .map(|(_, &w)| w as f64)
+            .sum::<f64>()
+            / self.wsum)
+            .clamp(1e-6, 1.0 - 1e-6);
+        (prior / (1.0 - prior)).ln()
+    }
+
+    /// Row `r` standardised into `z[..d]`, with `z[d] = 1` for the intercept; returns the score
+    /// `beta . z`.
+    #[inline]
+    fn score(&self, beta: &nalgebra::DVector<f64>, r: usize, z: &mut [f64]) -> f64 {
+        let d = self.d;
+        let row = &self.x[r * d..(r + 1) * d];
+        for (k, (zk, &xk)) in z.iter_mut().zip(row).enumerate() {
+            *zk = (xk as f64 - self.mean[k]) / self.scale[k];
+        }
+        z[d] = 1.0;
+        (0..=d).map(|k| beta[k] * z[k]).sum()
+    }
+
+    /// Penalised negative log-likelihood, for the step-size control of the damped Newton steps.
+    fn loss(&self, beta: &nalgebra::DVector<f64>, z: &mut [f64]) -> f64 {
+        let mut total = 0.0;
+        for r in 0..self.y.len() {
+            let s = self.score(beta, r, z);
+            // log(1 + e^s) - y s, computed stably.
+            let softplus = if s > 0.0 {
+                s + (-s).exp().ln_1p()
+            } else {
+                s.exp().ln_1p()
+            };
+            total += self.weight[r] as f64 * (softplus - if self.y[r] { s } else { 0.0 });
+        }
+        let penalty: f64 = (0..self.d).map(|k| beta[k] * beta[k]).sum();
+        total + 0.5 * self.lambda * penalty
+    }
+
+    /// Hessian and gradient of [`Self::loss`] at `beta` (a tiny ridge on the intercept keeps
+    /// the Hessian positive definite).
+    fn newton_system(
+        &self,
+        beta: &nalgebra::DVector<f64>,
+        z: &mut [f64],
+    ) -> (nalgebra::DMatrix<f64>, nalgebra::DVector<f64>) {
+        let (d, dim) = (self.d, self.d + 1);
+        let mut h = nalgebra::DMatrix::<f64>::zeros(dim, dim);
+        let mut grad = nalgebra::DVector::<f64>::zeros(dim);
+        for r in 0..self.y.len() {
+            let p = sigmoid(self.score(beta, r, z));
+            let w = self.weight[r] as f64;
+            let resid = w * (p - if self.y[r] { 1.0 } else { 0.0 });
+            let curv = w * (p * (1.0 - p)).max(1e-10);
+            for i in 0..dim {
+                grad[i] += resid * z[i];
+                let ci = curv * z[i];
+                for j in i..dim {
+                    h[(i, j)] += ci * z[j];
+                }
+            }
+        }
+        for i in 0..dim {
+            for j in 0..i {
+                h[(i, j)] = h[(j, i)];
+            }
+        }
+        for k in 0..d {
+            grad[k] += self.lambda * beta[k];
+            h[(k, k)] += self.lambda;
+        }
+        h[(d, d)] += 1e-9 * self.wsum;
+        (h, grad)
+    }
 }
 
 /// Platt scaling: fit (a, b) in P = sigmoid(a s + b) on held-out scores with Platt's smoothed

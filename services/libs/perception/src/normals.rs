@@ -45,6 +45,7 @@ impl NormalScratch {
 /// Fewer valid differences than this along either axis of the window: no normal.
 const MIN_DIFFERENCES: f32 = 3.0;
 
+/// Normals and curvature of the foreground pixels of `pre` (none without a foreground).
 pub fn compute(
     cfg: &PerceptionConfig,
     points: &[PointXYZRGB],
@@ -59,114 +60,132 @@ pub fn compute(
         out.curvature.clear();
         return;
     };
-    let width = pre.width;
-    let rw = roi.u1 - roi.u0 + 1;
-    let rh = roi.v1 - roi.v0 + 1;
-    let n = rw * rh;
-    out.roi = roi;
-    out.rw = rw;
-    out.rh = rh;
-    out.grad.clear();
-    out.grad.resize(n, [0.0; 8]);
-    out.tmp.clear();
-    out.tmp.resize(n, [0.0; 8]);
-    out.normal.clear();
-    out.normal.resize(n, [0.0; 3]);
-    out.valid.clear();
-    out.valid.resize(n, false);
-    out.curvature.clear();
-    out.curvature.resize(n, 1.0);
-    let fg = &pre.foreground;
-
-    // Gradients: channels 0..3 horizontal difference, 3 its count, 4..7 vertical, 7 count.
-    for v in roi.v0..=roi.v1 {
-        for u in roi.u0..=roi.u1 {
-            let px = v * width + u;
-            if !fg[px] {
-                continue;
-            }
-            let p = points[px];
-            let limit = cfg.depth_step_limit(p.z);
-            let g = &mut out.grad[(v - roi.v0) * rw + (u - roi.u0)];
-            if u < roi.u1 && fg[px + 1] {
-                let q = points[px + 1];
-                if (q.z - p.z).abs() < limit {
-                    g[0] = q.x - p.x;
-                    g[1] = q.y - p.y;
-                    g[2] = q.z - p.z;
-                    g[3] = 1.0;
-                }
-            }
-            if v < roi.v1 && fg[px + width] {
-                let q = points[px + width];
-                if (q.z - p.z).abs() < limit {
-                    g[4] = q.x - p.x;
-                    g[5] = q.y - p.y;
-                    g[6] = q.z - p.z;
-                    g[7] = 1.0;
-                }
-            }
-        }
-    }
-    let r = cfg.normal_radius as usize;
+    out.reset(roi);
+    out.gradients(cfg, points, pre);
+    let (rw, rh, r) = (out.rw, out.rh, cfg.normal_radius as usize);
     box_filter_rows(&out.grad, &mut out.tmp, rw, rh, r);
     box_filter_cols(&out.tmp, &mut out.grad, rw, rh, r);
+    out.normals_from_gradients(points, pre);
+    out.curvature(cfg, points, pre.width);
+}
 
-    for v in roi.v0..=roi.v1 {
-        for u in roi.u0..=roi.u1 {
-            let px = v * width + u;
-            if !fg[px] {
-                continue;
+impl NormalScratch {
+    /// Size every array to the rectangle `roi`, no normal anywhere yet.
+    fn reset(&mut self, roi: Roi) {
+        let rw = roi.u1 - roi.u0 + 1;
+        let rh = roi.v1 - roi.v0 + 1;
+        let n = rw * rh;
+        self.roi = roi;
+        self.rw = rw;
+        self.rh = rh;
+        self.grad.clear();
+        self.grad.resize(n, [0.0; 8]);
+        self.tmp.clear();
+        self.tmp.resize(n, [0.0; 8]);
+        self.normal.clear();
+        self.normal.resize(n, [0.0; 3]);
+        self.valid.clear();
+        self.valid.resize(n, false);
+        self.curvature.clear();
+        self.curvature.resize(n, 1.0);
+    }
+
+    /// Per-pixel 3D differences to the right and lower neighbour on the same surface: channels
+    /// 0..3 horizontal difference, 3 its count, 4..7 vertical, 7 count.
+    fn gradients(&mut self, cfg: &PerceptionConfig, points: &[PointXYZRGB], pre: &Preprocessed) {
+        let (roi, rw, width, fg) = (self.roi, self.rw, pre.width, &pre.foreground);
+        for v in roi.v0..=roi.v1 {
+            for u in roi.u0..=roi.u1 {
+                let px = v * width + u;
+                if !fg[px] {
+                    continue;
+                }
+                let p = points[px];
+                let limit = cfg.depth_step_limit(p.z);
+                let g = &mut self.grad[(v - roi.v0) * rw + (u - roi.u0)];
+                if u < roi.u1 && fg[px + 1] {
+                    let q = points[px + 1];
+                    if (q.z - p.z).abs() < limit {
+                        g[0] = q.x - p.x;
+                        g[1] = q.y - p.y;
+                        g[2] = q.z - p.z;
+                        g[3] = 1.0;
+                    }
+                }
+                if v < roi.v1 && fg[px + width] {
+                    let q = points[px + width];
+                    if (q.z - p.z).abs() < limit {
+                        g[4] = q.x - p.x;
+                        g[5] = q.y - p.y;
+                        g[6] = q.z - p.z;
+                        g[7] = 1.0;
+                    }
+                }
             }
-            let i = (v - roi.v0) * rw + (u - roi.u0);
-            let g = out.grad[i];
-            if g[3] < MIN_DIFFERENCES || g[7] < MIN_DIFFERENCES {
-                continue;
-            }
-            let gx = [g[0], g[1], g[2]];
-            let gy = [g[4], g[5], g[6]];
-            let c = cross(gy, gx);
-            let len = norm(c);
-            if len.is_nan() || len <= 1e-12 {
-                continue;
-            }
-            let mut nrm = [c[0] / len, c[1] / len, c[2] / len];
-            let p = points[px].xyz();
-            if dot(nrm, p) > 0.0 {
-                nrm = [-nrm[0], -nrm[1], -nrm[2]];
-            }
-            out.normal[i] = nrm;
-            out.valid[i] = true;
         }
     }
 
-    // Curvature from the normal change to the four pixels at distance r on the same surface.
-    for v in roi.v0..=roi.v1 {
-        for u in roi.u0..=roi.u1 {
-            let i = (v - roi.v0) * rw + (u - roi.u0);
-            if !out.valid[i] {
-                continue;
-            }
-            let px = v * width + u;
-            let z = points[px].z;
-            let limit = cfg.depth_step_limit(z) * r as f32;
-            let nrm = out.normal[i];
-            let mut sum = 0.0f32;
-            let mut count = 0u32;
-            let candidates = [
-                (u >= roi.u0 + r).then(|| (u - r, v)),
-                (u + r <= roi.u1).then(|| (u + r, v)),
-                (v >= roi.v0 + r).then(|| (u, v - r)),
-                (v + r <= roi.v1).then(|| (u, v + r)),
-            ];
-            for (qu, qv) in candidates.into_iter().flatten() {
-                let j = (qv - roi.v0) * rw + (qu - roi.u0);
-                if out.valid[j] && (points[qv * width + qu].z - z).abs() < limit {
-                    sum += 1.0 - dot(nrm, out.normal[j]);
-                    count += 1;
+    /// The normal of each foreground pixel from its box-filtered gradients, facing the camera.
+    fn normals_from_gradients(&mut self, points: &[PointXYZRGB], pre: &Preprocessed) {
+        let (roi, rw, width) = (self.roi, self.rw, pre.width);
+        for v in roi.v0..=roi.v1 {
+            for u in roi.u0..=roi.u1 {
+                let px = v * width + u;
+                if !pre.foreground[px] {
+                    continue;
                 }
+                let i = (v - roi.v0) * rw + (u - roi.u0);
+                let g = self.grad[i];
+                if g[3] < MIN_DIFFERENCES || g[7] < MIN_DIFFERENCES {
+                    continue;
+                }
+                let gx = [g[0], g[1], g[2]];
+                let gy = [g[4], g[5], g[6]];
+                let c = cross(gy, gx);
+                let len = norm(c);
+                if len.is_nan() || len <= 1e-12 {
+                    continue;
+                }
+                let mut nrm = [c[0] / len, c[1] / len, c[2] / len];
+                let p = points[px].xyz();
+                if dot(nrm, p) > 0.0 {
+                    nrm = [-nrm[0], -nrm[1], -nrm[2]];
+                }
+                self.normal[i] = nrm;
+                self.valid[i] = true;
             }
-            out.curvature[i] = if count > 0 { sum / count as f32 } else { 1.0 };
+        }
+    }
+
+    /// Curvature from the normal change to the four pixels at distance r on the same surface.
+    fn curvature(&mut self, cfg: &PerceptionConfig, points: &[PointXYZRGB], width: usize) {
+        let (roi, rw, r) = (self.roi, self.rw, cfg.normal_radius as usize);
+        for v in roi.v0..=roi.v1 {
+            for u in roi.u0..=roi.u1 {
+                let i = (v - roi.v0) * rw + (u - roi.u0);
+                if !self.valid[i] {
+                    continue;
+                }
+                let z = points[v * width + u].z;
+                let limit = cfg.depth_step_limit(z) * r as f32;
+                let nrm = self.normal[i];
+                let mut sum = 0.0f32;
+                let mut count = 0u32;
+                let candidates = [
+                    (u >= roi.u0 + r).then(|| (u - r, v)),
+                    (u + r <= roi.u1).then(|| (u + r, v)),
+                    (v >= roi.v0 + r).then(|| (u, v - r)),
+                    (v + r <= roi.v1).then(|| (u, v + r)),
+                ];
+                for (qu, qv) in candidates.into_iter().flatten() {
+                    let j = (qv - roi.v0) * rw + (qu - roi.u0);
+                    if self.valid[j] && (points[qv * width + qu].z - z).abs() < limit {
+                        sum += 1.0 - dot(nrm, self.normal[j]);
+                        count += 1;
+                    }
+                }
+                self.curvature[i] = if count > 0 { sum / count as f32 } else { 1.0 };
+            }
         }
     }
 }
@@ -236,7 +255,7 @@ fn sub8(a: &mut [f32; 8], b: &[f32; 8]) {
 mod tests {
     use super::*;
     use crate::preprocess::preprocess;
-    use jumble_types::{Aabb, Pose};
+    use jumble_types::{Aabb, CameraFrame, Pose};
 
     #[test]
     fn box_filter_matches_brute_force() {
@@ -279,7 +298,15 @@ mod tests {
         let cfg = PerceptionConfig::default();
         let mut pre = Preprocessed::default();
         let ws = Aabb::new([-5.0; 3], [5.0; 3]);
-        preprocess(&cfg, &pts, w, h, &Pose::IDENTITY, &ws, -10.0, &mut pre);
+        let frame = CameraFrame {
+            points: &pts,
+            width: w,
+            height: h,
+            world_from_camera: Pose::IDENTITY,
+            workspace: ws,
+            table_z: -10.0,
+        };
+        preprocess(&cfg, &frame, &mut pre);
         let mut ns = NormalScratch::default();
         compute(&cfg, &pts, &pre, &mut ns);
         let i = ns.index(20, 15);

@@ -4,7 +4,7 @@
 //! the plane is found by RANSAC among the points in (and just below) the workspace, constrained
 //! to be roughly horizontal in the world frame so that a large brick face cannot win.
 
-use jumble_types::{Aabb, PointXYZRGB, Pose};
+use jumble_types::CameraFrame;
 use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
@@ -69,17 +69,10 @@ const RANSAC_BELOW_WORKSPACE: f32 = 0.03;
 /// RANSAC scores hypotheses on at most this many evenly spaced candidate points.
 const RANSAC_SAMPLE: usize = 3000;
 
-#[allow(clippy::too_many_arguments)]
-pub fn preprocess(
-    cfg: &PerceptionConfig,
-    points: &[PointXYZRGB],
-    width: usize,
-    height: usize,
-    world_from_camera: &Pose,
-    workspace: &Aabb,
-    table_z: f32,
-    out: &mut Preprocessed,
-) {
+/// Classify every pixel of `frame` into `out`: world point, foreground flag, the foreground
+/// rectangle, and the support plane that was removed.
+pub fn preprocess(cfg: &PerceptionConfig, frame: &CameraFrame<'_>, out: &mut Preprocessed) {
+    let (width, height, workspace) = (frame.width, frame.height, &frame.workspace);
     let n = width * height;
     out.width = width;
     out.height = height;
@@ -89,20 +82,20 @@ pub fn preprocess(
     out.candidates.clear();
     let mut extended = *workspace;
     extended.min[2] -= RANSAC_BELOW_WORKSPACE;
-    for (px, p) in points.iter().enumerate() {
+    for (px, p) in frame.points.iter().enumerate() {
         if !p.is_valid() {
             continue;
         }
-        let w = world_from_camera.transform_point(p.xyz());
+        let w = frame.world_from_camera.transform_point(p.xyz());
         out.world[px] = w;
         if extended.contains(w) {
             out.candidates.push(px as u32);
         }
     }
-    out.plane = if table_z.is_finite() {
+    out.plane = if frame.table_z.is_finite() {
         Some(Plane {
             normal: [0.0, 0.0, 1.0],
-            offset: -table_z,
+            offset: -frame.table_z,
             source: PlaneSource::Known,
             inliers: 0,
         })
@@ -278,6 +271,24 @@ pub(crate) fn scale(a: [f32; 3], s: f32) -> [f32; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use jumble_types::{Aabb, PointXYZRGB, Pose};
+
+    fn frame<'a>(
+        points: &'a [PointXYZRGB],
+        (width, height): (usize, usize),
+        world_from_camera: Pose,
+        workspace: Aabb,
+        table_z: f32,
+    ) -> CameraFrame<'a> {
+        CameraFrame {
+            points,
+            width,
+            height,
+            world_from_camera,
+            workspace,
+            table_z,
+        }
+    }
 
     /// A flat table at world z = `table` seen straight down from 0.5 m above it, with a 10 x 10
     /// pixel box of height 2 cm in the middle. Camera frame = world frame rotated 180 deg about x.
@@ -309,10 +320,10 @@ mod tests {
         let ws = Aabb::new([-1.0, -1.0, 0.1], [1.0, 1.0, 0.3]);
         let cfg = PerceptionConfig::default();
         let mut out = Preprocessed::default();
-        preprocess(&cfg, &pts, 60, 40, &pose, &ws, 0.1, &mut out);
+        preprocess(&cfg, &frame(&pts, (60, 40), pose, ws, 0.1), &mut out);
         assert_eq!(out.n_foreground, 81);
         let mut out2 = Preprocessed::default();
-        preprocess(&cfg, &pts, 60, 40, &pose, &ws, f32::NAN, &mut out2);
+        preprocess(&cfg, &frame(&pts, (60, 40), pose, ws, f32::NAN), &mut out2);
         let plane = out2.plane.expect("a table plane");
         assert_eq!(plane.source, PlaneSource::Ransac);
         assert!(plane.normal[2] > 0.99 && (plane.offset + 0.1).abs() < 1e-3);
@@ -327,12 +338,16 @@ mod tests {
         let pts = vec![PointXYZRGB::INVALID; 12];
         let mut out = Preprocessed::default();
         let ws = Aabb::new([-1.0; 3], [1.0; 3]);
-        preprocess(&cfg, &pts, 4, 3, &Pose::IDENTITY, &ws, f32::NAN, &mut out);
+        preprocess(
+            &cfg,
+            &frame(&pts, (4, 3), Pose::IDENTITY, ws, f32::NAN),
+            &mut out,
+        );
         assert_eq!(out.n_foreground, 0);
         assert!(out.roi.is_none() && out.plane.is_none());
         let (pts, pose) = table_frame(20, 10, 0.0);
         let far = Aabb::new([5.0; 3], [6.0; 3]);
-        preprocess(&cfg, &pts, 20, 10, &pose, &far, f32::NAN, &mut out);
+        preprocess(&cfg, &frame(&pts, (20, 10), pose, far, f32::NAN), &mut out);
         assert_eq!(out.n_foreground, 0);
     }
 }

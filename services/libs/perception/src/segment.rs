@@ -49,19 +49,112 @@ pub(crate) fn rgb(p: &PointXYZRGB) -> [f32; 3] {
     ]
 }
 
+/// Chromaticity (r, g) / (r + g + b) of a colour; grey for (near) black.
+#[inline]
+pub(crate) fn chroma(c: [f32; 3]) -> [f32; 2] {
+    let s = c[0] + c[1] + c[2];
+    if s > 0.05 {
+        [c[0] / s, c[1] / s]
+    } else {
+        [1.0 / 3.0, 1.0 / 3.0]
+    }
+}
+
 #[inline]
 fn dist2(a: [f32; 3], b: [f32; 3]) -> f32 {
     let d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
     dot(d, d)
 }
 
-fn find(parent: &mut [u32], mut x: u32) -> u32 {
+/// Root of `x` in a union-find forest (with path halving).
+pub(crate) fn find(parent: &mut [u32], mut x: u32) -> u32 {
     while parent[x as usize] != x {
         let p = parent[x as usize];
         parent[x as usize] = parent[p as usize];
         x = p;
     }
     x
+}
+
+/// The foreground rectangle as a grid: rectangle index to image pixel, and 4-neighbours.
+#[derive(Clone, Copy)]
+struct Grid {
+    width: usize,
+    u0: usize,
+    v0: usize,
+    rw: usize,
+    rh: usize,
+}
+
+impl Grid {
+    /// Image pixel of rectangle index `i`.
+    #[inline]
+    fn full(&self, i: usize) -> usize {
+        (self.v0 + i / self.rw) * self.width + self.u0 + i % self.rw
+    }
+
+    /// Left, right, upper and lower neighbour inside the rectangle.
+    #[inline]
+    fn neighbours(&self, i: usize) -> [Option<usize>; 4] {
+        let (x, y) = (i % self.rw, i / self.rw);
+        [
+            (x > 0).then(|| i - 1),
+            (x + 1 < self.rw).then(|| i + 1),
+            (y > 0).then(|| i - self.rw),
+            (y + 1 < self.rh).then(|| i + self.rw),
+        ]
+    }
+
+    /// Right and lower neighbour: every neighbouring pair once.
+    #[inline]
+    fn forward_neighbours(&self, i: usize) -> [Option<usize>; 2] {
+        let (x, y) = (i % self.rw, i / self.rw);
+        [
+            (x + 1 < self.rw).then(|| i + 1),
+            (y + 1 < self.rh).then(|| i + self.rw),
+        ]
+    }
+}
+
+/// What the growing steps read: the frame, the grid and the thresholds of the config.
+struct Growth<'a> {
+    cfg: &'a PerceptionConfig,
+    points: &'a [PointXYZRGB],
+    grid: Grid,
+    cos_pixel: f32,
+    cos_region: f32,
+    colour2: f32,
+}
+
+impl Growth<'_> {
+    #[inline]
+    fn point(&self, i: usize) -> PointXYZRGB {
+        self.points[self.grid.full(i)]
+    }
+
+    /// Pixels `i` and `j` are on one surface (depth step within the continuity limit).
+    #[inline]
+    fn same_surface(&self, i: usize, j: usize) -> bool {
+        let z = self.point(i).z;
+        (self.point(j).z - z).abs() < self.cfg.depth_step_limit(z)
+    }
+}
+
+impl SegmentScratch {
+    fn reset(&mut self, n: usize) {
+        self.label.clear();
+        self.label.resize(n, UNSET);
+        self.count.clear();
+        self.normal_sum.clear();
+        self.colour_sum.clear();
+    }
+
+    #[inline]
+    fn mean_colour(&self, region: usize) -> [f32; 3] {
+        let inv = 1.0 / self.count[region] as f32;
+        let cs = self.colour_sum[region];
+        [cs[0] * inv, cs[1] * inv, cs[2] * inv]
+    }
 }
 
 /// Segment the foreground into patches and write the full-image patch map (`NO_PATCH` where
@@ -74,93 +167,98 @@ pub fn segment(
     s: &mut SegmentScratch,
     patch_of_pixel: &mut Vec<u16>,
 ) -> SegmentResult {
-    let width = pre.width;
     patch_of_pixel.clear();
     patch_of_pixel.resize(pre.width * pre.height, NO_PATCH);
     let Some(roi) = pre.roi else {
         return SegmentResult::default();
     };
-    let (rw, rh) = (ns.rw, ns.rh);
-    let n = rw * rh;
-    s.label.clear();
-    s.label.resize(n, UNSET);
-    s.count.clear();
-    s.normal_sum.clear();
-    s.colour_sum.clear();
-    let cos_pixel = cfg.pixel_normal_angle_deg.to_radians().cos();
-    let cos_region = cfg.region_normal_angle_deg.to_radians().cos();
-    let colour2 = cfg.colour_distance * cfg.colour_distance;
-    let full = |i: usize| (roi.v0 + i / rw) * width + roi.u0 + i % rw;
+    let grid = Grid {
+        width: pre.width,
+        u0: roi.u0,
+        v0: roi.v0,
+        rw: ns.rw,
+        rh: ns.rh,
+    };
+    let growth = Growth {
+        cfg,
+        points,
+        grid,
+        cos_pixel: cfg.pixel_normal_angle_deg.to_radians().cos(),
+        cos_region: cfg.region_normal_angle_deg.to_radians().cos(),
+        colour2: cfg.colour_distance * cfg.colour_distance,
+    };
+    s.reset(ns.rw * ns.rh);
+    grow_regions(&growth, ns, s);
+    attach_pixels_without_normal(&growth, pre, s);
+    merge_fragments(&growth, s);
+    write_patch_map(&growth, s, patch_of_pixel)
+}
 
-    // 1. Region growing from flat seeds first, then from any pixel with a normal.
+/// Region growing from flat seeds first, then from any pixel with a normal.
+fn grow_regions(g: &Growth, ns: &NormalScratch, s: &mut SegmentScratch) {
+    let n = s.label.len();
     for pass in 0..2 {
         for seed in 0..n {
             if s.label[seed] != UNSET || !ns.valid[seed] {
                 continue;
             }
-            if pass == 0 && ns.curvature[seed] > cfg.seed_curvature {
+            if pass == 0 && ns.curvature[seed] > g.cfg.seed_curvature {
                 continue;
             }
-            let region = s.count.len() as u32;
-            s.label[seed] = region;
-            s.count.push(1);
-            s.normal_sum.push(ns.normal[seed]);
-            s.colour_sum.push(rgb(&points[full(seed)]));
-            s.queue.clear();
-            s.queue.push(seed as u32);
-            let mut head = 0;
-            while head < s.queue.len() {
-                let i = s.queue[head] as usize;
-                head += 1;
-                let p = points[full(i)];
-                let limit = cfg.depth_step_limit(p.z);
-                let (x, y) = (i % rw, i / rw);
-                let nbrs = [
-                    (x > 0).then(|| i - 1),
-                    (x + 1 < rw).then(|| i + 1),
-                    (y > 0).then(|| i - rw),
-                    (y + 1 < rh).then(|| i + rw),
-                ];
-                for j in nbrs.into_iter().flatten() {
-                    if s.label[j] != UNSET || !ns.valid[j] {
-                        continue;
-                    }
-                    let q = points[full(j)];
-                    if (q.z - p.z).abs() >= limit {
-                        continue;
-                    }
-                    let nq = ns.normal[j];
-                    if dot(nq, ns.normal[i]) < cos_pixel {
-                        continue;
-                    }
-                    let r = region as usize;
-                    let sum = s.normal_sum[r];
-                    let len = dot(sum, sum).sqrt();
-                    if dot(nq, sum) < cos_region * len {
-                        continue;
-                    }
-                    let c = rgb(&q);
-                    let inv = 1.0 / s.count[r] as f32;
-                    let cs = s.colour_sum[r];
-                    if dist2(c, [cs[0] * inv, cs[1] * inv, cs[2] * inv]) > colour2 {
-                        continue;
-                    }
-                    s.label[j] = region;
-                    s.count[r] += 1;
-                    for k in 0..3 {
-                        s.normal_sum[r][k] += nq[k];
-                        s.colour_sum[r][k] += c[k];
-                    }
-                    s.queue.push(j as u32);
-                }
-            }
+            grow_region(g, ns, s, seed);
         }
     }
+}
 
-    // 2. Foreground pixels without a normal join a same-coloured region on the same surface
-    //    (multi-source breadth-first from the labelled pixels).
+/// Grow one region breadth-first from `seed` over neighbours on the same surface whose normal
+/// is close to the pixel they are reached from and to the region's mean normal, and whose
+/// colour is close to the region's mean colour.
+fn grow_region(g: &Growth, ns: &NormalScratch, s: &mut SegmentScratch, seed: usize) {
+    let region = s.count.len() as u32;
+    let r = region as usize;
+    s.label[seed] = region;
+    s.count.push(1);
+    s.normal_sum.push(ns.normal[seed]);
+    s.colour_sum.push(rgb(&g.point(seed)));
     s.queue.clear();
-    for i in 0..n {
+    s.queue.push(seed as u32);
+    let mut head = 0;
+    while head < s.queue.len() {
+        let i = s.queue[head] as usize;
+        head += 1;
+        for j in g.grid.neighbours(i).into_iter().flatten() {
+            if s.label[j] != UNSET || !ns.valid[j] || !g.same_surface(i, j) {
+                continue;
+            }
+            let nq = ns.normal[j];
+            if dot(nq, ns.normal[i]) < g.cos_pixel {
+                continue;
+            }
+            let sum = s.normal_sum[r];
+            let len = dot(sum, sum).sqrt();
+            if dot(nq, sum) < g.cos_region * len {
+                continue;
+            }
+            let c = rgb(&g.point(j));
+            if dist2(c, s.mean_colour(r)) > g.colour2 {
+                continue;
+            }
+            s.label[j] = region;
+            s.count[r] += 1;
+            for k in 0..3 {
+                s.normal_sum[r][k] += nq[k];
+                s.colour_sum[r][k] += c[k];
+            }
+            s.queue.push(j as u32);
+        }
+    }
+}
+
+/// Foreground pixels without a normal join a same-coloured region on the same surface
+/// (multi-source breadth-first from the labelled pixels).
+fn attach_pixels_without_normal(g: &Growth, pre: &Preprocessed, s: &mut SegmentScratch) {
+    s.queue.clear();
+    for i in 0..s.label.len() {
         if s.label[i] != UNSET {
             s.queue.push(i as u32);
         }
@@ -170,27 +268,12 @@ pub fn segment(
         let i = s.queue[head] as usize;
         head += 1;
         let region = s.label[i] as usize;
-        let p = points[full(i)];
-        let limit = cfg.depth_step_limit(p.z);
-        let (x, y) = (i % rw, i / rw);
-        let nbrs = [
-            (x > 0).then(|| i - 1),
-            (x + 1 < rw).then(|| i + 1),
-            (y > 0).then(|| i - rw),
-            (y + 1 < rh).then(|| i + rw),
-        ];
-        for j in nbrs.into_iter().flatten() {
-            if s.label[j] != UNSET || !pre.foreground[full(j)] {
+        for j in g.grid.neighbours(i).into_iter().flatten() {
+            if s.label[j] != UNSET || !pre.foreground[g.grid.full(j)] || !g.same_surface(i, j) {
                 continue;
             }
-            let q = points[full(j)];
-            if (q.z - p.z).abs() >= limit {
-                continue;
-            }
-            let inv = 1.0 / s.count[region] as f32;
-            let cs = s.colour_sum[region];
-            let c = rgb(&q);
-            if dist2(c, [cs[0] * inv, cs[1] * inv, cs[2] * inv]) > colour2 {
+            let c = rgb(&g.point(j));
+            if dist2(c, s.mean_colour(region)) > g.colour2 {
                 continue;
             }
             s.label[j] = region as u32;
@@ -201,111 +284,120 @@ pub fn segment(
             s.queue.push(j as u32);
         }
     }
+}
 
-    // 3. Merge small fragments into the colour-compatible neighbour with the longest border.
-    let n_regions = s.count.len();
+/// Merge small fragments into the colour-compatible neighbour with the longest border, in up
+/// to three rounds (a merged fragment can still be small).
+fn merge_fragments(g: &Growth, s: &mut SegmentScratch) {
     s.parent.clear();
-    s.parent.extend(0..n_regions as u32);
-    let min = cfg.min_patch_pixels;
-    let merge_colour2 = 2.25 * colour2;
+    s.parent.extend(0..s.count.len() as u32);
     for _round in 0..3 {
-        // Border pixel pairs between a small region and any other region on the same surface.
-        s.links.clear();
-        for i in 0..n {
-            let a = s.label[i];
-            if a == UNSET {
-                continue;
-            }
-            let (x, y) = (i % rw, i / rw);
-            let z = points[full(i)].z;
-            let limit = cfg.depth_step_limit(z);
-            for j in [(x + 1 < rw).then(|| i + 1), (y + 1 < rh).then(|| i + rw)]
-                .into_iter()
-                .flatten()
-            {
-                let b = s.label[j];
-                if b == UNSET {
-                    continue;
-                }
-                let (ra, rb) = (find(&mut s.parent, a), find(&mut s.parent, b));
-                if ra == rb || (points[full(j)].z - z).abs() >= limit {
-                    continue;
-                }
-                if s.count[ra as usize] < min {
-                    s.links.push((ra, rb));
-                }
-                if s.count[rb as usize] < min {
-                    s.links.push((rb, ra));
-                }
-            }
-        }
-        if s.links.is_empty() {
-            break;
-        }
-        s.links.sort_unstable();
-        let mut merged_any = false;
-        let mut k = 0;
-        while k < s.links.len() {
-            let small = s.links[k].0;
-            // Best neighbour of `small`: longest shared border, then the larger region.
-            let mut best: Option<(u32, usize, u32)> = None;
-            while k < s.links.len() && s.links[k].0 == small {
-                let other = s.links[k].1;
-                let mut run = 0usize;
-                while k < s.links.len() && s.links[k] == (small, other) {
-                    run += 1;
-                    k += 1;
-                }
-                let cs = s.colour_sum[small as usize];
-                let co = s.colour_sum[other as usize];
-                let (is, io) = (
-                    1.0 / s.count[small as usize] as f32,
-                    1.0 / s.count[other as usize] as f32,
-                );
-                let compatible = dist2(
-                    [cs[0] * is, cs[1] * is, cs[2] * is],
-                    [co[0] * io, co[1] * io, co[2] * io],
-                ) <= merge_colour2;
-                if !compatible {
-                    continue;
-                }
-                let size = s.count[other as usize];
-                let better = match best {
-                    None => true,
-                    Some((_, r, sz)) => run > r || (run == r && size > sz),
-                };
-                if better {
-                    best = Some((other, run, size));
-                }
-            }
-            let Some((other, _, _)) = best else { continue };
-            let (rs, ro) = (find(&mut s.parent, small), find(&mut s.parent, other));
-            if rs == ro || s.count[rs as usize] >= min {
-                continue;
-            }
-            // Union into the larger root so that its statistics stay the representative ones.
-            let (keep, gone) = if s.count[ro as usize] >= s.count[rs as usize] {
-                (ro, rs)
-            } else {
-                (rs, ro)
-            };
-            s.parent[gone as usize] = keep;
-            s.count[keep as usize] += s.count[gone as usize];
-            for c in 0..3 {
-                let add = s.colour_sum[gone as usize][c];
-                s.colour_sum[keep as usize][c] += add;
-            }
-            merged_any = true;
-        }
-        if !merged_any {
+        collect_small_borders(g, s);
+        if s.links.is_empty() || !merge_small_regions(g, s) {
             break;
         }
     }
+}
 
-    // 4. Dense ids over the kept patches (>= min pixels), the largest MAX_PATCHES of them.
+/// `s.links`, sorted: one (small region, other region) entry per border pixel pair between a
+/// region below `min_patch_pixels` and any other region on the same surface.
+fn collect_small_borders(g: &Growth, s: &mut SegmentScratch) {
+    let min = g.cfg.min_patch_pixels;
+    s.links.clear();
+    for i in 0..s.label.len() {
+        let a = s.label[i];
+        if a == UNSET {
+            continue;
+        }
+        for j in g.grid.forward_neighbours(i).into_iter().flatten() {
+            let b = s.label[j];
+            if b == UNSET {
+                continue;
+            }
+            let (ra, rb) = (find(&mut s.parent, a), find(&mut s.parent, b));
+            if ra == rb || !g.same_surface(i, j) {
+                continue;
+            }
+            if s.count[ra as usize] < min {
+                s.links.push((ra, rb));
+            }
+            if s.count[rb as usize] < min {
+                s.links.push((rb, ra));
+            }
+        }
+    }
+    s.links.sort_unstable();
+}
+
+/// One merging round over `s.links`; whether anything was merged.
+fn merge_small_regions(g: &Growth, s: &mut SegmentScratch) -> bool {
+    let min = g.cfg.min_patch_pixels;
+    let mut merged_any = false;
+    let mut k = 0;
+    while k < s.links.len() {
+        let small = s.links[k].0;
+        let end = k + s.links[k..].partition_point(|l| l.0 == small);
+        let best = best_neighbour(s, k..end, 2.25 * g.colour2);
+        k = end;
+        let Some(other) = best else { continue };
+        let (rs, ro) = (find(&mut s.parent, small), find(&mut s.parent, other));
+        if rs == ro || s.count[rs as usize] >= min {
+            continue;
+        }
+        // Union into the larger root so that its statistics stay the representative ones.
+        let (keep, gone) = if s.count[ro as usize] >= s.count[rs as usize] {
+            (ro, rs)
+        } else {
+            (rs, ro)
+        };
+        s.parent[gone as usize] = keep;
+        s.count[keep as usize] += s.count[gone as usize];
+        for c in 0..3 {
+            let add = s.colour_sum[gone as usize][c];
+            s.colour_sum[keep as usize][c] += add;
+        }
+        merged_any = true;
+    }
+    merged_any
+}
+
+/// Among the links `range` of one small region (sorted by the other region), the
+/// colour-compatible neighbour with the longest shared border, then the larger one.
+fn best_neighbour(s: &SegmentScratch, range: std::ops::Range<usize>, colour2: f32) -> Option<u32> {
+    let small = s.links[range.start].0 as usize;
+    let mut best: Option<(u32, usize, u32)> = None;
+    let mut k = range.start;
+    while k < range.end {
+        let other = s.links[k].1;
+        let run = s.links[k..range.end].partition_point(|l| l.1 == other);
+        k += run;
+        if dist2(s.mean_colour(small), s.mean_colour(other as usize)) > colour2 {
+            continue;
+        }
+        let size = s.count[other as usize];
+        let better = match best {
+            None => true,
+            Some((_, r, sz)) => run > r || (run == r && size > sz),
+        };
+        if better {
+            best = Some((other, run, size));
+        }
+    }
+    best.map(|(other, _, _)| other)
+}
+
+/// Dense ids over the kept patches (>= `min_patch_pixels`), the largest [`MAX_PATCHES`] of
+/// them, in raster order of their first pixel, written into the image-sized patch map.
+fn write_patch_map(
+    g: &Growth,
+    s: &mut SegmentScratch,
+    patch_of_pixel: &mut [u16],
+) -> SegmentResult {
+    let min = g.cfg.min_patch_pixels;
+    let n = s.label.len();
     let mut roots: Vec<(u32, u32)> = Vec::new(); // (root, size) in raster order of first pixel
     s.dense.clear();
-    s.dense.resize(n_regions, NO_PATCH);
+    s.dense.resize(s.count.len(), NO_PATCH);
     const SEEN: u16 = NO_PATCH - 1;
     for i in 0..n {
         let a = s.label[i];
@@ -322,18 +414,7 @@ pub fn segment(
     }
     let dropped = roots.len().saturating_sub(MAX_PATCHES);
     if dropped > 0 {
-        let mut by_size: Vec<usize> = (0..roots.len()).collect();
-        by_size.sort_by(|&a, &b| roots[b].1.cmp(&roots[a].1).then(a.cmp(&b)));
-        let mut keep = vec![false; roots.len()];
-        for &k in by_size.iter().take(MAX_PATCHES) {
-            keep[k] = true;
-        }
-        let mut k = 0;
-        roots.retain(|_| {
-            let kept = keep[k];
-            k += 1;
-            kept
-        });
+        keep_largest(&mut roots, MAX_PATCHES);
     }
     for d in s.dense.iter_mut() {
         *d = NO_PATCH;
@@ -347,10 +428,26 @@ pub fn segment(
             continue;
         }
         let r = find(&mut s.parent, a);
-        patch_of_pixel[full(i)] = s.dense[r as usize];
+        patch_of_pixel[g.grid.full(i)] = s.dense[r as usize];
     }
     SegmentResult {
         n_patches: roots.len(),
         dropped,
     }
+}
+
+/// Keep the `cap` largest of the (root, size) entries (the earlier on ties), in their order.
+fn keep_largest(roots: &mut Vec<(u32, u32)>, cap: usize) {
+    let mut by_size: Vec<usize> = (0..roots.len()).collect();
+    by_size.sort_by(|&a, &b| roots[b].1.cmp(&roots[a].1).then(a.cmp(&b)));
+    let mut keep = vec![false; roots.len()];
+    for &k in by_size.iter().take(cap) {
+        keep[k] = true;
+    }
+    let mut k = 0;
+    roots.retain(|_| {
+        let kept = keep[k];
+        k += 1;
+        kept
+    });
 }

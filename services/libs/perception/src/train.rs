@@ -1,78 +1,38 @@
-//! Training the pair model on simulated scenes with ground truth (`jumble train-pairs`).
+//! Fitting the pair model on labelled pair examples (jumble-lab renders the scenes they come
+//! from).
 //!
-//! Scene i uses simulator seed `seed + i` and task `tasks[i % tasks.len()]` (by default
-//! alternating table clearing and object search, which has the multi-coloured compounds). The first scenes fit the logistic
-//! weights, the last `calibration_fraction` of them fit the Platt calibration (held out from
-//! the weights). A pair's target is whether both patches' majority ground-truth labels agree.
-//! Everything is deterministic for a seed.
+//! A pair's target is whether both patches' majority ground-truth labels agree. The possible
+//! direct connections and the other pairs feed two separate logistic models; every connection
+//! of a frame is an example, the other pairs (most of the n (n - 1) / 2) are subsampled
+//! uniformly and reweighted to stand for all of them. The examples of the fit frames fit the
+//! logistic weights, those of the calibration frames (held out from the weights) the Platt
+//! calibration. Everything is deterministic for the same frames and subsampling seeds.
 
-use std::time::Instant;
-
-use jumble_sim::{Catalogue, Frame, Scene, SimConfig};
-use jumble_types::Task;
 use jumble_types::belief::pair_index;
 use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::Serialize;
 
-use crate::features::{N_FEATURES, pair_features};
+use crate::PerceptionOutput;
+use crate::features::{FEATURE_NAMES, N_FEATURES, pair_features};
+use crate::graph::PatchGraph;
 use crate::metrics::{brier, expected_calibration_error, roc_auc};
 use crate::model::{
-    LogisticModel, ModelError, PairModel, TrainingInfo, default_interactions, fit_logistic,
-    fit_platt,
+    LogisticModel, MODEL_FORMAT, MODEL_VERSION, ModelError, PairModel, TrainingInfo,
+    default_interactions, fit_logistic, fit_platt,
 };
-use crate::{NO_PATCH, Perception, PerceptionConfig, PerceptionError, PerceptionOutput};
+use crate::truth::patch_majorities;
 
-/// Default first training seed (held-out evaluation uses 2_000_000 and up).
-pub const DEFAULT_TRAIN_SEED: u64 = 1_000_000;
-
-#[derive(Debug, thiserror::Error)]
-pub enum TrainError {
-    #[error("option {option}: {reason}")]
-    Options {
-        option: &'static str,
-        reason: String,
-    },
-    #[error("simulator, seed {seed}: {message}")]
-    Sim { seed: u64, message: String },
-    #[error("perception: {0}")]
-    Perception(#[from] PerceptionError),
-    #[error("{0}")]
-    Model(#[from] ModelError),
+/// Which part of training a frame's examples go to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Split {
+    /// Fits the logistic weights.
+    Fit,
+    /// Fits the Platt calibration, and gives the held-out scores.
+    Calibration,
 }
 
-#[derive(Clone, Debug)]
-pub struct TrainOptions {
-    pub scenes: u32,
-    pub seed: u64,
-    /// Scene i is of task `tasks[i % tasks.len()]`.
-    pub tasks: Vec<Task>,
-    /// Fraction of the scenes (the last ones) that fit the Platt calibration.
-    pub calibration_fraction: f64,
-    /// L2 penalty per unit of sample weight.
-    pub l2: f64,
-    /// Non-connection pairs kept per scene (uniformly subsampled, reweighted).
-    pub other_pairs_per_scene: usize,
-    pub perception: PerceptionConfig,
-    pub sim: SimConfig,
-}
-
-impl Default for TrainOptions {
-    fn default() -> Self {
-        TrainOptions {
-            scenes: 200,
-            seed: DEFAULT_TRAIN_SEED,
-            tasks: vec![Task::Clearing, Task::Search],
-            calibration_fraction: 0.25,
-            l2: 1e-4,
-            other_pairs_per_scene: 2000,
-            perception: PerceptionConfig::default(),
-            sim: SimConfig::default(),
-        }
-    }
-}
-
-/// Scores of one model on its held-out calibration scenes (after calibration).
+/// Scores of one model on its held-out calibration examples (after calibration).
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct HeldOutScores {
     pub pairs: usize,
@@ -82,63 +42,7 @@ pub struct HeldOutScores {
     pub ece: Option<f64>,
 }
 
-#[derive(Clone, Debug, Serialize)]
-pub struct TrainReport {
-    pub scenes: u32,
-    pub fit_scenes: u32,
-    pub calibration_scenes: u32,
-    pub connected: HeldOutScores,
-    pub other: HeldOutScores,
-    pub elapsed_s: f64,
-}
-
-/// Generate the scene for (`task`, `seed`) and render one frame (render noise seeded from the
-/// scene seed too).
-pub fn render_scene(
-    sim: &SimConfig,
-    catalogue: &Catalogue,
-    task: Task,
-    seed: u64,
-) -> Result<Frame, TrainError> {
-    let world = Scene::generate(sim, catalogue, task, seed).map_err(|e| TrainError::Sim {
-        seed,
-        message: e.to_string(),
-    })?;
-    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ 0xF4A3_E5C1_0B1D_2C37);
-    Ok(world.camera().render_frame(&world.snapshot(), &mut rng))
-}
-
-/// Ground-truth majority label of each patch: (label, pixels with that label, pixels).
-pub fn patch_majorities(out: &PerceptionOutput, labels: &[u16]) -> Vec<(u16, u32, u32)> {
-    let n = out.patches.len();
-    let mut pairs: Vec<(u16, u16)> = out
-        .patch_of_pixel
-        .iter()
-        .zip(labels)
-        .filter(|(p, _)| **p != NO_PATCH)
-        .map(|(&p, &l)| (p, l))
-        .collect();
-    pairs.sort_unstable();
-    let mut result = vec![(0u16, 0u32, 0u32); n];
-    let mut i = 0;
-    while i < pairs.len() {
-        let (p, l) = pairs[i];
-        let mut j = i;
-        while j < pairs.len() && pairs[j] == (p, l) {
-            j += 1;
-        }
-        let run = (j - i) as u32;
-        let r = &mut result[p as usize];
-        r.2 += run;
-        if run > r.1 {
-            r.0 = l;
-            r.1 = run;
-        }
-        i = j;
-    }
-    result
-}
-
+/// Examples of one model: expanded feature rows, targets and sample weights.
 #[derive(Default)]
 struct Rows {
     x: Vec<f32>,
@@ -152,87 +56,99 @@ impl Rows {
         self.y.push(y);
         self.w.push(w);
     }
+
+    /// (examples, positive examples).
+    fn counts(&self) -> (u64, u64) {
+        (
+            self.y.len() as u64,
+            self.y.iter().filter(|&&y| y).count() as u64,
+        )
+    }
 }
 
-/// Train a pair model. `progress` receives one line per finished scene.
-pub fn train(
-    opts: &TrainOptions,
-    progress: &mut dyn FnMut(&str),
-) -> Result<(PairModel, TrainReport), TrainError> {
-    if opts.scenes < 2 {
-        return Err(TrainError::Options {
-            option: "scenes",
-            reason: "at least 2 (fit and calibration scenes)".into(),
-        });
+/// The trained model's feature layout (base features plus their interaction products), with
+/// the buffers to compute one pair's row.
+struct Layout {
+    model: PairModel,
+    feats: Vec<f32>,
+    expanded: Vec<f32>,
+}
+
+impl Layout {
+    fn dim(&self) -> usize {
+        self.model.dim()
     }
-    if !(opts.calibration_fraction > 0.0 && opts.calibration_fraction < 1.0) {
-        return Err(TrainError::Options {
-            option: "calibration_fraction",
-            reason: "must be in (0, 1)".into(),
-        });
+
+    /// The expanded feature row of pair (a, b).
+    fn row(&mut self, graph: &PatchGraph, a: usize, b: usize) -> &[f32] {
+        pair_features(graph, a, b, &mut self.feats);
+        self.model.expand(&self.feats, &mut self.expanded);
+        &self.expanded
     }
-    if opts.tasks.is_empty() {
-        return Err(TrainError::Options {
-            option: "tasks",
-            reason: "at least one task".into(),
-        });
+}
+
+/// Labelled pair examples for the two models, split into weight fitting and calibration.
+pub struct PairExamples {
+    layout: Layout,
+    /// `[fit, calibration][connected, other]`.
+    sets: [[Rows; 2]; 2],
+}
+
+impl Default for PairExamples {
+    fn default() -> Self {
+        let mut model = PairModel::neutral();
+        model.interactions = default_interactions();
+        let dim = model.dim();
+        PairExamples {
+            layout: Layout {
+                model,
+                feats: vec![0.0; N_FEATURES],
+                expanded: vec![0.0; dim],
+            },
+            sets: Default::default(),
+        }
     }
-    if opts.seed.checked_add(opts.scenes as u64).is_none() {
-        return Err(TrainError::Options {
-            option: "seed",
-            reason: "seed + scenes overflows".into(),
-        });
-    }
-    let start = Instant::now();
-    let calibration_scenes =
-        ((opts.scenes as f64 * opts.calibration_fraction).round() as u32).clamp(1, opts.scenes - 1);
-    let fit_scenes = opts.scenes - calibration_scenes;
-    let catalogue = Catalogue::embedded().map_err(|e| TrainError::Sim {
-        seed: opts.seed,
-        message: e.to_string(),
-    })?;
-    let mut perception = Perception::new(opts.perception.clone(), PairModel::neutral())?;
-    let workspace = opts.sim.workspace.aabb();
-    let table_z = workspace.min[2];
-    let mut sets: [[Rows; 2]; 2] = Default::default(); // [fit, calibration][connected, other]
-    let mut feats = vec![0.0f32; N_FEATURES];
-    // The layout of the trained model: base features plus their interaction products.
-    let mut layout = PairModel::neutral();
-    layout.interactions = default_interactions();
-    let dim = layout.dim();
-    let mut expanded = vec![0.0f32; dim];
-    for i in 0..opts.scenes {
-        let seed = opts.seed + i as u64;
-        let task = opts.tasks[i as usize % opts.tasks.len()];
-        let frame = render_scene(&opts.sim, &catalogue, task, seed)?;
-        let out = perception.process(
-            &frame.points,
-            frame.width as usize,
-            frame.height as usize,
-            &frame.world_from_camera,
-            &workspace,
-            table_z,
-        )?;
-        let major = patch_majorities(&out, &frame.labels);
-        let graph = perception.last_graph();
+}
+
+/// The trained model and its held-out scores.
+#[derive(Clone, Debug)]
+pub struct PairFit {
+    pub model: PairModel,
+    pub connected: HeldOutScores,
+    pub other: HeldOutScores,
+}
+
+impl PairExamples {
+    /// Add the pairs of one processed frame with its per-pixel ground-truth `labels`: every
+    /// possible direct connection, and at most `other_pairs` other pairs drawn uniformly with
+    /// `subsample_seed`.
+    pub fn add_frame(
+        &mut self,
+        graph: &PatchGraph,
+        out: &PerceptionOutput,
+        labels: &[u16],
+        split: Split,
+        other_pairs: usize,
+        subsample_seed: u64,
+    ) {
+        let major = patch_majorities(out, labels);
+        let same = |a: usize, b: usize| major[a].0 == major[b].0;
+        let [connected, other] = &mut self.sets[usize::from(split == Split::Calibration)];
         let n = out.patches.len();
-        let split = usize::from(i >= fit_scenes);
         let mut others = Vec::new();
         for a in 0..n {
             for b in a + 1..n {
                 if graph.is_connection(a, b) {
-                    pair_features(graph, a, b, &mut feats);
-                    layout.expand(&feats, &mut expanded);
-                    sets[split][0].push(&expanded, major[a].0 == major[b].0, 1.0);
+                    connected.push(self.layout.row(graph, a, b), same(a, b), 1.0);
                 } else {
                     others.push((a, b));
                 }
             }
         }
         // Uniform subsample of the other pairs, reweighted to stand for all of them.
-        let keep = opts.other_pairs_per_scene.min(others.len());
+        let keep = other_pairs.min(others.len());
         if keep > 0 {
-            let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ 0x0DD5_EED5);
+            let mut rng = Xoshiro256PlusPlus::seed_from_u64(subsample_seed);
             for k in 0..keep {
                 let j = rng.random_range(k..others.len());
                 others.swap(k, j);
@@ -241,85 +157,59 @@ pub fn train(
             others.truncate(keep);
             others.sort_unstable_by_key(|&(a, b)| pair_index(n, a, b));
             for &(a, b) in &others {
-                pair_features(graph, a, b, &mut feats);
-                layout.expand(&feats, &mut expanded);
-                sets[split][1].push(&expanded, major[a].0 == major[b].0, w);
+                other.push(self.layout.row(graph, a, b), same(a, b), w);
             }
         }
-        progress(&format!(
-            "scene {}/{} seed {seed} {task:?}: {n} patches, {} connections, {:.1} ms",
-            i + 1,
-            opts.scenes,
-            out.connections.len(),
-            out.timings.total_ms
-        ));
     }
-    let [fit, calib] = &sets;
-    let mut models = Vec::new();
-    let mut scores = Vec::new();
-    for kind in 0..2 {
-        let name = if kind == 0 { "connected" } else { "other" };
-        let mut m = fit_logistic(&fit[kind].x, dim, &fit[kind].y, &fit[kind].w, opts.l2)
-            .map_err(|e| ModelError::Fit(format!("{name} pairs: {e}")))?;
-        let c = &calib[kind];
-        let raw: Vec<f32> = (0..c.y.len())
-            .map(|r| m.score(&c.x[r * dim..(r + 1) * dim]))
-            .collect();
-        let (a, b) = fit_platt(&raw, &c.y, &c.w);
-        m.platt_a = a;
-        m.platt_b = b;
-        scores.push(held_out(&m, c, dim));
-        models.push(m);
+
+    /// (pairs, positives) of the fit examples of the connection model, then of the other-pair
+    /// model.
+    pub fn fit_counts(&self) -> [(u64, u64); 2] {
+        [self.sets[0][0].counts(), self.sets[0][1].counts()]
     }
-    let other = models
-        .pop()
-        .ok_or_else(|| ModelError::Fit("no model".into()))?;
-    let connected = models
-        .pop()
-        .ok_or_else(|| ModelError::Fit("no model".into()))?;
-    let count = |r: &Rows| (r.y.len() as u64, r.y.iter().filter(|&&y| y).count() as u64);
-    let (cp, cpos) = count(&fit[0]);
-    let (op, opos) = count(&fit[1]);
-    let model = PairModel {
-        format: crate::model::MODEL_FORMAT.into(),
-        version: crate::model::MODEL_VERSION,
-        features: crate::features::FEATURE_NAMES
-            .iter()
-            .map(|s| s.to_string())
-            .collect(),
-        interactions: layout.interactions.clone(),
-        connected,
-        other,
-        training: TrainingInfo {
-            seed: opts.seed,
-            scenes: opts.scenes,
-            fit_scenes,
-            calibration_scenes,
-            tasks: opts
-                .tasks
-                .iter()
-                .map(|t| format!("{t:?}").to_lowercase())
-                .collect(),
-            connected_pairs: cp,
-            connected_positives: cpos,
-            other_pairs: op,
-            other_positives: opos,
-            l2: opts.l2,
-        },
-    };
-    let other_scores = scores.pop().unwrap_or_default();
-    let connected_scores = scores.pop().unwrap_or_default();
-    Ok((
-        model,
-        TrainReport {
-            scenes: opts.scenes,
-            fit_scenes,
-            calibration_scenes,
-            connected: connected_scores,
-            other: other_scores,
-            elapsed_s: start.elapsed().as_secs_f64(),
-        },
-    ))
+
+    /// Fit both models with L2 penalty `l2` (per unit of sample weight) and calibrate them;
+    /// `training` is recorded in the model file.
+    pub fn fit(&self, l2: f64, training: TrainingInfo) -> Result<PairFit, ModelError> {
+        let [fit, calibration] = &self.sets;
+        let dim = self.layout.dim();
+        let connected = fit_calibrated(&fit[0], &calibration[0], dim, l2, "connected")?;
+        let other = fit_calibrated(&fit[1], &calibration[1], dim, l2, "other")?;
+        Ok(PairFit {
+            model: PairModel {
+                format: MODEL_FORMAT.into(),
+                version: MODEL_VERSION,
+                features: FEATURE_NAMES.iter().map(|s| s.to_string()).collect(),
+                interactions: self.layout.model.interactions.clone(),
+                connected: connected.0,
+                other: other.0,
+                training,
+            },
+            connected: connected.1,
+            other: other.1,
+        })
+    }
+}
+
+/// A logistic model fitted on `fit`, Platt-calibrated on `calibration`, and its scores there.
+fn fit_calibrated(
+    fit: &Rows,
+    calibration: &Rows,
+    dim: usize,
+    l2: f64,
+    name: &str,
+) -> Result<(LogisticModel, HeldOutScores), ModelError> {
+    let mut m = fit_logistic(&fit.x, dim, &fit.y, &fit.w, l2)
+        .map_err(|e| ModelError::Fit(format!("{name} pairs: {e}")))?;
+    let c = calibration;
+    let raw: Vec<f32> = (0..c.y.len())
+        .map(|r| m.score(&c.x[r * dim..(r + 1) * dim]))
+        .collect();
+    let (a, b) = fit_platt(&raw, &c.y, &c.w);
+    m.platt_a = a;
+    m.platt_b = b;
+    let scores = held_out(&m, c, dim);
+    Ok((m, scores))
 }
 
 fn held_out(m: &LogisticModel, rows: &Rows, dim: usize) -> HeldOutScores {
@@ -332,124 +222,5 @@ fn held_out(m: &LogisticModel, rows: &Rows, dim: usize) -> HeldOutScores {
         auc: roc_auc(&p, &rows.y),
         brier: brier(&p, &rows.y),
         ece: expected_calibration_error(&p, &rows.y, 10),
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::eval::{EvalOptions, evaluate};
-
-    fn frame(task: Task, seed: u64) -> Frame {
-        let sim = SimConfig::default();
-        let catalogue = Catalogue::embedded().expect("embedded catalogue");
-        render_scene(&sim, &catalogue, task, seed).expect("scene")
-    }
-
-    /// One rendered search scene through the pipeline: pure patches, deterministic output, and
-    /// the same result without the table height (RANSAC, as for a replayed unlabelled PCD).
-    #[test]
-    fn simulated_frame_pure_deterministic_and_replayable() {
-        let f = frame(Task::Search, 4_000_000);
-        let ws = SimConfig::default().workspace.aabb();
-        let (w, h) = (f.width as usize, f.height as usize);
-        let mut p = Perception::with_defaults().expect("shipped model");
-        let out = p
-            .process(&f.points, w, h, &f.world_from_camera, &ws, 0.0)
-            .expect("valid frame");
-        assert!(out.patches.len() >= 5, "{} patches", out.patches.len());
-        let major = patch_majorities(&out, &f.labels);
-        let purity: f64 = major
-            .iter()
-            .map(|&(_, m, t)| m as f64 / t as f64)
-            .sum::<f64>()
-            / major.len() as f64;
-        assert!(purity > 0.97, "purity {purity}");
-        assert!(!out.connections.is_empty());
-        let again = p
-            .process(&f.points, w, h, &f.world_from_camera, &ws, 0.0)
-            .expect("valid frame");
-        assert_eq!(again.patch_of_pixel, out.patch_of_pixel);
-        assert_eq!(again.pair_probabilities, out.pair_probabilities);
-        // No labels, no table height: the RANSAC plane is the table and the patches barely move.
-        let replay = p
-            .process(&f.points, w, h, &f.world_from_camera, &ws, f32::NAN)
-            .expect("valid frame");
-        let plane = replay.plane.expect("table plane");
-        assert_eq!(plane.source, crate::PlaneSource::Ransac);
-        assert!(
-            plane.offset.abs() < 0.003 && plane.normal[2] > 0.99,
-            "{plane:?}"
-        );
-        let same = replay
-            .patch_of_pixel
-            .iter()
-            .zip(&out.patch_of_pixel)
-            .filter(|(a, b)| (**a == NO_PATCH) == (**b == NO_PATCH))
-            .count();
-        assert!(same as f64 > 0.99 * out.patch_of_pixel.len() as f64);
-    }
-
-    #[test]
-    fn training_is_deterministic_and_evaluation_refuses_training_seeds() {
-        let opts = TrainOptions {
-            scenes: 2,
-            seed: 4_100_000,
-            other_pairs_per_scene: 300,
-            ..TrainOptions::default()
-        };
-        let (m1, r1) = train(&opts, &mut |_| {}).expect("train");
-        let (m2, _) = train(&opts, &mut |_| {}).expect("train");
-        assert_eq!(m1, m2);
-        assert_eq!((r1.fit_scenes, r1.calibration_scenes), (1, 1));
-        assert_eq!(m1.training.seed, 4_100_000);
-        let reloaded = PairModel::from_json_str(&m1.to_json_string(), "trained").expect("parse");
-        assert_eq!(reloaded, m1);
-
-        let overlapping = EvalOptions {
-            scenes: 3,
-            seed: 4_099_999,
-            ..EvalOptions::default()
-        };
-        assert!(matches!(
-            evaluate(&m1, &overlapping, &mut |_| {}),
-            Err(TrainError::Options { option: "seed", .. })
-        ));
-        let held_out = EvalOptions {
-            scenes: 1,
-            seed: 4_200_000,
-            tasks: vec![Task::Clearing],
-            ..EvalOptions::default()
-        };
-        let report = evaluate(&m1, &held_out, &mut |_| {}).expect("evaluate");
-        let m = &report.overall;
-        assert_eq!(m.frames, 1);
-        assert!(m.purity > 0.9 && m.purity <= 1.0);
-        assert!(m.best_precision <= 1.0 && m.best_recall <= 1.0);
-        assert!(m.pair_auc_all.is_some_and(|a| (0.0..=1.0).contains(&a)));
-        assert_eq!(report.by_task.len(), 1);
-    }
-
-    #[test]
-    fn bad_training_options() {
-        let one = TrainOptions {
-            scenes: 1,
-            ..TrainOptions::default()
-        };
-        assert!(matches!(
-            train(&one, &mut |_| {}),
-            Err(TrainError::Options {
-                option: "scenes",
-                ..
-            })
-        ));
-        let overflow = TrainOptions {
-            seed: u64::MAX,
-            ..TrainOptions::default()
-        };
-        assert!(matches!(
-            train(&overflow, &mut |_| {}),
-            Err(TrainError::Options { option: "seed", .. })
-        ));
     }
 }

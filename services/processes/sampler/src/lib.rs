@@ -231,14 +231,14 @@ pub fn run(args: SamplerArgs) -> anyhow::Result<()> {
                     + Duration::from_secs_f64(
                         (config.budget_ms - config.publish_reserve_ms).max(1.0) / 1e3,
                     );
-                let out = match p.process(
+                let out = match p.process(&jumble_types::CameraFrame {
                     points,
-                    header.width as usize,
-                    header.height as usize,
-                    &header.world_from_camera,
-                    &header.workspace,
-                    header.table_z,
-                ) {
+                    width: header.width as usize,
+                    height: header.height as usize,
+                    world_from_camera: header.world_from_camera,
+                    workspace: header.workspace,
+                    table_z: header.table_z,
+                }) {
                     Ok(out) => out,
                     Err(e) => {
                         dropped_frames += 1;

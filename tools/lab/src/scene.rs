@@ -1,0 +1,155 @@
+//! Simulated scenes for training and evaluation: scene (task, seed) is generated, rendered
+//! (render noise seeded from the scene seed too) and handed to the perception with the
+//! simulator's workspace and table height.
+
+use jumble_perception::{Perception, PerceptionOutput};
+use jumble_sim::{Catalogue, Frame, Scene, SimConfig};
+use jumble_types::{Aabb, CameraFrame, Task};
+use rand::SeedableRng;
+use rand_xoshiro::Xoshiro256PlusPlus;
+
+use crate::LabError;
+
+/// Generate the scene for (`task`, `seed`) and render one frame.
+pub fn render_scene(
+    sim: &SimConfig,
+    catalogue: &Catalogue,
+    task: Task,
+    seed: u64,
+) -> Result<Frame, LabError> {
+    let world = Scene::generate(sim, catalogue, task, seed).map_err(|e| LabError::Sim {
+        seed,
+        message: e.to_string(),
+    })?;
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ 0xF4A3_E5C1_0B1D_2C37);
+    Ok(world.camera().render_frame(&world.snapshot(), &mut rng))
+}
+
+/// The scenes of one simulator configuration, with the brick catalogue they are built from.
+pub struct Scenes {
+    sim: SimConfig,
+    catalogue: Catalogue,
+    workspace: Aabb,
+}
+
+impl Scenes {
+    /// `first_seed` names the run in the error when the catalogue cannot be loaded.
+    pub fn new(sim: &SimConfig, first_seed: u64) -> Result<Scenes, LabError> {
+        let catalogue = Catalogue::embedded().map_err(|e| LabError::Sim {
+            seed: first_seed,
+            message: e.to_string(),
+        })?;
+        Ok(Scenes {
+            sim: sim.clone(),
+            catalogue,
+            workspace: sim.workspace.aabb(),
+        })
+    }
+
+    pub fn render(&self, task: Task, seed: u64) -> Result<Frame, LabError> {
+        render_scene(&self.sim, &self.catalogue, task, seed)
+    }
+
+    /// `frame` as the perception sees it: the workspace box, and the table at the workspace
+    /// floor unless `unknown_table` (NaN, so the RANSAC plane is used as for real frames).
+    pub fn view<'a>(&self, frame: &'a Frame, unknown_table: bool) -> CameraFrame<'a> {
+        CameraFrame {
+            points: &frame.points,
+            width: frame.width as usize,
+            height: frame.height as usize,
+            world_from_camera: frame.world_from_camera,
+            workspace: self.workspace,
+            table_z: if unknown_table {
+                f32::NAN
+            } else {
+                self.workspace.min[2]
+            },
+        }
+    }
+
+    /// Render scene (`task`, `seed`) and run `perception` on it.
+    pub fn perceive(
+        &self,
+        perception: &mut Perception,
+        task: Task,
+        seed: u64,
+        unknown_table: bool,
+    ) -> Result<(Frame, PerceptionOutput), LabError> {
+        let frame = self.render(task, seed)?;
+        let out = perception.process(&self.view(&frame, unknown_table))?;
+        Ok((frame, out))
+    }
+}
+
+/// The progress line's account of one perceived scene.
+pub(crate) fn summary(out: &PerceptionOutput) -> String {
+    format!(
+        "{} patches, {} connections, {:.1} ms",
+        out.patches.len(),
+        out.connections.len(),
+        out.timings.total_ms
+    )
+}
+
+/// Checks every run over scenes shares: at least one task, and seeds `seed..seed + scenes`
+/// that do not overflow. Returns the end of the seed range.
+pub(crate) fn check_seed_range(seed: u64, scenes: u32, tasks: &[Task]) -> Result<u64, LabError> {
+    if tasks.is_empty() {
+        return Err(LabError::Options {
+            option: "tasks",
+            reason: "at least one task".into(),
+        });
+    }
+    seed.checked_add(scenes as u64).ok_or(LabError::Options {
+        option: "seed",
+        reason: "seed + scenes overflows".into(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jumble_perception::truth::patch_majorities;
+    use jumble_perception::{NO_PATCH, PlaneSource};
+
+    /// One rendered search scene through the pipeline: pure patches, deterministic output, and
+    /// the same result without the table height (RANSAC, as for a replayed unlabelled PCD).
+    #[test]
+    fn simulated_frame_pure_deterministic_and_replayable() {
+        let scenes = Scenes::new(&SimConfig::default(), 4_000_000).expect("embedded catalogue");
+        let f = scenes.render(Task::Search, 4_000_000).expect("scene");
+        let known = CameraFrame {
+            table_z: 0.0,
+            ..scenes.view(&f, false)
+        };
+        let mut p = Perception::with_defaults().expect("shipped model");
+        let out = p.process(&known).expect("valid frame");
+        assert!(out.patches.len() >= 5, "{} patches", out.patches.len());
+        let major = patch_majorities(&out, &f.labels);
+        let purity: f64 = major
+            .iter()
+            .map(|&(_, m, t)| m as f64 / t as f64)
+            .sum::<f64>()
+            / major.len() as f64;
+        assert!(purity > 0.97, "purity {purity}");
+        assert!(!out.connections.is_empty());
+        let again = p.process(&known).expect("valid frame");
+        assert_eq!(again.patch_of_pixel, out.patch_of_pixel);
+        assert_eq!(again.pair_probabilities, out.pair_probabilities);
+        // No labels, no table height: the RANSAC plane is the table and the patches barely move.
+        let replay = p.process(&scenes.view(&f, true)).expect("valid frame");
+        let plane = replay.plane.expect("table plane");
+        assert_eq!(plane.source, PlaneSource::Ransac);
+        assert!(
+            plane.offset.abs() < 0.003 && plane.normal[2] > 0.99,
+            "{plane:?}"
+        );
+        let same = replay
+            .patch_of_pixel
+            .iter()
+            .zip(&out.patch_of_pixel)
+            .filter(|(a, b)| (**a == NO_PATCH) == (**b == NO_PATCH))
+            .count();
+        assert!(same as f64 > 0.99 * out.patch_of_pixel.len() as f64);
+    }
+}
