@@ -93,7 +93,7 @@ impl NormalScratch {
     /// Per-pixel 3D differences to the right and lower neighbour on the same surface: channels
     /// 0..3 horizontal difference, 3 its count, 4..7 vertical, 7 count.
     fn gradients(&mut self, cfg: &PerceptionConfig, points: &[PointXYZRGB], pre: &Preprocessed) {
-        let (roi, rw, width, fg) = (self.roi, self.rw, pre.width, &pre.foreground);
+        let (roi, width, fg) = (self.roi, pre.width, &pre.foreground);
         for v in roi.v0..=roi.v1 {
             for u in roi.u0..=roi.u1 {
                 let px = v * width + u;
@@ -102,7 +102,8 @@ impl NormalScratch {
                 }
                 let p = points[px];
                 let limit = cfg.depth_step_limit(p.z);
-                let g = &mut self.grad[(v - roi.v0) * rw + (u - roi.u0)];
+                let i = self.index(u, v);
+                let g = &mut self.grad[i];
                 if u < roi.u1 && fg[px + 1] {
                     let q = points[px + 1];
                     if (q.z - p.z).abs() < limit {
@@ -127,14 +128,14 @@ impl NormalScratch {
 
     /// The normal of each foreground pixel from its box-filtered gradients, facing the camera.
     fn normals_from_gradients(&mut self, points: &[PointXYZRGB], pre: &Preprocessed) {
-        let (roi, rw, width) = (self.roi, self.rw, pre.width);
+        let (roi, width) = (self.roi, pre.width);
         for v in roi.v0..=roi.v1 {
             for u in roi.u0..=roi.u1 {
                 let px = v * width + u;
                 if !pre.foreground[px] {
                     continue;
                 }
-                let i = (v - roi.v0) * rw + (u - roi.u0);
+                let i = self.index(u, v);
                 let g = self.grad[i];
                 if g[3] < MIN_DIFFERENCES || g[7] < MIN_DIFFERENCES {
                     continue;
@@ -159,10 +160,10 @@ impl NormalScratch {
 
     /// Curvature from the normal change to the four pixels at distance r on the same surface.
     fn curvature(&mut self, cfg: &PerceptionConfig, points: &[PointXYZRGB], width: usize) {
-        let (roi, rw, r) = (self.roi, self.rw, cfg.normal_radius as usize);
+        let (roi, r) = (self.roi, cfg.normal_radius as usize);
         for v in roi.v0..=roi.v1 {
             for u in roi.u0..=roi.u1 {
-                let i = (v - roi.v0) * rw + (u - roi.u0);
+                let i = self.index(u, v);
                 if !self.valid[i] {
                     continue;
                 }
@@ -178,7 +179,7 @@ impl NormalScratch {
                     (v + r <= roi.v1).then(|| (u, v + r)),
                 ];
                 for (qu, qv) in candidates.into_iter().flatten() {
-                    let j = (qv - roi.v0) * rw + (qu - roi.u0);
+                    let j = self.index(qu, qv);
                     if self.valid[j] && (points[qv * width + qu].z - z).abs() < limit {
                         sum += 1.0 - dot(nrm, self.normal[j]);
                         count += 1;
