@@ -226,16 +226,8 @@ impl Stage {
             None => oracle_belief(work, &self.config, stats),
             Some(perception) => {
                 let deadline = work.budget.deadline(self.config.publish_reserve_ms, 1.0);
-                let f = work.frame;
                 let out = perception
-                    .process(
-                        f.points,
-                        f.width,
-                        f.height,
-                        &f.world_from_camera,
-                        &f.workspace,
-                        f.table_z,
-                    )
+                    .process(work.frame)
                     .map_err(|e| format!("perception failed: {e}"))?;
                 record_perception(stats, work.header.frame_id, &out.timings);
                 learned_belief(work, out, &self.config, &self.grasp, deadline, stats)
