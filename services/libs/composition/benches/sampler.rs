@@ -18,6 +18,7 @@ use jumble_composition::{
     CompositionSampler, FailedGrasp, FailedGraspTable, HiddenObjectConfig, OcclusionModel,
     SamplerConfig, TimeSplit, Workspace, condition, synthetic,
 };
+use jumble_types::time::thread_cpu_ns;
 use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
@@ -78,18 +79,6 @@ fn print_time_split() {
 /// This thread's CPU time, in nanoseconds.
 struct ThreadCpuTime;
 
-fn thread_cpu_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_THREAD_CPUTIME_ID is always available
-    // on Linux.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID) failed");
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
-
 struct NanosFormatter;
 
 impl ValueFormatter for NanosFormatter {
@@ -148,8 +137,10 @@ impl Measurement for ThreadCpuTime {
     }
 }
 
-fn bench_sampler_cpu(c: &mut Criterion<ThreadCpuTime>) {
-    let mut group = c.benchmark_group("sample_cpu");
+/// `name/N`: one full sampler run per iteration on the graph of N patches, a new seed each time,
+/// measured with `M`.
+fn sampler_group<M: Measurement>(c: &mut Criterion<M>, name: &str) {
+    let mut group = c.benchmark_group(name);
     group.sample_size(20);
     for n in SIZES {
         let problem = graph(n);
@@ -168,25 +159,13 @@ fn bench_sampler_cpu(c: &mut Criterion<ThreadCpuTime>) {
     group.finish();
 }
 
+fn bench_sampler_cpu(c: &mut Criterion<ThreadCpuTime>) {
+    sampler_group(c, "sample_cpu");
+}
+
 fn bench_sampler(c: &mut Criterion) {
     print_time_split();
-    let mut group = c.benchmark_group("sample");
-    group.sample_size(20);
-    for n in SIZES {
-        let problem = graph(n);
-        let mut seed = 0;
-        group.bench_with_input(BenchmarkId::from_parameter(n), &problem, |b, problem| {
-            b.iter(|| {
-                seed += 1;
-                let config = SamplerConfig {
-                    seed,
-                    ..SamplerConfig::default()
-                };
-                black_box(CompositionSampler::sample(problem, &config, None).expect("samples"))
-            })
-        });
-    }
-    group.finish();
+    sampler_group(c, "sample");
 }
 
 /// Patch points for the 40-patch scene: a 2 cm square of 64 points per patch at a random place

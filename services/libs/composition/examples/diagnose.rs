@@ -2,16 +2,11 @@
 //! (robust on a loaded machine, unlike wall time):
 //! `cargo run --release -p jumble-composition --example diagnose -- 40 [runs] [budget_ms]`
 use jumble_composition::{CompositionSampler, SamplerConfig, synthetic};
+use jumble_types::time::thread_cpu_ns;
 
+/// This thread's CPU time, in milliseconds.
 fn thread_cpu_ms() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    assert_eq!(rc, 0, "clock_gettime failed");
-    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
+    thread_cpu_ns() as f64 * 1e-6
 }
 
 fn main() {

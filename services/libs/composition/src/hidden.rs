@@ -188,6 +188,111 @@ pub fn hidden_object_probability(expected_objects: f64) -> f64 {
     0.5 * erfc(z / std::f64::consts::SQRT_2)
 }
 
+/// The inputs of [`OcclusionModel::new`]: a valid config, a proper workspace box, a finite
+/// camera, one redness in [0, 1] per patch.
+fn validate_inputs(
+    config: &HiddenObjectConfig,
+    patches: usize,
+    redness: &[f32],
+    camera: [f32; 3],
+    workspace: &Workspace,
+) -> Result<(), HiddenObjectError> {
+    let a = config.voxel_size;
+    if !(a.is_finite() && a > 0.0) {
+        return Err(HiddenObjectError::BadVoxelSize(a));
+    }
+    let box_ok = (0..3).all(|k| {
+        workspace.min[k].is_finite()
+            && workspace.max[k].is_finite()
+            && workspace.min[k] < workspace.max[k]
+    });
+    if !box_ok {
+        return Err(HiddenObjectError::BadWorkspace {
+            min: workspace.min,
+            max: workspace.max,
+        });
+    }
+    if !camera.iter().all(|c| c.is_finite()) {
+        return Err(HiddenObjectError::BadCamera(camera));
+    }
+    if !(config.min_visible_fraction > 0.0 && config.min_visible_fraction <= 1.0) {
+        return Err(HiddenObjectError::BadVisibleFraction(
+            config.min_visible_fraction,
+        ));
+    }
+    let [lo, hi] = config.red_probability_range;
+    if !(0.0 <= lo && lo <= hi && hi <= 1.0) {
+        return Err(HiddenObjectError::BadRedRange(config.red_probability_range));
+    }
+    if redness.len() != patches {
+        return Err(HiddenObjectError::RednessCount {
+            redness: redness.len(),
+            patches,
+        });
+    }
+    if let Some((patch, &value)) = redness
+        .iter()
+        .enumerate()
+        .find(|(_, r)| !(0.0..=1.0).contains(*r))
+    {
+        return Err(HiddenObjectError::BadRedness { patch, value });
+    }
+    Ok(())
+}
+
+/// What one patch hides: the shadow volumes of its voxels, and its points' mean height
+/// (`None` for a patch without points).
+struct PatchShadow {
+    volume: f64,
+    mean_z: Option<f64>,
+}
+
+impl PatchShadow {
+    /// Bins the points of patch number `patch` into voxels of edge `a`, each represented by its
+    /// points' mean, and sums the voxels' shadows from `camera` to the workspace boundary.
+    fn of(
+        patch: usize,
+        points: &[[f32; 3]],
+        a: f64,
+        camera: [f64; 3],
+        workspace: &Workspace,
+    ) -> Result<PatchShadow, HiddenObjectError> {
+        // Voxel -> (sum of points, count).
+        let mut voxels: HashMap<[i64; 3], ([f64; 3], u32)> = HashMap::new();
+        let mut z_sum = 0.0;
+        for (index, p) in points.iter().enumerate() {
+            if !p.iter().all(|c| c.is_finite()) {
+                return Err(HiddenObjectError::BadPoint {
+                    patch,
+                    point: index,
+                    value: *p,
+                });
+            }
+            let q = p.map(f64::from);
+            z_sum += q[2];
+            let key = q.map(|c| (c / a).floor() as i64);
+            let entry = voxels.entry(key).or_insert(([0.0; 3], 0));
+            for (sum, c) in entry.0.iter_mut().zip(q) {
+                *sum += c;
+            }
+            entry.1 += 1;
+        }
+        let mut volume = 0.0;
+        for (sum, count) in voxels.values() {
+            let centre = sum.map(|s| s / f64::from(*count));
+            let r1 = ((centre[0] - camera[0]).powi(2)
+                + (centre[1] - camera[1]).powi(2)
+                + (centre[2] - camera[2]).powi(2))
+            .sqrt();
+            if let Some(r2) = exit_distance(camera, centre, workspace) {
+                volume += shadow_volume(a, r1, r2);
+            }
+        }
+        let mean_z = (!points.is_empty()).then(|| z_sum / points.len() as f64);
+        Ok(PatchShadow { volume, mean_z })
+    }
+}
+
 impl OcclusionModel {
     /// Builds the model from the patches' points (world frame), their redness in [0, 1], the
     /// camera origin and the workspace box.
@@ -198,48 +303,9 @@ impl OcclusionModel {
         workspace: Workspace,
         config: HiddenObjectConfig,
     ) -> Result<Self, HiddenObjectError> {
-        let a = config.voxel_size;
-        if !(a.is_finite() && a > 0.0) {
-            return Err(HiddenObjectError::BadVoxelSize(a));
-        }
-        let box_ok = (0..3).all(|k| {
-            workspace.min[k].is_finite()
-                && workspace.max[k].is_finite()
-                && workspace.min[k] < workspace.max[k]
-        });
-        if !box_ok {
-            return Err(HiddenObjectError::BadWorkspace {
-                min: workspace.min,
-                max: workspace.max,
-            });
-        }
-        if !camera.iter().all(|c| c.is_finite()) {
-            return Err(HiddenObjectError::BadCamera(camera));
-        }
-        if !(config.min_visible_fraction > 0.0 && config.min_visible_fraction <= 1.0) {
-            return Err(HiddenObjectError::BadVisibleFraction(
-                config.min_visible_fraction,
-            ));
-        }
-        let [lo, hi] = config.red_probability_range;
-        if !(0.0 <= lo && lo <= hi && hi <= 1.0) {
-            return Err(HiddenObjectError::BadRedRange(config.red_probability_range));
-        }
-        if redness.len() != patches.len() {
-            return Err(HiddenObjectError::RednessCount {
-                redness: redness.len(),
-                patches: patches.len(),
-            });
-        }
-        if let Some((patch, &value)) = redness
-            .iter()
-            .enumerate()
-            .find(|(_, r)| !(0.0..=1.0).contains(*r))
-        {
-            return Err(HiddenObjectError::BadRedness { patch, value });
-        }
+        validate_inputs(&config, patches.len(), redness, camera, &workspace)?;
         let camera = camera.map(f64::from);
-        let a = f64::from(a);
+        let a = f64::from(config.voxel_size);
         let floor = f64::from(workspace.min[2]);
         let mut patch_hidden_volume = Vec::with_capacity(patches.len());
         let mut patch_point_count = Vec::with_capacity(patches.len());
@@ -247,42 +313,12 @@ impl OcclusionModel {
         let mut height_count = 0usize;
         for (patch, points) in patches.iter().enumerate() {
             let points = points.as_ref();
-            // Voxel -> (sum of points, count): each voxel is represented by its points' mean.
-            let mut voxels: HashMap<[i64; 3], ([f64; 3], u32)> = HashMap::new();
-            let mut z_sum = 0.0;
-            for (index, p) in points.iter().enumerate() {
-                if !p.iter().all(|c| c.is_finite()) {
-                    return Err(HiddenObjectError::BadPoint {
-                        patch,
-                        point: index,
-                        value: *p,
-                    });
-                }
-                let q = p.map(f64::from);
-                z_sum += q[2];
-                let key = q.map(|c| (c / a).floor() as i64);
-                let entry = voxels.entry(key).or_insert(([0.0; 3], 0));
-                for (sum, c) in entry.0.iter_mut().zip(q) {
-                    *sum += c;
-                }
-                entry.1 += 1;
-            }
-            let mut volume = 0.0;
-            for (sum, count) in voxels.values() {
-                let centre = sum.map(|s| s / f64::from(*count));
-                let r1 = ((centre[0] - camera[0]).powi(2)
-                    + (centre[1] - camera[1]).powi(2)
-                    + (centre[2] - camera[2]).powi(2))
-                .sqrt();
-                if let Some(r2) = exit_distance(camera, centre, &workspace) {
-                    volume += shadow_volume(a, r1, r2);
-                }
-            }
-            if !points.is_empty() {
-                height_sum += z_sum / points.len() as f64 - floor;
+            let shadow = PatchShadow::of(patch, points, a, camera, &workspace)?;
+            if let Some(mean_z) = shadow.mean_z {
+                height_sum += mean_z - floor;
                 height_count += 1;
             }
-            patch_hidden_volume.push(volume);
+            patch_hidden_volume.push(shadow.volume);
             patch_point_count.push(points.len());
         }
         let hidden_volume: f64 = patch_hidden_volume.iter().sum();

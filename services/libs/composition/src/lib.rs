@@ -1,15 +1,20 @@
 //! Anytime MCMC over object compositions (Pajarinen, Lundell, Kyrki, T-RO 2022, Sec. IV).
 //!
-//! * [`CompositionProblem`]: n patches, `p_same` (P(c_ij = 1)), the possible direct connections.
-//! * [`CompositionSampler::sample`]: Algorithm 3 (coupling from the past from all-connected,
+//! - [`CompositionProblem`]: n patches, `p_same` (P(c_ij = 1)), the possible direct
+//!   connections (Sec. IV-A); at most [`MAX_PROBLEM_PATCHES`] patches, the MCMC's own limit.
+//! - [`CompositionSampler::sample`]: Algorithm 3 (coupling from the past from all-connected,
 //!   all-disconnected and N_START - 2 random states) then Algorithm 2 (sampling on, doubling the
 //!   horizon until the minimum ESS over connections reaches N_ESS or T_MAX states are drawn),
 //!   pruned evenly to |H|; each step is Algorithm 1. Anytime: with a deadline it returns what it
-//!   has, and says how good it is ([`SamplerStats`]).
-//! * [`condition`]: reweighting by the grasp history (Eq. 1-2) through a
+//!   has, and says how good it is ([`SamplerStats`]). [`SamplerConfig`]'s defaults are the
+//!   paper's settings (Sec. VI).
+//! - [`Composition`]: one particle, patch labels and weight; [`merge_duplicates`] and
+//!   [`same_object_marginals`] summarise a particle set.
+//! - [`condition`]: reweighting by the grasp history (Eq. 1-2) through a
 //!   [`HypothesisLikelihood`].
-//! * [`OcclusionModel::hallucinate`]: hidden objects behind hypotheses (Sec. IV-D).
-//! * [`exact`]: the chain's exact stationary distribution for small problems (validation).
+//! - [`OcclusionModel::hallucinate`]: hidden objects behind hypotheses (Sec. IV-D).
+//! - [`exact`]: the chain's exact stationary distribution for small problems (validation).
+//! - [`synthetic`]: random patch graphs for tests and benchmarks.
 //!
 //! No IPC here: data and a deadline in, data out.
 //!
@@ -58,7 +63,8 @@ pub use hidden::{
     OcclusionModel, Workspace, hidden_object_probability,
 };
 pub use problem::{
-    CompositionProblem, MAX_EDGES, MAX_PATCHES, ProblemError, ProblemFile, SYMMETRY_TOLERANCE,
+    CompositionProblem, MAX_PROBLEM_EDGES, MAX_PROBLEM_PATCHES, ProblemError, ProblemFile,
+    SYMMETRY_TOLERANCE,
 };
 pub use sampler::{
     CompositionSampler, ConfigError, MAX_T_MAX, SampleResult, SamplerConfig, SamplerStats,

@@ -3,19 +3,21 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Most patches one problem may have. The sampler keeps patch sets as fixed-width bitsets
-/// (at most 16 words); the wire format caps a frame at 256 patches anyway.
-pub const MAX_PATCHES: usize = 1024;
+/// Most patches one problem may have: the MCMC's own limit, because the sampler keeps patch
+/// sets as fixed-width bitsets of at most 16 words. The wire caps a frame lower, at
+/// `jumble_types::belief::MAX_PATCHES`; problems from files and benches may go up to this.
+pub const MAX_PROBLEM_PATCHES: usize = 1024;
 
 /// Most possible direct connections one problem may have (edge indices are stored as `u32`).
-pub const MAX_EDGES: usize = 1 << 24;
+/// The wire's cap is `jumble_types::belief::MAX_EDGES`.
+pub const MAX_PROBLEM_EDGES: usize = 1 << 24;
 
 /// Why a problem was rejected. Every variant names the offending entry.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ProblemError {
-    #[error("too many patches: {n} (at most {MAX_PATCHES})")]
+    #[error("too many patches: {n} (at most {MAX_PROBLEM_PATCHES})")]
     TooManyPatches { n: usize },
-    #[error("too many possible direct connections: {count} (at most {MAX_EDGES})")]
+    #[error("too many possible direct connections: {count} (at most {MAX_PROBLEM_EDGES})")]
     TooManyEdges { count: usize },
     #[error("p_same has {rows} rows but n is {n}")]
     WrongRowCount { rows: usize, n: usize },
@@ -79,7 +81,7 @@ pub struct CompositionProblem {
 impl CompositionProblem {
     /// Builds a problem from a row-major `n * n` matrix and edge list, validating everything.
     pub fn new(n: usize, p_same: Vec<f64>, edges: &[[i64; 2]]) -> Result<Self, ProblemError> {
-        if n > MAX_PATCHES {
+        if n > MAX_PROBLEM_PATCHES {
             return Err(ProblemError::TooManyPatches { n });
         }
         let expected = n * n;
@@ -89,7 +91,7 @@ impl CompositionProblem {
                 expected,
             });
         }
-        if edges.len() > MAX_EDGES {
+        if edges.len() > MAX_PROBLEM_EDGES {
             return Err(ProblemError::TooManyEdges { count: edges.len() });
         }
         let mut p = p_same;
@@ -320,7 +322,7 @@ mod tests {
             })
         ));
         assert!(matches!(
-            CompositionProblem::new(MAX_PATCHES + 1, Vec::new(), &[]),
+            CompositionProblem::new(MAX_PROBLEM_PATCHES + 1, Vec::new(), &[]),
             Err(ProblemError::TooManyPatches { .. })
         ));
     }

@@ -223,7 +223,7 @@ impl CompositionSampler {
             1 => run::<1>(&kernel, config, deadline),
             2 => run::<2>(&kernel, config, deadline),
             3 | 4 => run::<4>(&kernel, config, deadline),
-            // CompositionProblem caps n at MAX_PATCHES = 1024 = 16 words.
+            // CompositionProblem caps n at MAX_PROBLEM_PATCHES = 1024 = 16 words.
             _ => run::<16>(&kernel, config, deadline),
         };
         result.stats.time.setup_ms = setup_ms;
@@ -249,10 +249,39 @@ struct WorkClock {
     deadline: Option<Instant>,
     /// When CFTP must stop (its share of the budget).
     cftp_deadline: Option<Instant>,
+    /// The predicted time of the final pruning.
+    prune_estimate: Duration,
+    /// The time kept back now: the pruning, and once an ESS was timed, one more of it.
     reserve: Duration,
 }
 
 impl WorkClock {
+    /// The clock for a run keeping `prune_estimate` back for the end; CFTP gets
+    /// `cftp_budget_fraction` of the time left before the deadline.
+    fn new(
+        deadline: Option<Instant>,
+        cftp_budget_fraction: f64,
+        prune_estimate: Duration,
+    ) -> WorkClock {
+        let now = Instant::now();
+        WorkClock {
+            deadline,
+            cftp_deadline: deadline.map(|d| {
+                now + d
+                    .saturating_duration_since(now)
+                    .mul_f64(cftp_budget_fraction)
+            }),
+            prune_estimate,
+            reserve: prune_estimate,
+        }
+    }
+
+    /// Keep back time for one more ESS evaluation on a chain up to twice as long (the last
+    /// one took `ess_time`), and the final pruning.
+    fn reserve_for_ess(&mut self, ess_time: Duration) {
+        self.reserve = self.prune_estimate + ess_time * 2;
+    }
+
     fn expired(&self) -> bool {
         self.deadline
             .is_some_and(|d| Instant::now() + self.reserve >= d)
@@ -270,6 +299,32 @@ struct CftpOutcome<const W: usize> {
     coalesced: bool,
     interrupted: bool,
     chain_updates: u64,
+}
+
+impl<const W: usize> CftpOutcome<W> {
+    /// The outcome with the first of the last run's `chains` as its state (the one chain left
+    /// when they coalesced), or the first start state when no run could be made.
+    fn from_chains(
+        mut chains: Vec<ChainState<W>>,
+        mut initial: Vec<ChainState<W>>,
+        horizon: usize,
+        coalesced: bool,
+        interrupted: bool,
+        chain_updates: u64,
+    ) -> Self {
+        let state = if chains.is_empty() {
+            initial.swap_remove(0)
+        } else {
+            chains.swap_remove(0)
+        };
+        CftpOutcome {
+            state,
+            horizon,
+            coalesced,
+            interrupted,
+            chain_updates,
+        }
+    }
 }
 
 /// Merges identical chains (same connections means same state from here on).
@@ -321,20 +376,8 @@ fn cftp<const W: usize>(
     let horizon_cap = config.t_max.max(2);
     loop {
         if horizon * 2 > horizon_cap {
-            // T_MAX reached without coalescing: go on from one of the last run's chains (or
-            // the all-connected start if no run could be made).
-            let state = if chains.is_empty() {
-                initial.swap_remove(0)
-            } else {
-                chains.swap_remove(0)
-            };
-            return CftpOutcome {
-                state,
-                horizon,
-                coalesced: false,
-                interrupted: false,
-                chain_updates: updates,
-            };
+            // T_MAX reached without coalescing.
+            return CftpOutcome::from_chains(chains, initial, horizon, false, false, updates);
         }
         horizon *= 2;
         while randoms.len() < horizon {
@@ -353,19 +396,8 @@ fn cftp<const W: usize>(
             continue;
         }
         if clock.cftp_expired() {
-            // Out of time before this run could start: go on from a start state.
-            let state = if chains.is_empty() {
-                initial.swap_remove(0)
-            } else {
-                chains.swap_remove(0)
-            };
-            return CftpOutcome {
-                state,
-                horizon,
-                coalesced: false,
-                interrupted: true,
-                chain_updates: updates,
-            };
+            // Out of time before this run could start.
+            return CftpOutcome::from_chains(chains, initial, horizon, false, true, updates);
         }
         chains.clone_from(&initial);
         for t in (0..horizon).rev() {
@@ -380,26 +412,181 @@ fn cftp<const W: usize>(
             if updates >= next_check {
                 next_check = updates + CFTP_CHECK_UPDATES;
                 if clock.cftp_expired() {
-                    return CftpOutcome {
-                        state: chains.swap_remove(0),
-                        horizon,
-                        coalesced: false,
-                        interrupted: true,
-                        chain_updates: updates,
-                    };
+                    return CftpOutcome::from_chains(
+                        chains, initial, horizon, false, true, updates,
+                    );
                 }
             }
         }
         merge_identical(&mut chains);
         if chains.len() == 1 {
-            return CftpOutcome {
-                state: chains.swap_remove(0),
-                horizon,
-                coalesced: true,
-                interrupted: false,
-                chain_updates: updates,
+            return CftpOutcome::from_chains(chains, initial, horizon, true, false, updates);
+        }
+    }
+}
+
+/// The sampler's three independent random streams, all from `config.seed`: CFTP's per-time-step
+/// randoms, CFTP's random start states and Algorithm 2's chain steps.
+struct Streams {
+    cftp_randoms: Xoshiro256PlusPlus,
+    cftp_starts: Xoshiro256PlusPlus,
+    chain: Xoshiro256PlusPlus,
+}
+
+impl Streams {
+    fn new(seed: u64) -> Streams {
+        let cftp_randoms = Xoshiro256PlusPlus::seed_from_u64(seed);
+        let mut cftp_starts = cftp_randoms.clone();
+        cftp_starts.jump();
+        let mut chain = cftp_starts.clone();
+        chain.jump();
+        Streams {
+            cftp_randoms,
+            cftp_starts,
+            chain,
+        }
+    }
+}
+
+/// Algorithm 2's chain. H[0] is the CFTP state; H[t] is recorded as the flips that lead to it,
+/// so the chain costs memory only when it changes; `traces` keeps every `stride`-th state
+/// bit-packed per connection for the ESS.
+struct RecordedChain<const W: usize> {
+    first: ChainState<W>,
+    state: ChainState<W>,
+    traces: ConnectionTraces,
+    /// (position, connection) of every change of state.
+    flips: Vec<(u32, u32)>,
+    /// States drawn so far, H[0] included.
+    len: usize,
+    stride: usize,
+}
+
+impl<const W: usize> RecordedChain<W> {
+    fn new(kernel: &Kernel, start: &ChainState<W>) -> Self {
+        let edge_count = kernel.edge_count();
+        // A connection can only change when it is picked (probability 1/E per step), so its
+        // integrated autocorrelation time is about 2E steps or more (2E - 1 if each update were
+        // independent of the rest); autocorrelations on the trace thinned by E/4 then lose
+        // under 1% of the estimated ESS (thinning never raises it) and cost 4/E as much.
+        let stride = (edge_count / 4).max(1);
+        let mut traces = ConnectionTraces::new(edge_count);
+        traces.push(start.bits());
+        RecordedChain {
+            first: start.clone(),
+            state: start.clone(),
+            traces,
+            flips: Vec::new(),
+            len: 1,
+            stride,
+        }
+    }
+
+    /// Draws states until the chain holds `target`; false if the clock ran out first.
+    fn extend_to(
+        &mut self,
+        target: usize,
+        kernel: &Kernel,
+        rng: &mut Xoshiro256PlusPlus,
+        clock: &WorkClock,
+    ) -> bool {
+        let edge_count = kernel.edge_count();
+        while self.len < target {
+            let edge = rng.random_range(0..edge_count);
+            let q: f64 = rng.random();
+            if self.state.update(kernel, edge, q, None) {
+                self.flips.push((self.len as u32, edge as u32));
+            }
+            if self.len.is_multiple_of(self.stride) {
+                self.traces.push(self.state.bits());
+            }
+            self.len += 1;
+            if self.len.is_multiple_of(SAMPLING_CHECK_STEPS) && clock.expired() {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// Prune evenly: keep H[floor(k * len / keep)], k = 0..keep (H[0], the CFTP sample,
+    /// first), each with weight 1 / keep, by replaying the flips from H[0].
+    fn prune(&self, kernel: &Kernel, keep: usize) -> Vec<Composition> {
+        let weight = 1.0 / keep as f64;
+        let mut compositions = Vec::with_capacity(keep);
+        let mut replay = self.first.clone();
+        let mut next_flip = 0;
+        let mut labels = replay.labels();
+        for k in 0..keep {
+            let index = k * self.len / keep;
+            let mut changed = false;
+            while let Some(&(at, edge)) = self.flips.get(next_flip) {
+                if at as usize > index {
+                    break;
+                }
+                replay.toggle(kernel, edge as usize);
+                next_flip += 1;
+                changed = true;
+            }
+            if changed {
+                labels = replay.labels();
+            }
+            compositions.push(Composition {
+                labels: labels.clone(),
+                weight,
+            });
+        }
+        compositions
+    }
+}
+
+/// Where Algorithm 2 stopped: why, and the minimum ESS (and constant connections) it last saw.
+struct SamplingOutcome {
+    stop_reason: StopReason,
+    min_ess: f64,
+    constant_connections: usize,
+}
+
+/// Algorithm 2: doubles the chain (from the CFTP horizon) until the minimum ESS over
+/// connections reaches N_ESS, T_MAX states are drawn, or the clock runs out.
+fn sample_on<const W: usize>(
+    chain: &mut RecordedChain<W>,
+    kernel: &Kernel,
+    config: &SamplerConfig,
+    rng: &mut Xoshiro256PlusPlus,
+    clock: &mut WorkClock,
+    cftp: &CftpOutcome<W>,
+    time: &mut TimeSplit,
+) -> SamplingOutcome {
+    let mut horizon = cftp.horizon.max(2);
+    // CFTP may have been stopped by its share of the budget only: sample on if time is left.
+    let mut interrupted = cftp.interrupted && clock.expired();
+    loop {
+        let ess_started = Instant::now();
+        let ess = chain.traces.min_ess();
+        let ess_time = ess_started.elapsed();
+        time.ess_ms += ms(ess_time);
+        let min_ess = ess.min_over_varying.unwrap_or(chain.len as f64);
+        clock.reserve_for_ess(ess_time);
+        let stop_reason = if interrupted {
+            Some(StopReason::Deadline)
+        } else if min_ess >= config.n_ess {
+            Some(StopReason::EssReached)
+        } else if chain.len >= config.t_max {
+            Some(StopReason::SampleLimit)
+        } else {
+            None
+        };
+        if let Some(stop_reason) = stop_reason {
+            return SamplingOutcome {
+                stop_reason,
+                min_ess,
+                constant_connections: ess.constant,
             };
         }
+        let phase = Instant::now();
+        interrupted = !chain.extend_to(horizon.min(config.t_max), kernel, rng, clock);
+        time.sampling_ms += ms(phase.elapsed());
+        horizon = horizon.saturating_mul(2);
     }
 }
 
@@ -409,134 +596,49 @@ fn run<const W: usize>(
     deadline: Option<Instant>,
 ) -> SampleResult {
     let mut time = TimeSplit::default();
-    let mut randoms_rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
-    let mut starts_rng = randoms_rng.clone();
-    starts_rng.jump();
-    let mut chain_rng = starts_rng.clone();
-    chain_rng.jump();
-
+    let mut streams = Streams::new(config.seed);
     let keep_max = config.samples.min(config.t_max);
     let prune_estimate =
         Duration::from_secs_f64(keep_max as f64 * kernel.n as f64 * PRUNE_NS_PER_PATCH * 1e-9);
-    let now = Instant::now();
-    let mut clock = WorkClock {
-        deadline,
-        cftp_deadline: deadline.map(|d| {
-            now + d
-                .saturating_duration_since(now)
-                .mul_f64(config.cftp_budget_fraction)
-        }),
-        reserve: prune_estimate,
-    };
+    let mut clock = WorkClock::new(deadline, config.cftp_budget_fraction, prune_estimate);
 
     let phase = Instant::now();
-    let cftp = cftp::<W>(kernel, config, &mut randoms_rng, &mut starts_rng, &clock);
+    let cftp = cftp::<W>(
+        kernel,
+        config,
+        &mut streams.cftp_randoms,
+        &mut streams.cftp_starts,
+        &clock,
+    );
     time.cftp_ms = ms(phase.elapsed());
 
-    // Algorithm 2. H[0] is the CFTP state; H[t] is recorded as the flips that lead to it, so
-    // the chain costs memory only when it changes; `traces` keeps every `stride`-th state
-    // bit-packed per connection for the ESS.
-    let edge_count = kernel.edge_count();
-    // A connection can only change when it is picked (probability 1/E per step), so its
-    // integrated autocorrelation time is about 2E steps or more (2E - 1 if each update were
-    // independent of the rest); autocorrelations on the trace thinned by E/4 then lose under
-    // 1% of the estimated ESS (thinning never raises it) and cost 4/E as much.
-    let stride = (edge_count / 4).max(1);
-    let first = cftp.state.clone();
-    let mut state = cftp.state;
-    let mut traces = ConnectionTraces::new(edge_count);
-    traces.push(state.bits());
-    let mut flips: Vec<(u32, u32)> = Vec::new();
-    let mut len = 1usize;
-    let mut horizon = cftp.horizon.max(2);
-    // CFTP may have been stopped by its share of the budget only: sample on if time is left.
-    let mut interrupted = cftp.interrupted && clock.expired();
-    let stop_reason;
-    let mut min_ess;
-    let mut constant_connections;
-    loop {
-        let ess_started = Instant::now();
-        let ess = traces.min_ess();
-        let ess_time = ess_started.elapsed();
-        time.ess_ms += ms(ess_time);
-        min_ess = ess.min_over_varying.unwrap_or(len as f64);
-        constant_connections = ess.constant;
-        // Keep back time for one more ESS evaluation on a chain up to twice as long, and the
-        // final pruning.
-        clock.reserve = prune_estimate + ess_time * 2;
-        if interrupted {
-            stop_reason = StopReason::Deadline;
-            break;
-        }
-        if min_ess >= config.n_ess {
-            stop_reason = StopReason::EssReached;
-            break;
-        }
-        if len >= config.t_max {
-            stop_reason = StopReason::SampleLimit;
-            break;
-        }
-        let target = horizon.min(config.t_max);
-        let phase = Instant::now();
-        while len < target {
-            let edge = chain_rng.random_range(0..edge_count);
-            let q: f64 = chain_rng.random();
-            if state.update(kernel, edge, q, None) {
-                flips.push((len as u32, edge as u32));
-            }
-            if len.is_multiple_of(stride) {
-                traces.push(state.bits());
-            }
-            len += 1;
-            if len.is_multiple_of(SAMPLING_CHECK_STEPS) && clock.expired() {
-                interrupted = true;
-                break;
-            }
-        }
-        time.sampling_ms += ms(phase.elapsed());
-        horizon = horizon.saturating_mul(2);
-    }
+    let mut chain = RecordedChain::new(kernel, &cftp.state);
+    let sampling = sample_on(
+        &mut chain,
+        kernel,
+        config,
+        &mut streams.chain,
+        &mut clock,
+        &cftp,
+        &mut time,
+    );
 
-    // Prune evenly: keep H[floor(k * len / keep)], k = 0..keep (H[0], the CFTP sample, first).
     let phase = Instant::now();
-    let keep = config.samples.min(len);
-    let weight = 1.0 / keep as f64;
-    let mut compositions = Vec::with_capacity(keep);
-    let mut replay = first;
-    let mut next_flip = 0;
-    let mut labels = replay.labels();
-    for k in 0..keep {
-        let index = k * len / keep;
-        let mut changed = false;
-        while let Some(&(at, edge)) = flips.get(next_flip) {
-            if at as usize > index {
-                break;
-            }
-            replay.toggle(kernel, edge as usize);
-            next_flip += 1;
-            changed = true;
-        }
-        if changed {
-            labels = replay.labels();
-        }
-        compositions.push(Composition {
-            labels: labels.clone(),
-            weight,
-        });
-    }
+    let keep = config.samples.min(chain.len);
+    let compositions = chain.prune(kernel, keep);
     time.prune_ms = ms(phase.elapsed());
 
     SampleResult {
         compositions,
         stats: SamplerStats {
-            samples_drawn: len,
+            samples_drawn: chain.len,
             samples_returned: keep,
-            min_ess,
-            constant_connections,
+            min_ess: sampling.min_ess,
+            constant_connections: sampling.constant_connections,
             coalesced: cftp.coalesced,
             cftp_horizon: cftp.horizon,
             cftp_chain_updates: cftp.chain_updates,
-            stop_reason,
+            stop_reason: sampling.stop_reason,
             elapsed_ms: 0.0,
             overran_deadline: false,
             overrun_ms: 0.0,

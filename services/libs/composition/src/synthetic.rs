@@ -10,7 +10,7 @@ use crate::problem::{CompositionProblem, ProblemError};
 /// connections are the `edge_target` shortest centroid pairs (short links rarely cross, like
 /// patches that touch in the image). `p_same` is near 0.8-0.95 within an object and
 /// 0.05-0.2 across objects, with 10% of pairs ambiguous (0.3-0.7). Deterministic per seed.
-/// Fails only if `n` exceeds [`crate::MAX_PATCHES`].
+/// Fails only if `n` exceeds [`crate::MAX_PROBLEM_PATCHES`].
 pub fn patch_graph(
     n: usize,
     edge_target: usize,

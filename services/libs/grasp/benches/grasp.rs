@@ -6,8 +6,8 @@ use std::ops::Range;
 use criterion::{Criterion, criterion_group, criterion_main};
 use jumble_grasp::synthetic::SyntheticBox;
 use jumble_grasp::{
-    GraspHistory, GraspModel, GraspModelConfig, GraspRecord, HistoryLikelihood, PatchBorder,
-    PatchCloud, UniformDensity, restricted_action_set,
+    GraspHistory, GraspModel, GraspModelConfig, GraspRecord, HistoryLikelihood, HypothesisGrasp,
+    PatchBorder, PatchCloud, UniformDensity, restricted_action_set,
 };
 
 const TABLE_Z: f32 = 0.0;
@@ -31,6 +31,17 @@ fn pile() -> (Vec<[f32; 3]>, Vec<Range<u32>>) {
     (points, ranges)
 }
 
+/// The sum of every grasp's quality on every hypothesis: the planner's quality matrix.
+fn quality_sum(model: &GraspModel, grasps: &[HypothesisGrasp]) -> f32 {
+    let mut sum = 0.0f32;
+    for y in grasps {
+        for x in grasps {
+            sum += model.grasp_quality(&y.candidate, x);
+        }
+    }
+    sum
+}
+
 fn benches(c: &mut Criterion) {
     let (points, ranges) = pile();
     eprintln!(
@@ -44,50 +55,35 @@ fn benches(c: &mut Criterion) {
     let model = GraspModel::new(GraspModelConfig::default()).expect("default config");
     let occlusions = vec![0.1f32; HYPOTHESES];
 
-    let mut synthesizer = model.synthesizer();
-    c.bench_function("synthesize_40_hypotheses", |b| {
-        b.iter(|| {
-            for members in &hypotheses {
-                black_box(
-                    synthesizer
-                        .synthesize(&cloud, members, TABLE_Z)
-                        .expect("grasp"),
-                );
-            }
-        })
-    });
-
+    // One grasp per hypothesis, with each way of making the projected density uniform.
     let mut grid_config = GraspModelConfig::default();
     grid_config.synthesis.uniform_density = UniformDensity::OccupancyGrid;
-    let mut grid_synthesizer = GraspModel::new(grid_config)
-        .expect("grid config")
-        .synthesizer();
-    c.bench_function("synthesize_40_hypotheses_occupancy_grid", |b| {
-        b.iter(|| {
-            for members in &hypotheses {
-                black_box(
-                    grid_synthesizer
-                        .synthesize(&cloud, members, TABLE_Z)
-                        .expect("grasp"),
-                );
-            }
-        })
-    });
+    let grid_model = GraspModel::new(grid_config).expect("grid config");
+    for (name, model) in [
+        ("synthesize_40_hypotheses", &model),
+        ("synthesize_40_hypotheses_occupancy_grid", &grid_model),
+    ] {
+        let mut synthesizer = model.synthesizer();
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                for members in &hypotheses {
+                    black_box(
+                        synthesizer
+                            .synthesize(&cloud, members, TABLE_Z)
+                            .expect("grasp"),
+                    );
+                }
+            })
+        });
+    }
 
+    let mut synthesizer = model.synthesizer();
     let grasps: Vec<_> = hypotheses
         .iter()
         .map(|m| synthesizer.synthesize(&cloud, m, TABLE_Z).expect("grasp"))
         .collect();
     c.bench_function("quality_matrix_40x40", |b| {
-        b.iter(|| {
-            let mut sum = 0.0f32;
-            for y in &grasps {
-                for x in &grasps {
-                    sum += model.grasp_quality(&y.candidate, x);
-                }
-            }
-            black_box(sum)
-        })
+        b.iter(|| black_box(quality_sum(&model, &grasps)))
     });
 
     c.bench_function("synthesize_and_quality_matrix_40", |b| {
@@ -96,13 +92,7 @@ fn benches(c: &mut Criterion) {
                 .iter()
                 .map(|m| synthesizer.synthesize(&cloud, m, TABLE_Z).expect("grasp"))
                 .collect();
-            let mut sum = 0.0f32;
-            for y in &grasps {
-                for x in &grasps {
-                    sum += model.grasp_quality(&y.candidate, x);
-                }
-            }
-            black_box(sum)
+            black_box(quality_sum(&model, &grasps))
         })
     });
 

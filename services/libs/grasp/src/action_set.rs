@@ -29,13 +29,11 @@ fn success_value(value: f32) -> f64 {
 }
 
 fn check_probabilities(success: &SuccessMatrix, probabilities: &[f64]) -> Result<(), GraspError> {
-    if probabilities.len() != success.hypotheses() {
-        return Err(GraspError::LengthMismatch {
-            what: "hypothesis probabilities",
-            expected: success.hypotheses(),
-            found: probabilities.len(),
-        });
-    }
+    GraspError::check_length(
+        "hypothesis probabilities",
+        success.hypotheses(),
+        probabilities.len(),
+    )?;
     if let Some((index, &value)) = probabilities
         .iter()
         .enumerate()

@@ -256,22 +256,14 @@ impl GraspModelConfig {
             });
         }
         let h = &self.history;
-        non_negative(
-            "history.occlusion_tolerance",
-            f64::from(h.occlusion_tolerance),
-        )?;
-        non_negative(
-            "history.same_position_tolerance",
-            f64::from(h.same_position_tolerance),
-        )?;
-        non_negative(
-            "history.same_yaw_tolerance",
-            f64::from(h.same_yaw_tolerance),
-        )?;
-        non_negative(
-            "history.same_width_tolerance",
-            f64::from(h.same_width_tolerance),
-        )?;
+        for (field, value) in [
+            ("history.occlusion_tolerance", h.occlusion_tolerance),
+            ("history.same_position_tolerance", h.same_position_tolerance),
+            ("history.same_yaw_tolerance", h.same_yaw_tolerance),
+            ("history.same_width_tolerance", h.same_width_tolerance),
+        ] {
+            non_negative(field, f64::from(value))?;
+        }
         if !(self.probability_floor > 0.0 && self.probability_floor < 0.5) {
             return Err(ConfigError {
                 field: "probability_floor",

@@ -61,6 +61,33 @@ pub enum GraspError {
     },
 }
 
+impl GraspError {
+    /// `found` entries of `what` where `expected` are needed.
+    pub(crate) fn check_length(
+        what: &'static str,
+        expected: usize,
+        found: usize,
+    ) -> Result<(), GraspError> {
+        if found == expected {
+            Ok(())
+        } else {
+            Err(GraspError::LengthMismatch {
+                what,
+                expected,
+                found,
+            })
+        }
+    }
+
+    pub(crate) fn check_table(table_z: f32) -> Result<(), GraspError> {
+        if table_z.is_finite() {
+            Ok(())
+        } else {
+            Err(GraspError::NonFiniteTable { table_z })
+        }
+    }
+}
+
 /// A configuration value outside its valid domain.
 #[derive(Debug, Clone, PartialEq, Error)]
 #[error("config field `{field}` = {value} is invalid: must be {requirement}")]

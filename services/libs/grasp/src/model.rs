@@ -152,16 +152,8 @@ impl GraspModel {
         table_z: f32,
         history: &GraspHistory,
     ) -> Result<GraspEvaluation, GraspError> {
-        if occlusions.len() != hypotheses.len() {
-            return Err(GraspError::LengthMismatch {
-                what: "hypothesis occlusions",
-                expected: hypotheses.len(),
-                found: occlusions.len(),
-            });
-        }
-        if !table_z.is_finite() {
-            return Err(GraspError::NonFiniteTable { table_z });
-        }
+        GraspError::check_length("hypothesis occlusions", hypotheses.len(), occlusions.len())?;
+        GraspError::check_table(table_z)?;
         let mut synthesizer = self.synthesizer();
         let mut grasps = Vec::with_capacity(hypotheses.len());
         for (hypothesis, members) in hypotheses.iter().enumerate() {
@@ -354,16 +346,8 @@ impl<'a> HistoryLikelihood<'a> {
         table_z: f32,
         history: &GraspHistory,
     ) -> Result<Self, GraspError> {
-        if borders.len() != cloud.patch_count() {
-            return Err(GraspError::LengthMismatch {
-                what: "patch borders",
-                expected: cloud.patch_count(),
-                found: borders.len(),
-            });
-        }
-        if !table_z.is_finite() {
-            return Err(GraspError::NonFiniteTable { table_z });
-        }
+        GraspError::check_length("patch borders", cloud.patch_count(), borders.len())?;
+        GraspError::check_table(table_z)?;
         let patch_bounds = (0..cloud.patch_count() as u32)
             .map(|patch| {
                 let mut b = [f32::MAX, f32::MAX, f32::MIN, f32::MIN];

@@ -77,6 +77,12 @@ impl HypothesisGrasp {
     }
 }
 
+/// A hypothesis' footprint and its grid size in cells (x, y).
+struct ProjectedFootprint {
+    footprint: Footprint,
+    dims: [u32; 2],
+}
+
 /// Reusable grasp synthesiser: holds scratch buffers so that synthesising many hypotheses
 /// allocates only for the returned footprints.
 #[derive(Debug, Clone)]
@@ -136,13 +142,50 @@ impl GraspSynthesizer {
         table_z: f32,
     ) -> Result<HypothesisGrasp, GraspError> {
         cloud.validate_members(members)?;
-        if !table_z.is_finite() {
-            return Err(GraspError::NonFiniteTable { table_z });
-        }
+        GraspError::check_table(table_z)?;
         let config = self.config.clone();
         let cell = f64::from(config.cell_size);
 
-        // PC1: the hypothesis' finite points.
+        self.collect_points(cloud, members)?;
+        // Step 1: project onto the wrist plane (drop z); the footprint is its occupancy grid.
+        let footprint = self.project(cell)?;
+        // Step 2: make the projected density uniform -> PC2 (weighted points in the wrist plane).
+        match config.uniform_density {
+            UniformDensity::OccupancyGrid => self.occupancy_grid_means(),
+            UniformDensity::InverseLocalDensity => self.inverse_local_density(cell, footprint.dims),
+        }
+        let hypothesis_top_z = self.top_height();
+        let grasp_height =
+            (hypothesis_top_z - config.grasp_depth).max(table_z + config.table_clearance);
+        // Step 3: the grasp centroid, the closing direction and the contacts.
+        let (pc2_centroid, pc2_weight) = self.pc2_centroid();
+        let centre = self.grasp_centre(pc2_centroid, hypothesis_top_z);
+        let e2 = self.minor_axis(pc2_centroid, pc2_weight);
+        let contacts = self.contacts(pc2_centroid, e2, cell);
+        let width = (contacts[0][0] - contacts[1][0]).hypot(contacts[0][1] - contacts[1][1]);
+        let yaw = normalise_line_angle(e2[1].atan2(e2[0]) as f32);
+
+        Ok(HypothesisGrasp {
+            candidate: GraspCandidate {
+                centre,
+                yaw,
+                width,
+                contacts,
+                grasp_height,
+                hypothesis_top_z,
+            },
+            footprint: footprint.footprint,
+            point_count: self.pc1.len() as u32,
+            uniform_point_count: self.pc2.len() as u32,
+        })
+    }
+
+    /// PC1: the hypothesis' finite points; fewer than `min_points` is an error.
+    fn collect_points(
+        &mut self,
+        cloud: &PatchCloud<'_>,
+        members: &[u32],
+    ) -> Result<(), GraspError> {
         self.pc1.clear();
         let mut non_finite = 0usize;
         for p in cloud.hypothesis_points(members) {
@@ -152,15 +195,20 @@ impl GraspSynthesizer {
                 non_finite += 1;
             }
         }
-        if self.pc1.len() < config.min_points {
+        if self.pc1.len() < self.config.min_points {
             return Err(GraspError::TooFewPoints {
                 found: self.pc1.len(),
                 non_finite,
-                required: config.min_points,
+                required: self.config.min_points,
             });
         }
+        Ok(())
+    }
 
-        // Step 1: project onto the wrist plane (drop z); grid bounds of the projection.
+    /// The footprint (X-hat): the world-aligned occupancy grid of PC1's projection, which
+    /// also records every point's cell in `point_cells`. An extent over `max_cells_per_axis`
+    /// is an error.
+    fn project(&mut self, cell: f64) -> Result<ProjectedFootprint, GraspError> {
         let (mut min_x, mut min_y, mut max_x, mut max_y) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
         for p in &self.pc1 {
             let (x, y) = (f64::from(p[0]), f64::from(p[1]));
@@ -172,7 +220,7 @@ impl GraspSynthesizer {
         let origin = [cell_index(min_x, cell), cell_index(min_y, cell)];
         let cells_x = (cell_index(max_x, cell) - origin[0] + 1) as u64;
         let cells_y = (cell_index(max_y, cell) - origin[1] + 1) as u64;
-        let limit = config.max_cells_per_axis;
+        let limit = self.config.max_cells_per_axis;
         if cells_x > u64::from(limit) || cells_y > u64::from(limit) {
             return Err(GraspError::ExtentTooLarge {
                 cells_x,
@@ -181,8 +229,6 @@ impl GraspSynthesizer {
             });
         }
         let dims = [cells_x as u32, cells_y as u32];
-
-        // The footprint (X-hat) always is the world-aligned occupancy grid of the projection.
         let mut footprint = Footprint::empty(cell, origin, dims);
         self.point_cells.clear();
         for p in &self.pc1 {
@@ -193,31 +239,41 @@ impl GraspSynthesizer {
             footprint.mark_local(local_x, local_y);
             self.point_cells.push(local_y * dims[0] + local_x);
         }
+        Ok(ProjectedFootprint { footprint, dims })
+    }
 
-        // Step 2: make the projected density uniform -> PC2 (weighted points in the wrist plane).
-        match config.uniform_density {
-            UniformDensity::OccupancyGrid => self.occupancy_grid_means(),
-            UniformDensity::InverseLocalDensity => self.inverse_local_density(cell, dims),
-        }
-
-        // Hypothesis top and finger-tip height.
+    /// The hypothesis top: the `top_quantile` of PC1's heights.
+    fn top_height(&mut self) -> f32 {
         self.heights.clear();
         self.heights.extend(self.pc1.iter().map(|p| p[2]));
-        let top_rank = ((f64::from(config.top_quantile) * (self.heights.len() - 1) as f64).ceil()
-            as usize)
+        let top_rank = ((f64::from(self.config.top_quantile) * (self.heights.len() - 1) as f64)
+            .ceil() as usize)
             .min(self.heights.len() - 1);
         let (_, top, _) = self
             .heights
             .select_nth_unstable_by(top_rank, f32::total_cmp);
-        let hypothesis_top_z = *top;
-        let grasp_height =
-            (hypothesis_top_z - config.grasp_depth).max(table_z + config.table_clearance);
+        *top
+    }
 
-        // Step 3: centroids. PC2 lies in the wrist plane, which we put at the hypothesis top (its
-        // height only matters through the distance below). Literally per Sec. V-A1: the grasp
-        // centroid is PC2's centroid moved along the plane normal towards PC1 (downwards) by
-        // the distance between PC1's and PC2's centroids. Its x, y are PC2's centroid; its z is
-        // PC1's centroid height when the two centroids share x, y, and slightly lower otherwise.
+    /// PC2's weighted centroid (x, y) and its total weight.
+    fn pc2_centroid(&self) -> ([f64; 2], f64) {
+        let n2: f64 = self.pc2_weights.iter().sum();
+        let mut c2 = [0.0f64; 2];
+        for (q, w) in self.pc2.iter().zip(&self.pc2_weights) {
+            c2[0] += w * q[0];
+            c2[1] += w * q[1];
+        }
+        c2.iter_mut().for_each(|c| *c /= n2);
+        (c2, n2)
+    }
+
+    /// The grasp centroid. PC2 lies in the wrist plane, which we put at the hypothesis top
+    /// (its height only matters through the distance below). Literally per Sec. V-A1: the
+    /// grasp centroid is PC2's centroid moved along the plane normal towards PC1 (downwards)
+    /// by the distance between PC1's and PC2's centroids. Its x, y are PC2's centroid; its z
+    /// is PC1's centroid height when the two centroids share x, y, and slightly lower
+    /// otherwise.
+    fn grasp_centre(&self, c2: [f64; 2], hypothesis_top_z: f32) -> [f32; 3] {
         let n1 = self.pc1.len() as f64;
         let mut c1 = [0.0f64; 3];
         for p in &self.pc1 {
@@ -226,25 +282,20 @@ impl GraspSynthesizer {
             }
         }
         c1.iter_mut().for_each(|c| *c /= n1);
-        let n2: f64 = self.pc2_weights.iter().sum();
-        let mut c2 = [0.0f64; 2];
-        for (q, w) in self.pc2.iter().zip(&self.pc2_weights) {
-            c2[0] += w * q[0];
-            c2[1] += w * q[1];
-        }
-        c2.iter_mut().for_each(|c| *c /= n2);
         let wrist_plane_z = f64::from(hypothesis_top_z);
         let centroid_distance =
             ((c1[0] - c2[0]).powi(2) + (c1[1] - c2[1]).powi(2) + (c1[2] - wrist_plane_z).powi(2))
                 .sqrt();
-        let centre = [
+        [
             c2[0] as f32,
             c2[1] as f32,
             (wrist_plane_z - centroid_distance) as f32,
-        ];
+        ]
+    }
 
-        // PCA of PC2; the closing direction is the second eigenvector (smaller variance: the
-        // width of a long, narrow object).
+    /// The closing direction: PC2's second principal axis (smaller variance: the width of a
+    /// long, narrow object), unit length; (1, 0) when it is degenerate.
+    fn minor_axis(&self, c2: [f64; 2], n2: f64) -> [f64; 2] {
         let (mut sxx, mut sxy, mut syy) = (0.0f64, 0.0f64, 0.0f64);
         for (q, w) in self.pc2.iter().zip(&self.pc2_weights) {
             let (dx, dy) = (q[0] - c2[0], q[1] - c2[1]);
@@ -258,21 +309,23 @@ impl GraspSynthesizer {
         } else {
             1
         };
-        let mut e2 = [
+        let e2 = [
             eigen.eigenvectors[(0, minor)],
             eigen.eigenvectors[(1, minor)],
         ];
         let norm = e2[0].hypot(e2[1]);
         if norm.is_finite() && norm > 0.0 {
-            e2 = [e2[0] / norm, e2[1] / norm];
+            [e2[0] / norm, e2[1] / norm]
         } else {
-            e2 = [1.0, 0.0];
+            [1.0, 0.0]
         }
+    }
 
-        // Contacts: project a point from the centroid along +e2 and one along -e2, each as far
-        // as PC2 extends on that side plus half a cell (with grid means the real edge can be up
-        // to half a cell further out). This is generous enough to reach the edge, and the
-        // closest PC1 points (in the wrist plane) are then the edge points on the line.
+    /// Contacts: project a point from the centroid along +e2 and one along -e2, each as far
+    /// as PC2 extends on that side plus half a cell (with grid means the real edge can be up
+    /// to half a cell further out). This is generous enough to reach the edge, and the
+    /// closest PC1 points (in the wrist plane) are then the edge points on the line.
+    fn contacts(&self, c2: [f64; 2], e2: [f64; 2], cell: f64) -> [[f32; 3]; 2] {
         let (mut s_min, mut s_max) = (0.0f64, 0.0f64);
         for q in &self.pc2 {
             let s = (q[0] - c2[0]) * e2[0] + (q[1] - c2[1]) * e2[1];
@@ -297,22 +350,7 @@ impl GraspSynthesizer {
                 }
             }
         }
-        let width = (contacts[0][0] - contacts[1][0]).hypot(contacts[0][1] - contacts[1][1]);
-        let yaw = normalise_line_angle(e2[1].atan2(e2[0]) as f32);
-
-        Ok(HypothesisGrasp {
-            candidate: GraspCandidate {
-                centre,
-                yaw,
-                width,
-                contacts,
-                grasp_height,
-                hypothesis_top_z,
-            },
-            footprint,
-            point_count: self.pc1.len() as u32,
-            uniform_point_count: self.pc2.len() as u32,
-        })
+        contacts
     }
 
     /// PC2 as one point per occupied footprint cell at the mean of its points, all weighted

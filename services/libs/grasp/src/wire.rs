@@ -3,7 +3,7 @@
 use crate::config::HistoryConfig;
 use crate::model::{GraspHistory, GraspRecord};
 use crate::synthesis::GraspCandidate;
-use jumble_types::{GraspStatus};
+use jumble_types::GraspStatus;
 use jumble_types::messages::HistoryEntry;
 
 /// The executed grasps (successes and failures; refused or timed-out commands moved nothing

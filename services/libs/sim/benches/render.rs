@@ -2,8 +2,8 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use jumble_sim::{Camera, Catalogue, Scene, SimConfig};
-use jumble_types::Task;
 use jumble_types::PointXYZRGB;
+use jumble_types::Task;
 use rand::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
 

@@ -1,6 +1,10 @@
 //! The simulated arm: top-down parallel-jaw grasps acting on the physics world.
 //!
-//! Model (DESIGN.md "Arm"): two finger boxes descend vertically on either side of the grasp
+//! This module owns the grasp command, its outcome and the arm model; it acts on the [`World`]
+//! through the world's own operations (snapshot, camera, moving an object off the table), so
+//! it depends on the world and the world knows nothing of it.
+//!
+//! Model: two finger boxes descend vertically on either side of the grasp
 //! centre, `opening / 2 + thickness / 2` away along the closing direction, from above the
 //! workspace down to `grasp_z` (the fingertip height). Any object in their way down blocks the
 //! grasp. At `grasp_z` each finger is shape-cast towards the other; the first surfaces they
@@ -17,7 +21,8 @@ use rand::Rng;
 use rapier3d::math::{Pose as Iso, Rotation, Vector};
 use serde::{Deserialize, Serialize};
 
-use crate::snapshot::Location;
+use crate::config::ArmConfig;
+use crate::snapshot::{Location, WorldSnapshot};
 use crate::world::World;
 
 /// A top-down grasp command.
@@ -123,19 +128,24 @@ impl GraspResult {
 /// Height above the workspace top from which the fingertips start their descent.
 const APPROACH_CLEARANCE: f32 = 0.05;
 
-impl World {
-    /// Execute a grasp. Rejected or failed grasps leave the world exactly as it was.
-    pub fn execute_grasp<R: Rng + ?Sized>(
-        &mut self,
-        request: &GraspRequest,
-        rng: &mut R,
-    ) -> GraspResult {
-        if let Err(rejection) = self.check_grasp(request) {
-            return GraspResult::unmoved(GraspEffect::Refused(rejection), 0.0, 0.0);
-        }
-        let arm = self.config.arm;
-        let ws = self.config.workspace;
-        let snapshot = self.snapshot();
+/// The two fingers of one grasp, placed around the grasp axis in the world frame.
+struct Fingers {
+    rotation: Rotation,
+    /// Unit closing direction (cos yaw, sin yaw, 0).
+    closing: Vector,
+    /// One finger box (half extents along closing, across, up).
+    finger: Cuboid,
+    /// The box a finger sweeps from the approach height down to `grasp_z`.
+    sweep: Cuboid,
+    /// For each finger: which side of the axis it is on (+1 or -1) and its xy position (z is
+    /// `grasp_z`).
+    sides: [(f32, Vector); 2],
+    grasp_z: f32,
+    opening: f32,
+}
+
+impl Fingers {
+    fn new(request: &GraspRequest, arm: &ArmConfig, workspace_top: f32) -> Fingers {
         let rotation = Rotation::from_rotation_z(request.yaw);
         let closing = rotation * Vector::X;
         let centre = Vector::new(request.centre[0], request.centre[1], request.grasp_z);
@@ -145,59 +155,66 @@ impl World {
             0.5 * arm.finger_width,
             0.5 * arm.finger_length,
         ));
-        // The fingers' vertical sweep from the approach height down to grasp_z.
-        let top = ws.max[2] + APPROACH_CLEARANCE + arm.finger_length;
+        let top = workspace_top + APPROACH_CLEARANCE + arm.finger_length;
         let sweep_half_z = 0.5 * (top - request.grasp_z);
         let sweep = Cuboid::new(Vector::new(
             finger.half_extents.x,
             finger.half_extents.y,
             sweep_half_z,
         ));
+        let sides = [1.0f32, -1.0].map(|side| (side, centre + side * finger_offset * closing));
+        Fingers {
+            rotation,
+            closing,
+            finger,
+            sweep,
+            sides,
+            grasp_z: request.grasp_z,
+            opening: request.opening,
+        }
+    }
 
-        let fingers = [1.0f32, -1.0].map(|side| {
-            let xy = centre + side * finger_offset * closing;
-            (side, xy)
-        });
-        for (_, xy) in fingers {
+    /// The first object (in snapshot order) a finger hits on its way down, if any.
+    fn blocker(&self, snapshot: &WorldSnapshot) -> Option<InstanceLabel> {
+        let sweep_half_z = self.sweep.half_extents.z;
+        for (_, xy) in self.sides {
             let sweep_pose = Iso::from_parts(
-                Vector::new(xy.x, xy.y, request.grasp_z + sweep_half_z),
-                rotation,
+                Vector::new(xy.x, xy.y, self.grasp_z + sweep_half_z),
+                self.rotation,
             );
             for object in snapshot.on_table() {
                 for part in &object.parts {
                     let pos12 = sweep_pose.inv_mul(&part.world_from_part);
                     if intersection_test_cuboid_cuboid(
                         &pos12,
-                        &sweep,
+                        &self.sweep,
                         &Cuboid::new(part.half_extents),
                     ) {
-                        return GraspResult::unmoved(
-                            GraspEffect::Failed(GraspFailure::Blocked {
-                                object: object.id(),
-                            }),
-                            request.opening,
-                            0.0,
-                        );
+                        return Some(object.id());
                     }
                 }
             }
         }
+        None
+    }
 
-        // Close: each finger moves towards the other until it touches something.
+    /// Close: each finger moves towards the other until it touches something; per finger the
+    /// distance it travelled and the object it touched.
+    fn close(&self, snapshot: &WorldSnapshot) -> [Option<(f32, InstanceLabel)>; 2] {
         let mut contacts: [Option<(f32, InstanceLabel)>; 2] = [None, None];
-        for (slot, (side, xy)) in fingers.into_iter().enumerate() {
+        for (slot, (side, xy)) in self.sides.into_iter().enumerate() {
             let finger_pose = Iso::from_parts(
-                Vector::new(xy.x, xy.y, request.grasp_z + finger.half_extents.z),
-                rotation,
+                Vector::new(xy.x, xy.y, self.grasp_z + self.finger.half_extents.z),
+                self.rotation,
             );
-            let velocity = -side * closing;
-            let options = ShapeCastOptions::with_max_time_of_impact(request.opening);
+            let velocity = -side * self.closing;
+            let options = ShapeCastOptions::with_max_time_of_impact(self.opening);
             for object in snapshot.on_table() {
                 for part in &object.parts {
                     let hit = cast_shapes(
                         &finger_pose,
                         velocity,
-                        &finger,
+                        &self.finger,
                         &part.world_from_part,
                         Vector::ZERO,
                         &Cuboid::new(part.half_extents),
@@ -211,29 +228,55 @@ impl World {
                 }
             }
         }
-        let (object, closing_width) = match contacts {
-            [None, None] => {
-                return GraspResult::unmoved(GraspEffect::Failed(GraspFailure::Empty), 0.0, 0.0);
-            }
-            [Some((ta, a)), Some((tb, b))] if a == b => (a, (request.opening - ta - tb).max(0.0)),
-            [Some((ta, a)), Some((tb, b))] => {
-                return GraspResult::unmoved(
-                    GraspEffect::Failed(GraspFailure::TwoObjects {
-                        first: a.min(b),
-                        second: a.max(b),
-                    }),
-                    (request.opening - ta - tb).max(0.0),
-                    0.0,
-                );
-            }
+        contacts
+    }
+
+    /// What the closed fingers hold: one object clamped from both sides and the width left
+    /// between the fingers, or why nothing is held (with the closing width to report).
+    fn clamped(
+        &self,
+        contacts: [Option<(f32, InstanceLabel)>; 2],
+    ) -> Result<(InstanceLabel, f32), (GraspFailure, f32)> {
+        match contacts {
+            [None, None] => Err((GraspFailure::Empty, 0.0)),
+            [Some((ta, a)), Some((tb, b))] if a == b => Ok((a, (self.opening - ta - tb).max(0.0))),
+            [Some((ta, a)), Some((tb, b))] => Err((
+                GraspFailure::TwoObjects {
+                    first: a.min(b),
+                    second: a.max(b),
+                },
+                (self.opening - ta - tb).max(0.0),
+            )),
             // Both fingers sweep the same prism, so one-sided contact only happens at the
             // numerical edge of a contact: the object is pushed, not clamped.
             [Some((_, a)), None] | [None, Some((_, a))] => {
-                return GraspResult::unmoved(
-                    GraspEffect::Failed(GraspFailure::NotClamped { object: a }),
-                    0.0,
-                    0.0,
-                );
+                Err((GraspFailure::NotClamped { object: a }, 0.0))
+            }
+        }
+    }
+}
+
+impl World {
+    /// Execute a grasp. Rejected or failed grasps leave the world exactly as it was.
+    pub fn execute_grasp<R: Rng + ?Sized>(
+        &mut self,
+        request: &GraspRequest,
+        rng: &mut R,
+    ) -> GraspResult {
+        if let Err(rejection) = self.check_grasp(request) {
+            return GraspResult::unmoved(GraspEffect::Refused(rejection), 0.0, 0.0);
+        }
+        let arm = self.config().arm;
+        let snapshot = self.snapshot();
+        let fingers = Fingers::new(request, &arm, self.config().workspace.max[2]);
+        if let Some(object) = fingers.blocker(&snapshot) {
+            let failure = GraspFailure::Blocked { object };
+            return GraspResult::unmoved(GraspEffect::Failed(failure), request.opening, 0.0);
+        }
+        let (object, closing_width) = match fingers.clamped(fingers.close(&snapshot)) {
+            Ok(held) => held,
+            Err((failure, width)) => {
+                return GraspResult::unmoved(GraspEffect::Failed(failure), width, 0.0);
             }
         };
         if closing_width < arm.min_closing_width {
@@ -245,12 +288,12 @@ impl World {
         }
 
         let occlusion = self
-            .camera
+            .camera()
             .occlusion(&snapshot)
             .iter()
             .find(|v| v.id == object)
             .map_or(1.0, |v| v.occlusion());
-        let probability = self.config.success.probability(occlusion);
+        let probability = self.config().success.probability(occlusion);
         // `random::<f32>()` is in [0, 1): probability 1 always succeeds, 0 never does.
         if rng.random::<f32>() >= probability {
             return GraspResult::unmoved(
@@ -260,7 +303,8 @@ impl World {
             );
         }
 
-        let Some(index) = self.objects.iter().position(|o| o.id == object) else {
+        let destination = Location::from(request.destination);
+        let Some(settle) = self.move_off_table(object, destination, arm.max_settle_steps) else {
             // The snapshot came from these objects, so this cannot happen; fail safe.
             return GraspResult::unmoved(
                 GraspEffect::Failed(GraspFailure::Empty),
@@ -268,13 +312,6 @@ impl World {
                 probability,
             );
         };
-        if let Some(handle) = self.objects[index].body.take() {
-            self.physics.remove_body(handle);
-        }
-        self.objects[index].location = Location::from(request.destination);
-        self.physics.wake_up_all(true);
-        let settle = self.settle(arm.max_settle_steps);
-        self.update_visibility();
         GraspResult {
             effect: GraspEffect::Lifted,
             moved_object: Some(object),
@@ -292,7 +329,7 @@ impl World {
         if !finite {
             return Err(GraspRejection::NotFinite);
         }
-        let ws = &self.config.workspace;
+        let ws = &self.config().workspace;
         let [x, y, _] = request.centre;
         if x < ws.min[0] || x > ws.max[0] || y < ws.min[1] || y > ws.max[1] {
             return Err(GraspRejection::OutsideWorkspace);
@@ -300,7 +337,7 @@ impl World {
         if request.grasp_z < ws.min[2] || request.grasp_z > ws.max[2] {
             return Err(GraspRejection::HeightOutOfRange);
         }
-        let max_opening = self.config.arm.max_opening;
+        let max_opening = self.config().arm.max_opening;
         if request.opening <= 0.0 || request.opening > max_opening {
             return Err(GraspRejection::OpeningOutOfRange {
                 opening: request.opening,

@@ -142,6 +142,16 @@ impl ImageGeometry {
     }
 }
 
+/// What every row of one frame is rendered against: the image, the parts seen in it, the
+/// light (camera frame, unit) and the colour of pixels that see past the table.
+#[derive(Clone, Copy)]
+struct FrameScene<'a> {
+    geometry: &'a ImageGeometry,
+    parts: &'a [CameraPart],
+    light: Vector,
+    background: [u8; 4],
+}
+
 /// The simulated Kinect.
 #[derive(Clone, Debug)]
 pub struct Camera {
@@ -237,6 +247,12 @@ impl Camera {
             l.normalize()
         };
         let background = to_rgba(snapshot.table.background_colour);
+        let scene = FrameScene {
+            geometry: &geometry,
+            parts: &parts,
+            light,
+            background,
+        };
         let stats = points
             .par_chunks_mut(width)
             .zip(labels.par_chunks_mut(width))
@@ -248,16 +264,7 @@ impl Camera {
                             .wrapping_add(1)
                             .wrapping_mul(0x9E37_79B9_7F4A_7C15),
                 );
-                self.render_row(
-                    v as u32,
-                    &geometry,
-                    &parts,
-                    light,
-                    background,
-                    &mut row_rng,
-                    row_points,
-                    row_labels,
-                )
+                self.render_row(v as u32, &scene, &mut row_rng, row_points, row_labels)
             })
             .reduce(RenderStats::default, RenderStats::add);
         Ok(stats)
@@ -283,18 +290,20 @@ impl Camera {
         }
     }
 
-    #[allow(clippy::too_many_arguments)]
     fn render_row(
         &self,
         v: u32,
-        geometry: &ImageGeometry,
-        parts: &[CameraPart],
-        light: Vector,
-        background: [u8; 4],
+        scene: &FrameScene<'_>,
         rng: &mut Xoshiro256PlusPlus,
         points: &mut [PointXYZRGB],
         labels: &mut [InstanceLabel],
     ) -> RenderStats {
+        let FrameScene {
+            geometry,
+            parts,
+            light,
+            background,
+        } = *scene;
         let vi = v as i32;
         let row_parts: Vec<&CameraPart> =
             parts.iter().filter(|p| p.v0 <= vi && vi <= p.v1).collect();

@@ -416,15 +416,18 @@ mod tests {
 
     #[test]
     fn errors_name_the_entry() {
+        let error_of = |text: &str| {
+            Catalogue::from_toml_str(text, "t.toml")
+                .unwrap_err()
+                .to_string()
+        };
         let bad_colour = r#"
             [[brick]]
             name = "b"
             size_mm = [10.0, 10.0, 10.0]
             colours = ["purple"]
         "#;
-        let err = Catalogue::from_toml_str(bad_colour, "t.toml")
-            .unwrap_err()
-            .to_string();
+        let err = error_of(bad_colour);
         assert!(
             err.contains("brick \"b\"") && err.contains("purple"),
             "{err}"
@@ -438,9 +441,7 @@ mod tests {
               { size_mm = [10.0, 10.0, 10.0], offset_mm = [10.0, 0.0, 0.0], colour = "red" },
             ]
         "#;
-        let err = Catalogue::from_toml_str(bad_size, "t.toml")
-            .unwrap_err()
-            .to_string();
+        let err = error_of(bad_size);
         assert!(
             err.contains("compound \"c\" part 0") && err.contains("positive"),
             "{err}"
@@ -451,9 +452,7 @@ mod tests {
             name = "solo"
             parts = [ { size_mm = [10.0, 10.0, 10.0], colour = "red" } ]
         "#;
-        let err = Catalogue::from_toml_str(one_part, "t.toml")
-            .unwrap_err()
-            .to_string();
+        let err = error_of(one_part);
         assert!(err.contains("solo") && err.contains("1 parts"), "{err}");
 
         let loose = r#"
@@ -464,9 +463,7 @@ mod tests {
               { size_mm = [10.0, 10.0, 10.0], offset_mm = [30.0, 0.0, 0.0], colour = "blue" },
             ]
         "#;
-        let err = Catalogue::from_toml_str(loose, "t.toml")
-            .unwrap_err()
-            .to_string();
+        let err = error_of(loose);
         assert!(
             err.contains("apart") && err.contains("does not touch"),
             "{err}"

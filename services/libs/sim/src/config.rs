@@ -1,4 +1,4 @@
-//! Configuration of the simulated world. `Default` holds the values described in DESIGN.md;
+//! Configuration of the simulated world. `Default` holds the values the simulator is run with;
 //! unknown fields are rejected so that a typo in a config file is an error, not a silent default.
 
 use jumble_types::{Aabb, Intrinsics};
@@ -359,6 +359,27 @@ fn positive(v: f32, field: &str) -> Result<(), SimError> {
     )
 }
 
+fn non_negative(v: f32, field: &str) -> Result<(), SimError> {
+    check(
+        v.is_finite() && v >= 0.0,
+        field,
+        format!("must be >= 0, got {v}"),
+    )
+}
+
+fn all_finite(values: &[f32], field: &str) -> Result<(), SimError> {
+    check(
+        values.iter().all(|v| v.is_finite()),
+        field,
+        "must be finite",
+    )
+}
+
+/// `v` in [0, 1]; `what` says what it is ("a probability", "in [0, 1]").
+fn unit_interval(v: f32, field: &str, what: &str) -> Result<(), SimError> {
+    check((0.0..=1.0).contains(&v), field, format!("must be {what}"))
+}
+
 fn range(r: [u32; 2], field: &str) -> Result<(), SimError> {
     check(r[0] <= r[1], field, format!("range {r:?} has min > max"))
 }
@@ -374,242 +395,228 @@ impl SimConfig {
         Ok(config)
     }
 
-    /// Check every value; the error names the field.
+    /// Check every value, section by section; the error names the field.
     pub fn validate(&self) -> Result<(), SimError> {
-        let c = &self.camera;
+        self.camera.validate()?;
+        self.noise.validate()?;
+        self.workspace.validate()?;
+        self.table.validate(&self.workspace)?;
+        self.scene.validate()?;
+        self.physics.validate()?;
+        self.arm.validate()?;
+        self.success.validate()
+    }
+}
+
+impl CameraConfig {
+    fn validate(&self) -> Result<(), SimError> {
         check(
-            c.width > 0 && c.height > 0 && c.width <= 8192 && c.height <= 8192,
+            self.width > 0 && self.height > 0 && self.width <= 8192 && self.height <= 8192,
             "camera.width/height",
             "must be 1..=8192",
         )?;
-        positive(c.intrinsics.fx, "camera.intrinsics.fx")?;
-        positive(c.intrinsics.fy, "camera.intrinsics.fy")?;
-        check(
-            c.intrinsics.cx.is_finite() && c.intrinsics.cy.is_finite(),
+        positive(self.intrinsics.fx, "camera.intrinsics.fx")?;
+        positive(self.intrinsics.fy, "camera.intrinsics.fy")?;
+        all_finite(
+            &[self.intrinsics.cx, self.intrinsics.cy],
             "camera.intrinsics.cx/cy",
-            "must be finite",
         )?;
+        all_finite(&self.target, "camera.target")?;
+        positive(self.distance, "camera.distance")?;
         check(
-            c.target.iter().all(|v| v.is_finite()),
-            "camera.target",
-            "must be finite",
-        )?;
-        positive(c.distance, "camera.distance")?;
-        check(
-            c.elevation_deg.is_finite() && c.elevation_deg > 0.0 && c.elevation_deg <= 90.0,
+            self.elevation_deg.is_finite()
+                && self.elevation_deg > 0.0
+                && self.elevation_deg <= 90.0,
             "camera.elevation_deg",
             "must be in (0, 90]",
         )?;
+        all_finite(&[self.azimuth_deg], "camera.azimuth_deg")?;
+        non_negative(self.min_range, "camera.min_range")?;
         check(
-            c.azimuth_deg.is_finite(),
-            "camera.azimuth_deg",
-            "must be finite",
-        )?;
-        check(
-            c.min_range.is_finite() && c.min_range >= 0.0,
-            "camera.min_range",
-            "must be >= 0",
-        )?;
-        check(
-            c.max_range.is_finite() && c.max_range > c.min_range,
+            self.max_range.is_finite() && self.max_range > self.min_range,
             "camera.max_range",
             "must exceed min_range",
         )?;
         check(
-            c.occlusion_downsample >= 1 && c.occlusion_downsample <= c.width.min(c.height),
+            self.occlusion_downsample >= 1
+                && self.occlusion_downsample <= self.width.min(self.height),
             "camera.occlusion_downsample",
             "must be >= 1 and leave at least one pixel",
-        )?;
+        )
+    }
+}
 
-        let n = &self.noise;
-        for (v, f) in [
-            (n.depth_sigma_a, "noise.depth_sigma_a"),
-            (n.depth_sigma_b, "noise.depth_sigma_b"),
-            (n.colour_sigma, "noise.colour_sigma"),
-        ] {
-            check(
-                v.is_finite() && v >= 0.0,
-                f,
-                format!("must be >= 0, got {v}"),
-            )?;
-        }
+impl NoiseConfig {
+    fn validate(&self) -> Result<(), SimError> {
+        non_negative(self.depth_sigma_a, "noise.depth_sigma_a")?;
+        non_negative(self.depth_sigma_b, "noise.depth_sigma_b")?;
+        non_negative(self.colour_sigma, "noise.colour_sigma")?;
+        all_finite(&[self.depth_sigma_z0], "noise.depth_sigma_z0")?;
         check(
-            n.depth_sigma_z0.is_finite(),
-            "noise.depth_sigma_z0",
-            "must be finite",
-        )?;
-        check(
-            n.dropout_start_deg.is_finite()
-                && n.dropout_full_deg.is_finite()
-                && 0.0 <= n.dropout_start_deg
-                && n.dropout_start_deg <= n.dropout_full_deg,
+            self.dropout_start_deg.is_finite()
+                && self.dropout_full_deg.is_finite()
+                && 0.0 <= self.dropout_start_deg
+                && self.dropout_start_deg <= self.dropout_full_deg,
             "noise.dropout_start_deg/dropout_full_deg",
             "need 0 <= start <= full",
         )?;
+        unit_interval(self.ambient, "noise.ambient", "in [0, 1]")?;
         check(
-            (0.0..=1.0).contains(&n.ambient),
-            "noise.ambient",
-            "must be in [0, 1]",
-        )?;
-        check(
-            n.light_direction.iter().all(|v| v.is_finite())
-                && n.light_direction.iter().any(|v| *v != 0.0),
+            self.light_direction.iter().all(|v| v.is_finite())
+                && self.light_direction.iter().any(|v| *v != 0.0),
             "noise.light_direction",
             "must be finite and non-zero",
-        )?;
+        )
+    }
+}
 
+impl WorkspaceConfig {
+    fn validate(&self) -> Result<(), SimError> {
         check(
-            self.workspace.aabb().is_valid(),
+            self.aabb().is_valid(),
             "workspace",
             "needs finite min < max on every axis",
         )?;
         check(
-            self.workspace.min[2] >= 0.0,
+            self.min[2] >= 0.0,
             "workspace.min",
             "z must be >= 0 (the table top)",
-        )?;
-        let t = &self.table;
+        )
+    }
+}
+
+impl TableConfig {
+    /// The table must also hold the workspace's footprint.
+    fn validate(&self, workspace: &WorkspaceConfig) -> Result<(), SimError> {
         check(
-            t.min_xy.iter().chain(&t.max_xy).all(|v| v.is_finite())
-                && t.min_xy[0] < t.max_xy[0]
-                && t.min_xy[1] < t.max_xy[1],
+            self.min_xy
+                .iter()
+                .chain(&self.max_xy)
+                .all(|v| v.is_finite())
+                && self.min_xy[0] < self.max_xy[0]
+                && self.min_xy[1] < self.max_xy[1],
             "table.min_xy/max_xy",
             "need finite min < max",
         )?;
         check(
-            t.min_xy[0] <= self.workspace.min[0]
-                && t.min_xy[1] <= self.workspace.min[1]
-                && t.max_xy[0] >= self.workspace.max[0]
-                && t.max_xy[1] >= self.workspace.max[1],
+            self.min_xy[0] <= workspace.min[0]
+                && self.min_xy[1] <= workspace.min[1]
+                && self.max_xy[0] >= workspace.max[0]
+                && self.max_xy[1] >= workspace.max[1],
             "table",
             "must contain the workspace footprint",
         )?;
-        for (rgb, f) in [
-            (t.colour, "table.colour"),
-            (t.background_colour, "table.background_colour"),
+        for (rgb, field) in [
+            (self.colour, "table.colour"),
+            (self.background_colour, "table.background_colour"),
         ] {
             check(
                 rgb.iter().all(|v| (0.0..=1.0).contains(v)),
-                f,
+                field,
                 "channels must be in [0, 1]",
             )?;
         }
+        Ok(())
+    }
+}
 
-        let s = &self.scene;
-        range(s.clearing_objects, "scene.clearing_objects")?;
-        range(s.search_objects, "scene.search_objects")?;
-        range(s.search_fully_red, "scene.search_fully_red")?;
-        range(s.search_partly_red, "scene.search_partly_red")?;
-        range(s.search_hidden_red, "scene.search_hidden_red")?;
+impl SceneConfig {
+    fn validate(&self) -> Result<(), SimError> {
+        self.validate_counts()?;
+        unit_interval(self.hidden_occlusion, "scene.hidden_occlusion", "in [0, 1]")?;
+        positive(self.box_size_xy[0], "scene.box_size_xy")?;
+        positive(self.box_size_xy[1], "scene.box_size_xy")?;
+        all_finite(&self.box_centre_xy, "scene.box_centre_xy")?;
+        non_negative(self.box_floor_z, "scene.box_floor_z")?;
         check(
-            s.clearing_objects[0] >= 1 && s.search_objects[0] >= 1,
+            self.spawn_height.iter().all(|v| v.is_finite() && *v >= 0.0)
+                && self.spawn_height[0] <= self.spawn_height[1],
+            "scene.spawn_height",
+            "need 0 <= min <= max",
+        )?;
+        non_negative(self.spawn_speed, "scene.spawn_speed")?;
+        non_negative(self.spawn_spin, "scene.spawn_spin")?;
+        check(
+            self.max_settle_steps >= 1,
+            "scene.max_settle_steps",
+            "must be >= 1",
+        )?;
+        check(self.max_attempts >= 1, "scene.max_attempts", "must be >= 1")
+    }
+
+    /// The object-count ranges, and that the red and hidden counts fit inside them.
+    fn validate_counts(&self) -> Result<(), SimError> {
+        range(self.clearing_objects, "scene.clearing_objects")?;
+        range(self.search_objects, "scene.search_objects")?;
+        range(self.search_fully_red, "scene.search_fully_red")?;
+        range(self.search_partly_red, "scene.search_partly_red")?;
+        range(self.search_hidden_red, "scene.search_hidden_red")?;
+        check(
+            self.clearing_objects[0] >= 1 && self.search_objects[0] >= 1,
             "scene.*_objects",
             "need at least one object",
         )?;
         check(
-            s.clearing_objects[1] <= 64 && s.search_objects[1] <= 64,
+            self.clearing_objects[1] <= 64 && self.search_objects[1] <= 64,
             "scene.*_objects",
             "at most 64 objects (a toy-brick pile, not a stress test)",
         )?;
         check(
-            s.search_fully_red[0] + s.search_partly_red[0] <= s.search_objects[0],
+            self.search_fully_red[0] + self.search_partly_red[0] <= self.search_objects[0],
             "scene.search_fully_red/search_partly_red",
             "minimum red objects exceed the minimum object count",
         )?;
         check(
-            s.search_hidden_red[1] <= s.search_fully_red[0],
+            self.search_hidden_red[1] <= self.search_fully_red[0],
             "scene.search_hidden_red",
             "hidden red bricks count as fully red: max must be <= search_fully_red min",
-        )?;
-        check(
-            (0.0..=1.0).contains(&s.hidden_occlusion),
-            "scene.hidden_occlusion",
-            "must be in [0, 1]",
-        )?;
-        positive(s.box_size_xy[0], "scene.box_size_xy")?;
-        positive(s.box_size_xy[1], "scene.box_size_xy")?;
-        check(
-            s.box_centre_xy.iter().all(|v| v.is_finite()),
-            "scene.box_centre_xy",
-            "must be finite",
-        )?;
-        check(
-            s.box_floor_z.is_finite() && s.box_floor_z >= 0.0,
-            "scene.box_floor_z",
-            "must be >= 0",
-        )?;
-        check(
-            s.spawn_height.iter().all(|v| v.is_finite() && *v >= 0.0)
-                && s.spawn_height[0] <= s.spawn_height[1],
-            "scene.spawn_height",
-            "need 0 <= min <= max",
-        )?;
-        check(
-            s.spawn_speed.is_finite() && s.spawn_speed >= 0.0,
-            "scene.spawn_speed",
-            "must be >= 0",
-        )?;
-        check(
-            s.spawn_spin.is_finite() && s.spawn_spin >= 0.0,
-            "scene.spawn_spin",
-            "must be >= 0",
-        )?;
-        check(
-            s.max_settle_steps >= 1,
-            "scene.max_settle_steps",
-            "must be >= 1",
-        )?;
-        check(s.max_attempts >= 1, "scene.max_attempts", "must be >= 1")?;
+        )
+    }
+}
 
-        let p = &self.physics;
+impl PhysicsConfig {
+    fn validate(&self) -> Result<(), SimError> {
         check(
-            p.timestep.is_finite() && p.timestep > 0.0 && p.timestep <= 0.05,
+            self.timestep.is_finite() && self.timestep > 0.0 && self.timestep <= 0.05,
             "physics.timestep",
             "must be in (0, 0.05]",
         )?;
-        positive(p.density, "physics.density")?;
+        positive(self.density, "physics.density")?;
+        non_negative(self.friction, "physics.friction")?;
+        unit_interval(self.restitution, "physics.restitution", "in [0, 1]")?;
+        positive(self.length_unit, "physics.length_unit")?;
         check(
-            p.friction.is_finite() && p.friction >= 0.0,
-            "physics.friction",
-            "must be >= 0",
-        )?;
-        check(
-            (0.0..=1.0).contains(&p.restitution),
-            "physics.restitution",
-            "must be in [0, 1]",
-        )?;
-        positive(p.length_unit, "physics.length_unit")?;
-        check(
-            (1..=64).contains(&p.solver_iterations),
+            (1..=64).contains(&self.solver_iterations),
             "physics.solver_iterations",
             "must be 1..=64",
-        )?;
+        )
+    }
+}
 
-        let a = &self.arm;
-        positive(a.max_opening, "arm.max_opening")?;
-        positive(a.finger_thickness, "arm.finger_thickness")?;
-        positive(a.finger_width, "arm.finger_width")?;
-        positive(a.finger_length, "arm.finger_length")?;
+impl ArmConfig {
+    fn validate(&self) -> Result<(), SimError> {
+        positive(self.max_opening, "arm.max_opening")?;
+        positive(self.finger_thickness, "arm.finger_thickness")?;
+        positive(self.finger_width, "arm.finger_width")?;
+        positive(self.finger_length, "arm.finger_length")?;
         check(
-            a.min_closing_width.is_finite()
-                && a.min_closing_width >= 0.0
-                && a.min_closing_width < a.max_opening,
+            self.min_closing_width.is_finite()
+                && self.min_closing_width >= 0.0
+                && self.min_closing_width < self.max_opening,
             "arm.min_closing_width",
             "must be in [0, max_opening)",
-        )?;
+        )
+    }
+}
 
-        let m = &self.success;
-        check(
-            (0.0..=1.0).contains(&m.unoccluded),
-            "success.unoccluded",
-            "must be a probability",
-        )?;
-        check(
-            (0.0..=1.0).contains(&m.fully_occluded),
+impl SuccessModel {
+    fn validate(&self) -> Result<(), SimError> {
+        unit_interval(self.unoccluded, "success.unoccluded", "a probability")?;
+        unit_interval(
+            self.fully_occluded,
             "success.fully_occluded",
-            "must be a probability",
-        )?;
-        Ok(())
+            "a probability",
+        )
     }
 }
 

@@ -1,15 +1,26 @@
-//! jumble-sim: the simulated world shared by the simulated sensor and the simulated arm.
-//!
-//! * [`catalogue`]: Lego/Duplo-like bricks and fused compounds, from `data/catalogue.toml`.
-//! * [`world`]: rapier3d physics; [`Scene::generate`] drops objects into a box and empties it
-//!   onto the table (seeded, deterministic).
-//! * [`camera`]: a Kinect v1-like camera rendered by parry3d ray casting, with ground-truth
-//!   labels and per-object occlusion.
-//! * [`arm`]: top-down parallel-jaw grasps on the physics world.
-//! * [`task`]: episodes of table clearing and object search, scored with the shared reward rule
-//!   (`jumble_types::reward`; the task itself is `jumble_types::Task`).
+//! The simulated world shared by the simulated sensor and the simulated arm: it stands in for
+//! the robot, the Kinect and the brick piles of the experiments of Pajarinen, Lundell, Kyrki,
+//! T-RO 2022 (Sec. VI).
 //!
 //! World frame: metres, z up, table top at z = 0. Camera frame: z forward, x right, y down.
+//!
+//! - [`Catalogue`]: the Lego/Duplo-like bricks and fused compounds of the experiments, from
+//!   `data/catalogue.toml`; [`Redness`] is what the object-search task scores (Sec. VI).
+//! - [`Scene::generate`]: the experiments' piles, made the paper's way: objects dropped into a
+//!   box above the table, the box emptied onto it (seeded, deterministic); the result is a
+//!   [`World`] (rapier3d physics and the objects' bookkeeping).
+//! - [`Camera`]: a Kinect v1-like camera rendered by parry3d ray casting, with ground-truth
+//!   labels and per-object occlusion ([`ObjectVisibility`]); the real sensor of Sec. VI.
+//! - [`World::execute_grasp`]: the top-down parallel-jaw grasp of Sec. V-A acted out on the
+//!   physics, with the occlusion-dependent success of [`SuccessModel`] (the paper's assumption:
+//!   a failed grasp moves nothing); [`GraspResult`] says what happened.
+//! - [`Episode`] and [`reward`]: table clearing and object search (Sec. VI), scored with the
+//!   shared reward rule (`jumble_types::reward`; the task itself is `jumble_types::Task`).
+//! - [`WorldSnapshot`]: the world's state as the sensor sees it, to render without physics.
+//! - [`SimConfig`]: every setting, validated, with the values the simulator is run with.
+//!
+//! Modules depend on each other in one direction: `catalogue`, `config` <- `snapshot` <-
+//! `camera` <- `world` <- `arm` <- `task`.
 
 pub mod arm;
 pub mod camera;

@@ -1,4 +1,7 @@
 //! Episodes of the two tasks of the paper's Sec. VI, scored with the shared reward rule.
+//!
+//! This module owns an episode's bookkeeping (moves, successes, reward, its end). It reads the
+//! [`World`] and the arm's [`GraspResult`]; neither of them knows about episodes.
 
 use serde::{Deserialize, Serialize};
 
@@ -108,25 +111,19 @@ mod tests {
         config.success.unoccluded = 1.0;
         config.success.fully_occluded = 1.0;
         let cat = Catalogue::embedded().unwrap();
+        // A Duplo 2x2 lying flat on the table at (x, 0).
+        let brick = |id, name: &str, x| ObjectState {
+            id,
+            kind: cat.find(name).unwrap() as u32,
+            pose: ObjectPose {
+                position: [x, 0.0, 0.0096],
+                rotation: [0.0, 0.0, 0.0, 1.0],
+            },
+            location: Location::OnTable,
+        };
         let states = [
-            ObjectState {
-                id: 1,
-                kind: cat.find("duplo_2x2/red").unwrap() as u32,
-                pose: ObjectPose {
-                    position: [0.0, 0.0, 0.0096],
-                    rotation: [0.0, 0.0, 0.0, 1.0],
-                },
-                location: Location::OnTable,
-            },
-            ObjectState {
-                id: 2,
-                kind: cat.find("duplo_2x2/blue").unwrap() as u32,
-                pose: ObjectPose {
-                    position: [0.1, 0.0, 0.0096],
-                    rotation: [0.0, 0.0, 0.0, 1.0],
-                },
-                location: Location::OnTable,
-            },
+            brick(1, "duplo_2x2/red", 0.0),
+            brick(2, "duplo_2x2/blue", 0.1),
         ];
         let mut world = World::from_states(&config, &cat, Task::Search, &states).unwrap();
         let mut episode = Episode::new(Task::Search, &config.episode);

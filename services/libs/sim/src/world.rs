@@ -1,5 +1,10 @@
 //! The physical world (rapier3d) and scene generation the paper's way: objects are dropped into a
 //! box above the table, the box is emptied onto it and the pile settles.
+//!
+//! This module owns the [`World`] (physics bodies, the objects' locations and poses, the
+//! camera that watches them) and [`Scene`] generation. It depends on the catalogue, config,
+//! camera and snapshot modules only: the arm ([`crate::arm`]) and the episode
+//! ([`crate::task`]) build on it, never the other way round.
 
 use jumble_types::InstanceLabel;
 use rand::seq::SliceRandom;
@@ -34,7 +39,7 @@ const FULLY_OCCLUDED: f32 = 0.99;
 const PARTLY_OCCLUDED: f32 = 0.1;
 
 #[derive(Clone, Debug)]
-pub(crate) struct SimObject {
+struct SimObject {
     pub id: InstanceLabel,
     pub kind: u32,
     pub body: Option<RigidBodyHandle>,
@@ -70,14 +75,15 @@ pub struct SettleOutcome {
     pub asleep: bool,
 }
 
-/// The simulated world: physics plus the objects' bookkeeping. Owned by the simulated arm.
+/// The simulated world: physics plus the objects' bookkeeping. The arm ([`crate::arm`]) acts
+/// on it and the episode ([`crate::task`]) reads it; it knows neither.
 pub struct World {
-    pub(crate) config: SimConfig,
-    pub(crate) catalogue: Catalogue,
-    pub(crate) task: Task,
-    pub(crate) physics: PhysicsWorld,
-    pub(crate) objects: Vec<SimObject>,
-    pub(crate) camera: Camera,
+    config: SimConfig,
+    catalogue: Catalogue,
+    task: Task,
+    physics: PhysicsWorld,
+    objects: Vec<SimObject>,
+    camera: Camera,
     report: SceneReport,
 }
 
@@ -395,50 +401,35 @@ impl World {
         let wall_top = floor_z + s.spawn_height[1] + 0.1;
         let wall_hz = 0.5 * (wall_top - floor_z + BOX_WALL);
         let wall_cz = floor_z - BOX_WALL + wall_hz;
-        let fixed = |b: ColliderBuilder| {
-            b.friction(self.config.physics.friction)
-                .restitution(self.config.physics.restitution)
-        };
-        let box_colliders: Vec<ColliderHandle> = vec![
-            // Floor.
-            self.physics.insert_collider(
-                fixed(ColliderBuilder::cuboid(
-                    hx + BOX_WALL,
-                    hy + BOX_WALL,
-                    0.5 * BOX_WALL,
-                ))
-                .translation(Vector::new(bx, by, floor_z - 0.5 * BOX_WALL)),
-                None,
+        let half_wall = 0.5 * BOX_WALL;
+        // (half extents, centre) of the box's floor and its -x, +x, -y and +y walls.
+        let slabs = [
+            (
+                [hx + BOX_WALL, hy + BOX_WALL, half_wall],
+                [bx, by, floor_z - half_wall],
             ),
-            self.physics.insert_collider(
-                fixed(ColliderBuilder::cuboid(
-                    0.5 * BOX_WALL,
-                    hy + BOX_WALL,
-                    wall_hz,
-                ))
-                .translation(Vector::new(bx - hx - 0.5 * BOX_WALL, by, wall_cz)),
-                None,
+            (
+                [half_wall, hy + BOX_WALL, wall_hz],
+                [bx - hx - half_wall, by, wall_cz],
             ),
-            self.physics.insert_collider(
-                fixed(ColliderBuilder::cuboid(
-                    0.5 * BOX_WALL,
-                    hy + BOX_WALL,
-                    wall_hz,
-                ))
-                .translation(Vector::new(bx + hx + 0.5 * BOX_WALL, by, wall_cz)),
-                None,
+            (
+                [half_wall, hy + BOX_WALL, wall_hz],
+                [bx + hx + half_wall, by, wall_cz],
             ),
-            self.physics.insert_collider(
-                fixed(ColliderBuilder::cuboid(hx, 0.5 * BOX_WALL, wall_hz))
-                    .translation(Vector::new(bx, by - hy - 0.5 * BOX_WALL, wall_cz)),
-                None,
-            ),
-            self.physics.insert_collider(
-                fixed(ColliderBuilder::cuboid(hx, 0.5 * BOX_WALL, wall_hz))
-                    .translation(Vector::new(bx, by + hy + 0.5 * BOX_WALL, wall_cz)),
-                None,
-            ),
+            ([hx, half_wall, wall_hz], [bx, by - hy - half_wall, wall_cz]),
+            ([hx, half_wall, wall_hz], [bx, by + hy + half_wall, wall_cz]),
         ];
+        let physics = self.config.physics;
+        let box_colliders: Vec<ColliderHandle> = slabs
+            .into_iter()
+            .map(|([x, y, z], centre)| {
+                let slab = ColliderBuilder::cuboid(x, y, z)
+                    .friction(physics.friction)
+                    .restitution(physics.restitution)
+                    .translation(Vector::from_array(centre));
+                self.physics.insert_collider(slab, None)
+            })
+            .collect();
 
         // The objects that go in first are spawned low, alone, so the rest buries them.
         let first: Vec<Planned> = plan.iter().copied().filter(|p| p.first).collect();
@@ -658,7 +649,26 @@ impl World {
             .collect()
     }
 
-    pub(crate) fn update_visibility(&mut self) {
+    /// Take object `id` off the table to `location` (a destination) and let the rest of the pile
+    /// settle for at most `max_settle_steps`; `None` when no object has that id.
+    pub(crate) fn move_off_table(
+        &mut self,
+        id: InstanceLabel,
+        location: Location,
+        max_settle_steps: u32,
+    ) -> Option<SettleOutcome> {
+        let index = self.objects.iter().position(|o| o.id == id)?;
+        if let Some(handle) = self.objects[index].body.take() {
+            self.physics.remove_body(handle);
+        }
+        self.objects[index].location = location;
+        self.physics.wake_up_all(true);
+        let settle = self.settle(max_settle_steps);
+        self.update_visibility();
+        Some(settle)
+    }
+
+    fn update_visibility(&mut self) {
         let visibility = self.camera.occlusion(&self.snapshot());
         self.report.fully_occluded = visibility
             .iter()
