@@ -22,8 +22,9 @@ use rapier3d::math::{Pose as Iso, Rotation, Vector};
 use serde::{Deserialize, Serialize};
 
 use crate::config::ArmConfig;
-use crate::snapshot::{Location, WorldSnapshot};
+use crate::snapshot::WorldSnapshot;
 use crate::world::World;
+use jumble_types::Location;
 
 /// A top-down grasp command.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -454,7 +454,7 @@ impl Camera {
             .objects
             .iter()
             .zip(counts)
-            .filter(|(o, _)| o.location() == crate::Location::OnTable)
+            .filter(|(o, _)| o.location() == jumble_types::Location::OnTable)
             .map(|(o, c)| ObjectVisibility {
                 id: o.id(),
                 visible_pixels: c[0],
@@ -472,7 +472,7 @@ impl Camera {
     ) -> Vec<CameraPart> {
         let mut parts = Vec::new();
         for (index, object) in snapshot.objects.iter().enumerate() {
-            if object.location() != crate::Location::OnTable {
+            if object.location() != jumble_types::Location::OnTable {
                 continue;
             }
             for part in &object.parts {
@@ -598,7 +598,8 @@ mod tests {
     use super::*;
     use crate::catalogue::Catalogue;
     use crate::config::TableConfig;
-    use crate::snapshot::{Location, ObjectPose, ObjectState};
+    use crate::snapshot::{ObjectPose, ObjectState};
+    use jumble_types::Location;
 
     fn snapshot_of(states: &[ObjectState]) -> WorldSnapshot {
         WorldSnapshot::from_states(

@@ -37,7 +37,7 @@ pub use config::{
     ArmConfig, CameraConfig, EpisodeConfig, NoiseConfig, PhysicsConfig, SceneConfig, SimConfig,
     SuccessModel, TableConfig, WorkspaceConfig,
 };
-pub use snapshot::{Location, ObjectPose, ObjectState, SnapshotObject, WorldSnapshot};
+pub use snapshot::{ObjectPose, ObjectState, SnapshotObject, WorldSnapshot};
 pub use task::{Episode, reward};
 pub use world::{Scene, SceneReport, SettleOutcome, World};
 

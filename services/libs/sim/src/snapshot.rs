@@ -2,66 +2,13 @@
 //! them without physics: the sensor process renders a snapshot of states received over IPC,
 //! while the arm process owns the physics.
 
-use jumble_types::{Destination, InstanceLabel, Pose};
+use jumble_types::{InstanceLabel, Location, Pose};
 use rapier3d::math::{Pose as Iso, Rotation, Vector};
 use serde::{Deserialize, Serialize};
 
 use crate::SimError;
 use crate::catalogue::{Catalogue, Colour};
 use crate::config::TableConfig;
-
-/// Where an object is.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Location {
-    OnTable,
-    RedBox,
-    GreenBox,
-    /// Moved off the table to somewhere that is not a box (table clearing), or fell off it.
-    Away,
-}
-
-impl Location {
-    /// Stable wire code.
-    pub fn as_u8(self) -> u8 {
-        match self {
-            Location::OnTable => 0,
-            Location::RedBox => 1,
-            Location::GreenBox => 2,
-            Location::Away => 3,
-        }
-    }
-
-    pub fn from_u8(code: u8) -> Option<Location> {
-        match code {
-            0 => Some(Location::OnTable),
-            1 => Some(Location::RedBox),
-            2 => Some(Location::GreenBox),
-            3 => Some(Location::Away),
-            _ => None,
-        }
-    }
-
-    /// Where an object that left the table went; `None` while it is on the table.
-    pub fn destination(self) -> Option<Destination> {
-        match self {
-            Location::OnTable => None,
-            Location::RedBox => Some(Destination::RedBox),
-            Location::GreenBox => Some(Destination::GreenBox),
-            Location::Away => Some(Destination::Away),
-        }
-    }
-}
-
-impl From<Destination> for Location {
-    fn from(destination: Destination) -> Location {
-        match destination {
-            Destination::RedBox => Location::RedBox,
-            Destination::GreenBox => Location::GreenBox,
-            Destination::Away => Location::Away,
-        }
-    }
-}
 
 /// Pose of an object in the world frame: its bounding-box centre and orientation.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

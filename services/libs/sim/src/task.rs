@@ -83,7 +83,8 @@ mod tests {
     use crate::arm::{GraspEffect, GraspRequest};
     use crate::catalogue::Catalogue;
     use crate::config::SimConfig;
-    use crate::snapshot::{Location, ObjectPose, ObjectState};
+    use crate::snapshot::{ObjectPose, ObjectState};
+    use jumble_types::Location;
     use rand::SeedableRng;
     use rand_xoshiro::Xoshiro256PlusPlus;
 

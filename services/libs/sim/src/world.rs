@@ -20,7 +20,8 @@ use crate::SimError;
 use crate::camera::{Camera, ObjectVisibility};
 use crate::catalogue::{Catalogue, ObjectKind, Redness};
 use crate::config::SimConfig;
-use crate::snapshot::{Location, ObjectPose, ObjectState, WorldSnapshot};
+use crate::snapshot::{ObjectPose, ObjectState, WorldSnapshot};
+use jumble_types::Location;
 use jumble_types::Task;
 
 /// Thickness of the table slab collider.

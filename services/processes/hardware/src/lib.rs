@@ -309,7 +309,7 @@ impl SimArm {
                 kind: s.kind,
                 position: s.pose.position,
                 rotation: s.pose.rotation,
-                location: s.location.as_u8(),
+                location: s.location.code(),
                 _pad: [0; 3],
             })
             .collect();

@@ -10,7 +10,8 @@ pub mod pcd;
 use anyhow::Context;
 use iceoryx2::port::publisher::Publisher;
 use jumble_ipc::{self as ipc, Ipc, IpcContext, Output, Process};
-use jumble_sim::{Camera, Catalogue, Location, ObjectPose, ObjectState, SimConfig, WorldSnapshot};
+use jumble_sim::{Camera, Catalogue, ObjectPose, ObjectState, SimConfig, WorldSnapshot};
+use jumble_types::Location;
 use jumble_types::messages::{
     CameraHeader, LabelHeader, MAX_CLOUD_POINTS, WIRE_VERSION, WorldHeader, WorldObject,
 };
@@ -74,7 +75,7 @@ fn object_state(o: &WorldObject) -> Option<ObjectState> {
             position: o.position,
             rotation: o.rotation,
         },
-        location: Location::from_u8(o.location)?,
+        location: Location::from_code(o.location).ok()?,
     })
 }
 
