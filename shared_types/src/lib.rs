@@ -7,12 +7,15 @@
 //!   together with the validation a receiver runs before it trusts a payload. Nothing here
 //!   allocates on the hot path or panics on bad input: validation returns a typed [`WireError`].
 //! - [`services`]: the service names of one deployment.
+//! - `fixtures` (the `fixtures` feature, for tests only): valid example messages.
 //!
 //! No IPC here: the iceoryx2 side lives in `jumble-ipc`, so the algorithm crates build without it.
 
 pub mod belief;
 pub mod domain;
 pub mod error;
+#[cfg(any(test, feature = "fixtures"))]
+pub mod fixtures;
 pub mod frame;
 pub mod fs;
 pub mod geometry;

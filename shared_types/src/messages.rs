@@ -646,21 +646,7 @@ mod tests {
     use super::*;
 
     fn camera_header() -> CameraHeader {
-        CameraHeader {
-            version: WIRE_VERSION,
-            width: 640,
-            height: 480,
-            has_labels: 0,
-            frame_id: 1,
-            capture_ns: 5,
-            intrinsics: Intrinsics::KINECT_V1,
-            world_from_camera: Pose::IDENTITY,
-            workspace: Aabb::new([-0.2, -0.15, 0.0], [0.2, 0.15, 0.15]),
-            table_z: 0.0,
-            episode: 0,
-            step: 0,
-            _pad: 0,
-        }
+        crate::fixtures::camera_header(1)
     }
 
     #[test]
@@ -720,29 +706,7 @@ mod tests {
     }
 
     fn action() -> PlanAction {
-        PlanAction {
-            version: WIRE_VERSION,
-            kind: ACTION_GRASP,
-            destination: Destination::RedBox as u8,
-            policy: PolicyKind::BestSegmentation as u8,
-            deadline_missed: 0,
-            frame_id: 3,
-            capture_ns: 9,
-            published_ns: 10,
-            grasp: Grasp {
-                centre: [0.0, 0.0, 0.02],
-                yaw: 0.3,
-                width: 0.016,
-                grasp_z: 0.01,
-            },
-            success_probability: 0.8,
-            expected_value: 0.8,
-            planning_ms: 2.0,
-            solver_iterations: 0,
-            hypothesis_mask: [1, 0, 0, 0],
-            target_occlusion: 0.1,
-            _pad: 0,
-        }
+        crate::fixtures::plan_action(3)
     }
 
     #[test]

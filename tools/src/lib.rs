@@ -69,8 +69,8 @@ pub fn main() -> ExitCode {
         Command::Sample(args) => commands::sample::run(args),
         Command::BenchIpc(args) => commands::bench_ipc::run(args),
         Command::Latency(args) => commands::latency::run(args),
-        Command::TrainPairs(args) => return exit_code(commands::train_pairs::run(args)),
-        Command::EvalPerception(args) => return exit_code(commands::eval_perception::run(args)),
+        Command::TrainPairs(args) => commands::train_pairs::run(args),
+        Command::EvalPerception(args) => commands::eval_perception::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -78,7 +78,3 @@ pub fn main() -> ExitCode {
     }
 }
 
-/// train-pairs and eval-perception print their own bad-input message and return its code.
-fn exit_code(result: anyhow::Result<ExitCode>) -> ExitCode {
-    result.unwrap_or_else(|err| CliError::from(err).report())
-}

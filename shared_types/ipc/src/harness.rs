@@ -203,7 +203,7 @@ impl<S: Receive> Input<S> {
         what: &'static str,
         subscriber: S,
     ) -> Result<Input<S>, IpcError> {
-        let listener = open::listener(&process.node, &process.deployment, data_service)?;
+        let listener = open::event(&process.node, &process.deployment, data_service)?.listener()?;
         Ok(Input {
             subscriber,
             listener,
@@ -280,7 +280,7 @@ impl<P: IceoryxSend + Debug + ?Sized + 'static, H: Debug + ZeroCopySend> Output<
         what: &'static str,
         publisher: Publisher<Ipc, P, H>,
     ) -> Result<Output<P, H>, IpcError> {
-        let notifier = open::notifier(&process.node, &process.deployment, data_service)?;
+        let notifier = open::event(&process.node, &process.deployment, data_service)?.notifier()?;
         Ok(Output {
             publisher,
             notifier,
@@ -462,33 +462,28 @@ mod ipc_tests {
             .create()
             .unwrap();
         let out = Output::new(&producer, services::PLAN_ACTION, "action", publisher).unwrap();
-        let validate = |s: &Sample<Ipc, PlanAction, ()>| s.payload().validate();
+        let send = |frames: &[u64], version: u32| {
+            for &frame in frames {
+                out.publisher.send_copy(action(frame, version)).unwrap();
+            }
+            out.notify().unwrap();
+        };
+        let newest_frame = |consumer: &mut Process| {
+            input
+                .newest(&mut consumer.drops, |s: &Sample<Ipc, PlanAction, ()>| {
+                    s.payload().validate()
+                })
+                .unwrap()
+                .map(|s| s.payload().frame_id)
+        };
 
-        for frame in [1, 2, 3] {
-            out.publisher
-                .send_copy(action(frame, WIRE_VERSION))
-                .unwrap();
-        }
-        out.notify().unwrap();
+        send(&[1, 2, 3], WIRE_VERSION);
         assert!(consumer.wait(&input, Duration::from_secs(1)));
-        let newest = input.newest(&mut consumer.drops, validate).unwrap();
-        assert_eq!(
-            newest.map(|s| s.payload().frame_id),
-            Some(3),
-            "older samples are skipped"
-        );
+        assert_eq!(newest_frame(&mut consumer), Some(3), "older samples are skipped");
         assert_eq!(consumer.drops.total(), 0);
 
-        out.publisher
-            .send_copy(action(4, WIRE_VERSION + 1))
-            .unwrap();
-        out.notify().unwrap();
-        assert!(
-            input
-                .newest(&mut consumer.drops, validate)
-                .unwrap()
-                .is_none()
-        );
+        send(&[4], WIRE_VERSION + 1);
+        assert_eq!(newest_frame(&mut consumer), None);
         assert_eq!(consumer.drops.total(), 1);
         assert_eq!(
             consumer.drops.by_reason().keys().next().unwrap(),
@@ -496,12 +491,7 @@ mod ipc_tests {
         );
 
         // Nothing pending: no sample, nothing counted.
-        assert!(
-            input
-                .newest(&mut consumer.drops, validate)
-                .unwrap()
-                .is_none()
-        );
+        assert_eq!(newest_frame(&mut consumer), None);
         assert_eq!(consumer.drops.total(), 1);
     }
 

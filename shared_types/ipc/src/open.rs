@@ -426,42 +426,42 @@ pub fn episode(node: &Node<Ipc>, d: &Deployment) -> Result<EpisodeService, IpcEr
     request_response(node, d, services::SIM_EPISODE)
 }
 
-/// The wake-up event of a data service.
-pub fn event(
-    node: &Node<Ipc>,
-    d: &Deployment,
-    data_service: &str,
-) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>, IpcError> {
+/// The wake-up event of a data service: its producer notifies it after each send, its
+/// consumers listen to it.
+pub struct EventService {
+    factory: iceoryx2::service::port_factory::event::PortFactory<Ipc>,
+    data_service: String,
+}
+
+/// The wake-up event of `data_service`.
+pub fn event(node: &Node<Ipc>, d: &Deployment, data_service: &str) -> Result<EventService, IpcError> {
     let name = format!("{data_service}{}", services::EVENT_SUFFIX);
-    node.service_builder(&service_name(d, &name)?)
+    let factory = node
+        .service_builder(&service_name(d, &name)?)
         .event()
         .max_notifiers(8)
         .max_listeners(8)
         .max_nodes(MAX_NODES)
         .open_or_create()
-        .ctx(|| format!("open event {name}"))
+        .ctx(|| format!("open event {name}"))?;
+    Ok(EventService {
+        factory,
+        data_service: data_service.to_string(),
+    })
 }
 
-pub fn notifier(
-    node: &Node<Ipc>,
-    d: &Deployment,
-    data_service: &str,
-) -> Result<Notifier<Ipc>, IpcError> {
-    event(node, d, data_service)?
-        .notifier_builder()
-        .create()
-        .ctx(|| format!("notifier of {data_service}"))
-}
+impl EventService {
+    /// The producer's port.
+    pub fn notifier(&self) -> Result<Notifier<Ipc>, IpcError> {
+        let port = self.factory.notifier_builder().create();
+        port.ctx(|| format!("notifier of {}", self.data_service))
+    }
 
-pub fn listener(
-    node: &Node<Ipc>,
-    d: &Deployment,
-    data_service: &str,
-) -> Result<Listener<Ipc>, IpcError> {
-    event(node, d, data_service)?
-        .listener_builder()
-        .create()
-        .ctx(|| format!("listener of {data_service}"))
+    /// A consumer's port.
+    pub fn listener(&self) -> Result<Listener<Ipc>, IpcError> {
+        let port = self.factory.listener_builder().create();
+        port.ctx(|| format!("listener of {}", self.data_service))
+    }
 }
 
 /// Sleep until `listener` is notified or `timeout` passes; drains all pending notifications.

@@ -7,15 +7,13 @@
 //! `pair_auc`, `brier`, `ece`, `ms_p50`, ..., and `by_task`). Exit code 2 for bad options or
 //! input files (the model, the configs).
 use std::path::PathBuf;
-use std::process::ExitCode;
 
 use anyhow::Context;
-use jumble_lab::eval::{DEFAULT_EVAL_SEED, EvalOptions, evaluate};
+use jumble_lab::eval::{DEFAULT_EVAL_SEED, EvalOptions, EvalReport, evaluate};
 use jumble_perception::{EvalMetrics, PairModel};
 
-use super::scene_inputs::{SceneArgs, bad_input, lab_failure, progress, score};
-
-const COMMAND: &str = "eval-perception";
+use super::scene_inputs::{SceneArgs, lab_failure, print_report, progress, score};
+use crate::{BadInput, CliResult};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -89,18 +87,12 @@ fn print_metrics(name: &str, m: &EvalMetrics) {
     );
 }
 
-pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+pub fn run(args: Args) -> CliResult {
     let model = match &args.model {
-        Some(path) => match PairModel::load(path) {
-            Ok(m) => m,
-            Err(e) => return Ok(bad_input(COMMAND, e)),
-        },
+        Some(path) => PairModel::load(path).bad_input()?,
         None => PairModel::embedded().context("the shipped pair model")?,
     };
-    let inputs = match args.inputs.load() {
-        Ok(inputs) => inputs,
-        Err(e) => return Ok(bad_input(COMMAND, e)),
-    };
+    let inputs = args.inputs.load()?;
     let opts = EvalOptions {
         scenes: args.scenes,
         seed: args.seed,
@@ -109,14 +101,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         perception: inputs.perception,
         sim: inputs.sim,
     };
-    let report = match evaluate(&model, &opts, &mut progress(args.quiet)) {
-        Ok(r) => r,
-        Err(e) => return lab_failure(COMMAND, e, "evaluating perception"),
-    };
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-        return Ok(ExitCode::SUCCESS);
-    }
+    let report = evaluate(&model, &opts, &mut progress(args.quiet))
+        .map_err(|e| lab_failure(e, "evaluating perception"))?;
+    print_report(args.json, &report, print_text)
+}
+
+fn print_text(report: &EvalReport) {
     println!(
         "held-out seeds {}..{} per task (model trained on seeds {}..{}){}",
         report.seed,
@@ -133,5 +123,4 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     for t in &report.by_task {
         print_metrics(&t.task, &t.metrics);
     }
-    Ok(ExitCode::SUCCESS)
 }

@@ -1,41 +1,34 @@
 //! What `train-pairs` and `eval-perception` share: the simulated-scene flags (the two TOML
-//! config files and the task list), progress lines, and the command-line convention: a bad
-//! input (a file, a flag, a config) exits with code 2 and a message naming it; a failure while
-//! running is an error (exit code 1).
+//! config files and the task list), progress lines, the report printer, and how the lab's
+//! errors map onto the one exit-code convention of [`crate::error`]: a bad option or file is a
+//! bad input (exit code 2) naming its flag or file, anything else a runtime failure (1).
 
 use std::fmt::Display;
 use std::path::{Path, PathBuf};
-use std::process::ExitCode;
 
 use anyhow::Context;
 use jumble_lab::LabError;
 use jumble_perception::PerceptionConfig;
 use jumble_sim::SimConfig;
 use jumble_types::Task;
+use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 use crate::config::TaskArg;
-
-const EXIT_BAD_INPUT: u8 = 2;
-
-/// Report a bad input of `command` and give its exit code.
-pub fn bad_input(command: &str, message: impl Display) -> ExitCode {
-    eprintln!("jumble {command}: {message}");
-    ExitCode::from(EXIT_BAD_INPUT)
-}
+use crate::{BadInput, CliError, CliResult};
 
 /// A failed run over scenes: a bad option is a bad input naming its flag, anything else a
-/// runtime error described by `doing`.
-pub fn lab_failure(command: &str, error: LabError, doing: &str) -> anyhow::Result<ExitCode> {
+/// runtime failure described by `doing`.
+pub fn lab_failure(error: LabError, doing: &str) -> CliError {
     match error {
         LabError::Options { option, reason } => {
             let flag = match option {
                 "tasks" => "task".to_string(),
                 other => other.replace('_', "-"),
             };
-            Ok(bad_input(command, format!("--{flag}: {reason}")))
+            CliError::bad_input(anyhow::anyhow!("--{flag}: {reason}"))
         }
-        e => Err(e).context(doing.to_string()),
+        e => CliError::from(anyhow::Error::new(e).context(doing.to_string())),
     }
 }
 
@@ -63,11 +56,12 @@ pub struct SceneInputs {
 }
 
 impl SceneArgs {
-    /// Read the config files; the error names the file and what is wrong with it.
-    pub fn load(&self) -> Result<SceneInputs, String> {
+    /// Read the config files; a bad input naming the file and what is wrong with it.
+    pub fn load(&self) -> Result<SceneInputs, CliError> {
         Ok(SceneInputs {
-            perception: read_config(self.config.as_deref(), PerceptionConfig::validate)?,
-            sim: read_config(self.sim_config.as_deref(), SimConfig::validate)?,
+            perception: read_config(self.config.as_deref(), PerceptionConfig::validate)
+                .bad_input()?,
+            sim: read_config(self.sim_config.as_deref(), SimConfig::validate).bad_input()?,
             tasks: self.task.iter().map(|&t| t.into()).collect(),
         })
     }
@@ -78,7 +72,7 @@ impl SceneArgs {
 fn read_config<T, E: Display>(
     path: Option<&Path>,
     validate: impl Fn(&T) -> Result<(), E>,
-) -> Result<T, String>
+) -> anyhow::Result<T>
 where
     T: DeserializeOwned + Default,
 {
@@ -86,14 +80,24 @@ where
         return Ok(T::default());
     };
     let text =
-        std::fs::read_to_string(path).map_err(|e| format!("reading {}: {e}", path.display()))?;
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let config: T = toml::from_str(&text).map_err(|e| in_file(path, e))?;
     validate(&config).map_err(|e| in_file(path, e))?;
     Ok(config)
 }
 
-fn in_file(path: &Path, error: impl Display) -> String {
-    format!("{}: {error}", path.display())
+fn in_file(path: &Path, error: impl Display) -> anyhow::Error {
+    anyhow::anyhow!("{}: {error}", path.display())
+}
+
+/// The report as one JSON object on standard output with `json`, else as `text` prints it.
+pub fn print_report<R: Serialize>(json: bool, report: &R, text: impl FnOnce(&R)) -> CliResult {
+    if json {
+        println!("{}", serde_json::to_string_pretty(report)?);
+    } else {
+        text(report);
+    }
+    Ok(())
 }
 
 /// A progress sink for the per-scene lines: standard error unless `quiet`.
@@ -113,6 +117,7 @@ pub fn score(v: Option<f64>) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::Exit;
     use clap::Parser;
 
     #[derive(Parser)]
@@ -126,6 +131,10 @@ mod tests {
             .map_err(|e| e.to_string())?
             .scenes
             .load()
+            .map_err(|e| {
+                assert_eq!(e.exit, Exit::BadInput, "{:#}", e.error);
+                format!("{:#}", e.error)
+            })
     }
 
     #[test]
@@ -177,12 +186,14 @@ mod tests {
             option: "calibration_fraction",
             reason: "must be in (0, 1)".into(),
         };
-        let code = lab_failure("train-pairs", option, "training").expect("a bad input");
-        assert_eq!(code, ExitCode::from(EXIT_BAD_INPUT));
+        let bad = lab_failure(option, "training");
+        assert_eq!(bad.exit, Exit::BadInput);
+        assert_eq!(bad.exit.code(), 2);
+        assert!(format!("{:#}", bad.error).contains("--calibration-fraction"));
         let sim = LabError::Sim {
             seed: 1,
             message: "no scene".into(),
         };
-        assert!(lab_failure("train-pairs", sim, "training").is_err());
+        assert_eq!(lab_failure(sim, "training").exit, Exit::Failure);
     }
 }

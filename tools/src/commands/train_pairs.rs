@@ -5,15 +5,13 @@
 //! output is deterministic for a seed.
 //! Keep training seeds disjoint from the evaluation seeds (`eval-perception` refuses overlaps).
 //! Exit code 2 for bad options or a bad config file.
-use std::path::PathBuf;
-use std::process::ExitCode;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use jumble_lab::train::{DEFAULT_TRAIN_SEED, TrainOptions, train};
+use jumble_lab::train::{DEFAULT_TRAIN_SEED, TrainOptions, TrainReport, train};
 
-use super::scene_inputs::{SceneArgs, bad_input, lab_failure, progress, score};
-
-const COMMAND: &str = "train-pairs";
+use super::scene_inputs::{SceneArgs, lab_failure, print_report, progress, score};
+use crate::{CliResult, ensure_input};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -42,22 +40,17 @@ pub struct Args {
     quiet: bool,
 }
 
-pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let inputs = match args.inputs.load() {
-        Ok(inputs) => inputs,
-        Err(e) => return Ok(bad_input(COMMAND, e)),
-    };
+pub fn run(args: Args) -> CliResult {
+    let inputs = args.inputs.load()?;
     // Refuse an output in a missing directory before training rather than after.
     let dir = args.out.parent().filter(|d| !d.as_os_str().is_empty());
-    if let Some(dir) = dir.filter(|d| !d.is_dir()) {
-        return Ok(bad_input(
-            COMMAND,
-            format!(
-                "--out {}: no directory {}",
-                args.out.display(),
-                dir.display()
-            ),
-        ));
+    if let Some(dir) = dir {
+        ensure_input!(
+            dir.is_dir(),
+            "--out {}: no directory {}",
+            args.out.display(),
+            dir.display()
+        );
     }
     let opts = TrainOptions {
         scenes: args.scenes,
@@ -69,24 +62,22 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         sim: inputs.sim,
         ..TrainOptions::default()
     };
-    let (model, report) = match train(&opts, &mut progress(args.quiet)) {
-        Ok(r) => r,
-        Err(e) => return lab_failure(COMMAND, e, "training the pair model"),
-    };
+    let (model, report) = train(&opts, &mut progress(args.quiet))
+        .map_err(|e| lab_failure(e, "training the pair model"))?;
     model
         .save(&args.out)
         .with_context(|| format!("writing {}", args.out.display()))?;
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-        return Ok(ExitCode::SUCCESS);
-    }
+    print_report(args.json, &report, |report| print_text(report, &args.out))
+}
+
+fn print_text(report: &TrainReport, out: &Path) {
     println!(
         "trained on {} scenes ({} fit, {} calibration) in {:.1} s -> {}",
         report.scenes,
         report.fit_scenes,
         report.calibration_scenes,
         report.elapsed_s,
-        args.out.display()
+        out.display()
     );
     for (name, s) in [
         ("connections", &report.connected),
@@ -101,5 +92,4 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             score(s.ece)
         );
     }
-    Ok(ExitCode::SUCCESS)
 }

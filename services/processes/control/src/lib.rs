@@ -143,7 +143,7 @@ pub fn run(args: ControlArgs) -> anyhow::Result<()> {
             .client_builder()
             .create()
             .ctx(|| "arm/grasp client".into())?,
-        notifier: ipc::notifier(node, &d, services::ARM_GRASP)?,
+        notifier: ipc::event(node, &d, services::ARM_GRASP)?.notifier()?,
         timeout_ms: config.arm_timeout_ms,
     };
     let history = process.publish(&ipc::HISTORY)?;
@@ -405,52 +405,8 @@ impl Arm {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use jumble_types::messages::{ACTION_GRASP, Grasp, PolicyKind};
-    use jumble_types::{Intrinsics, Pose};
 
-    fn frame(frame_id: u64) -> CameraHeader {
-        CameraHeader {
-            version: WIRE_VERSION,
-            width: 640,
-            height: 480,
-            has_labels: 0,
-            frame_id,
-            capture_ns: 1000,
-            intrinsics: Intrinsics::KINECT_V1,
-            world_from_camera: Pose::IDENTITY,
-            workspace: Aabb::new([-0.2, -0.15, 0.0], [0.2, 0.15, 0.15]),
-            table_z: 0.0,
-            episode: 0,
-            step: 0,
-            _pad: 0,
-        }
-    }
-
-    fn action(frame_id: u64) -> PlanAction {
-        PlanAction {
-            version: WIRE_VERSION,
-            kind: ACTION_GRASP,
-            destination: 0,
-            policy: PolicyKind::BestSegmentation as u8,
-            deadline_missed: 0,
-            frame_id,
-            capture_ns: 1000,
-            published_ns: 2000,
-            grasp: Grasp {
-                centre: [0.0, 0.0, 0.01],
-                yaw: 0.0,
-                width: 0.016,
-                grasp_z: 0.005,
-            },
-            success_probability: 0.9,
-            expected_value: 0.9,
-            planning_ms: 1.0,
-            solver_iterations: 0,
-            hypothesis_mask: [1, 0, 0, 0],
-            target_occlusion: 0.0,
-            _pad: 0,
-        }
-    }
+    use jumble_types::fixtures::{camera_header as frame, plan_action as action};
 
     #[test]
     fn a_fresh_safe_action_becomes_a_command() {

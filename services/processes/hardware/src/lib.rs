@@ -349,7 +349,7 @@ pub fn run(args: HardwareArgs) -> anyhow::Result<()> {
         .create()
         .ctx(|| "sim/episode server".into())?;
     // Clients notify `arm/grasp`'s event after a request to either service.
-    let inbox = ipc::listener(node, &d, services::ARM_GRASP)?;
+    let inbox = ipc::event(node, &d, services::ARM_GRASP)?.listener()?;
     let world = process.publish(&ipc::WORLD)?;
     publish_world(&world, &arm)?;
 

@@ -125,7 +125,7 @@ impl Ports {
                 .client_builder()
                 .create()
                 .ctx(|| "episode client".into())?,
-            hardware_inbox: ipc::notifier(&node, d, services::ARM_GRASP)?,
+            hardware_inbox: ipc::event(&node, d, services::ARM_GRASP)?.notifier()?,
             history: subscriber(&ipc::history(&node, d)?, "history")?,
             camera: subscriber(&ipc::camera(&node, d)?, "camera")?,
             belief: subscriber(&ipc::belief(&node, d)?, "belief")?,
