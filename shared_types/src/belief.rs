@@ -153,6 +153,11 @@ pub struct PatchRecord {
 }
 
 impl PatchRecord {
+    /// The indices of this patch's points in the message's point section.
+    pub fn point_range(&self) -> std::ops::Range<u32> {
+        self.point_start..self.point_start + self.point_count
+    }
+
     pub fn occlusion(&self) -> f32 {
         if self.border_total == 0 {
             0.0
@@ -221,6 +226,21 @@ pub struct BeliefCounts {
 }
 
 impl BeliefCounts {
+    /// The header of a message of these counts laid out as `sections` (from [`Self::layout`]);
+    /// everything else zero, for the publisher to fill in from its frame and report.
+    pub fn header(&self, sections: [Section; N_SECTIONS]) -> BeliefHeader {
+        BeliefHeader {
+            version: WIRE_VERSION,
+            n_patches: self.patches as u32,
+            n_points: self.points as u32,
+            n_edges: self.edges as u32,
+            n_particles: self.particles as u32,
+            n_hidden: self.hidden as u32,
+            sections,
+            ..BeliefHeader::default()
+        }
+    }
+
     pub fn pairs(&self) -> usize {
         self.patches * self.patches.saturating_sub(1) / 2
     }
@@ -581,12 +601,6 @@ mod tests {
 
     fn header(counts: &BeliefCounts, sections: [Section; N_SECTIONS]) -> BeliefHeader {
         BeliefHeader {
-            version: WIRE_VERSION,
-            n_patches: counts.patches as u32,
-            n_points: counts.points as u32,
-            n_edges: counts.edges as u32,
-            n_particles: counts.particles as u32,
-            n_hidden: counts.hidden as u32,
             best_particle: 0,
             perception: PerceptionMode::Oracle as u8,
             coalesced: 1,
@@ -606,7 +620,7 @@ mod tests {
             episode: 0,
             step: 0,
             _pad: 0,
-            sections,
+            ..counts.header(sections)
         }
     }
 

@@ -667,33 +667,20 @@ mod tests {
             bad.validate(100_000 * 480),
             Err(WireError::Dimensions { .. })
         ));
-        let mut bad = h;
-        bad.intrinsics.fx = f32::NAN;
-        assert!(matches!(
-            bad.validate(640 * 480),
-            Err(WireError::Field {
-                field: "intrinsics",
-                ..
-            })
-        ));
-        let mut bad = h;
-        bad.world_from_camera.m[0] = 3.0;
-        assert!(matches!(
-            bad.validate(640 * 480),
-            Err(WireError::Field {
-                field: "world_from_camera",
-                ..
-            })
-        ));
-        let mut bad = h;
-        bad.workspace.max[2] = -1.0;
-        assert!(matches!(
-            bad.validate(640 * 480),
-            Err(WireError::Field {
-                field: "workspace",
-                ..
-            })
-        ));
+        let bad_field = |change: fn(&mut CameraHeader)| {
+            let mut bad = h;
+            change(&mut bad);
+            match bad.validate(640 * 480) {
+                Err(WireError::Field { field, .. }) => field,
+                other => panic!("not a field error: {other:?}"),
+            }
+        };
+        assert_eq!(bad_field(|h| h.intrinsics.fx = f32::NAN), "intrinsics");
+        assert_eq!(
+            bad_field(|h| h.world_from_camera.m[0] = 3.0),
+            "world_from_camera"
+        );
+        assert_eq!(bad_field(|h| h.workspace.max[2] = -1.0), "workspace");
         let mut bad = h;
         bad.version = 99;
         assert!(matches!(

@@ -77,4 +77,3 @@ pub fn main() -> ExitCode {
         Err(err) => err.report(),
     }
 }
-

@@ -431,7 +431,6 @@ mod tests {
 mod ipc_tests {
     use super::*;
     use jumble_types::messages::{PlanAction, WIRE_VERSION};
-    use jumble_types::services;
 
     fn deployment(test: &str) -> Deployment {
         Deployment::new(format!("h{}{test}", std::process::id())).unwrap()
@@ -450,18 +449,8 @@ mod ipc_tests {
         let d = deployment("newest");
         let mut consumer = Process::open(&d, "consumer").unwrap();
         let producer = Process::open(&d, "producer").unwrap();
-        let sub = open::action(&consumer.node, &d)
-            .unwrap()
-            .subscriber_builder()
-            .create()
-            .unwrap();
-        let input = Input::new(&consumer, services::PLAN_ACTION, "action", sub).unwrap();
-        let publisher = open::action(&producer.node, &d)
-            .unwrap()
-            .publisher_builder()
-            .create()
-            .unwrap();
-        let out = Output::new(&producer, services::PLAN_ACTION, "action", publisher).unwrap();
+        let input = consumer.subscribe(&open::ACTION).unwrap();
+        let out = producer.publish(&open::ACTION).unwrap();
         let send = |frames: &[u64], version: u32| {
             for &frame in frames {
                 out.publisher.send_copy(action(frame, version)).unwrap();
@@ -479,7 +468,11 @@ mod ipc_tests {
 
         send(&[1, 2, 3], WIRE_VERSION);
         assert!(consumer.wait(&input, Duration::from_secs(1)));
-        assert_eq!(newest_frame(&mut consumer), Some(3), "older samples are skipped");
+        assert_eq!(
+            newest_frame(&mut consumer),
+            Some(3),
+            "older samples are skipped"
+        );
         assert_eq!(consumer.drops.total(), 0);
 
         send(&[4], WIRE_VERSION + 1);
@@ -501,8 +494,9 @@ mod ipc_tests {
         let mut consumer = Process::open(&d, "consumer").unwrap();
         let producer = Process::open(&d, "producer").unwrap();
         let mut history = LatestHistory::subscribe(&consumer).unwrap();
-        let publisher =
-            open::history_publisher(&open::history(&producer.node, &d).unwrap()).unwrap();
+        let publisher = open::HISTORY
+            .publisher(&open::HISTORY.open(&producer.node, &d).unwrap())
+            .unwrap();
         let send = |header: HistoryHeader, entries: &[HistoryEntry]| {
             let mut sample = publisher.loan_slice_uninit(entries.len()).unwrap();
             *sample.user_header_mut() = header;

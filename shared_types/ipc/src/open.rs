@@ -74,14 +74,11 @@ pub fn config(deployment: &Deployment) -> Result<iceoryx2::config::Config, IpcEr
 /// The node of one process. Dead nodes of earlier crashed processes are cleaned up on creation
 /// (iceoryx2's default), which is what lets a restarted process reopen its services.
 pub fn node(deployment: &Deployment, process: &str) -> Result<Node<Ipc>, IpcError> {
-    let config = config(deployment)?;
-    let name = NodeName::new(&format!("{}-{process}", deployment.name))
-        .ctx(|| format!("node name for {process}"))?;
-    NodeBuilder::new()
-        .name(&name)
-        .config(&config)
-        .create::<Ipc>()
-        .ctx(|| format!("create node {process}"))
+    create_node(
+        deployment,
+        process,
+        SignalHandlingMode::HandleTerminationRequests,
+    )
 }
 
 /// A node for a process that handles SIGINT/SIGTERM itself (the launcher).
@@ -89,13 +86,21 @@ pub fn node_without_signal_handling(
     deployment: &Deployment,
     process: &str,
 ) -> Result<Node<Ipc>, IpcError> {
+    create_node(deployment, process, SignalHandlingMode::Disabled)
+}
+
+fn create_node(
+    deployment: &Deployment,
+    process: &str,
+    signals: SignalHandlingMode,
+) -> Result<Node<Ipc>, IpcError> {
     let config = config(deployment)?;
     let name = NodeName::new(&format!("{}-{process}", deployment.name))
         .ctx(|| format!("node name for {process}"))?;
     NodeBuilder::new()
         .name(&name)
         .config(&config)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .signal_handling_mode(signals)
         .create::<Ipc>()
         .ctx(|| format!("create node {process}"))
 }
@@ -352,52 +357,6 @@ pub fn stats_topic(process: &str) -> Topic<[StageSample], StatsHeader> {
     }
 }
 
-pub fn camera(node: &Node<Ipc>, d: &Deployment) -> Result<CameraService, IpcError> {
-    CAMERA.open(node, d)
-}
-pub fn camera_publisher(
-    s: &CameraService,
-) -> Result<Publisher<Ipc, [PointXYZRGB], CameraHeader>, IpcError> {
-    CAMERA.publisher(s)
-}
-pub fn labels(node: &Node<Ipc>, d: &Deployment) -> Result<LabelService, IpcError> {
-    LABELS.open(node, d)
-}
-pub fn labels_publisher(s: &LabelService) -> Result<Publisher<Ipc, [u16], LabelHeader>, IpcError> {
-    LABELS.publisher(s)
-}
-pub fn belief(node: &Node<Ipc>, d: &Deployment) -> Result<BeliefService, IpcError> {
-    BELIEF.open(node, d)
-}
-pub fn belief_publisher(s: &BeliefService) -> Result<Publisher<Ipc, [u8], BeliefHeader>, IpcError> {
-    BELIEF.publisher(s)
-}
-pub fn action(node: &Node<Ipc>, d: &Deployment) -> Result<ActionService, IpcError> {
-    ACTION.open(node, d)
-}
-pub fn action_publisher(s: &ActionService) -> Result<Publisher<Ipc, PlanAction, ()>, IpcError> {
-    ACTION.publisher(s)
-}
-pub fn history(node: &Node<Ipc>, d: &Deployment) -> Result<HistoryService, IpcError> {
-    HISTORY.open(node, d)
-}
-pub fn history_publisher(
-    s: &HistoryService,
-) -> Result<Publisher<Ipc, [HistoryEntry], HistoryHeader>, IpcError> {
-    HISTORY.publisher(s)
-}
-pub fn world(node: &Node<Ipc>, d: &Deployment) -> Result<WorldService, IpcError> {
-    WORLD.open(node, d)
-}
-pub fn world_publisher(
-    s: &WorldService,
-) -> Result<Publisher<Ipc, [WorldObject], WorldHeader>, IpcError> {
-    WORLD.publisher(s)
-}
-pub fn stats(node: &Node<Ipc>, d: &Deployment, process: &str) -> Result<StatsService, IpcError> {
-    stats_topic(process).open(node, d)
-}
-
 /// A request-response service with one server and a short queue: a command is answered
 /// before the next one is sent.
 fn request_response<Req: Debug + IceoryxSend, Resp: Debug + IceoryxSend>(
@@ -434,7 +393,11 @@ pub struct EventService {
 }
 
 /// The wake-up event of `data_service`.
-pub fn event(node: &Node<Ipc>, d: &Deployment, data_service: &str) -> Result<EventService, IpcError> {
+pub fn event(
+    node: &Node<Ipc>,
+    d: &Deployment,
+    data_service: &str,
+) -> Result<EventService, IpcError> {
     let name = format!("{data_service}{}", services::EVENT_SUFFIX);
     let factory = node
         .service_builder(&service_name(d, &name)?)

@@ -227,6 +227,14 @@ fn fit_plane(points: &[[f32; 3]]) -> Option<([f32; 3], f32)> {
         let d = nalgebra::Vector3::new(p[0] as f64 - c[0], p[1] as f64 - c[1], p[2] as f64 - c[2]);
         cov += d * d.transpose();
     }
+    let n = upward_normal(cov)?;
+    let c32 = [c[0] as f32, c[1] as f32, c[2] as f32];
+    Some((n, -dot(n, c32)))
+}
+
+/// The normal of the least-squares plane of a point covariance (its smallest eigenvector),
+/// oriented up (+z); `None` when it is not finite. The sampler's patch normals use it too.
+pub fn upward_normal(cov: nalgebra::Matrix3<f64>) -> Option<[f32; 3]> {
     let eig = cov.symmetric_eigen();
     let k = eig.eigenvalues.imin();
     let v = eig.eigenvectors.column(k);
@@ -236,11 +244,7 @@ fn fit_plane(points: &[[f32; 3]]) -> Option<([f32; 3], f32)> {
         (sign * v[1]) as f32,
         (sign * v[2]) as f32,
     ];
-    if !n.iter().all(|x| x.is_finite()) {
-        return None;
-    }
-    let c32 = [c[0] as f32, c[1] as f32, c[2] as f32];
-    Some((n, -dot(n, c32)))
+    n.iter().all(|x| x.is_finite()).then_some(n)
 }
 
 #[inline]

@@ -237,21 +237,31 @@ mod tests {
         }
     }
 
-    #[test]
-    fn survives_a_restart() {
+    /// A history file in a fresh directory (kept while the first value lives) holding
+    /// `records`, closed again.
+    fn written_log(
+        records: impl IntoIterator<Item = HistoryRecord>,
+    ) -> (tempfile::TempDir, std::path::PathBuf) {
         let dir = tempfile::tempdir().expect("tempdir");
         let path = dir.path().join("history.jsonl");
-        {
-            let mut log = HistoryLog::open(&path).expect("open");
-            log.append(grasp(10, 0, 0)).expect("append");
-            log.append(grasp(11, 0, 1)).expect("append");
-            log.append(HistoryRecord::EpisodeEnd {
+        let mut log = HistoryLog::open(&path).expect("open");
+        for record in records {
+            log.append(record).expect("append");
+        }
+        (dir, path)
+    }
+
+    #[test]
+    fn survives_a_restart() {
+        let (_dir, path) = written_log([
+            grasp(10, 0, 0),
+            grasp(11, 0, 1),
+            HistoryRecord::EpisodeEnd {
                 episode: 0,
                 steps: 2,
                 reason: "stop".into(),
-            })
-            .expect("append");
-        }
+            },
+        ]);
         let log = HistoryLog::open(&path).expect("reopen");
         assert_eq!(log.records().len(), 3);
         assert!(log.executed_frame(11));
@@ -263,12 +273,7 @@ mod tests {
 
     #[test]
     fn a_torn_tail_is_ignored_and_cut() {
-        let dir = tempfile::tempdir().expect("tempdir");
-        let path = dir.path().join("history.jsonl");
-        {
-            let mut log = HistoryLog::open(&path).expect("open");
-            log.append(grasp(10, 0, 0)).expect("append");
-        }
+        let (_dir, path) = written_log([grasp(10, 0, 0)]);
         let mut f = OpenOptions::new()
             .append(true)
             .open(&path)

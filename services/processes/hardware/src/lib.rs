@@ -454,11 +454,8 @@ mod tests {
         assert!(check_command(&bad, &sim).is_err());
     }
 
-    #[test]
-    fn a_command_outside_the_workspace_never_moves_the_world() {
-        let dir = tempfile::tempdir().expect("tempdir");
-        let catalogue = Catalogue::embedded().expect("catalogue");
-        let mut arm = SimArm::load(SimConfig::default(), catalogue, dir.path()).expect("arm");
+    /// Episode 0 of seed 3, table clearing.
+    fn start_episode(arm: &mut SimArm) {
         arm.new_episode(&EpisodeRequest {
             version: WIRE_VERSION,
             episode: 0,
@@ -467,6 +464,14 @@ mod tests {
             _pad: 0,
         })
         .expect("episode");
+    }
+
+    #[test]
+    fn a_command_outside_the_workspace_never_moves_the_world() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let catalogue = Catalogue::embedded().expect("catalogue");
+        let mut arm = SimArm::load(SimConfig::default(), catalogue, dir.path()).expect("arm");
+        start_episode(&mut arm);
         let before = arm.world.as_ref().expect("world").object_states();
         let out = arm
             .execute(&command([5.0, 0.0, 0.01], 0.03))
@@ -481,14 +486,7 @@ mod tests {
         let catalogue = Catalogue::embedded().expect("catalogue");
         let mut arm =
             SimArm::load(SimConfig::default(), catalogue.clone(), dir.path()).expect("arm");
-        arm.new_episode(&EpisodeRequest {
-            version: WIRE_VERSION,
-            episode: 0,
-            seed: 3,
-            task: 0,
-            _pad: 0,
-        })
-        .expect("episode");
+        start_episode(&mut arm);
         let target = arm.world.as_ref().expect("world").object_states()[0]
             .pose
             .position;

@@ -10,7 +10,7 @@ use jumble_composition::{
 };
 use jumble_grasp::{GraspModel, GraspModelConfig, HistoryLikelihood, PatchBorder, PatchCloud};
 use jumble_types::CameraFrame;
-use jumble_types::belief::{HiddenRecord, pair_index};
+use jumble_types::belief::{HiddenRecord, PatchRecord, pair_index};
 use jumble_types::messages::HistoryEntry;
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
@@ -173,11 +173,7 @@ impl PatchPoints {
     fn of(set: &PatchSet) -> PatchPoints {
         PatchPoints {
             points: set.points.iter().map(|p| p.xyz).collect(),
-            ranges: set
-                .patches
-                .iter()
-                .map(|p| p.point_start..p.point_start + p.point_count)
-                .collect(),
+            ranges: set.patches.iter().map(PatchRecord::point_range).collect(),
         }
     }
 }

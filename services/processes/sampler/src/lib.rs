@@ -108,13 +108,9 @@ pub struct Belief {
 /// The sampler loop: for the newest valid camera frame, build the belief within `budget_ms`
 /// and publish it; returns when the process is asked to terminate.
 pub fn run(args: SamplerArgs) -> anyhow::Result<()> {
-    let SamplerArgs {
-        deployment: d,
-        config,
-        grasp,
-    } = args;
-    let mut stage = Stage::new(&config, grasp)?;
-    let mut process = Process::open(&d, "sampler")?;
+    let config = args.config;
+    let mut stage = Stage::new(&config, args.grasp)?;
+    let mut process = Process::open(&args.deployment, "sampler")?;
     let frames = process.subscribe(&ipc::CAMERA)?;
     let labels = process.subscribe(&ipc::LABELS)?;
     let mut history = LatestHistory::subscribe(&process)?;

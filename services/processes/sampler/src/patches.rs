@@ -264,29 +264,11 @@ fn plane_normal(points: &[PatchPoint], c: [f32; 3]) -> [f32; 3] {
         );
         cov += d * d.transpose();
     }
+    const UP: [f32; 3] = [0.0, 0.0, 1.0];
     if points.len() < 3 {
-        return [0.0, 0.0, 1.0];
+        return UP;
     }
-    let eig = cov.symmetric_eigen();
-    let (mut best, mut best_val) = (0usize, f64::INFINITY);
-    for k in 0..3 {
-        if eig.eigenvalues[k] < best_val {
-            best_val = eig.eigenvalues[k];
-            best = k;
-        }
-    }
-    let n = eig.eigenvectors.column(best);
-    let sign = if n[2] < 0.0 { -1.0 } else { 1.0 };
-    let out = [
-        (sign * n[0]) as f32,
-        (sign * n[1]) as f32,
-        (sign * n[2]) as f32,
-    ];
-    if out.iter().all(|v| v.is_finite()) {
-        out
-    } else {
-        [0.0, 0.0, 1.0]
-    }
+    jumble_perception::preprocess::upward_normal(cov).unwrap_or(UP)
 }
 
 #[cfg(test)]

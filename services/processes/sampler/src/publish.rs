@@ -10,7 +10,7 @@ use jumble_types::WireError;
 use jumble_types::belief::{
     BeliefCounts, BeliefHeader, MAX_PARTICLES, N_SECTIONS, ParticleRecord, Section, sections_mut,
 };
-use jumble_types::messages::{CameraHeader, WIRE_VERSION};
+use jumble_types::messages::CameraHeader;
 use jumble_types::time::monotonic_ns;
 
 /// Why a belief cannot be sent.
@@ -131,12 +131,6 @@ fn header(frame: &CameraHeader, belief: &Belief, layout: &Layout) -> BeliefHeade
         .max_by(|a, b| a.1.weight.total_cmp(&b.1.weight))
         .map_or(0, |(k, _)| k as u32);
     BeliefHeader {
-        version: WIRE_VERSION,
-        n_patches: counts.patches as u32,
-        n_points: counts.points as u32,
-        n_edges: counts.edges as u32,
-        n_particles: counts.particles as u32,
-        n_hidden: counts.hidden as u32,
         best_particle: best,
         perception: belief.mode as u8,
         coalesced: u8::from(report.coalesced),
@@ -155,7 +149,6 @@ fn header(frame: &CameraHeader, belief: &Belief, layout: &Layout) -> BeliefHeade
         table_z: frame.table_z,
         episode: frame.episode,
         step: frame.step,
-        _pad: 0,
-        sections: layout.sections,
+        ..counts.header(layout.sections)
     }
 }

@@ -9,7 +9,7 @@ pub mod pcd;
 
 use anyhow::Context;
 use iceoryx2::port::publisher::Publisher;
-use jumble_ipc::{self as ipc, Ipc, IpcContext, Output, Process};
+use jumble_ipc::{self as ipc, Ipc, IpcContext, OpenTopic, Output, Process};
 use jumble_sim::{Camera, Catalogue, Location, ObjectPose, ObjectState, SimConfig, WorldSnapshot};
 use jumble_types::messages::{
     CameraHeader, LabelHeader, MAX_CLOUD_POINTS, WIRE_VERSION, WorldHeader, WorldObject,
@@ -100,10 +100,10 @@ struct CameraOut {
 
 impl CameraOut {
     fn open(process: &Process) -> anyhow::Result<CameraOut> {
-        let (node, d) = (&process.node, &process.deployment);
+        let labels = ipc::LABELS.open(&process.node, &process.deployment)?;
         Ok(CameraOut {
             frames: process.publish(&ipc::CAMERA)?,
-            labels: ipc::labels_publisher(&ipc::labels(node, d)?)?,
+            labels: ipc::LABELS.publisher(&labels)?,
         })
     }
 }

@@ -251,22 +251,19 @@ impl EchoSpec {
     /// `--role echo --transport .. --iox-prefix .. --iox-root .. --service-base .. --socket ..
     /// --max-bytes ..`
     pub fn to_args(&self) -> Vec<OsString> {
-        vec![
-            flags::ROLE.into(),
-            flags::ROLE_ECHO.into(),
-            flags::TRANSPORT.into(),
-            self.transport.as_str().into(),
-            flags::IOX_PREFIX.into(),
-            self.iox_prefix.clone().into(),
-            flags::IOX_ROOT.into(),
-            self.iox_root.clone().into(),
-            flags::SERVICE_BASE.into(),
-            self.service_base.clone().into(),
-            flags::SOCKET.into(),
-            self.socket_path.clone().into(),
-            flags::MAX_BYTES.into(),
-            self.max_bytes.to_string().into(),
-        ]
+        let values: [(&str, OsString); 7] = [
+            (flags::ROLE, flags::ROLE_ECHO.into()),
+            (flags::TRANSPORT, self.transport.as_str().into()),
+            (flags::IOX_PREFIX, self.iox_prefix.clone().into()),
+            (flags::IOX_ROOT, self.iox_root.clone().into()),
+            (flags::SERVICE_BASE, self.service_base.clone().into()),
+            (flags::SOCKET, self.socket_path.clone().into()),
+            (flags::MAX_BYTES, self.max_bytes.to_string().into()),
+        ];
+        values
+            .into_iter()
+            .flat_map(|(flag, value)| [flag.into(), value])
+            .collect()
     }
 
     /// Parses what [`EchoSpec::to_args`] produced (in any order).

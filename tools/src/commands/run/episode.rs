@@ -9,7 +9,7 @@ use iceoryx2::port::client::Client;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use jumble_ipc::{self as ipc, Ipc, IpcContext, IpcError};
+use jumble_ipc::{self as ipc, Ipc, IpcContext, IpcError, OpenTopic};
 use jumble_types::PointXYZRGB;
 use jumble_types::belief::BeliefHeader;
 use jumble_types::messages::{
@@ -116,7 +116,7 @@ impl Ports {
         let mut stats = Vec::new();
         for p in services::PROCESSES {
             stats.push(subscriber(
-                &ipc::stats(&node, d, p)?,
+                &ipc::stats_topic(p).open(&node, d)?,
                 &format!("stats/{p}"),
             )?);
         }
@@ -126,10 +126,10 @@ impl Ports {
                 .create()
                 .ctx(|| "episode client".into())?,
             hardware_inbox: ipc::event(&node, d, services::ARM_GRASP)?.notifier()?,
-            history: subscriber(&ipc::history(&node, d)?, "history")?,
-            camera: subscriber(&ipc::camera(&node, d)?, "camera")?,
-            belief: subscriber(&ipc::belief(&node, d)?, "belief")?,
-            action: subscriber(&ipc::action(&node, d)?, "action")?,
+            history: subscriber(&ipc::HISTORY.open(&node, d)?, "history")?,
+            camera: subscriber(&ipc::CAMERA.open(&node, d)?, "camera")?,
+            belief: subscriber(&ipc::BELIEF.open(&node, d)?, "belief")?,
+            action: subscriber(&ipc::ACTION.open(&node, d)?, "action")?,
             stats,
             _node: node,
         })
