@@ -563,6 +563,22 @@ mod tests {
         CompositionProblem::new(n, vec![p; n * n], &edges).expect("valid")
     }
 
+    /// `steps` random updates of a chain over `kernel`, from one seeded generator: the step, a
+    /// uniformly chosen connection, then a uniform number in [0, 1).
+    fn random_updates(
+        kernel: &Kernel,
+        seed: u64,
+        steps: usize,
+    ) -> impl Iterator<Item = (usize, usize, f64)> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(seed);
+        let edges = kernel.edge_count();
+        (0..steps).map(move |step| {
+            let edge = rng.random_range(0..edges);
+            (step, edge, rng.random::<f64>())
+        })
+    }
+
     #[test]
     fn patch_set_iterates_members_in_order() {
         let mut set = PatchSet::<2>::EMPTY;
@@ -627,20 +643,13 @@ mod tests {
 
     #[test]
     fn component_table_stays_consistent_through_random_updates() {
-        use rand::{Rng, SeedableRng};
         let problem = crate::synthetic::patch_graph(70, 180, 3).expect("valid");
         let kernel = Kernel::new(&problem);
-        let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(1);
         let mut state = ChainState::<2>::uniform(&kernel, true);
         assert!(state.components_consistent());
-        for step in 0..20_000 {
-            let edge = rng.random_range(0..kernel.edge_count());
+        for (step, edge, u) in random_updates(&kernel, 1, 20_000) {
             // Biased q so that components both grow and split.
-            let q: f64 = if step % 2 == 0 {
-                rng.random::<f64>()
-            } else {
-                rng.random::<f64>() * 0.02
-            };
+            let q = if step % 2 == 0 { u } else { u * 0.02 };
             state.update(&kernel, edge, q, None);
             if step % 97 == 0 {
                 assert!(state.components_consistent(), "step {step}");
@@ -663,14 +672,10 @@ mod tests {
     /// from scratch before every step (empty cache) stay identical.
     #[test]
     fn cached_updates_decide_like_fresh_ones() {
-        use rand::{Rng, SeedableRng};
         let problem = crate::synthetic::patch_graph(30, 75, 8).expect("valid");
         let kernel = Kernel::new(&problem);
-        let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(2);
         let mut cached = ChainState::<1>::uniform(&kernel, true);
-        for step in 0..5000 {
-            let edge = rng.random_range(0..kernel.edge_count());
-            let q: f64 = rng.random();
+        for (step, edge, q) in random_updates(&kernel, 2, 5000) {
             let mut fresh = ChainState::<1>::from_bits(&kernel, cached.bits());
             let a = cached.update(&kernel, edge, q, None);
             let b = fresh.update(&kernel, edge, q, None);

@@ -114,6 +114,19 @@ pub(crate) fn binary_ess(bits: &[u64], len: usize) -> Option<f64> {
     let mean = ones as f64 / len as f64;
     let two_var = 2.0 * mean * (1.0 - mean);
     let rho = |lag: usize| 1.0 - xor_count(bits, len, lag) as f64 / (len - lag) as f64 / two_var;
+    let tau = 1.0 + 2.0 * truncated_autocorrelation_sum(len, rho);
+    let ess = if tau > 0.0 {
+        len as f64 / tau
+    } else {
+        len as f64
+    };
+    Some(ess.min(len as f64))
+}
+
+/// Gelman et al.'s truncated sum of the autocorrelations `rho(1..)` of a trace of `len`
+/// states: rho(1), then the pairs rho(t + 1) + rho(t + 2) for odd t up to the first negative
+/// pair.
+fn truncated_autocorrelation_sum(len: usize, rho: impl Fn(usize) -> f64) -> f64 {
     let mut sum = rho(1);
     let mut t = 1;
     while t + 2 < len {
@@ -124,13 +137,7 @@ pub(crate) fn binary_ess(bits: &[u64], len: usize) -> Option<f64> {
         sum += pair;
         t += 2;
     }
-    let tau = 1.0 + 2.0 * sum;
-    let ess = if tau > 0.0 {
-        len as f64 / tau
-    } else {
-        len as f64
-    };
-    Some(ess.min(len as f64))
+    sum
 }
 
 #[cfg(test)]
@@ -149,7 +156,8 @@ mod tests {
         out
     }
 
-    /// Direct O(n * lags) reference of the same estimator on f64s.
+    /// Direct O(n * lags) reference of the same estimator on f64s: the autocorrelations come
+    /// from the trace itself instead of XOR counts (the truncation rule is the same function).
     fn reference_ess(xs: &[bool]) -> Option<f64> {
         let n = xs.len();
         let x: Vec<f64> = xs.iter().map(|&b| f64::from(u8::from(b))).collect();
@@ -163,16 +171,7 @@ mod tests {
                 (0..n - t).map(|i| (x[i + t] - x[i]).powi(2)).sum::<f64>() / (n - t) as f64;
             1.0 - v / (2.0 * var)
         };
-        let mut sum = rho(1);
-        let mut t = 1;
-        while t + 2 < n {
-            let pair = rho(t + 1) + rho(t + 2);
-            if pair < 0.0 {
-                break;
-            }
-            sum += pair;
-            t += 2;
-        }
+        let sum = truncated_autocorrelation_sum(n, rho);
         Some((n as f64 / (1.0 + 2.0 * sum)).min(n as f64))
     }
 

@@ -661,46 +661,52 @@ mod tests {
         n: usize,
         pairs: &[(usize, usize, f64)],
         default: f64,
-        edges: &[[i64; 2]],
+        edges: &str,
     ) -> CompositionProblem {
         let mut p = vec![default; n * n];
         for &(a, b, v) in pairs {
             p[a * n + b] = v;
             p[b * n + a] = v;
         }
-        CompositionProblem::new(n, p, edges).expect("valid test problem")
+        let edges: Vec<[i64; 2]> = edges
+            .split_whitespace()
+            .map(|pair| patch_pair(pair).map(|i| i as i64))
+            .collect();
+        CompositionProblem::new(n, p, &edges).expect("valid test problem")
+    }
+
+    /// `"0-1:0.3 1-2:0.7"` as `[(0, 1, 0.3), (1, 2, 0.7)]`: P(same object) of patch pairs.
+    fn same_object(text: &str) -> Vec<(usize, usize, f64)> {
+        text.split_whitespace()
+            .map(|piece| {
+                let (pair, p) = piece.split_once(':').expect("a-b:p");
+                let [a, b] = patch_pair(pair);
+                (a, b, p.parse().expect("a probability"))
+            })
+            .collect()
+    }
+
+    /// `"a-b"` as `[a, b]`.
+    fn patch_pair(text: &str) -> [usize; 2] {
+        let (a, b) = text.split_once('-').expect("a-b");
+        [a, b].map(|i| i.parse().expect("a patch index"))
     }
 
     fn chain_graph() -> CompositionProblem {
         problem(
             6,
-            &[
-                (0, 1, 0.3),
-                (1, 2, 0.7),
-                (2, 3, 0.5),
-                (3, 4, 0.2),
-                (4, 5, 0.8),
-                (0, 2, 0.4),
-                (3, 5, 0.6),
-            ],
+            &same_object("0-1:0.3 1-2:0.7 2-3:0.5 3-4:0.2 4-5:0.8 0-2:0.4 3-5:0.6"),
             0.15,
-            &[[0, 1], [1, 2], [2, 3], [3, 4], [4, 5]],
+            "0-1 1-2 2-3 3-4 4-5",
         )
     }
 
     fn triangle_with_tail() -> CompositionProblem {
         problem(
             5,
-            &[
-                (0, 1, 0.6),
-                (1, 2, 0.5),
-                (0, 2, 0.7),
-                (2, 3, 0.4),
-                (3, 4, 0.55),
-                (1, 3, 0.3),
-            ],
+            &same_object("0-1:0.6 1-2:0.5 0-2:0.7 2-3:0.4 3-4:0.55 1-3:0.3"),
             0.2,
-            &[[0, 1], [1, 2], [0, 2], [2, 3], [3, 4]],
+            "0-1 1-2 0-2 2-3 3-4",
         )
     }
 
@@ -717,36 +723,16 @@ mod tests {
             8,
             &pairs,
             0.1,
-            &[
-                [0, 1],
-                [1, 2],
-                [2, 3],
-                [0, 3],
-                [0, 2],
-                [4, 5],
-                [5, 6],
-                [6, 7],
-                [4, 7],
-                [5, 7],
-                [3, 4],
-            ],
+            "0-1 1-2 2-3 0-3 0-2 4-5 5-6 6-7 4-7 5-7 3-4",
         )
     }
 
     fn near_deterministic() -> CompositionProblem {
         problem(
             6,
-            &[
-                (0, 1, 0.98),
-                (1, 2, 0.97),
-                (0, 2, 0.99),
-                (2, 3, 0.02),
-                (3, 4, 0.98),
-                (4, 5, 0.03),
-                (3, 5, 0.02),
-            ],
+            &same_object("0-1:0.98 1-2:0.97 0-2:0.99 2-3:0.02 3-4:0.98 4-5:0.03 3-5:0.02"),
             0.02,
-            &[[0, 1], [1, 2], [0, 2], [2, 3], [3, 4], [4, 5], [3, 5]],
+            "0-1 1-2 0-2 2-3 3-4 4-5 3-5",
         )
     }
 

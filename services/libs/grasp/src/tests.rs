@@ -387,6 +387,14 @@ fn history_rule_needs_a_change_of_occlusion() {
     assert!(changed.success.get(0, 0) > 0.5);
 }
 
+/// The borders of three patches, 100 pixels each, `occluded` of them occluded.
+fn borders(occluded: u32) -> [PatchBorder; 3] {
+    [PatchBorder {
+        occluded,
+        total: 100,
+    }; 3]
+}
+
 #[test]
 fn history_likelihood_penalises_hypotheses_a_failed_grasp_should_have_lifted() {
     let b = brick(0.0, 0.0, 0.0);
@@ -410,12 +418,11 @@ fn history_likelihood_penalises_hypotheses_a_failed_grasp_should_have_lifted() {
         },
         &model.config().history,
     );
-    let borders = [PatchBorder {
-        occluded: 0,
-        total: 100,
-    }; 3];
-    let likelihood =
-        HistoryLikelihood::new(model.clone(), cloud, &borders, &[], TABLE_Z, &history).unwrap();
+    let (clear, occluded) = (borders(0), borders(100));
+    let likelihood_of = |borders, history| {
+        HistoryLikelihood::new(model.clone(), cloud, borders, &[], TABLE_Z, history)
+    };
+    let likelihood = likelihood_of(&clear, &history).unwrap();
     // The whole brick: a failed quality-1 grasp at occlusion 0 has probability 1 - 0.9.
     let whole_ll = likelihood.log_likelihood(&[0, 1]);
     assert!((whole_ll - 0.1f64.ln()).abs() < 1e-3, "{whole_ll}");
@@ -429,30 +436,18 @@ fn history_likelihood_penalises_hypotheses_a_failed_grasp_should_have_lifted() {
     let far_ll = likelihood.log_likelihood(&[2]);
     assert!(far_ll.abs() < 1e-5, "{far_ll}");
     // Occlusion makes the failure more plausible.
-    let occluded = [PatchBorder {
-        occluded: 100,
-        total: 100,
-    }; 3];
-    let occluded_likelihood =
-        HistoryLikelihood::new(model.clone(), cloud, &occluded, &[], TABLE_Z, &history).unwrap();
+    let occluded_likelihood = likelihood_of(&occluded, &history).unwrap();
     let occluded_ll = occluded_likelihood.log_likelihood(&[0, 1]);
     assert!((occluded_ll - 0.6f64.ln()).abs() < 1e-3, "{occluded_ll}");
     // Invalid members: error in the strict form, no evidence in the sampler form.
     assert!(likelihood.try_log_likelihood(&[1, 0]).is_err());
     assert_eq!(likelihood.log_likelihood(&[7]), 0.0);
     // No failures: exactly zero without synthesising anything.
-    let empty = HistoryLikelihood::new(
-        model.clone(),
-        cloud,
-        &borders,
-        &[],
-        TABLE_Z,
-        &GraspHistory::new(),
-    )
-    .unwrap();
+    let no_failures = GraspHistory::new();
+    let empty = likelihood_of(&clear, &no_failures).unwrap();
     assert_eq!(empty.log_likelihood(&[0, 1]), 0.0);
     // One border entry per patch is required.
-    assert!(HistoryLikelihood::new(model, cloud, &borders[..2], &[], TABLE_Z, &history).is_err());
+    assert!(likelihood_of(&clear[..2], &history).is_err());
 }
 
 #[test]

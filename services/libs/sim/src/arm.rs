@@ -366,6 +366,16 @@ mod tests {
         config
     }
 
+    /// A world of `states` in which every clean grasp holds, and the tests' random generator.
+    fn certain_world(
+        cat: &Catalogue,
+        task: Task,
+        states: &[ObjectState],
+    ) -> (World, Xoshiro256PlusPlus) {
+        let world = World::from_states(&certain_config(), cat, task, states).unwrap();
+        (world, Xoshiro256PlusPlus::seed_from_u64(1))
+    }
+
     fn lying(cat: &Catalogue, id: u16, name: &str, position: [f32; 2], yaw: f32) -> ObjectState {
         let kind = cat.find(name).unwrap();
         let hz = cat.get(kind).unwrap().half_extents()[2];
@@ -394,9 +404,7 @@ mod tests {
     fn a_lone_duplo_2x4_is_grasped_across_its_narrow_side() {
         let cat = Catalogue::embedded().unwrap();
         let states = [lying(&cat, 1, "duplo_2x4/red", [0.02, -0.01], 0.0)];
-        let mut world =
-            World::from_states(&certain_config(), &cat, Task::Clearing, &states).unwrap();
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+        let (mut world, mut rng) = certain_world(&cat, Task::Clearing, &states);
         // The brick's long axis is x: close along y (yaw 90 degrees) across its 32 mm.
         let result = world.execute_grasp(
             &request([0.02, -0.01], std::f32::consts::FRAC_PI_2, 0.04, 0.005),
@@ -417,9 +425,7 @@ mod tests {
     fn the_long_side_does_not_fit() {
         let cat = Catalogue::embedded().unwrap();
         let states = [lying(&cat, 1, "duplo_2x4/red", [0.0, 0.0], 0.0)];
-        let mut world =
-            World::from_states(&certain_config(), &cat, Task::Clearing, &states).unwrap();
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+        let (mut world, mut rng) = certain_world(&cat, Task::Clearing, &states);
         // Across the 64 mm side with the widest opening: the fingers land on the brick.
         let result = world.execute_grasp(&request([0.0, 0.0], 0.0, 0.04, 0.005), &mut rng);
         assert_eq!(
@@ -443,9 +449,7 @@ mod tests {
     fn bad_requests_are_rejected_and_move_nothing() {
         let cat = Catalogue::embedded().unwrap();
         let states = [lying(&cat, 1, "duplo_2x2/blue", [0.0, 0.0], 0.0)];
-        let mut world =
-            World::from_states(&certain_config(), &cat, Task::Clearing, &states).unwrap();
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+        let (mut world, mut rng) = certain_world(&cat, Task::Clearing, &states);
         let cases = [
             (
                 request([0.5, 0.0], 0.0, 0.04, 0.005),
@@ -488,9 +492,7 @@ mod tests {
             lying(&cat, 1, "duplo_2x2/blue", [0.0, 0.0], 0.0),
             lying(&cat, 2, "duplo_2x2/yellow", [0.04, 0.0], 0.0),
         ];
-        let mut world =
-            World::from_states(&certain_config(), &cat, Task::Clearing, &states).unwrap();
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+        let (mut world, mut rng) = certain_world(&cat, Task::Clearing, &states);
         let result = world.execute_grasp(&request([0.0, 0.0], 0.0, 0.038, 0.005), &mut rng);
         assert_eq!(
             result.effect,
@@ -553,8 +555,7 @@ mod tests {
         let cat = Catalogue::embedded().unwrap();
         let name = "red_blue_duplo_2x4_square";
         let states = [lying(&cat, 1, name, [0.0, 0.0], 0.3)];
-        let mut world = World::from_states(&certain_config(), &cat, Task::Search, &states).unwrap();
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+        let (mut world, mut rng) = certain_world(&cat, Task::Search, &states);
         for step in 0..12 {
             let yaw = step as f32 * std::f32::consts::PI / 12.0;
             let result = world.execute_grasp(&request([0.0, 0.0], yaw, 0.04, 0.005), &mut rng);
@@ -575,10 +576,8 @@ mod tests {
             std::f32::consts::FRAC_PI_2,
         );
         top.pose.position[2] = 0.0192 + 0.0048;
-        let mut world =
-            World::from_states(&certain_config(), &cat, Task::Clearing, &[base, top]).unwrap();
+        let (mut world, mut rng) = certain_world(&cat, Task::Clearing, &[base, top]);
         world.settle(500);
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
         // Grasp the base below the overhanging brick: close along x at 5 mm height.
         let result = world.execute_grasp(&request([0.0, 0.0], 0.0, 0.04, 0.005), &mut rng);
         assert_eq!(result.effect, GraspEffect::Lifted, "{result:?}");

@@ -416,58 +416,54 @@ mod tests {
 
     #[test]
     fn errors_name_the_entry() {
-        let error_of = |text: &str| {
-            Catalogue::from_toml_str(text, "t.toml")
+        // Each bad entry, and what its error must mention.
+        let cases: [(&str, [&str; 2]); 4] = [
+            (
+                r#"
+                [[brick]]
+                name = "b"
+                size_mm = [10.0, 10.0, 10.0]
+                colours = ["purple"]
+                "#,
+                ["brick \"b\"", "purple"],
+            ),
+            (
+                r#"
+                [[compound]]
+                name = "c"
+                parts = [
+                  { size_mm = [10.0, 0.0, 10.0], colour = "red" },
+                  { size_mm = [10.0, 10.0, 10.0], offset_mm = [10.0, 0.0, 0.0], colour = "red" },
+                ]
+                "#,
+                ["compound \"c\" part 0", "positive"],
+            ),
+            (
+                r#"
+                [[compound]]
+                name = "solo"
+                parts = [ { size_mm = [10.0, 10.0, 10.0], colour = "red" } ]
+                "#,
+                ["solo", "1 parts"],
+            ),
+            (
+                r#"
+                [[compound]]
+                name = "apart"
+                parts = [
+                  { size_mm = [10.0, 10.0, 10.0], colour = "red" },
+                  { size_mm = [10.0, 10.0, 10.0], offset_mm = [30.0, 0.0, 0.0], colour = "blue" },
+                ]
+                "#,
+                ["apart", "does not touch"],
+            ),
+        ];
+        for (text, mentions) in cases {
+            let err = Catalogue::from_toml_str(text, "t.toml")
                 .unwrap_err()
-                .to_string()
-        };
-        let bad_colour = r#"
-            [[brick]]
-            name = "b"
-            size_mm = [10.0, 10.0, 10.0]
-            colours = ["purple"]
-        "#;
-        let err = error_of(bad_colour);
-        assert!(
-            err.contains("brick \"b\"") && err.contains("purple"),
-            "{err}"
-        );
-
-        let bad_size = r#"
-            [[compound]]
-            name = "c"
-            parts = [
-              { size_mm = [10.0, 0.0, 10.0], colour = "red" },
-              { size_mm = [10.0, 10.0, 10.0], offset_mm = [10.0, 0.0, 0.0], colour = "red" },
-            ]
-        "#;
-        let err = error_of(bad_size);
-        assert!(
-            err.contains("compound \"c\" part 0") && err.contains("positive"),
-            "{err}"
-        );
-
-        let one_part = r#"
-            [[compound]]
-            name = "solo"
-            parts = [ { size_mm = [10.0, 10.0, 10.0], colour = "red" } ]
-        "#;
-        let err = error_of(one_part);
-        assert!(err.contains("solo") && err.contains("1 parts"), "{err}");
-
-        let loose = r#"
-            [[compound]]
-            name = "apart"
-            parts = [
-              { size_mm = [10.0, 10.0, 10.0], colour = "red" },
-              { size_mm = [10.0, 10.0, 10.0], offset_mm = [30.0, 0.0, 0.0], colour = "blue" },
-            ]
-        "#;
-        let err = error_of(loose);
-        assert!(
-            err.contains("apart") && err.contains("does not touch"),
-            "{err}"
-        );
+                .to_string();
+            assert!(mentions.iter().all(|m| err.contains(m)), "{err}");
+        }
 
         let unknown_field =
             "[[brick]]\nname = \"x\"\nsize_mm = [1.0, 1.0, 1.0]\ncolours = [\"red\"]\nmass = 3\n";

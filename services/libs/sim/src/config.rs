@@ -5,6 +5,7 @@ use jumble_types::{Aabb, Intrinsics};
 use serde::{Deserialize, Serialize};
 
 use crate::SimError;
+use Rule::{Finite, Holds, NonNegative, Positive, Range, Unit};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
@@ -340,48 +341,52 @@ impl Default for EpisodeConfig {
     }
 }
 
-fn check(ok: bool, field: &str, message: impl Into<String>) -> Result<(), SimError> {
-    if ok {
-        Ok(())
-    } else {
-        Err(SimError::Config {
-            field: field.to_string(),
-            message: message.into(),
-        })
+/// What a config value must satisfy. Each section's validation is a list of (field, rule)
+/// checked in order ([`check_all`]); the first rule that fails is the error, naming the field.
+enum Rule<'a> {
+    /// Finite and > 0.
+    Positive(f32),
+    /// Finite and >= 0.
+    NonNegative(f32),
+    /// Every value finite.
+    Finite(&'a [f32]),
+    /// In [0, 1]; the text says what the value is ("a probability", "in [0, 1]").
+    Unit(f32, &'static str),
+    /// An inclusive range of counts, min <= max.
+    Range([u32; 2]),
+    /// A condition of its own, and what to say when it does not hold.
+    Holds(bool, &'static str),
+}
+
+impl Rule<'_> {
+    fn check(&self, field: &str) -> Result<(), SimError> {
+        let (ok, message) = match *self {
+            Rule::Positive(v) => (
+                v.is_finite() && v > 0.0,
+                format!("must be positive and finite, got {v}"),
+            ),
+            Rule::NonNegative(v) => (v.is_finite() && v >= 0.0, format!("must be >= 0, got {v}")),
+            Rule::Finite(values) => (
+                values.iter().all(|v| v.is_finite()),
+                "must be finite".to_string(),
+            ),
+            Rule::Unit(v, what) => ((0.0..=1.0).contains(&v), format!("must be {what}")),
+            Rule::Range(r) => (r[0] <= r[1], format!("range {r:?} has min > max")),
+            Rule::Holds(ok, message) => (ok, message.to_string()),
+        };
+        if ok {
+            Ok(())
+        } else {
+            Err(SimError::Config {
+                field: field.to_string(),
+                message,
+            })
+        }
     }
 }
 
-fn positive(v: f32, field: &str) -> Result<(), SimError> {
-    check(
-        v.is_finite() && v > 0.0,
-        field,
-        format!("must be positive and finite, got {v}"),
-    )
-}
-
-fn non_negative(v: f32, field: &str) -> Result<(), SimError> {
-    check(
-        v.is_finite() && v >= 0.0,
-        field,
-        format!("must be >= 0, got {v}"),
-    )
-}
-
-fn all_finite(values: &[f32], field: &str) -> Result<(), SimError> {
-    check(
-        values.iter().all(|v| v.is_finite()),
-        field,
-        "must be finite",
-    )
-}
-
-/// `v` in [0, 1]; `what` says what it is ("a probability", "in [0, 1]").
-fn unit_interval(v: f32, field: &str, what: &str) -> Result<(), SimError> {
-    check((0.0..=1.0).contains(&v), field, format!("must be {what}"))
-}
-
-fn range(r: [u32; 2], field: &str) -> Result<(), SimError> {
-    check(r[0] <= r[1], field, format!("range {r:?} has min > max"))
+fn check_all(rules: &[(&str, Rule)]) -> Result<(), SimError> {
+    rules.iter().try_for_each(|(field, rule)| rule.check(field))
 }
 
 impl SimConfig {
@@ -410,213 +415,261 @@ impl SimConfig {
 
 impl CameraConfig {
     fn validate(&self) -> Result<(), SimError> {
-        check(
-            self.width > 0 && self.height > 0 && self.width <= 8192 && self.height <= 8192,
-            "camera.width/height",
-            "must be 1..=8192",
-        )?;
-        positive(self.intrinsics.fx, "camera.intrinsics.fx")?;
-        positive(self.intrinsics.fy, "camera.intrinsics.fy")?;
-        all_finite(
-            &[self.intrinsics.cx, self.intrinsics.cy],
-            "camera.intrinsics.cx/cy",
-        )?;
-        all_finite(&self.target, "camera.target")?;
-        positive(self.distance, "camera.distance")?;
-        check(
-            self.elevation_deg.is_finite()
-                && self.elevation_deg > 0.0
-                && self.elevation_deg <= 90.0,
-            "camera.elevation_deg",
-            "must be in (0, 90]",
-        )?;
-        all_finite(&[self.azimuth_deg], "camera.azimuth_deg")?;
-        non_negative(self.min_range, "camera.min_range")?;
-        check(
-            self.max_range.is_finite() && self.max_range > self.min_range,
-            "camera.max_range",
-            "must exceed min_range",
-        )?;
-        check(
-            self.occlusion_downsample >= 1
-                && self.occlusion_downsample <= self.width.min(self.height),
-            "camera.occlusion_downsample",
-            "must be >= 1 and leave at least one pixel",
-        )
+        let i = &self.intrinsics;
+        check_all(&[
+            (
+                "camera.width/height",
+                Holds(
+                    self.width > 0 && self.height > 0 && self.width <= 8192 && self.height <= 8192,
+                    "must be 1..=8192",
+                ),
+            ),
+            ("camera.intrinsics.fx", Positive(i.fx)),
+            ("camera.intrinsics.fy", Positive(i.fy)),
+            ("camera.intrinsics.cx/cy", Finite(&[i.cx, i.cy])),
+            ("camera.target", Finite(&self.target)),
+            ("camera.distance", Positive(self.distance)),
+            (
+                "camera.elevation_deg",
+                Holds(
+                    self.elevation_deg.is_finite()
+                        && self.elevation_deg > 0.0
+                        && self.elevation_deg <= 90.0,
+                    "must be in (0, 90]",
+                ),
+            ),
+            ("camera.azimuth_deg", Finite(&[self.azimuth_deg])),
+            ("camera.min_range", NonNegative(self.min_range)),
+            (
+                "camera.max_range",
+                Holds(
+                    self.max_range.is_finite() && self.max_range > self.min_range,
+                    "must exceed min_range",
+                ),
+            ),
+            (
+                "camera.occlusion_downsample",
+                Holds(
+                    self.occlusion_downsample >= 1
+                        && self.occlusion_downsample <= self.width.min(self.height),
+                    "must be >= 1 and leave at least one pixel",
+                ),
+            ),
+        ])
     }
 }
 
 impl NoiseConfig {
     fn validate(&self) -> Result<(), SimError> {
-        non_negative(self.depth_sigma_a, "noise.depth_sigma_a")?;
-        non_negative(self.depth_sigma_b, "noise.depth_sigma_b")?;
-        non_negative(self.colour_sigma, "noise.colour_sigma")?;
-        all_finite(&[self.depth_sigma_z0], "noise.depth_sigma_z0")?;
-        check(
-            self.dropout_start_deg.is_finite()
-                && self.dropout_full_deg.is_finite()
-                && 0.0 <= self.dropout_start_deg
-                && self.dropout_start_deg <= self.dropout_full_deg,
-            "noise.dropout_start_deg/dropout_full_deg",
-            "need 0 <= start <= full",
-        )?;
-        unit_interval(self.ambient, "noise.ambient", "in [0, 1]")?;
-        check(
-            self.light_direction.iter().all(|v| v.is_finite())
-                && self.light_direction.iter().any(|v| *v != 0.0),
-            "noise.light_direction",
-            "must be finite and non-zero",
-        )
+        let (start, full) = (self.dropout_start_deg, self.dropout_full_deg);
+        let light = &self.light_direction;
+        check_all(&[
+            ("noise.depth_sigma_a", NonNegative(self.depth_sigma_a)),
+            ("noise.depth_sigma_b", NonNegative(self.depth_sigma_b)),
+            ("noise.colour_sigma", NonNegative(self.colour_sigma)),
+            ("noise.depth_sigma_z0", Finite(&[self.depth_sigma_z0])),
+            (
+                "noise.dropout_start_deg/dropout_full_deg",
+                Holds(
+                    start.is_finite() && full.is_finite() && 0.0 <= start && start <= full,
+                    "need 0 <= start <= full",
+                ),
+            ),
+            ("noise.ambient", Unit(self.ambient, "in [0, 1]")),
+            (
+                "noise.light_direction",
+                Holds(
+                    light.iter().all(|v| v.is_finite()) && light.iter().any(|v| *v != 0.0),
+                    "must be finite and non-zero",
+                ),
+            ),
+        ])
     }
 }
 
 impl WorkspaceConfig {
     fn validate(&self) -> Result<(), SimError> {
-        check(
-            self.aabb().is_valid(),
-            "workspace",
-            "needs finite min < max on every axis",
-        )?;
-        check(
-            self.min[2] >= 0.0,
-            "workspace.min",
-            "z must be >= 0 (the table top)",
-        )
+        check_all(&[
+            (
+                "workspace",
+                Holds(
+                    self.aabb().is_valid(),
+                    "needs finite min < max on every axis",
+                ),
+            ),
+            (
+                "workspace.min",
+                Holds(self.min[2] >= 0.0, "z must be >= 0 (the table top)"),
+            ),
+        ])
     }
 }
 
 impl TableConfig {
     /// The table must also hold the workspace's footprint.
     fn validate(&self, workspace: &WorkspaceConfig) -> Result<(), SimError> {
-        check(
-            self.min_xy
-                .iter()
-                .chain(&self.max_xy)
-                .all(|v| v.is_finite())
-                && self.min_xy[0] < self.max_xy[0]
-                && self.min_xy[1] < self.max_xy[1],
-            "table.min_xy/max_xy",
-            "need finite min < max",
-        )?;
-        check(
-            self.min_xy[0] <= workspace.min[0]
-                && self.min_xy[1] <= workspace.min[1]
-                && self.max_xy[0] >= workspace.max[0]
-                && self.max_xy[1] >= workspace.max[1],
-            "table",
-            "must contain the workspace footprint",
-        )?;
-        for (rgb, field) in [
-            (self.colour, "table.colour"),
-            (self.background_colour, "table.background_colour"),
-        ] {
-            check(
-                rgb.iter().all(|v| (0.0..=1.0).contains(v)),
-                field,
-                "channels must be in [0, 1]",
-            )?;
-        }
-        Ok(())
+        let (min, max) = (self.min_xy, self.max_xy);
+        let channels = |rgb: [f32; 3]| rgb.iter().all(|v| (0.0..=1.0).contains(v));
+        check_all(&[
+            (
+                "table.min_xy/max_xy",
+                Holds(
+                    min.iter().chain(&max).all(|v| v.is_finite())
+                        && min[0] < max[0]
+                        && min[1] < max[1],
+                    "need finite min < max",
+                ),
+            ),
+            (
+                "table",
+                Holds(
+                    min[0] <= workspace.min[0]
+                        && min[1] <= workspace.min[1]
+                        && max[0] >= workspace.max[0]
+                        && max[1] >= workspace.max[1],
+                    "must contain the workspace footprint",
+                ),
+            ),
+            (
+                "table.colour",
+                Holds(channels(self.colour), "channels must be in [0, 1]"),
+            ),
+            (
+                "table.background_colour",
+                Holds(
+                    channels(self.background_colour),
+                    "channels must be in [0, 1]",
+                ),
+            ),
+        ])
     }
 }
 
 impl SceneConfig {
     fn validate(&self) -> Result<(), SimError> {
         self.validate_counts()?;
-        unit_interval(self.hidden_occlusion, "scene.hidden_occlusion", "in [0, 1]")?;
-        positive(self.box_size_xy[0], "scene.box_size_xy")?;
-        positive(self.box_size_xy[1], "scene.box_size_xy")?;
-        all_finite(&self.box_centre_xy, "scene.box_centre_xy")?;
-        non_negative(self.box_floor_z, "scene.box_floor_z")?;
-        check(
-            self.spawn_height.iter().all(|v| v.is_finite() && *v >= 0.0)
-                && self.spawn_height[0] <= self.spawn_height[1],
-            "scene.spawn_height",
-            "need 0 <= min <= max",
-        )?;
-        non_negative(self.spawn_speed, "scene.spawn_speed")?;
-        non_negative(self.spawn_spin, "scene.spawn_spin")?;
-        check(
-            self.max_settle_steps >= 1,
-            "scene.max_settle_steps",
-            "must be >= 1",
-        )?;
-        check(self.max_attempts >= 1, "scene.max_attempts", "must be >= 1")
+        let spawn = self.spawn_height;
+        check_all(&[
+            (
+                "scene.hidden_occlusion",
+                Unit(self.hidden_occlusion, "in [0, 1]"),
+            ),
+            ("scene.box_size_xy", Positive(self.box_size_xy[0])),
+            ("scene.box_size_xy", Positive(self.box_size_xy[1])),
+            ("scene.box_centre_xy", Finite(&self.box_centre_xy)),
+            ("scene.box_floor_z", NonNegative(self.box_floor_z)),
+            (
+                "scene.spawn_height",
+                Holds(
+                    spawn.iter().all(|v| v.is_finite() && *v >= 0.0) && spawn[0] <= spawn[1],
+                    "need 0 <= min <= max",
+                ),
+            ),
+            ("scene.spawn_speed", NonNegative(self.spawn_speed)),
+            ("scene.spawn_spin", NonNegative(self.spawn_spin)),
+            (
+                "scene.max_settle_steps",
+                Holds(self.max_settle_steps >= 1, "must be >= 1"),
+            ),
+            (
+                "scene.max_attempts",
+                Holds(self.max_attempts >= 1, "must be >= 1"),
+            ),
+        ])
     }
 
     /// The object-count ranges, and that the red and hidden counts fit inside them.
     fn validate_counts(&self) -> Result<(), SimError> {
-        range(self.clearing_objects, "scene.clearing_objects")?;
-        range(self.search_objects, "scene.search_objects")?;
-        range(self.search_fully_red, "scene.search_fully_red")?;
-        range(self.search_partly_red, "scene.search_partly_red")?;
-        range(self.search_hidden_red, "scene.search_hidden_red")?;
-        check(
-            self.clearing_objects[0] >= 1 && self.search_objects[0] >= 1,
-            "scene.*_objects",
-            "need at least one object",
-        )?;
-        check(
-            self.clearing_objects[1] <= 64 && self.search_objects[1] <= 64,
-            "scene.*_objects",
-            "at most 64 objects (a toy-brick pile, not a stress test)",
-        )?;
-        check(
-            self.search_fully_red[0] + self.search_partly_red[0] <= self.search_objects[0],
-            "scene.search_fully_red/search_partly_red",
-            "minimum red objects exceed the minimum object count",
-        )?;
-        check(
-            self.search_hidden_red[1] <= self.search_fully_red[0],
-            "scene.search_hidden_red",
-            "hidden red bricks count as fully red: max must be <= search_fully_red min",
-        )
+        let (clearing, search) = (self.clearing_objects, self.search_objects);
+        let (fully_red, partly_red) = (self.search_fully_red, self.search_partly_red);
+        check_all(&[
+            ("scene.clearing_objects", Range(clearing)),
+            ("scene.search_objects", Range(search)),
+            ("scene.search_fully_red", Range(fully_red)),
+            ("scene.search_partly_red", Range(partly_red)),
+            ("scene.search_hidden_red", Range(self.search_hidden_red)),
+            (
+                "scene.*_objects",
+                Holds(
+                    clearing[0] >= 1 && search[0] >= 1,
+                    "need at least one object",
+                ),
+            ),
+            (
+                "scene.*_objects",
+                Holds(
+                    clearing[1] <= 64 && search[1] <= 64,
+                    "at most 64 objects (a toy-brick pile, not a stress test)",
+                ),
+            ),
+            (
+                "scene.search_fully_red/search_partly_red",
+                Holds(
+                    fully_red[0] + partly_red[0] <= search[0],
+                    "minimum red objects exceed the minimum object count",
+                ),
+            ),
+            (
+                "scene.search_hidden_red",
+                Holds(
+                    self.search_hidden_red[1] <= fully_red[0],
+                    "hidden red bricks count as fully red: max must be <= search_fully_red min",
+                ),
+            ),
+        ])
     }
 }
 
 impl PhysicsConfig {
     fn validate(&self) -> Result<(), SimError> {
-        check(
-            self.timestep.is_finite() && self.timestep > 0.0 && self.timestep <= 0.05,
-            "physics.timestep",
-            "must be in (0, 0.05]",
-        )?;
-        positive(self.density, "physics.density")?;
-        non_negative(self.friction, "physics.friction")?;
-        unit_interval(self.restitution, "physics.restitution", "in [0, 1]")?;
-        positive(self.length_unit, "physics.length_unit")?;
-        check(
-            (1..=64).contains(&self.solver_iterations),
-            "physics.solver_iterations",
-            "must be 1..=64",
-        )
+        check_all(&[
+            (
+                "physics.timestep",
+                Holds(
+                    self.timestep.is_finite() && self.timestep > 0.0 && self.timestep <= 0.05,
+                    "must be in (0, 0.05]",
+                ),
+            ),
+            ("physics.density", Positive(self.density)),
+            ("physics.friction", NonNegative(self.friction)),
+            ("physics.restitution", Unit(self.restitution, "in [0, 1]")),
+            ("physics.length_unit", Positive(self.length_unit)),
+            (
+                "physics.solver_iterations",
+                Holds((1..=64).contains(&self.solver_iterations), "must be 1..=64"),
+            ),
+        ])
     }
 }
 
 impl ArmConfig {
     fn validate(&self) -> Result<(), SimError> {
-        positive(self.max_opening, "arm.max_opening")?;
-        positive(self.finger_thickness, "arm.finger_thickness")?;
-        positive(self.finger_width, "arm.finger_width")?;
-        positive(self.finger_length, "arm.finger_length")?;
-        check(
-            self.min_closing_width.is_finite()
-                && self.min_closing_width >= 0.0
-                && self.min_closing_width < self.max_opening,
-            "arm.min_closing_width",
-            "must be in [0, max_opening)",
-        )
+        let closing = self.min_closing_width;
+        check_all(&[
+            ("arm.max_opening", Positive(self.max_opening)),
+            ("arm.finger_thickness", Positive(self.finger_thickness)),
+            ("arm.finger_width", Positive(self.finger_width)),
+            ("arm.finger_length", Positive(self.finger_length)),
+            (
+                "arm.min_closing_width",
+                Holds(
+                    closing.is_finite() && closing >= 0.0 && closing < self.max_opening,
+                    "must be in [0, max_opening)",
+                ),
+            ),
+        ])
     }
 }
 
 impl SuccessModel {
     fn validate(&self) -> Result<(), SimError> {
-        unit_interval(self.unoccluded, "success.unoccluded", "a probability")?;
-        unit_interval(
-            self.fully_occluded,
-            "success.fully_occluded",
-            "a probability",
-        )
+        check_all(&[
+            ("success.unoccluded", Unit(self.unoccluded, "a probability")),
+            (
+                "success.fully_occluded",
+                Unit(self.fully_occluded, "a probability"),
+            ),
+        ])
     }
 }
 
@@ -627,9 +680,10 @@ mod tests {
     #[test]
     fn default_is_valid_and_round_trips() {
         let config = SimConfig::default();
-        config.validate().expect("default config is valid");
         let text = toml::to_string(&config).expect("serialises");
-        assert_eq!(SimConfig::from_toml_str(&text).expect("parses"), config);
+        // Parsing validates: the default passes every check.
+        let parsed = SimConfig::from_toml_str(&text).expect("the default config is valid");
+        assert_eq!(parsed, config);
     }
 
     #[test]
