@@ -736,6 +736,11 @@ mod tests {
         )
     }
 
+    /// The sampler without a deadline, on a valid configuration.
+    fn sample(problem: &CompositionProblem, config: &SamplerConfig) -> SampleResult {
+        CompositionSampler::sample(problem, config, None).expect("samples")
+    }
+
     /// A bound on the TV distance of the empirical distribution of N independent draws from
     /// `exact`, exceeded with probability at most ALPHA: the smaller of
     /// * Bretagnolle-Huber-Carol, P(TV >= eps) <= 2^K exp(-2 N eps^2) (good for few outcomes);
@@ -791,7 +796,7 @@ mod tests {
             seed,
             ..SamplerConfig::default()
         };
-        let result = CompositionSampler::sample(problem, &config, None).expect("samples");
+        let result = sample(problem, &config);
         let stats = &result.stats;
         assert_eq!(
             stats.stop_reason,
@@ -824,29 +829,18 @@ mod tests {
     }
 
     #[test]
-    fn chain_matches_the_exact_distribution() {
-        check_against_exact("chain", &chain_graph(), 1);
-    }
-
-    #[test]
-    fn triangle_with_tail_matches_the_exact_distribution() {
-        check_against_exact("triangle+tail", &triangle_with_tail(), 2);
-    }
-
-    #[test]
-    fn two_clusters_match_the_exact_distribution() {
-        check_against_exact("two clusters", &two_clusters(), 3);
-    }
-
-    #[test]
-    fn near_deterministic_probabilities_match_the_exact_distribution() {
-        check_against_exact("near-deterministic", &near_deterministic(), 4);
-    }
-
-    #[test]
-    fn synthetic_patch_graph_matches_the_exact_distribution() {
-        let g = crate::synthetic::patch_graph(9, 12, 21).expect("valid");
-        check_against_exact("synthetic 9 patches", &g, 5);
+    fn small_problems_match_the_exact_distribution() {
+        let synthetic = crate::synthetic::patch_graph(9, 12, 21).expect("valid");
+        let cases = [
+            ("chain", chain_graph(), 1),
+            ("triangle+tail", triangle_with_tail(), 2),
+            ("two clusters", two_clusters(), 3),
+            ("near-deterministic", near_deterministic(), 4),
+            ("synthetic 9 patches", synthetic, 5),
+        ];
+        for (name, problem, seed) in cases {
+            check_against_exact(name, &problem, seed);
+        }
     }
 
     /// CFTP's coalesced state alone, over independent seeds, is (nearly) an exact draw: with
@@ -864,7 +858,7 @@ mod tests {
                 seed: 1000 + seed,
                 ..SamplerConfig::default()
             };
-            let result = CompositionSampler::sample(&problem, &config, None).expect("samples");
+            let result = sample(&problem, &config);
             assert!(result.stats.coalesced);
             assert_eq!(result.compositions.len(), 1);
             draws.push(Composition {
@@ -886,8 +880,8 @@ mod tests {
             seed: 9,
             ..SamplerConfig::default()
         };
-        let a = CompositionSampler::sample(&problem, &config, None).expect("samples");
-        let b = CompositionSampler::sample(&problem, &config, None).expect("samples");
+        let a = sample(&problem, &config);
+        let b = sample(&problem, &config);
         assert_eq!(a.compositions, b.compositions);
         assert_eq!(a.stats.samples_drawn, b.stats.samples_drawn);
         assert_eq!(a.compositions.len(), 100.min(a.stats.samples_drawn));
@@ -903,13 +897,12 @@ mod tests {
 
     #[test]
     fn t_max_caps_the_chain() {
-        let problem = two_clusters();
         let config = SamplerConfig {
             n_ess: 1e9,
             t_max: 5000,
             ..SamplerConfig::default()
         };
-        let result = CompositionSampler::sample(&problem, &config, None).expect("samples");
+        let result = sample(&two_clusters(), &config);
         assert_eq!(result.stats.stop_reason, StopReason::SampleLimit);
         assert_eq!(result.stats.samples_drawn, 5000);
         assert_eq!(result.compositions.len(), 2000);
@@ -960,8 +953,7 @@ mod tests {
     #[test]
     fn no_connections_and_bad_config() {
         let problem = CompositionProblem::new(3, vec![0.5; 9], &[]).expect("valid");
-        let result =
-            CompositionSampler::sample(&problem, &SamplerConfig::default(), None).expect("samples");
+        let result = sample(&problem, &SamplerConfig::default());
         assert_eq!(
             result.compositions,
             vec![Composition {

@@ -358,6 +358,7 @@ mod tests {
     use jumble_types::Task;
     use rand::SeedableRng;
     use rand_xoshiro::Xoshiro256PlusPlus;
+    use std::f32::consts::FRAC_PI_2;
 
     fn certain_config() -> SimConfig {
         let mut config = SimConfig::default();
@@ -366,14 +367,35 @@ mod tests {
         config
     }
 
-    /// A world of `states` in which every clean grasp holds, and the tests' random generator.
-    fn certain_world(
-        cat: &Catalogue,
-        task: Task,
-        states: &[ObjectState],
-    ) -> (World, Xoshiro256PlusPlus) {
-        let world = World::from_states(&certain_config(), cat, task, states).unwrap();
-        (world, Xoshiro256PlusPlus::seed_from_u64(1))
+    /// A world of `states` and the generator its grasps draw from.
+    struct Trial {
+        world: World,
+        rng: Xoshiro256PlusPlus,
+    }
+
+    impl Trial {
+        fn new(config: &SimConfig, cat: &Catalogue, task: Task, states: &[ObjectState]) -> Trial {
+            Trial {
+                world: World::from_states(config, cat, task, states).unwrap(),
+                rng: Xoshiro256PlusPlus::seed_from_u64(1),
+            }
+        }
+
+        /// Every clean grasp holds.
+        fn certain(cat: &Catalogue, task: Task, states: &[ObjectState]) -> Trial {
+            Trial::new(&certain_config(), cat, task, states)
+        }
+
+        fn grasp(&mut self, request: GraspRequest) -> GraspResult {
+            self.world.execute_grasp(&request, &mut self.rng)
+        }
+
+        /// Grasps, checks the effect, and gives the result for further checks.
+        fn expect(&mut self, request: GraspRequest, effect: GraspEffect) -> GraspResult {
+            let result = self.grasp(request);
+            assert_eq!(result.effect, effect, "{result:?}");
+            result
+        }
     }
 
     fn lying(cat: &Catalogue, id: u16, name: &str, position: [f32; 2], yaw: f32) -> ObjectState {
@@ -404,37 +426,30 @@ mod tests {
     fn a_lone_duplo_2x4_is_grasped_across_its_narrow_side() {
         let cat = Catalogue::embedded().unwrap();
         let states = [lying(&cat, 1, "duplo_2x4/red", [0.02, -0.01], 0.0)];
-        let (mut world, mut rng) = certain_world(&cat, Task::Clearing, &states);
+        let mut trial = Trial::certain(&cat, Task::Clearing, &states);
         // The brick's long axis is x: close along y (yaw 90 degrees) across its 32 mm.
-        let result = world.execute_grasp(
-            &request([0.02, -0.01], std::f32::consts::FRAC_PI_2, 0.04, 0.005),
-            &mut rng,
-        );
-        assert_eq!(result.effect, GraspEffect::Lifted, "{result:?}");
+        let across = request([0.02, -0.01], FRAC_PI_2, 0.04, 0.005);
+        let result = trial.expect(across, GraspEffect::Lifted);
         assert_eq!(result.moved_object, Some(1));
         assert!(
             (result.closing_width - 0.032).abs() < 5e-4,
             "closing width {}",
             result.closing_width
         );
-        assert_eq!(world.object_states()[0].location, Location::Away);
-        assert_eq!(world.objects_on_table(), 0);
+        assert_eq!(trial.world.object_states()[0].location, Location::Away);
+        assert_eq!(trial.world.objects_on_table(), 0);
     }
 
     #[test]
     fn the_long_side_does_not_fit() {
         let cat = Catalogue::embedded().unwrap();
         let states = [lying(&cat, 1, "duplo_2x4/red", [0.0, 0.0], 0.0)];
-        let (mut world, mut rng) = certain_world(&cat, Task::Clearing, &states);
+        let mut trial = Trial::certain(&cat, Task::Clearing, &states);
         // Across the 64 mm side with the widest opening: the fingers land on the brick.
-        let result = world.execute_grasp(&request([0.0, 0.0], 0.0, 0.04, 0.005), &mut rng);
-        assert_eq!(
-            result.effect,
-            GraspEffect::Failed(GraspFailure::Blocked { object: 1 }),
-            "{result:?}"
-        );
+        let blocked = GraspEffect::Failed(GraspFailure::Blocked { object: 1 });
+        trial.expect(request([0.0, 0.0], 0.0, 0.04, 0.005), blocked);
         // Asking for a 70 mm opening is refused.
-        let result = world.execute_grasp(&request([0.0, 0.0], 0.0, 0.07, 0.005), &mut rng);
+        let result = trial.grasp(request([0.0, 0.0], 0.0, 0.07, 0.005));
         assert!(
             matches!(
                 result.effect,
@@ -442,14 +457,18 @@ mod tests {
             ),
             "{result:?}"
         );
-        assert_eq!(world.object_states(), states.to_vec(), "nothing moved");
+        assert_eq!(
+            trial.world.object_states(),
+            states.to_vec(),
+            "nothing moved"
+        );
     }
 
     #[test]
     fn bad_requests_are_rejected_and_move_nothing() {
         let cat = Catalogue::embedded().unwrap();
         let states = [lying(&cat, 1, "duplo_2x2/blue", [0.0, 0.0], 0.0)];
-        let (mut world, mut rng) = certain_world(&cat, Task::Clearing, &states);
+        let mut trial = Trial::certain(&cat, Task::Clearing, &states);
         let cases = [
             (
                 request([0.5, 0.0], 0.0, 0.04, 0.005),
@@ -476,11 +495,10 @@ mod tests {
             ),
         ];
         for (req, want) in cases {
-            let result = world.execute_grasp(&req, &mut rng);
-            assert_eq!(result.effect, GraspEffect::Refused(want), "{req:?}");
+            let result = trial.expect(req, GraspEffect::Refused(want));
             assert_eq!(result.moved_object, None);
         }
-        assert_eq!(world.object_states(), states.to_vec());
+        assert_eq!(trial.world.object_states(), states.to_vec());
     }
 
     #[test]
@@ -492,19 +510,12 @@ mod tests {
             lying(&cat, 1, "duplo_2x2/blue", [0.0, 0.0], 0.0),
             lying(&cat, 2, "duplo_2x2/yellow", [0.04, 0.0], 0.0),
         ];
-        let (mut world, mut rng) = certain_world(&cat, Task::Clearing, &states);
-        let result = world.execute_grasp(&request([0.0, 0.0], 0.0, 0.038, 0.005), &mut rng);
-        assert_eq!(
-            result.effect,
-            GraspEffect::Failed(GraspFailure::Blocked { object: 2 }),
-            "{result:?}"
-        );
+        let mut trial = Trial::certain(&cat, Task::Clearing, &states);
+        let blocked = GraspEffect::Failed(GraspFailure::Blocked { object: 2 });
+        trial.expect(request([0.0, 0.0], 0.0, 0.038, 0.005), blocked);
         // Closing along y instead is free on both sides.
-        let result = world.execute_grasp(
-            &request([0.0, 0.0], std::f32::consts::FRAC_PI_2, 0.038, 0.005),
-            &mut rng,
-        );
-        assert_eq!(result.effect, GraspEffect::Lifted, "{result:?}");
+        let along_y = request([0.0, 0.0], FRAC_PI_2, 0.038, 0.005);
+        let result = trial.expect(along_y, GraspEffect::Lifted);
         assert_eq!(result.moved_object, Some(1));
     }
 
@@ -517,37 +528,28 @@ mod tests {
             lying(&cat, 3, "duplo_2x2/green", [0.1, 0.0], 0.0),
         ];
         let mut config = certain_config();
-        let mut world = World::from_states(&config, &cat, Task::Clearing, &states).unwrap();
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
-        let result = world.execute_grasp(&request([-0.1, 0.05], 0.0, 0.04, 0.002), &mut rng);
-        assert_eq!(result.effect, GraspEffect::Failed(GraspFailure::Empty));
+        let mut trial = Trial::new(&config, &cat, Task::Clearing, &states);
+        let empty = GraspEffect::Failed(GraspFailure::Empty);
+        trial.expect(request([-0.1, 0.05], 0.0, 0.04, 0.002), empty);
         // Two Lego 2x2 side by side (34 mm together) between the fingers.
-        let result = world.execute_grasp(&request([0.0, 0.0], 0.0, 0.04, 0.002), &mut rng);
-        assert_eq!(
-            result.effect,
-            GraspEffect::Failed(GraspFailure::TwoObjects {
-                first: 1,
-                second: 2
-            }),
-            "{result:?}"
-        );
+        let two = GraspEffect::Failed(GraspFailure::TwoObjects {
+            first: 1,
+            second: 2,
+        });
+        let result = trial.expect(request([0.0, 0.0], 0.0, 0.04, 0.002), two);
         assert!(
             (result.closing_width - 0.034).abs() < 5e-4,
             "{}",
             result.closing_width
         );
-        assert_eq!(world.object_states(), states.to_vec());
-        // With success probability 0 a clean grasp slips.
+        assert_eq!(trial.world.object_states(), states.to_vec());
+        // With success probability 0 a clean grasp slips (the generator goes on).
         config.success.unoccluded = 0.0;
         config.success.fully_occluded = 0.0;
-        let mut world = World::from_states(&config, &cat, Task::Clearing, &states).unwrap();
-        let result = world.execute_grasp(&request([0.1, 0.0], 0.0, 0.04, 0.005), &mut rng);
-        assert_eq!(
-            result.effect,
-            GraspEffect::Failed(GraspFailure::Slipped { object: 3 }),
-            "{result:?}"
-        );
-        assert_eq!(world.object_states(), states.to_vec());
+        trial.world = World::from_states(&config, &cat, Task::Clearing, &states).unwrap();
+        let slipped = GraspEffect::Failed(GraspFailure::Slipped { object: 3 });
+        trial.expect(request([0.1, 0.0], 0.0, 0.04, 0.005), slipped);
+        assert_eq!(trial.world.object_states(), states.to_vec());
     }
 
     #[test]
@@ -555,10 +557,10 @@ mod tests {
         let cat = Catalogue::embedded().unwrap();
         let name = "red_blue_duplo_2x4_square";
         let states = [lying(&cat, 1, name, [0.0, 0.0], 0.3)];
-        let (mut world, mut rng) = certain_world(&cat, Task::Search, &states);
+        let mut trial = Trial::certain(&cat, Task::Search, &states);
         for step in 0..12 {
             let yaw = step as f32 * std::f32::consts::PI / 12.0;
-            let result = world.execute_grasp(&request([0.0, 0.0], yaw, 0.04, 0.005), &mut rng);
+            let result = trial.grasp(request([0.0, 0.0], yaw, 0.04, 0.005));
             assert!(!result.is_success(), "yaw {yaw}: {result:?}");
         }
     }
@@ -568,22 +570,15 @@ mod tests {
         let cat = Catalogue::embedded().unwrap();
         let base = lying(&cat, 1, "duplo_2x2/blue", [0.0, 0.0], 0.0);
         // A Lego 2x4 lying on a Duplo 2x2, its long side along y.
-        let mut top = lying(
-            &cat,
-            2,
-            "lego_2x4/white",
-            [0.0, 0.0],
-            std::f32::consts::FRAC_PI_2,
-        );
+        let mut top = lying(&cat, 2, "lego_2x4/white", [0.0, 0.0], FRAC_PI_2);
         top.pose.position[2] = 0.0192 + 0.0048;
-        let (mut world, mut rng) = certain_world(&cat, Task::Clearing, &[base, top]);
-        world.settle(500);
+        let mut trial = Trial::certain(&cat, Task::Clearing, &[base, top]);
+        trial.world.settle(500);
         // Grasp the base below the overhanging brick: close along x at 5 mm height.
-        let result = world.execute_grasp(&request([0.0, 0.0], 0.0, 0.04, 0.005), &mut rng);
-        assert_eq!(result.effect, GraspEffect::Lifted, "{result:?}");
+        let result = trial.expect(request([0.0, 0.0], 0.0, 0.04, 0.005), GraspEffect::Lifted);
         assert_eq!(result.moved_object, Some(1));
         assert!(result.settle_steps > 0);
-        let z = world.object_states()[1].pose.position[2];
+        let z = trial.world.object_states()[1].pose.position[2];
         assert!(z < 0.01, "the top brick fell to the table, z = {z}");
     }
 }

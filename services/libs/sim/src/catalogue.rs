@@ -416,50 +416,55 @@ mod tests {
 
     #[test]
     fn errors_name_the_entry() {
+        // A compound entry of `parts` (size, offset, colour), in the catalogue's TOML.
+        let compound = |name: &str, parts: &[([f32; 3], [f32; 3], &str)]| {
+            let parts: Vec<String> = parts
+                .iter()
+                .map(|(size, offset, colour)| {
+                    format!(
+                        "{{ size_mm = {size:?}, offset_mm = {offset:?}, colour = \"{colour}\" }}"
+                    )
+                })
+                .collect();
+            format!(
+                "[[compound]]\nname = \"{name}\"\nparts = [{}]\n",
+                parts.join(", ")
+            )
+        };
+        let cube = [10.0, 10.0, 10.0];
+        let bad_colour = r#"
+            [[brick]]
+            name = "b"
+            size_mm = [10.0, 10.0, 10.0]
+            colours = ["purple"]
+        "#;
         // Each bad entry, and what its error must mention.
-        let cases: [(&str, [&str; 2]); 4] = [
+        let cases = [
+            (bad_colour.to_string(), ["brick \"b\"", "purple"]),
             (
-                r#"
-                [[brick]]
-                name = "b"
-                size_mm = [10.0, 10.0, 10.0]
-                colours = ["purple"]
-                "#,
-                ["brick \"b\"", "purple"],
-            ),
-            (
-                r#"
-                [[compound]]
-                name = "c"
-                parts = [
-                  { size_mm = [10.0, 0.0, 10.0], colour = "red" },
-                  { size_mm = [10.0, 10.0, 10.0], offset_mm = [10.0, 0.0, 0.0], colour = "red" },
-                ]
-                "#,
+                compound(
+                    "c",
+                    &[
+                        ([10.0, 0.0, 10.0], [0.0; 3], "red"),
+                        (cube, [10.0, 0.0, 0.0], "red"),
+                    ],
+                ),
                 ["compound \"c\" part 0", "positive"],
             ),
             (
-                r#"
-                [[compound]]
-                name = "solo"
-                parts = [ { size_mm = [10.0, 10.0, 10.0], colour = "red" } ]
-                "#,
+                compound("solo", &[(cube, [0.0; 3], "red")]),
                 ["solo", "1 parts"],
             ),
             (
-                r#"
-                [[compound]]
-                name = "apart"
-                parts = [
-                  { size_mm = [10.0, 10.0, 10.0], colour = "red" },
-                  { size_mm = [10.0, 10.0, 10.0], offset_mm = [30.0, 0.0, 0.0], colour = "blue" },
-                ]
-                "#,
+                compound(
+                    "apart",
+                    &[(cube, [0.0; 3], "red"), (cube, [30.0, 0.0, 0.0], "blue")],
+                ),
                 ["apart", "does not touch"],
             ),
         ];
         for (text, mentions) in cases {
-            let err = Catalogue::from_toml_str(text, "t.toml")
+            let err = Catalogue::from_toml_str(&text, "t.toml")
                 .unwrap_err()
                 .to_string();
             assert!(mentions.iter().all(|m| err.contains(m)), "{err}");
