@@ -7,13 +7,13 @@
 //!
 //! The machine this is developed on is shared (load averages of 10 on 2 cores are common), so
 //! wall time mostly measures waiting for a core. Each sampler benchmark is therefore run twice:
-//! `sample/N` in wall time and `sample_cpu/N` in this thread's CPU time (what one core spends),
-//! which is what the 20 ms / 10 ms targets are about.
+//! `sample/N` in wall time and `sample_cpu/N` in this thread's CPU time (what one core spends;
+//! criterion prints it like wall time), which is what the 20 ms / 10 ms targets are about.
 
 use std::hint::black_box;
+use std::time::Duration;
 
-use criterion::measurement::{Measurement, ValueFormatter};
-use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use jumble_composition::{
     CompositionSampler, FailedGrasp, FailedGraspTable, HiddenObjectConfig, OcclusionModel,
     SamplerConfig, TimeSplit, Workspace, condition, synthetic,
@@ -76,96 +76,46 @@ fn print_time_split() {
     }
 }
 
-/// This thread's CPU time, in nanoseconds.
-struct ThreadCpuTime;
-
-struct NanosFormatter;
-
-impl ValueFormatter for NanosFormatter {
-    fn scale_values(&self, typical: f64, values: &mut [f64]) -> &'static str {
-        let (factor, unit) = if typical >= 1e6 {
-            (1e-6, "ms (cpu)")
-        } else if typical >= 1e3 {
-            (1e-3, "us (cpu)")
-        } else {
-            (1.0, "ns (cpu)")
-        };
-        values.iter_mut().for_each(|v| *v *= factor);
-        unit
-    }
-
-    fn scale_throughputs(
-        &self,
-        _typical: f64,
-        throughput: &Throughput,
-        values: &mut [f64],
-    ) -> &'static str {
-        let count = match throughput {
-            Throughput::Elements(n) | Throughput::Bytes(n) | Throughput::BytesDecimal(n) => {
-                *n as f64
-            }
-        };
-        values.iter_mut().for_each(|v| *v = count * 1e9 / *v);
-        "elements/s (cpu)"
-    }
-
-    fn scale_for_machines(&self, _values: &mut [f64]) -> &'static str {
-        "ns"
-    }
-}
-
-impl Measurement for ThreadCpuTime {
-    type Intermediate = u64;
-    type Value = u64;
-    fn start(&self) -> u64 {
-        thread_cpu_ns()
-    }
-    fn end(&self, started: u64) -> u64 {
-        thread_cpu_ns() - started
-    }
-    fn add(&self, a: &u64, b: &u64) -> u64 {
-        a + b
-    }
-    fn zero(&self) -> u64 {
-        0
-    }
-    fn to_f64(&self, value: &u64) -> f64 {
-        *value as f64
-    }
-    fn formatter(&self) -> &dyn ValueFormatter {
-        &NanosFormatter
-    }
-}
-
 /// `name/N`: one full sampler run per iteration on the graph of N patches, a new seed each time,
-/// measured with `M`.
-fn sampler_group<M: Measurement>(c: &mut Criterion<M>, name: &str) {
+/// timed by the wall clock or, with `cpu`, by this thread's CPU clock.
+fn sampler_group(c: &mut Criterion, name: &str, cpu: bool) {
     let mut group = c.benchmark_group(name);
     group.sample_size(20);
     for n in SIZES {
         let problem = graph(n);
         let mut seed = 0;
         group.bench_with_input(BenchmarkId::from_parameter(n), &problem, |b, problem| {
-            b.iter(|| {
+            let mut run = || {
                 seed += 1;
                 let config = SamplerConfig {
                     seed,
                     ..SamplerConfig::default()
                 };
                 black_box(CompositionSampler::sample(problem, &config, None).expect("samples"))
-            })
+            };
+            if cpu {
+                b.iter_custom(|iters| {
+                    let started = thread_cpu_ns();
+                    for _ in 0..iters {
+                        run();
+                    }
+                    Duration::from_nanos(thread_cpu_ns() - started)
+                });
+            } else {
+                b.iter(run);
+            }
         });
     }
     group.finish();
 }
 
-fn bench_sampler_cpu(c: &mut Criterion<ThreadCpuTime>) {
-    sampler_group(c, "sample_cpu");
+fn bench_sampler_cpu(c: &mut Criterion) {
+    sampler_group(c, "sample_cpu", true);
 }
 
 fn bench_sampler(c: &mut Criterion) {
     print_time_split();
-    sampler_group(c, "sample");
+    sampler_group(c, "sample", false);
 }
 
 /// Patch points for the 40-patch scene: a 2 cm square of 64 points per patch at a random place
@@ -249,10 +199,5 @@ fn bench_post(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench_sampler, bench_post);
-criterion_group! {
-    name = cpu_benches;
-    config = Criterion::default().with_measurement(ThreadCpuTime);
-    targets = bench_sampler_cpu
-}
-criterion_main!(benches, cpu_benches);
+criterion_group!(benches, bench_sampler, bench_post, bench_sampler_cpu);
+criterion_main!(benches);
