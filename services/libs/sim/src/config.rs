@@ -343,6 +343,8 @@ impl Default for EpisodeConfig {
 
 /// What a config value must satisfy. Each section's validation is a list of (field, rule)
 /// checked in order ([`check_all`]); the first rule that fails is the error, naming the field.
+/// The whole list is built before any rule is checked, so its conditions must not panic on
+/// any value (hence `saturating_add` where counts are summed).
 enum Rule<'a> {
     /// Finite and > 0.
     Positive(f32),
@@ -605,7 +607,7 @@ impl SceneConfig {
             (
                 "scene.search_fully_red/search_partly_red",
                 Holds(
-                    fully_red[0] + partly_red[0] <= search[0],
+                    fully_red[0].saturating_add(partly_red[0]) <= search[0],
                     "minimum red objects exceed the minimum object count",
                 ),
             ),
