@@ -661,46 +661,52 @@ mod tests {
         n: usize,
         pairs: &[(usize, usize, f64)],
         default: f64,
-        edges: &[[i64; 2]],
+        edges: &str,
     ) -> CompositionProblem {
         let mut p = vec![default; n * n];
         for &(a, b, v) in pairs {
             p[a * n + b] = v;
             p[b * n + a] = v;
         }
-        CompositionProblem::new(n, p, edges).expect("valid test problem")
+        let edges: Vec<[i64; 2]> = edges
+            .split_whitespace()
+            .map(|pair| patch_pair(pair).map(|i| i as i64))
+            .collect();
+        CompositionProblem::new(n, p, &edges).expect("valid test problem")
+    }
+
+    /// `"0-1:0.3 1-2:0.7"` as `[(0, 1, 0.3), (1, 2, 0.7)]`: P(same object) of patch pairs.
+    fn same_object(text: &str) -> Vec<(usize, usize, f64)> {
+        text.split_whitespace()
+            .map(|piece| {
+                let (pair, p) = piece.split_once(':').expect("a-b:p");
+                let [a, b] = patch_pair(pair);
+                (a, b, p.parse().expect("a probability"))
+            })
+            .collect()
+    }
+
+    /// `"a-b"` as `[a, b]`.
+    fn patch_pair(text: &str) -> [usize; 2] {
+        let (a, b) = text.split_once('-').expect("a-b");
+        [a, b].map(|i| i.parse().expect("a patch index"))
     }
 
     fn chain_graph() -> CompositionProblem {
         problem(
             6,
-            &[
-                (0, 1, 0.3),
-                (1, 2, 0.7),
-                (2, 3, 0.5),
-                (3, 4, 0.2),
-                (4, 5, 0.8),
-                (0, 2, 0.4),
-                (3, 5, 0.6),
-            ],
+            &same_object("0-1:0.3 1-2:0.7 2-3:0.5 3-4:0.2 4-5:0.8 0-2:0.4 3-5:0.6"),
             0.15,
-            &[[0, 1], [1, 2], [2, 3], [3, 4], [4, 5]],
+            "0-1 1-2 2-3 3-4 4-5",
         )
     }
 
     fn triangle_with_tail() -> CompositionProblem {
         problem(
             5,
-            &[
-                (0, 1, 0.6),
-                (1, 2, 0.5),
-                (0, 2, 0.7),
-                (2, 3, 0.4),
-                (3, 4, 0.55),
-                (1, 3, 0.3),
-            ],
+            &same_object("0-1:0.6 1-2:0.5 0-2:0.7 2-3:0.4 3-4:0.55 1-3:0.3"),
             0.2,
-            &[[0, 1], [1, 2], [0, 2], [2, 3], [3, 4]],
+            "0-1 1-2 0-2 2-3 3-4",
         )
     }
 
@@ -717,37 +723,22 @@ mod tests {
             8,
             &pairs,
             0.1,
-            &[
-                [0, 1],
-                [1, 2],
-                [2, 3],
-                [0, 3],
-                [0, 2],
-                [4, 5],
-                [5, 6],
-                [6, 7],
-                [4, 7],
-                [5, 7],
-                [3, 4],
-            ],
+            "0-1 1-2 2-3 0-3 0-2 4-5 5-6 6-7 4-7 5-7 3-4",
         )
     }
 
     fn near_deterministic() -> CompositionProblem {
         problem(
             6,
-            &[
-                (0, 1, 0.98),
-                (1, 2, 0.97),
-                (0, 2, 0.99),
-                (2, 3, 0.02),
-                (3, 4, 0.98),
-                (4, 5, 0.03),
-                (3, 5, 0.02),
-            ],
+            &same_object("0-1:0.98 1-2:0.97 0-2:0.99 2-3:0.02 3-4:0.98 4-5:0.03 3-5:0.02"),
             0.02,
-            &[[0, 1], [1, 2], [0, 2], [2, 3], [3, 4], [4, 5], [3, 5]],
+            "0-1 1-2 0-2 2-3 3-4 4-5 3-5",
         )
+    }
+
+    /// The sampler without a deadline, on a valid configuration.
+    fn sample(problem: &CompositionProblem, config: &SamplerConfig) -> SampleResult {
+        CompositionSampler::sample(problem, config, None).expect("samples")
     }
 
     /// A bound on the TV distance of the empirical distribution of N independent draws from
@@ -805,7 +796,7 @@ mod tests {
             seed,
             ..SamplerConfig::default()
         };
-        let result = CompositionSampler::sample(problem, &config, None).expect("samples");
+        let result = sample(problem, &config);
         let stats = &result.stats;
         assert_eq!(
             stats.stop_reason,
@@ -838,29 +829,18 @@ mod tests {
     }
 
     #[test]
-    fn chain_matches_the_exact_distribution() {
-        check_against_exact("chain", &chain_graph(), 1);
-    }
-
-    #[test]
-    fn triangle_with_tail_matches_the_exact_distribution() {
-        check_against_exact("triangle+tail", &triangle_with_tail(), 2);
-    }
-
-    #[test]
-    fn two_clusters_match_the_exact_distribution() {
-        check_against_exact("two clusters", &two_clusters(), 3);
-    }
-
-    #[test]
-    fn near_deterministic_probabilities_match_the_exact_distribution() {
-        check_against_exact("near-deterministic", &near_deterministic(), 4);
-    }
-
-    #[test]
-    fn synthetic_patch_graph_matches_the_exact_distribution() {
-        let g = crate::synthetic::patch_graph(9, 12, 21).expect("valid");
-        check_against_exact("synthetic 9 patches", &g, 5);
+    fn small_problems_match_the_exact_distribution() {
+        let synthetic = crate::synthetic::patch_graph(9, 12, 21).expect("valid");
+        let cases = [
+            ("chain", chain_graph(), 1),
+            ("triangle+tail", triangle_with_tail(), 2),
+            ("two clusters", two_clusters(), 3),
+            ("near-deterministic", near_deterministic(), 4),
+            ("synthetic 9 patches", synthetic, 5),
+        ];
+        for (name, problem, seed) in cases {
+            check_against_exact(name, &problem, seed);
+        }
     }
 
     /// CFTP's coalesced state alone, over independent seeds, is (nearly) an exact draw: with
@@ -878,7 +858,7 @@ mod tests {
                 seed: 1000 + seed,
                 ..SamplerConfig::default()
             };
-            let result = CompositionSampler::sample(&problem, &config, None).expect("samples");
+            let result = sample(&problem, &config);
             assert!(result.stats.coalesced);
             assert_eq!(result.compositions.len(), 1);
             draws.push(Composition {
@@ -900,8 +880,8 @@ mod tests {
             seed: 9,
             ..SamplerConfig::default()
         };
-        let a = CompositionSampler::sample(&problem, &config, None).expect("samples");
-        let b = CompositionSampler::sample(&problem, &config, None).expect("samples");
+        let a = sample(&problem, &config);
+        let b = sample(&problem, &config);
         assert_eq!(a.compositions, b.compositions);
         assert_eq!(a.stats.samples_drawn, b.stats.samples_drawn);
         assert_eq!(a.compositions.len(), 100.min(a.stats.samples_drawn));
@@ -917,13 +897,12 @@ mod tests {
 
     #[test]
     fn t_max_caps_the_chain() {
-        let problem = two_clusters();
         let config = SamplerConfig {
             n_ess: 1e9,
             t_max: 5000,
             ..SamplerConfig::default()
         };
-        let result = CompositionSampler::sample(&problem, &config, None).expect("samples");
+        let result = sample(&two_clusters(), &config);
         assert_eq!(result.stats.stop_reason, StopReason::SampleLimit);
         assert_eq!(result.stats.samples_drawn, 5000);
         assert_eq!(result.compositions.len(), 2000);
@@ -974,8 +953,7 @@ mod tests {
     #[test]
     fn no_connections_and_bad_config() {
         let problem = CompositionProblem::new(3, vec![0.5; 9], &[]).expect("valid");
-        let result =
-            CompositionSampler::sample(&problem, &SamplerConfig::default(), None).expect("samples");
+        let result = sample(&problem, &SamplerConfig::default());
         assert_eq!(
             result.compositions,
             vec![Composition {
