@@ -206,6 +206,15 @@ mod tests {
     use rand::SeedableRng;
     use std::time::Duration;
 
+    /// Particles that put the tiger behind the left door.
+    fn tiger_on_the_left(belief: &ParticleBelief<TigerState>) -> usize {
+        belief
+            .particles()
+            .iter()
+            .filter(|s| s.side == TigerSide::Left)
+            .count()
+    }
+
     #[test]
     fn two_consistent_listens_concentrate_the_tiger_belief() {
         let model = Tiger::default();
@@ -222,11 +231,7 @@ mod tests {
             );
             assert_eq!(outcome, UpdateOutcome::Resampled);
         }
-        let left = belief
-            .particles()
-            .iter()
-            .filter(|s| s.side == TigerSide::Left)
-            .count();
+        let left = tiger_on_the_left(&belief);
         let fraction = left as f64 / belief.len() as f64;
         // Exact posterior: 0.85^2 / (0.85^2 + 0.15^2) = 0.9698.
         assert!((fraction - 0.9698).abs() < 0.02, "fraction {fraction}");
@@ -274,11 +279,7 @@ mod tests {
         let deadline = Instant::now() + Duration::from_secs(1);
         let outcome = belief.update(&model, TigerAction::Listen, 0, &mut rng, deadline);
         assert_eq!(outcome, UpdateOutcome::Rejection);
-        let left = belief
-            .particles()
-            .iter()
-            .filter(|s| s.side == TigerSide::Left)
-            .count();
+        let left = tiger_on_the_left(&belief);
         assert!((left as f64 / 2000.0 - 0.85).abs() < 0.03, "left {left}");
         // Observation 7 never happens: the filter must keep going instead of dying.
         let outcome = belief.update(&model, TigerAction::Listen, 7, &mut rng, deadline);

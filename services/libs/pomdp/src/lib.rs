@@ -77,16 +77,15 @@ pub enum PlanError {
     NoLegalAction,
 }
 
+/// What `plan` returns: the action to take and what the call did.
+pub type Planned<A> = Result<(A, PlanStats), PlanError>;
+
 /// An online planner: plan from a belief until a deadline, then follow the real step.
 pub trait OnlineSolver<M: PomdpModel> {
     /// Forgets everything learnt (new episode).
     fn reset(&mut self);
     /// Best action for `belief` found before `deadline`.
-    fn plan(
-        &mut self,
-        belief: &ParticleBelief<M::State>,
-        deadline: Instant,
-    ) -> Result<(M::Action, PlanStats), PlanError>;
+    fn plan(&mut self, belief: &ParticleBelief<M::State>, deadline: Instant) -> Planned<M::Action>;
     /// The real system executed `action` and returned `observation`: keep what still applies
     /// (POMCP's subtree, PPGI's shifted graph).
     fn advance(&mut self, action: M::Action, observation: M::Observation);

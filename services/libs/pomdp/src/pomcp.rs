@@ -18,7 +18,7 @@ use rand::SeedableRng;
 use crate::arena::ChunkedArena;
 use crate::belief::ParticleBelief;
 use crate::model::{PomdpModel, SimRng, rollout_return};
-use crate::{OnlineSolver, PlanError, PlanStats};
+use crate::{OnlineSolver, PlanError, PlanStats, Planned};
 
 const NONE: u32 = u32::MAX;
 
@@ -355,6 +355,16 @@ impl<M: PomdpModel> Pomcp<'_, M> {
         count: u64,
     ) -> Result<PlanStats, PlanError> {
         let started = Instant::now();
+        self.ensure_root(belief)?;
+        let mut max_depth = 0;
+        for _ in 0..count {
+            max_depth = max_depth.max(self.simulate_from(belief));
+        }
+        Ok(self.stats(count, started, max_depth))
+    }
+
+    /// Gives the tree a root for `belief` if it has none; refuses a root without legal actions.
+    fn ensure_root(&mut self, belief: &ParticleBelief<M::State>) -> Result<(), PlanError> {
         if self.root == NONE {
             let probe = belief.particles()[0].clone();
             self.root = self.allocate_node(&probe);
@@ -362,22 +372,29 @@ impl<M: PomdpModel> Pomcp<'_, M> {
         if self.belief_nodes.get(self.root).action_count == 0 {
             return Err(PlanError::NoLegalAction);
         }
-        let mut max_depth = 0;
-        for _ in 0..count {
-            for _ in 0..self.config.frees_per_simulation {
-                if !self.free_one() {
-                    break;
-                }
+        Ok(())
+    }
+
+    /// Frees a little garbage, then runs one simulation from a particle drawn from `belief`;
+    /// returns the depth it reached.
+    fn simulate_from(&mut self, belief: &ParticleBelief<M::State>) -> usize {
+        for _ in 0..self.config.frees_per_simulation {
+            if !self.free_one() {
+                break;
             }
-            let mut state = belief.sample(&mut self.rng).clone();
-            max_depth = max_depth.max(self.simulate(&mut state));
         }
-        Ok(PlanStats {
-            iterations: count,
+        let mut state = belief.sample(&mut self.rng).clone();
+        self.simulate(&mut state)
+    }
+
+    /// The stats of `simulations` simulations that started at `started` and reached `depth`.
+    fn stats(&self, simulations: u64, started: Instant, depth: usize) -> PlanStats {
+        PlanStats {
+            iterations: simulations,
             elapsed: started.elapsed(),
             tree_size: self.live_nodes,
-            depth: max_depth,
-        })
+            depth,
+        }
     }
 }
 
@@ -394,19 +411,9 @@ impl<M: PomdpModel> OnlineSolver<M> for Pomcp<'_, M> {
         self.root = NONE;
     }
 
-    fn plan(
-        &mut self,
-        belief: &ParticleBelief<M::State>,
-        deadline: Instant,
-    ) -> Result<(M::Action, PlanStats), PlanError> {
+    fn plan(&mut self, belief: &ParticleBelief<M::State>, deadline: Instant) -> Planned<M::Action> {
         let started = Instant::now();
-        if self.root == NONE {
-            let probe = belief.particles()[0].clone();
-            self.root = self.allocate_node(&probe);
-        }
-        if self.belief_nodes.get(self.root).action_count == 0 {
-            return Err(PlanError::NoLegalAction);
-        }
+        self.ensure_root(belief)?;
         let mut simulations = 0u64;
         let mut max_depth = 0usize;
         // Expected cost of the next simulation: a decaying average of recent ones, scaled up so
@@ -423,23 +430,11 @@ impl<M: PomdpModel> OnlineSolver<M> for Pomcp<'_, M> {
             if now + self.config.safety_margin + average_simulation * 4 >= deadline {
                 break;
             }
-            for _ in 0..self.config.frees_per_simulation {
-                if !self.free_one() {
-                    break;
-                }
-            }
-            let mut state = belief.sample(&mut self.rng).clone();
-            max_depth = max_depth.max(self.simulate(&mut state));
+            max_depth = max_depth.max(self.simulate_from(belief));
             simulations += 1;
         }
         let action = self.best_root_action().ok_or(PlanError::NoLegalAction)?;
-        let stats = PlanStats {
-            iterations: simulations,
-            elapsed: started.elapsed(),
-            tree_size: self.live_nodes,
-            depth: max_depth,
-        };
-        Ok((action, stats))
+        Ok((action, self.stats(simulations, started, max_depth)))
     }
 
     fn advance(&mut self, action: M::Action, observation: M::Observation) {
@@ -507,6 +502,18 @@ mod tests {
         (pomcp, action)
     }
 
+    /// A POMCP seeded with `seed` after one plan of `budget` from `belief`, and that plan.
+    fn after_plan<'m, M: PomdpModel>(
+        model: &'m M,
+        belief: &ParticleBelief<M::State>,
+        seed: u64,
+        budget: Duration,
+    ) -> (Pomcp<'m, M>, M::Action, PlanStats) {
+        let mut pomcp = seeded(model, seed);
+        let (action, stats) = pomcp.plan(belief, Instant::now() + budget).expect("plans");
+        (pomcp, action, stats)
+    }
+
     fn listen_left(
         model: &Tiger,
         listens: usize,
@@ -561,12 +568,8 @@ mod tests {
     #[test]
     fn tiger_listens_first_and_opens_right_after_three_left_listens() {
         let model = Tiger::default();
-        let mut rng = SimRng::seed_from_u64(2);
-        let uniform = ParticleBelief::from_initial(&model, 2000, &mut rng);
-        let mut pomcp = seeded(&model, 2);
-        let (first, _) = pomcp
-            .plan(&uniform, Instant::now() + Duration::from_millis(50))
-            .expect("plans");
+        let uniform = ParticleBelief::from_initial(&model, 2000, &mut SimRng::seed_from_u64(2));
+        let (_, first, _) = after_plan(&model, &uniform, 2, Duration::from_millis(50));
         assert_eq!(first, TigerAction::Listen);
         // After two left listens the true gap is small (Q(open) - Q(listen) = 0.70) and
         // POMCP's choice there is close to a coin flip (4 of 6 fresh seeds at 100,000
@@ -589,12 +592,8 @@ mod tests {
     #[test]
     fn advance_keeps_the_followed_subtree_and_frees_the_rest_incrementally() {
         let model = Tiger::default();
-        let mut rng = SimRng::seed_from_u64(3);
-        let belief = ParticleBelief::from_initial(&model, 500, &mut rng);
-        let mut pomcp = seeded(&model, 3);
-        let (action, stats) = pomcp
-            .plan(&belief, Instant::now() + Duration::from_millis(20))
-            .expect("plans");
+        let belief = ParticleBelief::from_initial(&model, 500, &mut SimRng::seed_from_u64(3));
+        let (mut pomcp, action, stats) = after_plan(&model, &belief, 3, Duration::from_millis(20));
         let before = stats.tree_size;
         pomcp.advance(action, TigerObservation::HearLeft);
         let kept = pomcp.tree_size();

@@ -36,7 +36,7 @@ use rand::{Rng, SeedableRng};
 
 use crate::belief::ParticleBelief;
 use crate::model::{DiscountedReturn, PomdpModel, SimRng, rollout_return};
-use crate::{OnlineSolver, PlanError, PlanStats};
+use crate::{OnlineSolver, PlanError, PlanStats, Planned};
 
 /// PPGI parameters.
 #[derive(Clone, Debug)]
@@ -188,6 +188,15 @@ impl<'m, M: PomdpModel> Ppgi<'m, M> {
             .map(|n| n.action)
     }
 
+    /// Builds the graph for `belief` if there is none yet.
+    fn ensure_graph(&mut self, belief: &ParticleBelief<M::State>) -> Result<(), PlanError> {
+        if self.layers.is_empty() {
+            let probe = belief.particles()[0].clone();
+            self.build_graph(&probe)?;
+        }
+        Ok(())
+    }
+
     fn build_graph(&mut self, probe: &M::State) -> Result<(), PlanError> {
         self.model.legal_actions(probe, &mut self.legal);
         if self.legal.is_empty() {
@@ -246,10 +255,7 @@ impl<'m, M: PomdpModel> Ppgi<'m, M> {
         belief: &ParticleBelief<M::State>,
         deadline: Instant,
     ) -> Result<PassOutcome, PlanError> {
-        if self.layers.is_empty() {
-            let probe = belief.particles()[0].clone();
-            self.build_graph(&probe)?;
-        }
+        self.ensure_graph(belief)?;
         let reserve = self.config.safety_margin;
         let mut outcome = PassOutcome {
             complete: false,
@@ -793,16 +799,9 @@ impl<M: PomdpModel> OnlineSolver<M> for Ppgi<'_, M> {
         self.root = 0;
     }
 
-    fn plan(
-        &mut self,
-        belief: &ParticleBelief<M::State>,
-        deadline: Instant,
-    ) -> Result<(M::Action, PlanStats), PlanError> {
+    fn plan(&mut self, belief: &ParticleBelief<M::State>, deadline: Instant) -> Planned<M::Action> {
         let started = Instant::now();
-        if self.layers.is_empty() {
-            let probe = belief.particles()[0].clone();
-            self.build_graph(&probe)?;
-        }
+        self.ensure_graph(belief)?;
         let mut passes = 0u64;
         while Instant::now() + self.config.safety_margin < deadline {
             if self.improve(belief, deadline)?.complete {

@@ -298,7 +298,17 @@ impl RockSample {
         mask
     }
 
-    /// Applies a move or sample (everything but checks); returns (reward, terminal).
+    /// The rock a check of an existing rock looks at. A check of a rock that does not exist is
+    /// a no-op that observes nothing, which is what [`Self::apply_physical`] does with it.
+    fn checked_rock(&self, action: RockAction) -> Option<usize> {
+        match action {
+            RockAction::Check(rock) if usize::from(rock) < self.rocks.len() => Some(rock.into()),
+            _ => None,
+        }
+    }
+
+    /// Applies a move or sample (everything but checks, which change no state and pay
+    /// nothing); returns (reward, terminal).
     fn apply_physical(&self, state: &mut RockState, action: RockAction) -> (f64, bool) {
         let last = (self.size - 1) as u8;
         match action {
@@ -361,15 +371,7 @@ impl PomdpModel for RockSample {
         action: RockAction,
         rng: &mut SimRng,
     ) -> Transition<RockObservation> {
-        if let RockAction::Check(rock) = action {
-            let rock = rock as usize;
-            if rock >= self.rocks.len() {
-                return Transition {
-                    observation: RockObservation::None,
-                    reward: 0.0,
-                    terminal: false,
-                };
-            }
+        if let Some(rock) = self.checked_rock(action) {
             let truthful = rng.random::<f64>() < self.sensor_efficiency(rock, state);
             let good = state.good & (1 << rock) != 0;
             let observation = if good == truthful {
@@ -473,15 +475,7 @@ impl PomdpModel for RockSample {
         observation: RockObservation,
         _rng: &mut SimRng,
     ) -> Option<f64> {
-        if let RockAction::Check(rock) = action {
-            let rock = rock as usize;
-            if rock >= self.rocks.len() {
-                return Some(if observation == RockObservation::None {
-                    1.0
-                } else {
-                    0.0
-                });
-            }
+        if let Some(rock) = self.checked_rock(action) {
             if observation == RockObservation::None {
                 return Some(0.0);
             }

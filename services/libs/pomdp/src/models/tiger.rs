@@ -14,7 +14,7 @@ use std::time::Instant;
 use crate::belief::ParticleBelief;
 use crate::evaluate::{EvalConfig, EvalError, EvalReport, ExactFilter, evaluate};
 use crate::model::{PomdpModel, SimRng, Transition};
-use crate::{OnlineSolver, PlanError, PlanStats};
+use crate::{OnlineSolver, PlanStats, Planned};
 
 /// Where the tiger is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -328,7 +328,7 @@ impl OnlineSolver<Tiger> for OptimalPolicy {
         &mut self,
         _belief: &ParticleBelief<TigerState>,
         _deadline: Instant,
-    ) -> Result<(TigerAction, PlanStats), PlanError> {
+    ) -> Planned<TigerAction> {
         Ok((counting_action(self.heard), PlanStats::default()))
     }
 
