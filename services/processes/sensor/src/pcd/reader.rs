@@ -318,10 +318,9 @@ mod tests {
 
     #[test]
     fn hand_written_ascii_is_read_with_defaults() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("hand.pcd");
+        let (_dir, path) = temp_file("hand.pcd");
         // Extra fields (a padding `_` and a normal) are skipped; rgb as a float; F 8 z.
-        let text = format!(
+        let mut text = String::from(
             "# .PCD v0.7 - Point Cloud Data file format\n\
              VERSION 0.7\n\
              FIELDS x y z _ rgb normal_z\n\
@@ -332,20 +331,20 @@ mod tests {
              HEIGHT 2\n\
              VIEWPOINT 0 0 0 1 0 0 0\n\
              POINTS 6\n\
-             DATA ascii\n\
-             0.1 0.2 0.8 7 {} 1\n\
-             nan nan nan 7 {} 1\n\
-             -0.1 0.25 0.9 7 {} 1\n\
-             0 0 1 7 {} 1\n\
-             0.5 -0.5 1.5 7 {} 1\n\
-             1e-3 2e-3 0.75 7 {} 0\n",
-            ascii_rgb(255, 0, 0),
-            ascii_rgb(0, 0, 0),
-            ascii_rgb(1, 2, 3),
-            ascii_rgb(0, 255, 0),
-            ascii_rgb(0, 0, 255),
-            ascii_rgb(128, 64, 32),
+             DATA ascii\n",
         );
+        // x y z, then the padding, the colour and normal_z.
+        let rows = [
+            ("0.1 0.2 0.8", [255, 0, 0], 1),
+            ("nan nan nan", [0, 0, 0], 1),
+            ("-0.1 0.25 0.9", [1, 2, 3], 1),
+            ("0 0 1", [0, 255, 0], 1),
+            ("0.5 -0.5 1.5", [0, 0, 255], 1),
+            ("1e-3 2e-3 0.75", [128, 64, 32], 0),
+        ];
+        for (xyz, [r, g, b], normal_z) in rows {
+            text.push_str(&format!("{xyz} 7 {} {normal_z}\n", ascii_rgb(r, g, b)));
+        }
         std::fs::write(&path, text).unwrap();
         let defaults = ReplayDefaults::default();
         let frame = read_frame(&path, &defaults).unwrap();
@@ -367,8 +366,7 @@ mod tests {
 
     #[test]
     fn unorganized_cloud_is_read_but_not_organized() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("scan.pcd");
+        let (_dir, path) = temp_file("scan.pcd");
         let rows = [
             "0 0 1 16711680 3",
             "0 1 1 65280 3",
@@ -399,8 +397,7 @@ mod tests {
 
     #[test]
     fn nan_only_frame_is_valid_data() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("empty_view.pcd");
+        let (_dir, path) = temp_file("empty_view.pcd");
         let pts = vec![PointXYZRGB::INVALID; 6];
         write_frame(&path, &meta(3, 2), &pts, None).unwrap();
         let frame = read_frame(&path, &ReplayDefaults::default()).unwrap();
@@ -409,8 +406,7 @@ mod tests {
 
     #[test]
     fn truncated_binary_names_file_and_counts() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("0003.pcd");
+        let (_dir, path) = temp_file("0003.pcd");
         write_frame(&path, &meta(8, 6), &points(48), Some(&[1; 48])).unwrap();
         let bytes = std::fs::read(&path).unwrap();
         // Records are 18 bytes (4 x f32 + u16): cut into the 11th record.
@@ -424,8 +420,7 @@ mod tests {
 
     #[test]
     fn truncated_ascii_is_reported() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("short.pcd");
+        let (_dir, path) = temp_file("short.pcd");
         let rows = ["0 0 1 0", "0 1 1 0", "1 0 1 0"];
         let text = ascii_pcd("x y z rgb", "4 4 4 4", "F F F U", (2, 2), 4, &rows);
         let e = rejection(&path, text);
@@ -437,9 +432,8 @@ mod tests {
 
     #[test]
     fn garbage_and_bad_headers_are_errors() {
-        let dir = tempfile::tempdir().unwrap();
+        let (dir, path) = temp_file("garbage.pcd");
         let defaults = ReplayDefaults::default();
-        let path = dir.path().join("garbage.pcd");
         let garbage: Vec<u8> = (0..5000u32)
             .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
             .collect();
@@ -463,8 +457,7 @@ mod tests {
 
     #[test]
     fn wrong_fields_and_dimensions_are_errors() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("f.pcd");
+        let (_dir, path) = temp_file("f.pcd");
         let cases = [
             (
                 ascii_pcd("x y z rgb", "1 4 4 4", "U F F F", (1, 1), 1, &["1 0 1 0"]),
@@ -559,8 +552,7 @@ mod tests {
 
     #[test]
     fn viewpoint_points_are_re_expressed_in_the_camera_frame() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("vp.pcd");
+        let (_dir, path) = temp_file("vp.pcd");
         // Sensor at (1, 2, 3) rotated 90 degrees about z: points_from_camera.
         let h = std::f64::consts::FRAC_1_SQRT_2;
         let text = ascii_pcd(

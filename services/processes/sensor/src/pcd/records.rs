@@ -247,8 +247,7 @@ mod tests {
 
     #[test]
     fn hand_written_binary_with_mixed_types() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("mixed.pcd");
+        let (_dir, path) = temp_file("mixed.pcd");
         let header = "VERSION 0.7\nFIELDS x y z normal_x rgba label\nSIZE 4 4 8 4 4 4\n\
                       TYPE F F F F U I\nCOUNT 1 1 1 1 1 1\nWIDTH 2\nHEIGHT 2\n\
                       VIEWPOINT 0 0 0 1 0 0 0\nPOINTS 4\nDATA binary\n";

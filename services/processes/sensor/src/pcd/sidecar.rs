@@ -130,9 +130,8 @@ mod tests {
 
     #[test]
     fn broken_or_mismatched_sidecar_is_an_error() {
-        let dir = tempfile::tempdir().unwrap();
+        let (_dir, path) = temp_file("s.pcd");
         let defaults = ReplayDefaults::default();
-        let path = dir.path().join("s.pcd");
         write_frame(&path, &meta(4, 3), &points(12), None).unwrap();
         let sidecar = sidecar_path(&path);
         let good = std::fs::read_to_string(&sidecar).unwrap();

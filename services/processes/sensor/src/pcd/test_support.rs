@@ -3,7 +3,15 @@
 use super::{PcdError, ReplayDefaults, ReplayedFrame, read_frame};
 use jumble_types::messages::{CameraHeader, WIRE_VERSION};
 use jumble_types::{Aabb, Intrinsics, PointXYZRGB, Pose};
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// A fresh temporary directory and the path `name` in it (the file is gone when the directory
+/// is dropped).
+pub fn temp_file(name: &str) -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join(name);
+    (dir, path)
+}
 
 /// A calibrated header (a tilted camera, a known table) with non-trivial bits everywhere.
 pub fn meta(width: u32, height: u32) -> CameraHeader {

@@ -147,8 +147,7 @@ mod tests {
 
     #[test]
     fn round_trip_is_bit_exact() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("000000.pcd");
+        let (dir, path) = temp_file("000000.pcd");
         let m = meta(8, 6);
         let pts = points(48);
         let labels: Vec<u16> = (0..48).map(|i| (i % 4) as u16 * 1000).collect();
@@ -198,8 +197,7 @@ mod tests {
 
     #[test]
     fn overwriting_a_frame_replaces_it() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("a.pcd");
+        let (_dir, path) = temp_file("a.pcd");
         write_frame(&path, &meta(4, 3), &points(12), None).unwrap();
         let mut second = points(12);
         second[0].x = 9.5;
@@ -210,8 +208,7 @@ mod tests {
 
     #[test]
     fn write_rejects_inconsistent_frames() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("bad.pcd");
+        let (_dir, path) = temp_file("bad.pcd");
         let e = write_frame(&path, &meta(4, 3), &points(11), None).unwrap_err();
         assert!(e.to_string().contains("11 points for a 4 x 3 frame"), "{e}");
         let e = write_frame(&path, &meta(4, 3), &points(12), Some(&[0; 5])).unwrap_err();
