@@ -10,8 +10,7 @@ use jumble_grasp::{
     GraspHistory, GraspModel, GraspModelConfig, PatchBorder, PatchCloud, hypothesis_occlusion,
 };
 use jumble_pomdp::{
-    OnlineSolver, ParticleBelief, PlanError, PlanStats, Pomcp, PomcpConfig, Ppgi, PpgiConfig,
-    SimRng,
+    OnlineSolver, ParticleBelief, PlanStats, Planned, Pomcp, PomcpConfig, Ppgi, PpgiConfig, SimRng,
 };
 use jumble_types::belief::BeliefView;
 use jumble_types::messages::{ACTION_GRASP, ACTION_STOP, Grasp, HistoryEntry, PolicyKind};
@@ -680,7 +679,7 @@ fn solve(
     settings: &PomdpPolicyConfig,
     seed: u64,
     until: Instant,
-) -> Result<(ManipulationAction, PlanStats), PlanError> {
+) -> Planned<ManipulationAction> {
     let mut rng = SimRng::seed_from_u64(seed);
     let belief = ParticleBelief::from_initial(pomdp, settings.particles.max(1), &mut rng);
     match settings.solver {
