@@ -121,11 +121,6 @@ impl Process {
         open::wait(&self.node, wake.listener(), timeout)
     }
 
-    /// Sleep for `timeout` with no input to wake on; false once asked to terminate.
-    pub fn sleep(&self, timeout: Duration) -> bool {
-        self.node.wait(timeout).is_ok()
-    }
-
     /// The end of the loop: one line that says what was dropped.
     pub fn finish(&self) {
         tracing::info!(
@@ -315,19 +310,21 @@ impl LatestHistory {
         })
     }
 
-    /// Take every pending history; keep the newest valid one, drop and count the others.
+    /// Take every pending history; keep the newest valid one, drop and count the others. Each
+    /// sample is released before the next is received (a subscriber may borrow only a few).
     pub fn refresh(&mut self, drops: &mut Drops) -> Result<(), IpcError> {
-        let mut pending = Vec::new();
-        self.input.drain(|s| pending.push(s))?;
-        for sample in pending {
-            let Some(sample) = self.input.checked(drops, sample, validate_history) else {
-                continue;
-            };
-            self.entries.clear();
-            self.entries.extend_from_slice(sample.payload());
-            self.episode = Some(sample.user_header().episode);
-        }
-        Ok(())
+        let LatestHistory {
+            input,
+            entries,
+            episode,
+        } = self;
+        input.drain(|sample| {
+            if let Some(sample) = input.checked(drops, sample, validate_history) {
+                entries.clear();
+                entries.extend_from_slice(sample.payload());
+                *episode = Some(sample.user_header().episode);
+            }
+        })
     }
 
     /// The history of `episode`; empty when the newest history is of another episode.
@@ -534,5 +531,14 @@ mod ipc_tests {
         assert_eq!(consumer.drops.total(), 1);
         assert_eq!(history.for_episode(7).len(), 1);
         assert!(history.for_episode(8).is_empty());
+        // A full buffer of histories (more than a subscriber may borrow at once): all taken,
+        // the newest kept.
+        for episode in 10..18 {
+            send(HistoryHeader { episode, ..good }, &[]);
+        }
+        history.refresh(&mut consumer.drops).unwrap();
+        assert_eq!(consumer.drops.total(), 1);
+        assert!(history.for_episode(7).is_empty());
+        assert_eq!(history.episode, Some(17));
     }
 }
