@@ -128,13 +128,19 @@ pub fn run(args: SamplerArgs) -> anyhow::Result<()> {
                 }
             }
         })?;
-        let newest = frames.newest(&mut process.drops, |s| {
-            s.user_header().validate(s.payload().len())
-        })?;
-        let Some(sample) = newest else { continue };
+        let Some(sample) = frames.take_newest()? else {
+            continue;
+        };
         let budget = Budget::start(config.budget_ms);
         let header = *sample.user_header();
-        let frame = CameraFrame::from_header(&header, sample.payload())?;
+        // Validates the header against the payload: a bad frame is dropped, never the end.
+        let frame = match CameraFrame::from_header(&header, sample.payload()) {
+            Ok(frame) => frame,
+            Err(e) => {
+                process.drops.record(frames.what(), e);
+                continue;
+            }
+        };
         if !frame.points.iter().any(|p| p.is_valid()) {
             process
                 .drops
