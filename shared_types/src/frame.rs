@@ -35,18 +35,4 @@ impl<'a> CameraFrame<'a> {
             table_z: header.table_z,
         })
     }
-
-    /// The point at pixel (`u`, `v`); `None` outside the image.
-    pub fn at(&self, u: usize, v: usize) -> Option<&'a PointXYZRGB> {
-        if u < self.width && v < self.height {
-            self.points.get(v * self.width + u)
-        } else {
-            None
-        }
-    }
-
-    /// Whether the point count is `width * height`.
-    pub fn is_consistent(&self) -> bool {
-        self.width.checked_mul(self.height) == Some(self.points.len())
-    }
 }
