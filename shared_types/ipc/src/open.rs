@@ -30,13 +30,6 @@ use std::time::Duration;
 /// The iceoryx2 service variant used everywhere (inter-process, shared memory).
 pub type Ipc = ipc::Service;
 
-pub type CameraService = PubSubFactory<Ipc, [PointXYZRGB], CameraHeader>;
-pub type LabelService = PubSubFactory<Ipc, [u16], LabelHeader>;
-pub type BeliefService = PubSubFactory<Ipc, [u8], BeliefHeader>;
-pub type ActionService = PubSubFactory<Ipc, PlanAction, ()>;
-pub type HistoryService = PubSubFactory<Ipc, [HistoryEntry], HistoryHeader>;
-pub type WorldService = PubSubFactory<Ipc, [WorldObject], WorldHeader>;
-pub type StatsService = PubSubFactory<Ipc, [StageSample], StatsHeader>;
 pub type GraspService = RequestResponseFactory<Ipc, GraspCommand, (), GraspOutcome, ()>;
 pub type EpisodeService = RequestResponseFactory<Ipc, EpisodeRequest, (), EpisodeReply, ()>;
 
