@@ -5,8 +5,9 @@
 //! parts that are the same everywhere, so each service's `run` reads like its job:
 //!
 //! - [`Process`]: the node, the deployment, the stats reporter and the [`Drops`] counter.
-//! - [`Input`]: a subscriber and the listener of its event service; [`Input::newest`] drains the
-//!   buffer and keeps only the newest sample (a stage that fell behind skips the backlog).
+//! - [`Input`]: a subscriber and the listener of its event service; [`Input::take_newest`]
+//!   drains the buffer and keeps only the newest sample (a stage that fell behind skips the
+//!   backlog), [`Input::checked`] drops and counts one that fails validation.
 //! - [`Output`]: a publisher and the notifier of its event service.
 //! - [`LatestHistory`]: the newest valid grasp history, per episode (sampler and planner).
 //!
@@ -87,10 +88,6 @@ impl Process {
             drops: Drops::default(),
             name,
         })
-    }
-
-    pub fn name(&self) -> &'static str {
-        self.name
     }
 
     /// Subscribe to `topic`, waking on its event.
@@ -225,18 +222,6 @@ impl<S: Receive> Input<S> {
         let mut newest = None;
         self.drain(|s| newest = Some(s))?;
         Ok(newest)
-    }
-
-    /// The newest pending sample if it passes `validate`; older ones are skipped, and a newest
-    /// one that fails is dropped and counted.
-    pub fn newest<E: Display>(
-        &self,
-        drops: &mut Drops,
-        validate: impl FnOnce(&S::Sample) -> Result<(), E>,
-    ) -> Result<Option<S::Sample>, IpcError> {
-        Ok(self
-            .take_newest()?
-            .and_then(|sample| self.checked(drops, sample, validate)))
     }
 
     /// `sample` if it passes `validate`; otherwise dropped and counted.
@@ -455,11 +440,9 @@ mod ipc_tests {
             out.notify().unwrap();
         };
         let newest_frame = |consumer: &mut Process| {
+            let newest = input.take_newest().unwrap()?;
             input
-                .newest(&mut consumer.drops, |s: &Sample<Ipc, PlanAction, ()>| {
-                    s.payload().validate()
-                })
-                .unwrap()
+                .checked(&mut consumer.drops, newest, |s| s.payload().validate())
                 .map(|s| s.payload().frame_id)
         };
 
