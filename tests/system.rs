@@ -508,3 +508,52 @@ fn a_replayed_recording_without_labels_drives_the_learned_pipeline() {
         let _ = std::fs::remove_file(Path::new("/dev/shm").join(f));
     }
 }
+
+/// A step plans on the first frame of the world after the previous grasp, not on a later
+/// republication of it (the sensor re-renders an unchanged world after `republish_ms`): the
+/// step's frame is the first frame recorded after the previous grasp settled.
+#[test]
+fn each_step_plans_on_the_first_frame_after_the_previous_grasp() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let rec = tmp.path().join("rec");
+    let dir = tmp.path().join("run");
+    let child = start_run_with(
+        &dir,
+        "clearing",
+        "oracle",
+        1,
+        12,
+        &["--no-frames", "--record", rec.to_str().expect("utf-8 path")],
+    );
+    let (ok, stderr) = finish(child);
+    assert!(ok, "jumble run failed: {stderr}");
+    let mut recorded: Vec<u64> = std::fs::read_dir(&rec)
+        .expect("recording")
+        .flatten()
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            name.strip_suffix(".pcd")?.parse().ok()
+        })
+        .collect();
+    recorded.sort_unstable();
+    let steps = steps(&dir);
+    assert!(steps.len() >= 2, "too few steps to compare: {steps:?}");
+    for pair in steps.windows(2) {
+        let settled = pair[0]["settled_ns"].as_u64().expect("settled_ns");
+        let first_after = recorded.iter().copied().find(|&id| id > settled);
+        assert_eq!(
+            pair[1]["frame_id"].as_u64(),
+            first_after,
+            "step {} planned on another frame than the first after step {} settled at {settled}",
+            pair[1]["step"],
+            pair[0]["step"]
+        );
+        assert!(
+            pair[1]["grasp_to_grasp_ms"]
+                .as_f64()
+                .is_some_and(|ms| ms > 0.0),
+            "{}",
+            pair[1]
+        );
+    }
+}

@@ -20,6 +20,7 @@ pub mod frame;
 pub mod fs;
 pub mod geometry;
 pub mod messages;
+pub mod seed;
 pub mod services;
 pub mod time;
 

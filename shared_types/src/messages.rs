@@ -12,7 +12,7 @@ use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped whenever a layout changes; a receiver refuses other versions.
-pub const WIRE_VERSION: u32 = 1;
+pub const WIRE_VERSION: u32 = 2;
 
 /// Largest organized cloud accepted on `camera/points` (Kinect v1 resolution).
 pub const MAX_WIDTH: u32 = 1280;
@@ -400,6 +400,9 @@ pub struct GraspOutcome {
     /// Simulation only: the ground-truth object that moved (0 = none) and the task reward.
     pub moved_object: u32,
     pub reward: f32,
+    /// When the arm was done and the world still again (monotonic ns): a camera frame captured
+    /// after this shows the world after the grasp. Control waits for no timer beyond it.
+    pub settled_ns: u64,
     pub reason: [u8; REASON_LEN],
 }
 
@@ -439,6 +442,9 @@ pub struct HistoryEntry {
     pub _pad: [u8; 2],
     pub reward: f32,
     pub moved_object: u32,
+    /// When the grasp's motion ended (monotonic ns; for a grasp control refused, when it was
+    /// refused): the time from one step's end to the next is the system's step latency.
+    pub settled_ns: u64,
 }
 
 impl HistoryEntry {
@@ -524,8 +530,9 @@ pub struct WorldHeader {
     /// Increases with every published world state.
     pub world_seq: u64,
     pub settled_ns: u64,
-    /// Hash of the object catalogue, so the renderer knows it has the same catalogue.
-    pub catalogue_hash: u64,
+    /// The seed the episode's scene was generated from. The simulated camera seeds its noise
+    /// with it, so that a scene renders alike for every method that plays it.
+    pub scene_seed: u64,
 }
 
 pub const MAX_WORLD_OBJECTS: usize = 128;
@@ -746,6 +753,7 @@ mod tests {
             duration_ms: 0.0,
             moved_object: 0,
             reward: 0.0,
+            settled_ns: 0,
             reason: encode_reason("outside the workspace"),
         };
         assert!(out.validate().is_ok());
@@ -773,7 +781,7 @@ mod tests {
             task: 0,
             world_seq: 1,
             settled_ns: 0,
-            catalogue_hash: 0,
+            scene_seed: 0,
         };
         let obj = WorldObject {
             id: 1,

@@ -320,6 +320,36 @@ impl LatestHistory {
             &[]
         }
     }
+
+    /// Waits, up to `timeout`, until the history of `episode` records at least `steps` grasps;
+    /// `false` when it does not by then (or the process is asked to stop). The world after
+    /// grasp k can reach a consumer a moment before control's history that records grasp k:
+    /// conditioning that frame on the older history would forget the grasp.
+    pub fn await_steps(
+        &mut self,
+        process: &mut Process,
+        episode: u32,
+        steps: usize,
+        timeout: Duration,
+    ) -> Result<bool, IpcError> {
+        let started = Instant::now();
+        loop {
+            self.refresh(&mut process.drops)?;
+            if self.for_episode(episode).len() >= steps {
+                return Ok(true);
+            }
+            let left = timeout.saturating_sub(started.elapsed());
+            if left.is_zero() || !process.wait(self, left) {
+                return Ok(false);
+            }
+        }
+    }
+}
+
+impl Wake for LatestHistory {
+    fn listener(&self) -> &Listener<Ipc> {
+        self.input.listener()
+    }
 }
 
 fn validate_history(

@@ -115,6 +115,11 @@ pub struct LatencySummary {
     pub deadline_misses: BTreeMap<StageName, u64>,
     /// Number of step records summarized.
     pub steps: usize,
+    /// Over the steps that follow another grasp of their episode and have every stage: the
+    /// time from the previous grasp's end to this one's, and the sum of the step's stages
+    /// (`StepRecord::stage_sum_ms`). The two are near when no step waits for anything but work.
+    pub grasp_to_grasp: Option<StageStats>,
+    pub stage_sum: Option<StageStats>,
 }
 
 fn ms_to_us(ms: f64) -> u64 {
@@ -191,6 +196,7 @@ pub fn summarize(records: &[StepRecord]) -> LatencySummary {
                 .or_insert(0) += u64::from(missed);
         }
     }
+    let (grasp_to_grasp, stage_sum) = step_latency(records);
     LatencySummary {
         stages: accumulators
             .into_iter()
@@ -198,7 +204,25 @@ pub fn summarize(records: &[StepRecord]) -> LatencySummary {
             .collect(),
         deadline_misses,
         steps: records.len(),
+        grasp_to_grasp,
+        stage_sum,
     }
+}
+
+/// The grasp-to-grasp times and the stage sums of the same steps.
+fn step_latency(records: &[StepRecord]) -> (Option<StageStats>, Option<StageStats>) {
+    let mut between = StageAccumulator::new();
+    let mut sum = StageAccumulator::new();
+    for r in records {
+        if let (Some(ms), Some(stages)) = (r.grasp_to_grasp_ms, r.stage_sum_ms()) {
+            between.record(ms);
+            sum.record(stages);
+        }
+    }
+    if between.histogram.is_empty() {
+        return (None, None);
+    }
+    (Some(between.finish()), Some(sum.finish()))
 }
 
 /// Rounds to whole microseconds so JSON output does not carry float noise.
@@ -229,7 +253,15 @@ pub fn summary_json(summary: &LatencySummary) -> Value {
             )
         })
         .collect();
-    json!({"latency_ms": latency, "deadline_misses": misses_json(summary)})
+    let step = |s: &Option<StageStats>| {
+        s.map(|s| json!({"p50": ms_json(s.p50), "p99": ms_json(s.p99), "max": ms_json(s.max), "count": s.count}))
+    };
+    json!({
+        "latency_ms": latency,
+        "deadline_misses": misses_json(summary),
+        "grasp_to_grasp_ms": step(&summary.grasp_to_grasp),
+        "step_stage_sum_ms": step(&summary.stage_sum),
+    })
 }
 
 /// One stage in the `--json` report.
@@ -319,6 +351,12 @@ pub fn format_table(summary: &LatencySummary) -> String {
         push_row([&row[0], &row[1], &row[2], &row[3], &row[4], &row[5]]);
     }
     out.push_str(&format!("\n{} steps\n", summary.steps));
+    if let (Some(between), Some(sum)) = (summary.grasp_to_grasp, summary.stage_sum) {
+        out.push_str(&format!(
+            "grasp to grasp: p50 {:.1} ms, p99 {:.1} ms; the step's stages add up to p50 {:.1} ms ({} steps)\n",
+            between.p50, between.p99, sum.p50, between.count
+        ));
+    }
     if !summary.deadline_misses.is_empty() {
         out.push_str("deadline misses:");
         for (name, n) in &summary.deadline_misses {
@@ -439,8 +477,10 @@ mod tests {
             .keys()
             .map(String::as_str)
             .collect();
-        assert_eq!(top.len(), 2);
+        assert_eq!(top.len(), 4);
         assert!(top.contains(&"latency_ms") && top.contains(&"deadline_misses"));
+        // No step followed another with every stage: no step latency.
+        assert_eq!(value["grasp_to_grasp_ms"], Value::Null);
         let stage = &value["latency_ms"]["sampler.total"];
         let mut keys: Vec<&str> = stage
             .as_object()
@@ -455,6 +495,33 @@ mod tests {
         let p50 = stage["p50"].as_f64().expect("number");
         assert!((10.25..=10.256).contains(&p50), "{p50}");
         assert_eq!(value["deadline_misses"]["planner"], json!(1));
+    }
+
+    #[test]
+    fn grasp_to_grasp_is_set_beside_the_sum_of_the_same_steps_stages() {
+        let stages = [
+            ("sensor.render", 25.0),
+            ("sampler.total", 30.0),
+            ("planner.total", 200.0),
+            ("control.total", 5.0),
+        ];
+        let mut first = StepRecord::for_test(0, 0, &stages, &[]);
+        first.grasp_to_grasp_ms = None;
+        let mut second = StepRecord::for_test(0, 1, &stages, &[]);
+        second.grasp_to_grasp_ms = Some(1840.0);
+        // A step whose planner stats never arrived has no stage sum and is left out.
+        let mut partial = StepRecord::for_test(0, 2, &stages[..2], &[]);
+        partial.grasp_to_grasp_ms = Some(9999.0);
+        assert_eq!(second.stage_sum_ms(), Some(260.0));
+        assert_eq!(partial.stage_sum_ms(), None);
+        let summary = summarize(&[first, second, partial]);
+        let (between, sum) = (summary.grasp_to_grasp.unwrap(), summary.stage_sum.unwrap());
+        assert_eq!((between.count, between.max), (1, 1840.0));
+        assert_eq!((sum.count, sum.max), (1, 260.0));
+        let value = summary_json(&summary);
+        assert_eq!(value["grasp_to_grasp_ms"]["count"], json!(1));
+        assert_eq!(value["step_stage_sum_ms"]["max"], json!(260.0));
+        assert!(format_table(&summary).contains("grasp to grasp: p50 1840"));
     }
 
     #[test]

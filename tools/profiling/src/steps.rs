@@ -62,9 +62,32 @@ pub struct StepRecord {
     /// Process (or stage) name to whether it missed its deadline during this step.
     #[serde(default)]
     pub deadline_missed: BTreeMap<String, bool>,
+    /// From the end of the episode's previous grasp to the end of this one (ms); none for an
+    /// episode's first step.
+    #[serde(default)]
+    pub grasp_to_grasp_ms: Option<f64>,
 }
 
+/// The stages that make up one step, one per process, in pipeline order: the frame's capture
+/// (render, or replay of a recording), the belief, the plan, and control's total (which holds
+/// the arm's motion).
+pub const STEP_STAGES: [&[&str]; 4] = [
+    &["sensor.render", "sensor.replay"],
+    &["sampler.total"],
+    &["planner.total"],
+    &["control.total"],
+];
+
 impl StepRecord {
+    /// The sum of the step's stage latencies ([`STEP_STAGES`]); none when a process's stage is
+    /// missing (its stats did not arrive in time).
+    pub fn stage_sum_ms(&self) -> Option<f64> {
+        STEP_STAGES
+            .iter()
+            .map(|names| names.iter().find_map(|n| self.latency_ms.get(*n).copied()))
+            .sum()
+    }
+
     /// A record of step `step` of `episode` with these stage latencies and deadline misses.
     #[cfg(test)]
     pub(crate) fn for_test(
@@ -81,11 +104,19 @@ impl StepRecord {
             reward: None,
             latency_ms: latencies.iter().map(|&(k, v)| (k.to_owned(), v)).collect(),
             deadline_missed: missed.iter().map(|&(k, v)| (k.to_owned(), v)).collect(),
+            grasp_to_grasp_ms: None,
         }
     }
 
     /// Rejects values serde accepts but the statistics cannot use.
     fn validate(&self) -> Result<(), String> {
+        if let Some(ms) = self.grasp_to_grasp_ms
+            && (!ms.is_finite() || ms < 0.0)
+        {
+            return Err(format!(
+                "grasp_to_grasp_ms = {ms}: must be a finite, non-negative number of milliseconds"
+            ));
+        }
         for (stage, &ms) in &self.latency_ms {
             if stage.is_empty() {
                 return Err("empty stage name in latency_ms".to_owned());

@@ -28,6 +28,9 @@ pub enum HistoryRecord {
         reason: String,
         reward: f32,
         moved_object: u32,
+        /// Absent from histories written before it existed.
+        #[serde(default)]
+        settled_ns: u64,
     },
     /// The episode ended: the planner stopped, or the move limit was reached.
     EpisodeEnd {
@@ -62,6 +65,7 @@ impl HistoryRecord {
                 status,
                 reward,
                 moved_object,
+                settled_ns,
                 ..
             } => Some(HistoryEntry {
                 command_id,
@@ -80,6 +84,7 @@ impl HistoryRecord {
                 _pad: [0; 2],
                 reward,
                 moved_object,
+                settled_ns,
             }),
             HistoryRecord::EpisodeEnd { .. } => None,
         }
@@ -234,6 +239,7 @@ mod tests {
             reason: "slipped".into(),
             reward: 0.0,
             moved_object: 0,
+            settled_ns: 0,
         }
     }
 

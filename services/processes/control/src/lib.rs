@@ -89,6 +89,13 @@ pub fn command_for(
     })
 }
 
+/// When the motion of a command sent at `sent` ended: the arm's word for it, which cannot be
+/// before the command was sent nor after the answer came (`now`). Without an answer the arm may
+/// still have moved until now.
+fn motion_end(sent: u64, outcome: Option<&GraspOutcome>, now: u64) -> u64 {
+    outcome.map_or(now, |o| o.settled_ns.clamp(sent, now))
+}
+
 fn check_safe(
     action: &PlanAction,
     workspace: &Aabb,
@@ -268,8 +275,9 @@ impl Controller {
                 (None, why)
             }
             Ok(command) => {
+                let sent = monotonic_ns();
                 let outcome = arm.call(&process.node, command)?;
-                self.last_motion_end_ns = monotonic_ns();
+                self.last_motion_end_ns = motion_end(sent, outcome.as_ref(), monotonic_ns());
                 let reason = outcome.map_or_else(
                     || "no answer from the arm".to_string(),
                     |o| decode_reason(&o.reason),
@@ -296,6 +304,10 @@ impl Controller {
             Some(None) => (GraspStatus::Timeout, 0.0, 0),
             Some(Some(o)) => (o.status(), o.reward, o.moved_object),
         };
+        let settled_ns = match outcome {
+            None => monotonic_ns(),
+            Some(_) => self.last_motion_end_ns,
+        };
         self.log.append(HistoryRecord::Grasp {
             episode: ep,
             step: steps,
@@ -311,6 +323,7 @@ impl Controller {
             reason,
             reward,
             moved_object: moved,
+            settled_ns,
         })?;
         tracing::info!(
             episode = ep,
@@ -438,6 +451,31 @@ mod tests {
             command_for(&action(5), Some(&frame(5)), 0, late, &cfg),
             Err(Refusal::Stale(_))
         ));
+    }
+
+    #[test]
+    fn the_motion_ends_when_the_arm_says_within_the_call() {
+        let mut outcome = GraspOutcome {
+            version: WIRE_VERSION,
+            status: GraspStatus::Success as u8,
+            _pad: [0; 3],
+            command_id: 1,
+            closing_width: 0.03,
+            duration_ms: 40.0,
+            moved_object: 3,
+            reward: 2.0,
+            settled_ns: 150,
+            reason: [0; jumble_types::messages::REASON_LEN],
+        };
+        // The frame the world published at 150 is captured after 150: it is fresh.
+        assert_eq!(motion_end(100, Some(&outcome), 200), 150);
+        // An arm clock before the command or after the answer is not believed.
+        outcome.settled_ns = 0;
+        assert_eq!(motion_end(100, Some(&outcome), 200), 100);
+        outcome.settled_ns = u64::MAX;
+        assert_eq!(motion_end(100, Some(&outcome), 200), 200);
+        // No answer: the arm may have moved until now.
+        assert_eq!(motion_end(100, None, 200), 200);
     }
 
     #[test]

@@ -208,6 +208,7 @@ impl SimArm {
             duration_ms: 0.0,
             moved_object: 0,
             reward: 0.0,
+            settled_ns: 0,
             reason: [0; jumble_types::messages::REASON_LEN],
         };
         if let Err(why) = check_command(command, &self.sim) {
@@ -241,9 +242,12 @@ impl SimArm {
             grasp_z: command.grasp.grasp_z,
             destination,
         };
-        // Each step draws from its own stream, so a restart does not replay or skip draws.
-        let mut rng =
-            Xoshiro256PlusPlus::seed_from_u64(p.seed ^ command.command_id.rotate_left(17));
+        // Each step of a scene draws from its own stream: a restart neither replays nor skips
+        // draws, and the same scene and step give the same outcome in every run.
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(jumble_types::seed::mix(&[
+            p.seed,
+            u64::from(p.step),
+        ]));
         let result = world.execute_grasp(&request, &mut rng);
         outcome.closing_width = result.closing_width;
         outcome.status = result.effect.status() as u8;
@@ -320,7 +324,7 @@ impl SimArm {
             task: p.task.code(),
             world_seq: p.world_seq,
             settled_ns: monotonic_ns(),
-            catalogue_hash: 0,
+            scene_seed: p.seed,
         };
         Some((header, objects))
     }
@@ -367,9 +371,13 @@ pub fn run(args: HardwareArgs) -> anyhow::Result<()> {
         while let Some(request) = grasps.receive().ctx(|| "receive grasp command".into())? {
             let command = *request.payload();
             let started = Instant::now();
-            let outcome = arm.execute(&command)?;
+            let mut outcome = arm.execute(&command)?;
             // Publish the new world before answering: the next frame must show the new pile.
-            publish_world(&world, &arm)?;
+            // The motion's end is stamped once the new world is visible and before anyone is
+            // woken for it, so a frame captured after the stamp cannot show the old pile.
+            send_world(&world, &arm)?;
+            outcome.settled_ns = monotonic_ns();
+            world.notify()?;
             request
                 .send_copy(outcome)
                 .ctx(|| "answer grasp command".into())?;
@@ -390,6 +398,13 @@ pub fn run(args: HardwareArgs) -> anyhow::Result<()> {
 }
 
 fn publish_world(out: &Output<[WorldObject], WorldHeader>, arm: &SimArm) -> anyhow::Result<()> {
+    send_world(out, arm)?;
+    out.notify()?;
+    Ok(())
+}
+
+/// Sends the world state without waking the consumers.
+fn send_world(out: &Output<[WorldObject], WorldHeader>, arm: &SimArm) -> anyhow::Result<()> {
     let Some((header, objects)) = arm.world_message() else {
         return Ok(());
     };
@@ -402,7 +417,6 @@ fn publish_world(out: &Output<[WorldObject], WorldHeader>, arm: &SimArm) -> anyh
         .write_from_slice(&objects)
         .send()
         .ctx(|| "send world".into())?;
-    out.notify()?;
     Ok(())
 }
 

@@ -105,6 +105,10 @@ pub struct Belief {
     pub mode: PerceptionMode,
 }
 
+/// How long a frame of the world after grasp k waits for the history that records grasp k
+/// (control publishes it a moment after the arm answers; a recording's step may never come).
+const HISTORY_WAIT: Duration = Duration::from_millis(100);
+
 /// The sampler loop: for the newest valid camera frame, build the belief within `budget_ms`
 /// and publish it; returns when the process is asked to terminate.
 pub fn run(args: SamplerArgs) -> anyhow::Result<()> {
@@ -131,8 +135,16 @@ pub fn run(args: SamplerArgs) -> anyhow::Result<()> {
         let Some(sample) = frames.take_newest()? else {
             continue;
         };
-        let budget = Budget::start(config.budget_ms);
         let header = *sample.user_header();
+        let (episode, steps) = (header.episode, header.step as usize);
+        if !history.await_steps(&mut process, episode, steps, HISTORY_WAIT)? {
+            tracing::debug!(
+                frame = header.frame_id,
+                steps,
+                "the history of this frame's grasps did not arrive; conditioning on the older one"
+            );
+        }
+        let budget = Budget::start(config.budget_ms);
         // Validates the header against the payload: a bad frame is dropped, never the end.
         let frame = match CameraFrame::from_header(&header, sample.payload()) {
             Ok(frame) => frame,

@@ -150,12 +150,15 @@ fn run_sim(args: &SensorArgs, sim: &SimConfig, catalogue: &Catalogue) -> anyhow:
     let mut process = Process::open(d, "sensor")?;
     let worlds = process.subscribe(&ipc::WORLD)?;
     let out = CameraOut::open(&process)?;
-    let mut rng = Xoshiro256PlusPlus::seed_from_u64(args.config.noise_seed ^ monotonic_ns());
     let mut world: Option<(WorldHeader, WorldSnapshot)> = None;
     let mut last_seq = u64::MAX;
+    // Frames rendered of the current world state (0 for the first, then republications).
+    let mut repeat = 0u64;
     let mut last_publish = Instant::now();
 
     while process.wait(&worlds, Duration::from_millis(100)) {
+        // The world state held after this drain was the world's at least until this instant.
+        let before_drain = monotonic_ns();
         worlds.drain(|sample| {
             let h = *sample.user_header();
             match snapshot_of(&h, sample.payload(), sim, catalogue) {
@@ -173,14 +176,13 @@ fn run_sim(args: &SensorArgs, sim: &SimConfig, catalogue: &Catalogue) -> anyhow:
             continue;
         }
         let started = Instant::now();
-        let frame_id = monotonic_ns();
-        let header = CameraHeader {
+        let mut header = CameraHeader {
             version: WIRE_VERSION,
             width,
             height,
             has_labels: 1,
-            frame_id,
-            capture_ns: frame_id,
+            frame_id: before_drain,
+            capture_ns: before_drain,
             intrinsics: camera.intrinsics(),
             world_from_camera: camera.world_from_camera(),
             workspace: sim.workspace.aabb(),
@@ -189,7 +191,22 @@ fn run_sim(args: &SensorArgs, sim: &SimConfig, catalogue: &Catalogue) -> anyhow:
             step: wh.step,
             _pad: 0,
         };
-        let valid = render_frame(&camera, snapshot, &mut rng, &header, &out, args)?;
+        repeat = if fresh { 0 } else { repeat + 1 };
+        let mut rng =
+            Xoshiro256PlusPlus::seed_from_u64(noise_seed(args.config.noise_seed, wh, repeat));
+        // Control takes a frame captured after the arm's motion ended, and the arm stamps that
+        // end just after sending the new world state. So a new state's frame is stamped once
+        // rendered (well after that stamp), a republished one at `before_drain` (before any
+        // newer state was visible): neither can pass for a picture it is not.
+        let stamp = (!fresh).then_some(before_drain);
+        let valid = render_frame(
+            &camera,
+            snapshot,
+            &mut rng,
+            (&mut header, stamp),
+            &out,
+            args,
+        )?;
         last_seq = wh.world_seq;
         last_publish = Instant::now();
         tracing::debug!(
@@ -208,14 +225,21 @@ fn run_sim(args: &SensorArgs, sim: &SimConfig, catalogue: &Catalogue) -> anyhow:
     Ok(())
 }
 
-/// Render `snapshot` into loaned samples, record it when asked, publish labels then cloud
-/// (the oracle sampler pairs the labels with the frame when the frame arrives). Returns the
-/// number of valid returns.
+/// The camera noise of a frame: a function of the scene, the step and how many frames of this
+/// world state came before, so a scene renders alike for every method and every run that plays
+/// it (the paired design of `jumble experiment`), and a republication is a new exposure.
+fn noise_seed(seed: u64, world: &WorldHeader, repeat: u64) -> u64 {
+    jumble_types::seed::mix(&[seed, world.scene_seed, u64::from(world.step), repeat])
+}
+
+/// Render `snapshot` into loaned samples, stamp the header with `stamp` (or the moment the
+/// render is done), record it when asked, publish labels then cloud (the oracle sampler pairs
+/// the labels with the frame when the frame arrives). Returns the number of valid returns.
 fn render_frame(
     camera: &Camera,
     snapshot: &WorldSnapshot,
     rng: &mut Xoshiro256PlusPlus,
-    header: &CameraHeader,
+    (header, stamp): (&mut CameraHeader, Option<u64>),
     out: &CameraOut,
     args: &SensorArgs,
 ) -> anyhow::Result<u32> {
@@ -232,6 +256,8 @@ fn render_frame(
         .ctx(|| "loan labels".into())?
         .write_from_fn(|_| LABEL_BACKGROUND);
     let render = camera.render(snapshot, rng, points.payload_mut(), labels.payload_mut())?;
+    let captured = stamp.unwrap_or_else(monotonic_ns);
+    (header.frame_id, header.capture_ns) = (captured, captured);
     *labels.user_header_mut() = label_header(header);
     *points.user_header_mut() = *header;
     if let Some(dir) = &args.record {

@@ -195,6 +195,7 @@ struct Driver<'a> {
 struct Tally {
     written: usize,
     reward: f64,
+    previous: Option<HistoryEntry>,
 }
 
 impl Driver<'_> {
@@ -337,7 +338,9 @@ impl Driver<'_> {
             self.timings.receive(&self.ports.stats)?;
             std::thread::sleep(Duration::from_millis(2));
         }
-        self.steps.write(entry, self.timings.of(entry.frame_id))?;
+        let stages = self.timings.of(entry.frame_id);
+        self.steps.write(entry, tally.previous.as_ref(), stages)?;
+        tally.previous = Some(*entry);
         tally.reward += entry.reward as f64;
         if self.config.experiment.frames {
             self.run_dir.draw_frame(&self.recent, entry);

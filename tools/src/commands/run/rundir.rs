@@ -117,15 +117,27 @@ pub struct StepsFile {
 }
 
 impl StepsFile {
-    pub fn write(&mut self, entry: &HistoryEntry, stages: &[StageSample]) -> anyhow::Result<()> {
-        writeln!(self.file, "{}", step_line(entry, stages)).context("write steps.jsonl")?;
+    /// `since_previous`: the episode's previous step, whose end starts this step's
+    /// grasp-to-grasp time (none for the first step).
+    pub fn write(
+        &mut self,
+        entry: &HistoryEntry,
+        since_previous: Option<&HistoryEntry>,
+        stages: &[StageSample],
+    ) -> anyhow::Result<()> {
+        let line = step_line(entry, since_previous, stages);
+        writeln!(self.file, "{line}").context("write steps.jsonl")?;
         self.file.flush().context("flush steps.jsonl")
     }
 }
 
-/// One step: the action, its outcome and reward, and every stage's latency (ms) and deadline
-/// misses per process.
-fn step_line(entry: &HistoryEntry, stages: &[StageSample]) -> Value {
+/// One step: the action, its outcome and reward, every stage's latency (ms) and deadline
+/// misses per process, and the time from the end of the previous grasp to the end of this one.
+fn step_line(
+    entry: &HistoryEntry,
+    since_previous: Option<&HistoryEntry>,
+    stages: &[StageSample],
+) -> Value {
     let mut latency = serde_json::Map::new();
     let mut missed = serde_json::Map::new();
     for s in stages {
@@ -158,6 +170,9 @@ fn step_line(entry: &HistoryEntry, stages: &[StageSample]) -> Value {
         "reward": entry.reward,
         "latency_ms": latency,
         "deadline_missed": missed,
+        "settled_ns": entry.settled_ns,
+        "grasp_to_grasp_ms": since_previous
+            .map(|p| entry.settled_ns.saturating_sub(p.settled_ns) as f64 / 1e6),
     })
 }
 
