@@ -11,8 +11,8 @@
 //   pile       the workspace points above the table (table_z plus a margin), which is what
 //              jumble's segmentation sees after its own preprocessing.
 //
-// Each stage is timed separately (median over the repetitions); the crop itself is reported
-// but not part of the total, because jumble's number it is compared with is segmentation only.
+// Each stage is timed separately (median over the repetitions). The crop is reported but left
+// out of the total: it stands for preprocessing, which jumble times as a stage of its own.
 
 #include <pcl/PCLPointCloud2.h>
 #include <pcl/conversions.h>
@@ -47,6 +47,8 @@ namespace {
 using Point = pcl::PointXYZ;
 using Cloud = pcl::PointCloud<Point>;
 using Normals = pcl::PointCloud<pcl::Normal>;
+// A world-frame box (min, max); none means "every finite point".
+using Box = std::optional<std::pair<Eigen::Vector3f, Eigen::Vector3f>>;
 
 // The tutorial's parameters.
 constexpr int kNormalNeighbours = 30;
@@ -173,6 +175,10 @@ Sidecar read_sidecar(const std::string& pcd_path) {
     const std::string table = tree.get<std::string>("table_z");
     if (table != "null" && !table.empty()) sidecar.table_z = tree.get<float>("table_z");
     return sidecar;
+  } catch (const boost::property_tree::json_parser_error& e) {
+    // Its what() repeats the path; the message alone is the reason.
+    throw std::runtime_error(path + ": " + e.message() +
+                             " (the sidecar holds the workspace box and world_from_camera)");
   } catch (const std::exception& e) {
     throw std::runtime_error(path + ": " + e.what());
   }
@@ -182,7 +188,8 @@ Sidecar read_sidecar(const std::string& pcd_path) {
 // (U2); invalid returns are NaN. PCL reads that as it is; only x y z are used here.
 Cloud::Ptr read_cloud(const std::string& path, CloudInfo& info) {
   pcl::PCLPointCloud2 blob;
-  if (pcl::io::loadPCDFile(path, blob) != 0) throw std::runtime_error(path + ": PCL cannot read it");
+  if (pcl::io::loadPCDFile(path, blob) != 0)
+    throw std::runtime_error(path + ": PCL cannot read it (its reason is printed above)");
   for (const char* field : {"x", "y", "z"}) {
     const bool found = std::any_of(blob.fields.begin(), blob.fields.end(),
                                    [&](const pcl::PCLPointField& f) { return f.name == field; });
@@ -216,10 +223,8 @@ double median(std::vector<double> values) {
   return n % 2 == 1 ? values[n / 2] : 0.5 * (values[n / 2 - 1] + values[n / 2]);
 }
 
-// The points of `cloud` (camera frame) whose world-frame position lies in [lo, hi]; `nullopt`
-// box means "every finite point".
-Cloud::Ptr crop(const Cloud::Ptr& cloud, const Sidecar& sidecar,
-                const std::optional<std::pair<Eigen::Vector3f, Eigen::Vector3f>>& box) {
+// The points of `cloud` (camera frame, kept so) whose world-frame position lies in `box`.
+Cloud::Ptr crop(const Cloud::Ptr& cloud, const Sidecar& sidecar, const Box& box) {
   auto out = std::make_shared<Cloud>();
   if (!box) {
     pcl::Indices kept;
@@ -289,8 +294,7 @@ StageTimes median_times(const std::vector<StageTimes>& runs) {
 }
 
 VariantResult run_variant(const std::string& name, const Cloud::Ptr& cloud, const Sidecar& sidecar,
-                          const std::optional<std::pair<Eigen::Vector3f, Eigen::Vector3f>>& box,
-                          int repetitions) {
+                          const Box& box, int repetitions) {
   VariantResult result;
   result.variant = name;
   std::vector<StageTimes> runs;
@@ -351,7 +355,7 @@ void print_result(const CloudInfo& info, const VariantResult& r, int repetitions
 // The median over the clouds of each cloud's median.
 void print_summary(const std::string& variant, const std::vector<VariantResult>& results,
                    std::ostream* jsonl) {
-  std::vector<double> points, normals, growing, total, total_cpu;
+  std::vector<double> points, normals, growing, total, normals_cpu, growing_cpu, total_cpu;
   for (const auto& r : results) {
     if (r.variant != variant) continue;
     const StageTimes& t = r.median;
@@ -359,6 +363,8 @@ void print_summary(const std::string& variant, const std::vector<VariantResult>&
     normals.push_back(t.normals_ms);
     growing.push_back(t.growing_ms);
     total.push_back(t.normals_ms + t.growing_ms);
+    normals_cpu.push_back(t.normals_cpu_ms);
+    growing_cpu.push_back(t.growing_cpu_ms);
     total_cpu.push_back(t.normals_cpu_ms + t.growing_cpu_ms);
   }
   if (points.empty()) return;
@@ -372,6 +378,8 @@ void print_summary(const std::string& variant, const std::vector<VariantResult>&
          << ",\"normals_ms\":" << fixed(median(normals))
          << ",\"region_growing_ms\":" << fixed(median(growing))
          << ",\"total_ms\":" << fixed(median(total))
+         << ",\"normals_cpu_ms\":" << fixed(median(normals_cpu))
+         << ",\"region_growing_cpu_ms\":" << fixed(median(growing_cpu))
          << ",\"total_cpu_ms\":" << fixed(median(total_cpu)) << "}\n";
 }
 
@@ -395,9 +403,9 @@ int main(int argc, char** argv) {
       std::printf("%s: %u x %u (%s), %zu points, %zu valid\n", file.c_str(), info.width,
                   info.height, cloud->isOrganized() ? "organized" : "unorganized", info.points,
                   info.valid);
-      std::vector<std::pair<std::string, std::optional<std::pair<Eigen::Vector3f, Eigen::Vector3f>>>>
-          variants = {{"full", std::nullopt},
-                      {"workspace", std::make_pair(sidecar.workspace_min, sidecar.workspace_max)}};
+      std::vector<std::pair<std::string, Box>> variants = {
+          {"full", std::nullopt},
+          {"workspace", std::make_pair(sidecar.workspace_min, sidecar.workspace_max)}};
       if (sidecar.table_z) {
         Eigen::Vector3f floor = sidecar.workspace_min;
         floor.z() = std::max(floor.z(), *sidecar.table_z + options.table_margin);
