@@ -18,8 +18,14 @@ here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 build=${PCL_BASELINE_BUILD:-/tmp/jumble-pcl-baseline-build}
 jsonl=${PCL_BASELINE_JSONL:-$frames/pcl-baseline.jsonl}
 
-cmake -S "$here" -B "$build" -DCMAKE_BUILD_TYPE=Release >/dev/null
-cmake --build "$build" >/dev/null
+mkdir -p "$build"
+# PCL's CMake config warns about optional io features; keep that in the log unless it fails.
+if ! cmake -S "$here" -B "$build" -DCMAKE_BUILD_TYPE=Release >"$build/configure.log" 2>&1 ||
+  ! cmake --build "$build" >"$build/build.log" 2>&1; then
+  cat "$build/configure.log" "$build/build.log" 2>/dev/null >&2
+  echo "$0: building the PCL baseline failed (is libpcl-dev installed? see README.md)" >&2
+  exit 1
+fi
 
 shopt -s nullglob
 files=("$frames"/*.pcd)
