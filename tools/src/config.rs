@@ -48,7 +48,9 @@ impl Default for ExperimentConfig {
         ExperimentConfig {
             task: Task::Clearing,
             episodes: 3,
-            seed: 1,
+            // Seed 1's scenes are the shipped pair model's training scenes; 2 is the tuning
+            // range.
+            seed: 2,
             episode_timeout_s: 120.0,
             frames: true,
         }

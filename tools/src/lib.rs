@@ -32,6 +32,9 @@ struct Cli {
 enum Command {
     /// Run the whole system on the simulated world: five processes, an experiment, a run directory.
     Run(commands::run::Args),
+    /// The paper's experiments: every method on the same scenes, resumable and sharded; `report`
+    /// merges shards and computes the statistics, plots and report.md.
+    Experiment(commands::experiment::Args),
     /// The sensor process (simulated camera, or PCD replay).
     Sensor(commands::services::SensorArgs),
     /// The belief sampler process.
@@ -60,6 +63,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(args) => commands::run::run(args),
+        Command::Experiment(args) => commands::experiment::run(args),
         Command::Sensor(args) => commands::services::sensor(args),
         Command::Sampler(args) => commands::services::sampler(args),
         Command::Planner(args) => commands::services::planner(args),

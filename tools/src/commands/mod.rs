@@ -1,6 +1,7 @@
 //! One module per subcommand; `scene_inputs` holds what the simulated-scene commands share.
 pub mod bench_ipc;
 pub mod eval_perception;
+pub mod experiment;
 pub mod latency;
 pub mod pomdp;
 pub mod run;

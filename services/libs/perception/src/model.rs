@@ -211,6 +211,11 @@ impl PairModel {
         PairModel::from_json_str(EMBEDDED, "embedded pair_model.json")
     }
 
+    /// The shipped model's file, as built into the binary (what an experiment pins by hash).
+    pub fn embedded_json() -> &'static str {
+        EMBEDDED
+    }
+
     pub fn load(path: &Path) -> Result<PairModel, ModelError> {
         let text = std::fs::read_to_string(path).map_err(|e| ModelError::Io {
             path: path.display().to_string(),

@@ -28,6 +28,16 @@ pub enum Perception {
     Learned,
 }
 
+impl Perception {
+    /// The name the configuration and the command line use.
+    pub fn name(self) -> &'static str {
+        match self {
+            Perception::Oracle => "oracle",
+            Perception::Learned => "learned",
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SamplerConfig {
@@ -202,6 +212,16 @@ struct FrameWork<'a> {
 }
 
 /// The sampler's work on a frame, oracle or learned.
+/// The pair model the learned perception uses: the configured file, or the shipped one.
+pub fn pair_model(
+    config: &SamplerConfig,
+) -> Result<jumble_perception::PairModel, jumble_perception::ModelError> {
+    match &config.pair_model {
+        Some(path) => jumble_perception::PairModel::load(path),
+        None => jumble_perception::PairModel::embedded(),
+    }
+}
+
 struct Stage {
     config: SamplerConfig,
     grasp: jumble_grasp::GraspModelConfig,
@@ -213,10 +233,7 @@ impl Stage {
         let perception = match config.perception {
             Perception::Oracle => None,
             Perception::Learned => {
-                let model = match &config.pair_model {
-                    Some(path) => jumble_perception::PairModel::load(path)?,
-                    None => jumble_perception::PairModel::embedded()?,
-                };
+                let model = pair_model(config)?;
                 Some(jumble_perception::Perception::new(
                     config.segmentation.clone(),
                     model,

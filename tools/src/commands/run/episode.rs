@@ -21,22 +21,26 @@ use std::collections::BTreeMap;
 use std::fmt::Debug;
 use std::time::{Duration, Instant};
 
-/// How one episode went, as summary.json reports it.
+/// How one episode went, as summary.json reports it, with its steps as steps.jsonl has them.
 #[derive(Clone, Debug)]
 pub struct EpisodeResult {
     pub reward: f64,
     pub steps: u32,
     /// `done`, `timeout` or `interrupted`.
     pub end: String,
+    /// The episode's lines of steps.jsonl.
+    pub lines: Vec<serde_json::Value>,
 }
 
 pub fn mean_reward(episodes: &[EpisodeResult]) -> f64 {
     episodes.iter().map(|e| e.reward).sum::<f64>() / episodes.len().max(1) as f64
 }
 
-/// The simulator seed of episode `e`: distinct per episode, reproducible from the run's seed.
-fn episode_seed(seed: u64, e: u32) -> u64 {
-    seed.wrapping_mul(1_000_003).wrapping_add(e as u64)
+/// The simulator seed of scene `k` of a run or experiment with seed `seed`: distinct per
+/// scene, reproducible, and the same rule for `jumble run` (episode k) and `jumble experiment`
+/// (scene k), so the two play the same piles.
+pub fn scene_seed(seed: u64, k: u32) -> u64 {
+    seed.wrapping_mul(1_000_003).wrapping_add(k as u64)
 }
 
 /// Runs the experiment's episodes; stops early (with the finished ones) on Ctrl-C.
@@ -45,27 +49,14 @@ pub fn drive(
     run_dir: &RunDir,
     launch: &mut Launch,
 ) -> anyhow::Result<Vec<EpisodeResult>> {
-    let ports = Ports::open(&launch.deployment)?;
-    let mut driver = Driver {
-        config,
-        run_dir,
-        steps: run_dir.steps()?,
-        launch,
-        ports,
-        timings: StageTimings::default(),
-        recent: Recent::default(),
-        progress: progress_bar(config.experiment.episodes),
-    };
+    let progress = progress_bar(config.experiment.episodes);
+    let mut driver = Driver::open(config, run_dir, launch, progress)?;
     let mut results = Vec::new();
     for e in 0..config.experiment.episodes {
-        if driver.launch.interrupted() {
+        let Some(result) = driver.play(e, scene_seed(config.experiment.seed, e))? else {
             break;
-        }
-        let seed = episode_seed(config.experiment.seed, e);
-        if !driver.start_episode(e, seed)? {
-            break;
-        }
-        results.push(driver.follow_episode(e)?);
+        };
+        results.push(result);
         driver.progress.inc(1);
     }
     driver.progress.finish_and_clear();
@@ -179,7 +170,8 @@ impl StageTimings {
     }
 }
 
-struct Driver<'a> {
+/// Drives one launched system through episodes, recording their steps.
+pub struct Driver<'a> {
     config: &'a JumbleConfig,
     run_dir: &'a RunDir,
     steps: StepsFile,
@@ -196,9 +188,44 @@ struct Tally {
     written: usize,
     reward: f64,
     previous: Option<HistoryEntry>,
+    lines: Vec<serde_json::Value>,
 }
 
-impl Driver<'_> {
+impl<'a> Driver<'a> {
+    /// Connects to the launched system; `progress` shows the steps (hidden when another bar
+    /// shows the whole).
+    pub fn open(
+        config: &'a JumbleConfig,
+        run_dir: &'a RunDir,
+        launch: &'a mut Launch,
+        progress: indicatif::ProgressBar,
+    ) -> anyhow::Result<Self> {
+        Ok(Driver {
+            config,
+            run_dir,
+            steps: run_dir.steps()?,
+            ports: Ports::open(&launch.deployment)?,
+            launch,
+            timings: StageTimings::default(),
+            recent: Recent::default(),
+            progress,
+        })
+    }
+
+    /// Plays episode `e` (a number new to this system) on the scene of `seed`; `None` when
+    /// Ctrl-C came first. An episode Ctrl-C cut short ends `interrupted`.
+    pub fn play(&mut self, e: u32, seed: u64) -> anyhow::Result<Option<EpisodeResult>> {
+        if self.launch.interrupted() || !self.start_episode(e, seed)? {
+            return Ok(None);
+        }
+        self.follow_episode(e).map(Some)
+    }
+
+    /// The restarts of the system's processes so far.
+    pub fn restarts(&self) -> u32 {
+        self.launch.supervisor.total_restarts()
+    }
+
     /// Asks the simulated world for episode `e`'s scene, retrying while the hardware process
     /// (re)starts. `false` when Ctrl-C was pressed meanwhile.
     fn start_episode(&mut self, e: u32, seed: u64) -> anyhow::Result<bool> {
@@ -282,6 +309,7 @@ impl Driver<'_> {
             reward: tally.reward,
             steps: tally.written as u32,
             end: end.into(),
+            lines: tally.lines,
         })
     }
 
@@ -339,7 +367,8 @@ impl Driver<'_> {
             std::thread::sleep(Duration::from_millis(2));
         }
         let stages = self.timings.of(entry.frame_id);
-        self.steps.write(entry, tally.previous.as_ref(), stages)?;
+        let line = self.steps.write(entry, tally.previous.as_ref(), stages)?;
+        tally.lines.push(line);
         tally.previous = Some(*entry);
         tally.reward += entry.reward as f64;
         if self.config.experiment.frames {

@@ -14,7 +14,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-/// The running system of one `jumble run`: its processes and the Ctrl-C flag.
+/// One running system (of `jumble run`, or of an experiment's job): its processes and the
+/// Ctrl-C flag.
 pub struct Launch {
     pub deployment: Deployment,
     pub supervisor: Supervisor,
@@ -22,19 +23,24 @@ pub struct Launch {
     stop: Arc<AtomicBool>,
 }
 
+/// Installs the Ctrl-C handler (once per process): the flag it sets stops every launch.
+pub fn stop_on_ctrl_c() -> anyhow::Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+        .context("install the Ctrl-C handler")?;
+    Ok(stop)
+}
+
 impl Launch {
-    /// Installs the Ctrl-C handler and starts the processes on the run directory's config.
+    /// Starts the processes on the run directory's config; `stop` (see [`stop_on_ctrl_c`])
+    /// ends them.
     pub fn start(
         run_dir: &RunDir,
         deployment: &Deployment,
         record: Option<&Path>,
+        stop: Arc<AtomicBool>,
     ) -> anyhow::Result<Self> {
-        let stop = Arc::new(AtomicBool::new(false));
-        {
-            let stop = stop.clone();
-            ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
-                .context("install the Ctrl-C handler")?;
-        }
         let supervisor = Supervisor::start(
             run_dir.path(),
             &run_dir.config_path(),
@@ -194,6 +200,10 @@ impl Supervisor {
                 }
             }
         }
+    }
+
+    pub fn total_restarts(&self) -> u32 {
+        self.procs.iter().map(|p| p.restarts).sum()
     }
 
     pub fn restarts(&self) -> BTreeMap<String, u32> {

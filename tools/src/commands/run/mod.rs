@@ -5,9 +5,9 @@
 //! - [`episode`]: the per-episode loop (ask the world for a scene, follow the history).
 //! - [`rundir`]: what lands in the run directory (steps, pictures, summary, merged trace).
 
-mod episode;
-mod launcher;
-mod rundir;
+pub(crate) mod episode;
+pub(crate) mod launcher;
+pub(crate) mod rundir;
 
 use crate::config::{JumbleConfig, TaskArg};
 use crate::error::{BadInput, CliError, CliResult};
@@ -88,8 +88,13 @@ pub struct Args {
 pub fn run(args: Args) -> CliResult {
     let _t = crate::telemetry::init("run", None)?;
     let config = effective_config(&args)?;
+    let seeds: Vec<u64> = (0..config.experiment.episodes)
+        .map(|e| episode::scene_seed(config.experiment.seed, e))
+        .collect();
+    refuse_training_scenes(&config, &seeds)?;
     let run_dir = RunDir::create(&args.out, &config)?;
-    let mut launch = Launch::start(&run_dir, &config.deployment, args.record.as_deref())?;
+    let stop = launcher::stop_on_ctrl_c()?;
+    let mut launch = Launch::start(&run_dir, &config.deployment, args.record.as_deref(), stop)?;
     let result = episode::drive(&config, &run_dir, &mut launch);
     let restarts = launch.finish();
     run_dir.merge_traces();
@@ -136,13 +141,23 @@ fn effective_config(args: &Args) -> Result<JumbleConfig, CliError> {
         config.planner.policy = policy.into();
     }
     if config.planner.policy == PolicyKind::PomdpHallucination {
+        config.sampler.belief.hallucinate = true;
+    }
+    settle(&mut config, &std::process::id().to_string())?;
+    Ok(config)
+}
+
+/// What the task and the policy imply (the planner's task, control's move limit), a
+/// deployment of its own (`base` name plus `suffix`: two runs, tests or jobs on one machine
+/// never share memory), and the validated result.
+pub(crate) fn settle(config: &mut JumbleConfig, suffix: &str) -> Result<(), CliError> {
+    if config.planner.policy == PolicyKind::PomdpHallucination {
         // The hidden objects come from the sampler's occlusion model (Sec. IV-D).
         crate::ensure_input!(
             config.sampler.perception == jumble_sampler::Perception::Learned,
             "policy pomdp-hallucination needs --perception learned: the oracle belief carries \
              no hidden-object model"
         );
-        config.sampler.belief.hallucinate = true;
     }
     let task = config.experiment.task;
     config.planner.task = task;
@@ -150,13 +165,42 @@ fn effective_config(args: &Args) -> Result<JumbleConfig, CliError> {
         Task::Clearing => config.sim.episode.clearing_max_moves,
         Task::Search => config.sim.episode.search_max_moves,
     };
-    // A deployment of its own: two runs (or tests) on one machine never share memory.
-    let base: String = config.deployment.name.chars().take(20).collect();
-    config.deployment = Deployment::new(format!("{base}-{}", std::process::id()))
+    let keep = 31usize.saturating_sub(suffix.len()).min(20);
+    let base: String = config.deployment.name.chars().take(keep).collect();
+    config.deployment = Deployment::new(format!("{base}-{suffix}"))
         .map_err(anyhow::Error::msg)
         .bad_input()?;
-    config.validate().bad_input()?;
-    Ok(config)
+    config.validate().bad_input()
+}
+
+/// Refuses to play, with learned perception, a scene the pair model was trained on: its
+/// numbers would measure memory, not perception. The model's `training` block says which
+/// simulator seeds it saw.
+pub(crate) fn refuse_training_scenes(config: &JumbleConfig, seeds: &[u64]) -> Result<(), CliError> {
+    if config.sampler.perception != jumble_sampler::Perception::Learned {
+        return Ok(());
+    }
+    let model = jumble_sampler::pair_model(&config.sampler).bad_input()?;
+    let training = &model.training;
+    let trained = training.seed..training.seed.saturating_add(u64::from(training.scenes));
+    let overlap: Vec<u64> = seeds.iter().copied().filter(|s| trained.contains(s)).collect();
+    let (Some(first), Some(last)) = (overlap.first(), overlap.last()) else {
+        return Ok(());
+    };
+    let source = config
+        .sampler
+        .pair_model
+        .as_ref()
+        .map_or("the shipped pair model".to_string(), |p| p.display().to_string());
+    Err(CliError::bad_input(anyhow::anyhow!(
+        "{} of the {} scenes (simulator seeds {first}..={last}) are training scenes of {source} \
+         (its `training` block: seeds {}..={}); choose another --seed (seed S plays scenes \
+         S*1000003 + k; seed 2 is the tuning range, seeds 3 and up the evaluation range)",
+        overlap.len(),
+        seeds.len(),
+        trained.start,
+        trained.end.saturating_sub(1),
+    )))
 }
 
 #[cfg(test)]
@@ -189,6 +233,25 @@ mod tests {
                 .name
                 .ends_with(&std::process::id().to_string())
         );
+    }
+
+    #[test]
+    fn learned_perception_refuses_the_pair_models_training_scenes() {
+        let learned = effective_config(&args(&["--perception", "learned", "--seed", "1"]))
+            .expect("valid flags");
+        let seeds: Vec<u64> = (0..20).map(|e| episode::scene_seed(1, e)).collect();
+        let err = refuse_training_scenes(&learned, &seeds).expect_err("training scenes");
+        assert_eq!(err.exit, Exit::BadInput);
+        let message = format!("{:#}", err.error);
+        assert!(
+            message.contains("20 of the 20 scenes") && message.contains("1000003..=1000022"),
+            "{message}"
+        );
+        let fresh: Vec<u64> = (0..20).map(|e| episode::scene_seed(3, e)).collect();
+        assert!(refuse_training_scenes(&learned, &fresh).is_ok());
+        // The oracle has no model to have memorised anything.
+        let oracle = effective_config(&args(&["--perception", "oracle"])).expect("valid flags");
+        assert!(refuse_training_scenes(&oracle, &seeds).is_ok());
     }
 
     #[test]

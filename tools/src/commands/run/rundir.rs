@@ -118,16 +118,17 @@ pub struct StepsFile {
 
 impl StepsFile {
     /// `since_previous`: the episode's previous step, whose end starts this step's
-    /// grasp-to-grasp time (none for the first step).
+    /// grasp-to-grasp time (none for the first step). Returns the line written.
     pub fn write(
         &mut self,
         entry: &HistoryEntry,
         since_previous: Option<&HistoryEntry>,
         stages: &[StageSample],
-    ) -> anyhow::Result<()> {
+    ) -> anyhow::Result<Value> {
         let line = step_line(entry, since_previous, stages);
         writeln!(self.file, "{line}").context("write steps.jsonl")?;
-        self.file.flush().context("flush steps.jsonl")
+        self.file.flush().context("flush steps.jsonl")?;
+        Ok(line)
     }
 }
 

@@ -1,0 +1,351 @@
+//! `jumble experiment`: the paper's experiments as one reproducible, resumable, sharded
+//! command. Every method plays the same scenes (world seed and camera-noise seed: a paired
+//! design), each finished (scene, method) is one synced line of `DIR/results.jsonl`, and
+//! `DIR/manifest.json` pins the configuration, models and code; `jumble experiment report`
+//! merges directories (shards) and computes the paper's statistics.
+//!
+//! - [`plan`]: methods, scenes, shards, the manifest.
+//! - [`results`]: the results file (append, recover from a crash mid-write).
+//! - [`jobs`]: the systems that play the units, side by side.
+//! - [`report`]: statistics, plots and `report.md`.
+
+mod jobs;
+mod plan;
+mod plots;
+mod report;
+mod results;
+
+use crate::commands::run::{PerceptionArg, PolicyArg, refuse_training_scenes};
+use crate::config::{JumbleConfig, TaskArg};
+use crate::error::{BadInput, CliError, CliResult};
+use jumble_types::messages::PolicyKind;
+use plan::{MANIFEST_FORMAT, MANIFEST_VERSION, Manifest, Pinned, Shard, Unit};
+use results::ResultLine;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+
+#[derive(clap::Args, Debug)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct Args {
+    #[command(subcommand)]
+    pub command: Option<Sub>,
+    #[command(flatten)]
+    pub play: PlayArgs,
+}
+
+#[derive(clap::Subcommand, Debug)]
+pub enum Sub {
+    /// Merge experiment directories (shards) and compute the statistics, plots and report.md.
+    Report(report::Args),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct PlayArgs {
+    #[arg(long, value_enum, required = true)]
+    pub task: Option<TaskArg>,
+    /// Comma-separated methods, e.g. best-segmentation,maximum-utility,pomdp,pomdp-hallucination.
+    #[arg(long, value_enum, value_delimiter = ',', required = true)]
+    pub methods: Vec<PolicyArg>,
+    /// Scenes 0..N; every method plays each of them.
+    #[arg(long, required = true)]
+    pub scenes: Option<u32>,
+    /// Scene k is simulator seed SEED * 1000003 + k (as episode k of `jumble run --seed SEED`).
+    /// Seed 2 is the tuning range, 3 and up the evaluation range.
+    #[arg(long, required = true)]
+    pub seed: Option<u64>,
+    /// The experiment directory (created, or resumed when it holds this experiment).
+    #[arg(long, required = true)]
+    pub out: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "learned")]
+    pub perception: PerceptionArg,
+    /// Configuration file (TOML); the built-in defaults when absent.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Systems to run side by side (each five processes).
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+    /// Play shard K of N (0-based): scenes k with k mod N = K. Merge with `report`.
+    #[arg(long, value_parser = Shard::parse)]
+    pub shard: Option<Shard>,
+}
+
+pub fn run(args: Args) -> CliResult {
+    match args.command {
+        Some(Sub::Report(report)) => report::run(report),
+        None => play(args.play),
+    }
+}
+
+/// The experiment as the flags say, checked.
+struct Experiment {
+    methods: Vec<PolicyKind>,
+    scenes: u32,
+    seed: u64,
+    shard: Shard,
+    out: PathBuf,
+    jobs: usize,
+    /// The effective configuration before the method is set.
+    base: JumbleConfig,
+}
+
+impl Experiment {
+    fn from_args(args: &PlayArgs) -> Result<Experiment, CliError> {
+        let (Some(task), Some(scenes), Some(seed), Some(out)) =
+            (args.task, args.scenes, args.seed, args.out.clone())
+        else {
+            return Err(CliError::bad_input(anyhow::anyhow!(
+                "--task, --methods, --scenes, --seed and --out are required"
+            )));
+        };
+        let mut methods: Vec<PolicyKind> = Vec::new();
+        for m in args.methods.iter().map(|&m| PolicyKind::from(m)) {
+            crate::ensure_input!(
+                !methods.contains(&m),
+                "--methods names {} twice",
+                m.name()
+            );
+            methods.push(m);
+        }
+        crate::ensure_input!(scenes > 0, "--scenes must be at least 1");
+        crate::ensure_input!(
+            (1..=8).contains(&args.jobs),
+            "--jobs must be 1 to 8 (each job runs five processes)"
+        );
+        let mut base = JumbleConfig::load(args.config.as_deref())?;
+        base.experiment.task = task.into();
+        base.experiment.seed = seed;
+        base.experiment.episodes = scenes;
+        base.experiment.frames = false;
+        base.sampler.perception = args.perception.into();
+        // The method's settings are set per system; pin them here so that the hash of the
+        // configuration does not depend on what the file said of them.
+        base.planner.policy = PolicyKind::BestSegmentation;
+        base.sampler.belief.hallucinate = false;
+        base.deployment = jumble_types::services::Deployment::default();
+        for &m in &methods {
+            jobs::method_config(&base, m, "check")?;
+        }
+        let experiment = Experiment {
+            methods,
+            scenes,
+            seed,
+            shard: args.shard.unwrap_or(Shard::WHOLE),
+            out,
+            jobs: args.jobs,
+            base,
+        };
+        let seeds: Vec<u64> = experiment.units().iter().map(|u| u.scene_seed).collect();
+        refuse_training_scenes(&experiment.base, &seeds)?;
+        Ok(experiment)
+    }
+
+    fn units(&self) -> Vec<Unit> {
+        plan::units(&self.methods, self.scenes, self.seed, self.shard)
+    }
+
+    fn manifest(&self, config_text: &str) -> Result<Manifest, CliError> {
+        let mut models = BTreeMap::new();
+        if self.base.sampler.perception == jumble_sampler::Perception::Learned {
+            let (path, bytes) = match &self.base.sampler.pair_model {
+                Some(path) => (
+                    path.display().to_string(),
+                    std::fs::read(path)
+                        .map_err(|e| anyhow::anyhow!("read {}: {e}", path.display()))
+                        .bad_input()?,
+                ),
+                None => (
+                    "embedded:services/libs/perception/data/pair_model.json".to_string(),
+                    jumble_perception::PairModel::embedded_json()
+                        .as_bytes()
+                        .to_vec(),
+                ),
+            };
+            let sha256 = plan::sha256_hex(&bytes);
+            models.insert("pair_model".to_string(), Pinned { path, sha256 });
+        }
+        Ok(Manifest {
+            format: MANIFEST_FORMAT.into(),
+            version: MANIFEST_VERSION,
+            command: std::env::args().collect(),
+            task: self.base.experiment.task.name().into(),
+            perception: self.base.sampler.perception.name().into(),
+            methods: self.methods.iter().map(|m| m.name().to_string()).collect(),
+            scenes: self.scenes,
+            seed: self.seed,
+            shard: self.shard,
+            config: Pinned {
+                path: "config.toml".into(),
+                sha256: plan::sha256_hex(config_text.as_bytes()),
+            },
+            models,
+            git_revision: env!("JUMBLE_GIT_REVISION").into(),
+        })
+    }
+}
+
+/// Creates the experiment directory, or checks that it holds this experiment; writes the
+/// manifest (the union of the methods and scenes played so far, the newest command).
+fn prepare_dir(experiment: &Experiment) -> Result<(), CliError> {
+    let dir = &experiment.out;
+    let config_text = experiment.base.to_toml()?;
+    let mut manifest = experiment.manifest(&config_text)?;
+    let manifest_path = dir.join("manifest.json");
+    if manifest_path.exists() {
+        let old = Manifest::read(&manifest_path).bad_input()?;
+        if let Some(why) = old.incompatibility(&manifest) {
+            return Err(CliError::bad_input(anyhow::anyhow!(
+                "{} holds another experiment ({why}); choose another --out, or rerun the \
+                 command that made it",
+                dir.display()
+            )));
+        }
+        crate::ensure_input!(
+            old.shard == manifest.shard,
+            "{} holds shard {} of this experiment, not shard {}",
+            dir.display(),
+            old.shard,
+            manifest.shard
+        );
+        for m in old.methods.iter().rev() {
+            if !manifest.methods.contains(m) {
+                manifest.methods.insert(0, m.clone());
+            }
+        }
+        manifest.scenes = manifest.scenes.max(old.scenes);
+    } else {
+        crate::ensure_input!(
+            !dir.join("results.jsonl").exists(),
+            "{} has results.jsonl but no manifest.json: not an experiment directory jumble \
+             can resume",
+            dir.display()
+        );
+        std::fs::create_dir_all(dir.join("runs"))
+            .map_err(|e| anyhow::anyhow!("create {}: {e}", dir.display()))?;
+        jumble_types::fs::write_atomically(&dir.join("config.toml"), config_text.as_bytes())
+            .map_err(|e| anyhow::anyhow!("write config.toml: {e}"))?;
+    }
+    manifest.write(&manifest_path)?;
+    Ok(())
+}
+
+fn play(args: PlayArgs) -> CliResult {
+    let _t = crate::telemetry::init("experiment", None)?;
+    let experiment = Experiment::from_args(&args)?;
+    prepare_dir(&experiment)?;
+    let results_path = experiment.out.join("results.jsonl");
+    let existing = results::read(&results_path, results::Tail::Repair)?;
+    if let Some(message) = &existing.recovered {
+        eprintln!("jumble: {message}");
+    }
+    let finished: std::collections::BTreeSet<(u32, String)> = existing
+        .lines
+        .iter()
+        .map(|l| (l.scene, l.method.clone()))
+        .collect();
+    let todo: Vec<Unit> = experiment
+        .units()
+        .into_iter()
+        .filter(|u| !finished.contains(&(u.scene, u.method.name().to_string())))
+        .collect();
+    let skipped = experiment.units().len() - todo.len();
+    let mut board = Board::new(&experiment.methods, &existing.lines, todo.len());
+    if skipped > 0 {
+        eprintln!("jumble: {skipped} episodes already in {}", results_path.display());
+    }
+    let stop = crate::commands::run::launcher::stop_on_ctrl_c()?;
+    let setup = jobs::Setup {
+        dir: &experiment.out,
+        base: &experiment.base,
+        stop: stop.clone(),
+    };
+    let mut file = results::ResultsFile::append_to(&results_path)?;
+    let outcome = jobs::play(&setup, todo, experiment.jobs, |line| {
+        file.append(&line)?;
+        board.add(&line);
+        Ok(())
+    });
+    board.finish();
+    outcome?;
+    if stop.load(Ordering::SeqCst) {
+        return Err(CliError::interrupted(format!(
+            "{} episodes are in {}; run the same command again to play the rest",
+            board.written + existing.lines.len(),
+            results_path.display()
+        )));
+    }
+    println!("{}", board.summary());
+    println!(
+        "results: {}\nreport:  jumble experiment report {}",
+        results_path.display(),
+        experiment.out.display()
+    );
+    Ok(())
+}
+
+/// The progress bar, with the running mean reward of each method.
+struct Board {
+    methods: Vec<String>,
+    rewards: BTreeMap<String, Vec<f64>>,
+    written: usize,
+    bar: indicatif::ProgressBar,
+}
+
+impl Board {
+    fn new(methods: &[PolicyKind], existing: &[ResultLine], todo: usize) -> Board {
+        let bar = indicatif::ProgressBar::new(todo as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{bar:30} {pos}/{len} episodes  {elapsed_precise} elapsed, eta {eta}\n{msg}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        let mut board = Board {
+            methods: methods.iter().map(|m| m.name().to_string()).collect(),
+            rewards: BTreeMap::new(),
+            written: 0,
+            bar,
+        };
+        for line in existing {
+            board.record(line);
+        }
+        board.bar.set_message(board.means());
+        board
+    }
+
+    fn record(&mut self, line: &ResultLine) {
+        self.rewards
+            .entry(line.method.clone())
+            .or_default()
+            .push(line.reward);
+    }
+
+    fn add(&mut self, line: &ResultLine) {
+        self.record(line);
+        self.written += 1;
+        self.bar.inc(1);
+        self.bar.set_message(self.means());
+    }
+
+    fn means(&self) -> String {
+        self.methods
+            .iter()
+            .map(|m| match self.rewards.get(m) {
+                Some(r) if !r.is_empty() => {
+                    let mean = r.iter().sum::<f64>() / r.len() as f64;
+                    format!("{m} {mean:.2} (n={})", r.len())
+                }
+                _ => format!("{m} -"),
+            })
+            .collect::<Vec<_>>()
+            .join("  ")
+    }
+
+    fn finish(&self) {
+        self.bar.finish_and_clear();
+    }
+
+    fn summary(&self) -> String {
+        format!("mean reward: {}", self.means())
+    }
+}

@@ -1,0 +1,488 @@
+//! `jumble experiment report DIR...`: merges experiment directories (the shards of one
+//! experiment, or one directory), and writes the statistics, the plots and `report.md`.
+
+use super::plan::{Manifest, Shard};
+use super::plots::{self, Bar, COMPONENTS, RunningTime, component_ms};
+use super::results::{self, ResultLine, Tail};
+use crate::error::{BadInput, CliError, CliResult};
+use jumble_profiling::steps::STEP_STAGES;
+use serde_json::{Value, json};
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Experiment directories: one, or the shards of one experiment.
+    #[arg(required = true)]
+    pub dirs: Vec<PathBuf>,
+    /// Where report.md, report.json and the plots go (default: DIR/report of the first).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print the report as one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(args: Args) -> CliResult {
+    let merged = Merged::load(&args.dirs)?;
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| args.dirs[0].join("report"));
+    std::fs::create_dir_all(&out).map_err(|e| anyhow::anyhow!("create {}: {e}", out.display()))?;
+    let report = Report::compute(&merged)?;
+    report.draw(&out)?;
+    let markdown = report.markdown(&merged);
+    let json = report.json(&merged);
+    jumble_types::fs::write_atomically(&out.join("report.md"), markdown.as_bytes())
+        .map_err(|e| anyhow::anyhow!("write report.md: {e}"))?;
+    let json_text = serde_json::to_string_pretty(&json)?;
+    jumble_types::fs::write_atomically(&out.join("report.json"), json_text.as_bytes())
+        .map_err(|e| anyhow::anyhow!("write report.json: {e}"))?;
+    if args.json {
+        crate::commands::print_stdout(&format!("{json_text}\n"))?;
+    } else {
+        crate::commands::print_stdout(&format!("{markdown}\nwritten to {}\n", out.display()))?;
+    }
+    Ok(())
+}
+
+/// The results of one experiment, from every directory given.
+pub struct Merged {
+    pub manifests: Vec<Manifest>,
+    /// The methods in the order the experiment names them.
+    pub methods: Vec<String>,
+    pub lines: Vec<ResultLine>,
+    /// Shards of the split that no directory given holds.
+    pub missing_shards: Vec<Shard>,
+}
+
+impl Merged {
+    pub fn load(dirs: &[PathBuf]) -> Result<Merged, CliError> {
+        let mut manifests: Vec<Manifest> = Vec::new();
+        let mut lines: Vec<ResultLine> = Vec::new();
+        let mut seen = BTreeSet::new();
+        for dir in dirs {
+            let manifest = Manifest::read(&dir.join("manifest.json")).bad_input()?;
+            if let Some(first) = manifests.first() {
+                if let Some(why) = first.incompatibility(&manifest) {
+                    return Err(CliError::bad_input(anyhow::anyhow!(
+                        "{} is not part of the experiment in {}: {why}",
+                        dir.display(),
+                        dirs[0].display()
+                    )));
+                }
+                crate::ensure_input!(
+                    first.shard.count == manifest.shard.count,
+                    "{} is shard {} but {} is shard {}: shards of different splits",
+                    dir.display(),
+                    manifest.shard,
+                    dirs[0].display(),
+                    first.shard
+                );
+                crate::ensure_input!(
+                    manifests.iter().all(|m| m.shard != manifest.shard),
+                    "shard {} is given twice ({})",
+                    manifest.shard,
+                    dir.display()
+                );
+            }
+            let existing = results::read(&dir.join("results.jsonl"), Tail::Leave)?;
+            if let Some(message) = existing.recovered {
+                eprintln!("jumble: {message} (left in place: it may be an experiment writing)");
+            }
+            for line in existing.lines {
+                crate::ensure_input!(
+                    seen.insert((line.scene, line.method.clone())),
+                    "scene {} with {} is in more than one directory ({})",
+                    line.scene,
+                    line.method,
+                    dir.display()
+                );
+                lines.push(line);
+            }
+            manifests.push(manifest);
+        }
+        let mut methods: Vec<String> = Vec::new();
+        for m in manifests.iter().flat_map(|m| m.methods.iter()) {
+            if !methods.contains(m) {
+                methods.push(m.clone());
+            }
+        }
+        let count = manifests[0].shard.count;
+        let missing_shards = (0..count)
+            .map(|index| Shard { index, count })
+            .filter(|s| manifests.iter().all(|m| m.shard != *s))
+            .collect();
+        lines.sort_by(|a, b| (a.scene, &a.method).cmp(&(b.scene, &b.method)));
+        Ok(Merged {
+            manifests,
+            methods,
+            lines,
+            missing_shards,
+        })
+    }
+
+    fn of<'a>(&'a self, method: &'a str) -> impl Iterator<Item = &'a ResultLine> + 'a {
+        self.lines.iter().filter(move |l| l.method == method)
+    }
+}
+
+/// What the report says of one method beyond its rewards.
+struct MethodFacts {
+    method: String,
+    rewards: Vec<f64>,
+    summary: jumble_stats::Summary,
+    moves: f64,
+    success_rate: Option<f64>,
+    moved_aside: f64,
+    wrong_boxed: f64,
+    stop_reasons: BTreeMap<String, usize>,
+    restarts: u32,
+    deadline_misses: u64,
+    wall_s: f64,
+    grasp_to_grasp: Option<[f64; 2]>,
+    stage_sum_p50: Option<f64>,
+    running_time: RunningTime,
+}
+
+pub struct Report {
+    facts: Vec<MethodFacts>,
+    analysis: Result<jumble_stats::Analysis, String>,
+    paired: Result<jumble_stats::Paired, String>,
+}
+
+/// The `q` quantile of `values` by nearest rank (what a reader computes by hand).
+fn quantile(values: &mut [f64], q: f64) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    values.sort_by(f64::total_cmp);
+    let rank = ((q * values.len() as f64).ceil() as usize).clamp(1, values.len());
+    Some(values[rank - 1])
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> f64 {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    if n == 0 { f64::NAN } else { sum / n as f64 }
+}
+
+/// The sum of a step's stages, as `jumble_profiling` defines it.
+fn stage_sum(step: &BTreeMap<String, f64>) -> Option<f64> {
+    STEP_STAGES
+        .iter()
+        .map(|names| names.iter().find_map(|n| step.get(*n).copied()))
+        .sum()
+}
+
+fn method_facts(merged: &Merged, method: &str) -> MethodFacts {
+    let lines: Vec<&ResultLine> = merged.of(method).collect();
+    let rewards: Vec<f64> = lines.iter().map(|l| l.reward).collect();
+    let grasps: u32 = lines.iter().map(|l| l.grasps).sum();
+    let succeeded: u32 = lines.iter().map(|l| l.grasps_succeeded).sum();
+    let mut stop_reasons = BTreeMap::new();
+    for l in &lines {
+        *stop_reasons.entry(l.stop_reason.clone()).or_insert(0) += 1;
+    }
+    let mut between = Vec::new();
+    let mut sums = Vec::new();
+    for l in &lines {
+        for (step, g2g) in l.steps.iter().zip(&l.steps_grasp_to_grasp_ms) {
+            if let (Some(g), Some(s)) = (g2g, stage_sum(step)) {
+                between.push(*g);
+                sums.push(s);
+            }
+        }
+    }
+    let steps = lines.iter().map(|l| l.steps.len()).max().unwrap_or(0);
+    let components = COMPONENTS
+        .iter()
+        .map(|(name, stages)| {
+            let per_step = (0..steps)
+                .map(|k| {
+                    let v: Vec<f64> = lines
+                        .iter()
+                        .filter_map(|l| l.steps.get(k).and_then(|s| component_ms(s, stages)))
+                        .collect();
+                    (!v.is_empty()).then(|| mean(v.into_iter()))
+                })
+                .collect();
+            (name.to_string(), per_step)
+        })
+        .collect();
+    MethodFacts {
+        method: method.to_string(),
+        summary: jumble_stats::describe(&rewards),
+        rewards,
+        moves: mean(lines.iter().map(|l| f64::from(l.moves))),
+        success_rate: (grasps > 0).then(|| f64::from(succeeded) / f64::from(grasps)),
+        moved_aside: mean(lines.iter().map(|l| f64::from(l.moved_aside))),
+        wrong_boxed: mean(lines.iter().map(|l| f64::from(l.wrong_boxed))),
+        stop_reasons,
+        restarts: lines.iter().map(|l| l.restarts).sum(),
+        deadline_misses: lines
+            .iter()
+            .flat_map(|l| l.deadline_misses.values())
+            .sum(),
+        wall_s: lines.iter().map(|l| l.wall_s).sum(),
+        grasp_to_grasp: quantile(&mut between.clone(), 0.5)
+            .zip(quantile(&mut between, 0.99))
+            .map(|(a, b)| [a, b]),
+        stage_sum_p50: quantile(&mut sums, 0.5),
+        running_time: RunningTime {
+            method: method.to_string(),
+            components,
+        },
+    }
+}
+
+impl Report {
+    pub fn compute(merged: &Merged) -> Result<Report, CliError> {
+        crate::ensure_input!(
+            !merged.lines.is_empty(),
+            "no finished episodes in {}",
+            merged
+                .manifests
+                .iter()
+                .map(|m| m.command.join(" "))
+                .collect::<Vec<_>>()
+                .join("; ")
+        );
+        let methods: Vec<&String> = merged
+            .methods
+            .iter()
+            .filter(|m| merged.of(m).next().is_some())
+            .collect();
+        let groups: Vec<jumble_stats::Group> = methods
+            .iter()
+            .map(|m| jumble_stats::Group {
+                method: m.to_string(),
+                values: merged.of(m).map(|l| l.reward).collect(),
+            })
+            .collect();
+        // The scenes every method finished, in order: the paired tests' rows.
+        let common: BTreeSet<u32> = methods
+            .iter()
+            .map(|m| merged.of(m).map(|l| l.scene).collect::<BTreeSet<u32>>())
+            .reduce(|a, b| a.intersection(&b).copied().collect())
+            .unwrap_or_default();
+        let paired_groups: Vec<jumble_stats::Group> = methods
+            .iter()
+            .map(|m| jumble_stats::Group {
+                method: m.to_string(),
+                values: merged
+                    .of(m)
+                    .filter(|l| common.contains(&l.scene))
+                    .map(|l| l.reward)
+                    .collect(),
+            })
+            .collect();
+        Ok(Report {
+            facts: methods.iter().map(|m| method_facts(merged, m)).collect(),
+            analysis: jumble_stats::analyze(&groups).map_err(|e| e.to_string()),
+            paired: jumble_stats::paired(&paired_groups).map_err(|e| e.to_string()),
+        })
+    }
+
+    fn title(merged: &Merged) -> String {
+        let m = &merged.manifests[0];
+        format!("{}, {} perception", m.task, m.perception)
+    }
+
+    pub fn draw(&self, out: &Path) -> anyhow::Result<()> {
+        let bars: Vec<Bar> = self
+            .facts
+            .iter()
+            .map(|f| Bar {
+                method: f.method.clone(),
+                mean: f.summary.mean,
+                ci95: f.summary.ci95,
+            })
+            .collect();
+        plots::reward_bars(&out.join("reward.svg"), "mean reward per scene", &bars)?;
+        let rewards: Vec<(String, Vec<f64>)> = self
+            .facts
+            .iter()
+            .map(|f| (f.method.clone(), f.rewards.clone()))
+            .collect();
+        plots::reward_distribution(
+            &out.join("reward_distribution.svg"),
+            "rewards",
+            &rewards,
+        )?;
+        let times: Vec<RunningTime> = self
+            .facts
+            .iter()
+            .map(|f| RunningTime {
+                method: f.running_time.method.clone(),
+                components: f.running_time.components.clone(),
+            })
+            .collect();
+        plots::running_time(&out.join("running_time.svg"), &times)
+    }
+
+    pub fn json(&self, merged: &Merged) -> Value {
+        let methods: Vec<Value> = self
+            .facts
+            .iter()
+            .map(|f| {
+                json!({
+                    "method": f.method,
+                    "n": f.summary.n,
+                    "mean": f.summary.mean,
+                    "ci95": f.summary.ci95,
+                    "median": f.summary.median,
+                    "moves": f.moves,
+                    "grasp_success_rate": f.success_rate,
+                    "moved_aside": f.moved_aside,
+                    "wrong_boxed": f.wrong_boxed,
+                    "stop_reasons": f.stop_reasons,
+                    "restarts": f.restarts,
+                    "deadline_misses": f.deadline_misses,
+                    "wall_s": f.wall_s,
+                    "grasp_to_grasp_ms": f.grasp_to_grasp.map(|[p50, p99]| json!({"p50": p50, "p99": p99})),
+                    "step_stage_sum_ms_p50": f.stage_sum_p50,
+                })
+            })
+            .collect();
+        let or_error = |r: Result<Value, String>| r.unwrap_or_else(|e| json!({"error": e}));
+        json!({
+            "experiment": {
+                "task": merged.manifests[0].task,
+                "perception": merged.manifests[0].perception,
+                "seed": merged.manifests[0].seed,
+                "git_revision": merged.manifests[0].git_revision,
+                "config_sha256": merged.manifests[0].config.sha256,
+                "shards": merged.manifests.iter().map(|m| m.shard.to_string()).collect::<Vec<_>>(),
+                "missing_shards": merged.missing_shards.iter().map(ToString::to_string).collect::<Vec<_>>(),
+            },
+            "methods": methods,
+            "tests": or_error(self.analysis.as_ref().map_err(Clone::clone).and_then(|a| serde_json::to_value(a).map_err(|e| e.to_string()))),
+            "paired": or_error(self.paired.as_ref().map_err(Clone::clone).and_then(|p| serde_json::to_value(p).map_err(|e| e.to_string()))),
+        })
+    }
+
+    pub fn markdown(&self, merged: &Merged) -> String {
+        let mut md = String::new();
+        let _ = writeln!(md, "# Experiment report: {}\n", Self::title(merged));
+        self.write_provenance(&mut md, merged);
+        self.write_rewards(&mut md);
+        let _ = writeln!(md, "## Tests on independent samples (as the paper)\n");
+        match &self.analysis {
+            Ok(a) => md.push_str(&a.to_markdown()),
+            Err(e) => {
+                let _ = writeln!(md, "No tests: {e}.");
+            }
+        }
+        let _ = writeln!(md, "\n## Paired tests (every method on the same scenes)\n");
+        match &self.paired {
+            Ok(p) => md.push_str(&p.to_markdown()),
+            Err(e) => {
+                let _ = writeln!(md, "No paired tests: {e}.");
+            }
+        }
+        self.write_running_time(&mut md);
+        md
+    }
+
+    fn write_provenance(&self, md: &mut String, merged: &Merged) {
+        let m = &merged.manifests[0];
+        let _ = writeln!(md, "Made by:\n");
+        let _ = writeln!(md, "```");
+        for manifest in &merged.manifests {
+            let _ = writeln!(md, "{}", shell_words(&manifest.command));
+        }
+        let _ = writeln!(md, "{}", shell_words(&std::env::args().collect::<Vec<_>>()));
+        let _ = writeln!(md, "```\n");
+        let _ = writeln!(
+            md,
+            "Code {}, configuration sha256 {}, scene seeds {} * 1000003 + k.",
+            m.git_revision, m.config.sha256, m.seed
+        );
+        for (name, pinned) in &m.models {
+            let _ = writeln!(md, "Model {name}: {} (sha256 {}).", pinned.path, pinned.sha256);
+        }
+        if !merged.missing_shards.is_empty() {
+            let missing: Vec<String> = merged.missing_shards.iter().map(ToString::to_string).collect();
+            let _ = writeln!(md, "\n**Incomplete:** shards {} are not included.", missing.join(", "));
+        }
+        md.push('\n');
+    }
+
+    fn write_rewards(&self, md: &mut String) {
+        let _ = writeln!(md, "## Reward per method\n");
+        let _ = writeln!(
+            md,
+            "| method | n | mean | 95 % CI | median | grasp success | moves | moved aside | wrong box | wall (s) |"
+        );
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
+        for f in &self.facts {
+            let s = &f.summary;
+            let _ = writeln!(
+                md,
+                "| {} | {} | {:.3} | [{:.3}, {:.3}] | {} | {} | {:.2} | {:.2} | {:.2} | {:.0} |",
+                f.method,
+                s.n,
+                s.mean,
+                s.ci95[0],
+                s.ci95[1],
+                s.median,
+                f.success_rate.map_or("-".into(), |r| format!("{:.0} %", r * 100.0)),
+                f.moves,
+                f.moved_aside,
+                f.wrong_boxed,
+                f.wall_s
+            );
+        }
+        let _ = writeln!(md, "\n![mean reward with 95 % confidence intervals](reward.svg)\n");
+        let _ = writeln!(md, "![share of scenes at each reward](reward_distribution.svg)\n");
+    }
+
+    fn write_running_time(&self, md: &mut String) {
+        let _ = writeln!(md, "\n## Running time\n");
+        let _ = writeln!(
+            md,
+            "| method | grasp to grasp p50 (ms) | p99 (ms) | the step's stages p50 (ms) | restarts | deadline misses | stop reasons |"
+        );
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|");
+        for f in &self.facts {
+            let (p50, p99) = f
+                .grasp_to_grasp
+                .map_or(("-".into(), "-".into()), |[a, b]| (format!("{a:.0}"), format!("{b:.0}")));
+            let reasons: Vec<String> = f
+                .stop_reasons
+                .iter()
+                .map(|(r, n)| format!("{r}: {n}"))
+                .collect();
+            let _ = writeln!(
+                md,
+                "| {} | {p50} | {p99} | {} | {} | {} | {} |",
+                f.method,
+                f.stage_sum_p50.map_or("-".into(), |v| format!("{v:.0}")),
+                f.restarts,
+                f.deadline_misses,
+                reasons.join(", ")
+            );
+        }
+        let _ = writeln!(
+            md,
+            "\n![mean running time per component and time step (Fig. 18)](running_time.svg)"
+        );
+    }
+}
+
+/// A command line as a shell would take it back.
+fn shell_words(words: &[String]) -> String {
+    words
+        .iter()
+        .map(|w| {
+            if !w.is_empty() && w.chars().all(|c| c.is_ascii_alphanumeric() || "-_./,=:".contains(c)) {
+                w.clone()
+            } else {
+                format!("'{}'", w.replace('\'', "'\\''"))
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
+}
