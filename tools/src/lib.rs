@@ -54,6 +54,9 @@ enum Command {
     EvalPerception(commands::eval_perception::Args),
     /// Per-stage latency table and SVG plot of a run directory.
     Latency(commands::latency::Args),
+    /// Per-method summaries and rank tests (Mann-Whitney, Kruskal-Wallis, Conover; Wilcoxon,
+    /// Friedman) of rewards in a JSON Lines file.
+    Stats(commands::stats::Args),
 }
 
 pub fn main() -> ExitCode {
@@ -71,6 +74,7 @@ pub fn main() -> ExitCode {
         Command::Latency(args) => commands::latency::run(args),
         Command::TrainPairs(args) => commands::train_pairs::run(args),
         Command::EvalPerception(args) => commands::eval_perception::run(args),
+        Command::Stats(args) => commands::stats::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

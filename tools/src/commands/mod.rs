@@ -7,6 +7,7 @@ pub mod run;
 pub mod sample;
 pub mod scene_inputs;
 pub mod services;
+pub mod stats;
 pub mod train_pairs;
 
 /// Writes a report to stdout; a closed pipe (`| head`) is not an error.

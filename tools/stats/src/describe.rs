@@ -1,6 +1,6 @@
 //! Per-method summary: n, mean, Student-t 95 % confidence interval, median.
 use serde::{Deserialize, Serialize};
-use statrs::distribution::{ContinuousCDF, StudentsT};
+use statrs::distribution::{Continuous, ContinuousCDF, StudentsT};
 
 use crate::rank::numpy_sum;
 
@@ -53,14 +53,13 @@ fn median(values: &[f64]) -> f64 {
     }
 }
 
-/// The 0.975 quantile of Student's t with `df` degrees of freedom. statrs inverts the
-/// incomplete beta function to about 1e-9; two Newton steps on its CDF bring the quantile to
-/// the precision of the CDF itself.
+/// The 0.975 quantile of Student's t with `df` degrees of freedom. statrs's inverse drifts for
+/// large `df` (7e-6 off SciPy's at df = 100 000); two Newton steps on its CDF bring the
+/// quantile to the precision of the CDF (within 1e-10 of SciPy's for df from 1 to 100 000).
 fn t_quantile_975(df: usize) -> f64 {
     let t = StudentsT::new(0.0, 1.0, df as f64).expect("df >= 1 is a valid Student t");
     let mut x = t.inverse_cdf(0.975);
     for _ in 0..2 {
-        use statrs::distribution::Continuous;
         let step = (t.sf(x) - 0.025) / t.pdf(x);
         x += step;
     }

@@ -142,11 +142,7 @@ pub(crate) fn conover(groups: &[&[f64]]) -> Vec<(usize, usize, Option<f64>, Opti
 
 /// Student's t survival function, 0 at +inf (statrs's incomplete beta needs a finite x).
 fn student_sf(student: &StudentsT, t: f64) -> f64 {
-    if t.is_infinite() {
-        0.0
-    } else {
-        student.sf(t)
-    }
+    if t.is_infinite() { 0.0 } else { student.sf(t) }
 }
 
 /// Holm's step-down adjustment as statsmodels' `multipletests(method="holm")`: sorted
@@ -178,10 +174,7 @@ mod tests {
     #[test]
     fn holm_multiplies_by_the_remaining_count_and_keeps_the_order() {
         let adjusted = holm(&[Some(0.01), Some(0.04), Some(0.03), None]);
-        assert_eq!(
-            adjusted,
-            vec![Some(0.04), Some(0.09), Some(0.09), None]
-        );
+        assert_eq!(adjusted, vec![Some(0.04), Some(0.09), Some(0.09), None]);
         assert_eq!(holm(&[Some(0.6), Some(0.5)]), vec![Some(1.0), Some(1.0)]);
     }
 
@@ -195,7 +188,10 @@ mod tests {
         assert!((k.h.unwrap() - 7.2).abs() < 1e-12);
         assert!((k.p.unwrap() - (-3.6_f64).exp()).abs() < 1e-12);
         let tied = [2.0, 2.0];
-        assert_eq!(kruskal(&[&tied, &tied, &tied]), Kruskal { h: None, p: None });
+        assert_eq!(
+            kruskal(&[&tied, &tied, &tied]),
+            Kruskal { h: None, p: None }
+        );
     }
 
     #[test]

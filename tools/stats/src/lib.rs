@@ -199,11 +199,12 @@ pub fn paired(groups: &[Group]) -> Result<Paired, StatsError> {
     let mut rows = Vec::new();
     for (i, j) in pairs(groups.len()) {
         let (a, b) = (&groups[i], &groups[j]);
-        let (statistic, r_plus, p, method) = wilcoxon::wilcoxon(&a.values, &b.values)
-            .map_err(|wilcoxon::SingleZeroDifference| StatsError::SingleZeroDifference {
+        let (statistic, r_plus, p, method) = wilcoxon::wilcoxon(&a.values, &b.values).map_err(
+            |wilcoxon::SingleZeroDifference| StatsError::SingleZeroDifference {
                 a: a.method.clone(),
                 b: b.method.clone(),
-            })?;
+            },
+        )?;
         rows.push(Wilcoxon {
             a: a.method.clone(),
             b: b.method.clone(),
@@ -265,7 +266,10 @@ mod tests {
             .collect();
         assert_eq!(mw, [("c", "a"), ("c", "b"), ("a", "b")]);
         let conover = analysis.conover.unwrap();
-        let co: Vec<(&str, &str)> = conover.iter().map(|r| (r.a.as_str(), r.b.as_str())).collect();
+        let co: Vec<(&str, &str)> = conover
+            .iter()
+            .map(|r| (r.a.as_str(), r.b.as_str()))
+            .collect();
         assert_eq!(co, mw);
         assert!(analysis.kruskal.unwrap().h.is_some());
     }

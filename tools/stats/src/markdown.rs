@@ -125,21 +125,34 @@ mod tests {
     use crate::{Group, analyze, paired};
 
     fn groups() -> Vec<Group> {
-        [("a", [1.0, 2.0, 3.0]), ("b", [2.0, 4.0, 6.0]), ("c", [9.0, 8.0, 7.0])]
-            .into_iter()
-            .map(|(m, v)| Group {
-                method: m.to_owned(),
-                values: v.to_vec(),
-            })
-            .collect()
+        [
+            ("a", [1.0, 2.0, 3.0]),
+            ("b", [2.0, 4.0, 6.0]),
+            ("c", [9.0, 8.0, 7.0]),
+        ]
+        .into_iter()
+        .map(|(m, v)| Group {
+            method: m.to_owned(),
+            values: v.to_vec(),
+        })
+        .collect()
     }
 
     #[test]
     fn the_analysis_table_has_a_row_per_method_and_pair() {
         let md = analyze(&groups()).unwrap().to_markdown();
-        assert!(md.contains("| a | 3 | 2.000 | [-0.484, 4.484] | 2.000 |"), "{md}");
-        assert!(md.contains("| a | b | 1.5 | 0.9394 | 0.2683 | normal |"), "{md}");
-        assert!(md.contains("| a | c | 0 | 1.0000 | 0.1000 | exact |"), "{md}");
+        assert!(
+            md.contains("| a | 3 | 2.000 | [-0.484, 4.484] | 2.000 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| a | b | 1.5 | 0.9394 | 0.2683 | normal |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| a | c | 0 | 1.0000 | 0.1000 | exact |"),
+            "{md}"
+        );
         assert!(md.contains("Kruskal–Wallis (tie-corrected): H = "), "{md}");
         assert_eq!(md.matches("\n| b | c |").count(), 2, "{md}");
     }
@@ -149,6 +162,9 @@ mod tests {
         let md = paired(&groups()).unwrap().to_markdown();
         assert!(md.contains("(3 scenes;"), "{md}");
         assert!(md.contains("| a | c | 0 | 0 | 0.2500 | exact |"), "{md}");
-        assert!(md.contains("Friedman (tie-corrected): chi-square = "), "{md}");
+        assert!(
+            md.contains("Friedman (tie-corrected): chi-square = "),
+            "{md}"
+        );
     }
 }

@@ -167,15 +167,17 @@ mod tests {
         let x = [2.0, 3.0, 5.0, 8.0];
         let y = [1.0, 1.0, 1.0, 1.0];
         let (statistic, r_plus, p, method) = wilcoxon(&x, &y).unwrap();
-        assert_eq!((statistic, r_plus, method), (0.0, 10.0, WilcoxonMethod::Exact));
+        assert_eq!(
+            (statistic, r_plus, method),
+            (0.0, 10.0, WilcoxonMethod::Exact)
+        );
         assert_eq!(p, Some(2.0 / 16.0));
     }
 
     #[test]
     fn zero_differences_are_dropped_and_flip_to_themselves() {
         // Differences 1, 0, 1: a permutation test over 2³ flips; R+ = 3 of ranks 1.5, 1.5.
-        let (statistic, r_plus, p, method) =
-            wilcoxon(&[1.0, 0.0, 1.0], &[0.0, 0.0, 0.0]).unwrap();
+        let (statistic, r_plus, p, method) = wilcoxon(&[1.0, 0.0, 1.0], &[0.0, 0.0, 0.0]).unwrap();
         assert_eq!(method, WilcoxonMethod::Permutation);
         assert_eq!((statistic, r_plus), (0.0, 3.0));
         assert_eq!(p, Some(0.5));

@@ -64,9 +64,21 @@ fn check_analysis(c: &mut Checker, name: &str, groups: &[Group], expected: &Valu
         c.name(&what, &m.method, &e["method"]);
         assert_eq!(Some(m.summary.n as u64), e["n"].as_u64(), "{what}");
         c.number(&format!("{what} mean"), Some(m.summary.mean), &e["mean"]);
-        c.number(&format!("{what} ci lo"), Some(m.summary.ci95[0]), &e["ci95"][0]);
-        c.number(&format!("{what} ci hi"), Some(m.summary.ci95[1]), &e["ci95"][1]);
-        c.number(&format!("{what} median"), Some(m.summary.median), &e["median"]);
+        c.number(
+            &format!("{what} ci lo"),
+            Some(m.summary.ci95[0]),
+            &e["ci95"][0],
+        );
+        c.number(
+            &format!("{what} ci hi"),
+            Some(m.summary.ci95[1]),
+            &e["ci95"][1],
+        );
+        c.number(
+            &format!("{what} median"),
+            Some(m.summary.median),
+            &e["median"],
+        );
     }
     let rows = expected["mann_whitney"].as_array().expect("mann_whitney");
     assert_eq!(ours.mann_whitney.len(), rows.len(), "{name}");
@@ -75,8 +87,16 @@ fn check_analysis(c: &mut Checker, name: &str, groups: &[Group], expected: &Valu
         c.name(&what, &r.a, &e["a"]);
         c.name(&what, &r.b, &e["b"]);
         c.number(&format!("{what} u"), Some(r.u), &e["u"]);
-        c.number(&format!("{what} p_greater"), Some(r.p_greater), &e["p_greater"]);
-        c.number(&format!("{what} p_two"), Some(r.p_two_sided), &e["p_two_sided"]);
+        c.number(
+            &format!("{what} p_greater"),
+            Some(r.p_greater),
+            &e["p_greater"],
+        );
+        c.number(
+            &format!("{what} p_two"),
+            Some(r.p_two_sided),
+            &e["p_two_sided"],
+        );
     }
     match (&ours.kruskal, expected.get("kruskal")) {
         (None, None) => {}
@@ -105,18 +125,29 @@ fn check_analysis(c: &mut Checker, name: &str, groups: &[Group], expected: &Valu
 
 fn check_paired(c: &mut Checker, name: &str, groups: &[Group], expected: &Value) {
     if expected.get("error").is_some() {
-        assert!(paired(groups).is_err(), "{name}: SciPy raises, we must refuse");
+        assert!(
+            paired(groups).is_err(),
+            "{name}: SciPy raises, we must refuse"
+        );
         return;
     }
     let ours = paired(groups).unwrap_or_else(|err| panic!("{name}: {err}"));
-    assert_eq!(Some(ours.scenes as u64), expected["scenes"].as_u64(), "{name}");
+    assert_eq!(
+        Some(ours.scenes as u64),
+        expected["scenes"].as_u64(),
+        "{name}"
+    );
     let rows = expected["wilcoxon"].as_array().expect("wilcoxon");
     assert_eq!(ours.wilcoxon.len(), rows.len(), "{name}");
     for (r, e) in ours.wilcoxon.iter().zip(rows) {
         let what = format!("{name} wilcoxon {} {}", r.a, r.b);
         c.name(&what, &r.a, &e["a"]);
         c.name(&what, &r.b, &e["b"]);
-        c.number(&format!("{what} statistic"), Some(r.statistic), &e["statistic"]);
+        c.number(
+            &format!("{what} statistic"),
+            Some(r.statistic),
+            &e["statistic"],
+        );
         c.number(&format!("{what} r_plus"), Some(r.r_plus), &e["r_plus"]);
         c.number(&format!("{what} p"), r.p, &e["p"]);
     }
@@ -175,6 +206,9 @@ fn the_fixture_covers_every_regime() {
             }
         }
     }
-    assert!(exact >= 20 && asymptotic >= 20, "{exact} exact, {asymptotic} asymptotic");
+    assert!(
+        exact >= 20 && asymptotic >= 20,
+        "{exact} exact, {asymptotic} asymptotic"
+    );
     assert_eq!(methods_seen.into_iter().collect::<Vec<_>>(), [2, 3, 4, 5]);
 }
