@@ -14,7 +14,13 @@ pub struct Telemetry {
 }
 
 pub fn init(process: &str, trace_dir: Option<&Path>) -> anyhow::Result<Telemetry> {
-    let filter = EnvFilter::try_from_env("JUMBLE_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
+    init_at(process, trace_dir, "info")
+}
+
+/// [`init`] with another log level than `info` when `JUMBLE_LOG` does not set one (a command
+/// with a progress bar logs only warnings).
+pub fn init_at(process: &str, trace_dir: Option<&Path>, level: &str) -> anyhow::Result<Telemetry> {
+    let filter = EnvFilter::try_from_env("JUMBLE_LOG").unwrap_or_else(|_| EnvFilter::new(level));
     let fmt = tracing_subscriber::fmt::layer()
         .with_writer(std::io::stderr)
         .with_target(false)

@@ -230,7 +230,7 @@ fn prepare_dir(experiment: &Experiment) -> Result<(), CliError> {
 }
 
 fn play(args: PlayArgs) -> CliResult {
-    let _t = crate::telemetry::init("experiment", None)?;
+    let _t = crate::telemetry::init_at("experiment", None, "warn")?;
     let experiment = Experiment::from_args(&args)?;
     prepare_dir(&experiment)?;
     let results_path = experiment.out.join("results.jsonl");

@@ -221,11 +221,6 @@ impl<'a> Driver<'a> {
         self.follow_episode(e).map(Some)
     }
 
-    /// The restarts of the system's processes so far.
-    pub fn restarts(&self) -> u32 {
-        self.launch.supervisor.total_restarts()
-    }
-
     /// Asks the simulated world for episode `e`'s scene, retrying while the hardware process
     /// (re)starts. `false` when Ctrl-C was pressed meanwhile.
     fn start_episode(&mut self, e: u32, seed: u64) -> anyhow::Result<bool> {
