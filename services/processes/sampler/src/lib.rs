@@ -15,7 +15,7 @@ use jumble_types::belief::{HiddenRecord, PerceptionMode, pair_index};
 use jumble_types::messages::{CameraHeader, HistoryEntry};
 use jumble_types::services::Deployment;
 use patches::{NO_PATCH, PatchSet, build_patches};
-pub use publish::publish_belief;
+pub use publish::{EncodedBelief, encode_belief, publish_belief};
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
 
@@ -200,16 +200,7 @@ impl Stage {
     fn new(config: &SamplerConfig, grasp: jumble_grasp::GraspModelConfig) -> anyhow::Result<Stage> {
         let perception = match config.perception {
             Perception::Oracle => None,
-            Perception::Learned => {
-                let model = match &config.pair_model {
-                    Some(path) => jumble_perception::PairModel::load(path)?,
-                    None => jumble_perception::PairModel::embedded()?,
-                };
-                Some(jumble_perception::Perception::new(
-                    config.segmentation.clone(),
-                    model,
-                )?)
-            }
+            Perception::Learned => Some(learned_perception(config)?),
         };
         Ok(Stage {
             config: config.clone(),
@@ -236,6 +227,19 @@ impl Stage {
             }
         }
     }
+}
+
+/// The learned perception of `config`: its oversegmentation with its pair model (the model
+/// shipped in the repository when none is configured).
+pub fn learned_perception(config: &SamplerConfig) -> anyhow::Result<jumble_perception::Perception> {
+    let model = match &config.pair_model {
+        Some(path) => jumble_perception::PairModel::load(path)?,
+        None => jumble_perception::PairModel::embedded()?,
+    };
+    Ok(jumble_perception::Perception::new(
+        config.segmentation.clone(),
+        model,
+    )?)
 }
 
 /// Oracle perception: patches from the simulator's ground-truth labels of this very frame,
@@ -289,8 +293,8 @@ fn record_perception(
     }
 }
 
-/// Learned perception: the oversegmentation's patches, the pair model's probabilities, and
-/// the MCMC's particles conditioned on the grasp history.
+/// Learned perception in the sampler loop: [`learned_belief_of`], its stage timings recorded,
+/// and the report's elapsed time measured from the frame's arrival.
 fn learned_belief(
     work: &FrameWork,
     out: jumble_perception::PerceptionOutput,
@@ -300,6 +304,46 @@ fn learned_belief(
     stats: &mut jumble_ipc::StatsReporter,
 ) -> Result<Belief, String> {
     let frame_id = work.header.frame_id;
+    let request = LearnedRequest {
+        history: work.history,
+        seed: frame_id,
+        deadline,
+    };
+    let (mut belief, timings) = learned_belief_of(work.frame, out, config, grasp, &request)?;
+    for (stage, ms) in [
+        ("mcmc", timings.mcmc_ms),
+        ("conditioning", timings.condition_ms),
+        ("hallucination", timings.hallucinate_ms),
+    ] {
+        stats.record_ns(frame_id, stage, (ms * 1e6) as u64, 0.0);
+    }
+    let report = &mut belief.report;
+    report.elapsed_ms = work.budget.elapsed_ms() as f32;
+    report.deadline_missed |= report.elapsed_ms as f64 > config.budget_ms;
+    Ok(belief)
+}
+
+/// What the learned belief of a frame depends on besides the frame and its oversegmentation.
+pub struct LearnedRequest<'a> {
+    /// This episode's grasp history (empty for a single frame).
+    pub history: &'a [HistoryEntry],
+    /// The MCMC's seed (the sampler uses the frame id).
+    pub seed: u64,
+    /// The MCMC stops here with what it has.
+    pub deadline: std::time::Instant,
+}
+
+/// Learned perception without a process around it (the sampler loop and `jumble perceive` both
+/// call this): the oversegmentation's patches, the pair model's probabilities, and the MCMC's
+/// particles conditioned on the grasp history. The report's `elapsed_ms` is the belief
+/// sampling's own time; the caller knows when its budget started.
+pub fn learned_belief_of(
+    frame: &CameraFrame,
+    out: jumble_perception::PerceptionOutput,
+    config: &SamplerConfig,
+    grasp: &jumble_grasp::GraspModelConfig,
+    request: &LearnedRequest,
+) -> Result<(Belief, belief::BeliefTimings), String> {
     if out.truncated {
         tracing::warn!(
             patches = out.dropped_patches,
@@ -307,7 +351,7 @@ fn learned_belief(
             "frame exceeds the belief message caps; the smallest patches were dropped"
         );
     }
-    let mut set = build_patches(work.frame, &out.patch_of_pixel, 1);
+    let mut set = build_patches(frame, &out.patch_of_pixel, 1);
     if set.patches.len() != out.n_patches() {
         return Err(format!(
             "patch renumbering mismatch: {} patches, the oversegmentation has {}",
@@ -322,32 +366,25 @@ fn learned_belief(
     }
     set.edges = out.connections.clone();
     set.dropped = out.dropped_patches;
-    let request = belief::BeliefRequest {
-        frame: work.frame,
+    let belief_request = belief::BeliefRequest {
+        frame,
         set: &set,
         pairs: &out.pair_probabilities,
-        history: work.history,
-        seed: frame_id,
-        deadline,
+        history: request.history,
+        seed: request.seed,
+        deadline: request.deadline,
     };
-    let (particles, mut report, timings) = belief::sample_belief(&request, &config.belief, grasp)
-        .map_err(|e| format!("belief sampling failed: {e:#}"))?;
-    for (stage, ms) in [
-        ("mcmc", timings.mcmc_ms),
-        ("conditioning", timings.condition_ms),
-        ("hallucination", timings.hallucinate_ms),
-    ] {
-        stats.record_ns(frame_id, stage, (ms * 1e6) as u64, 0.0);
-    }
-    report.elapsed_ms = work.budget.elapsed_ms() as f32;
-    report.deadline_missed |= report.elapsed_ms as f64 > config.budget_ms;
-    Ok(Belief {
+    let (particles, report, timings) =
+        belief::sample_belief(&belief_request, &config.belief, grasp)
+            .map_err(|e| format!("belief sampling failed: {e:#}"))?;
+    let belief = Belief {
         set,
         pairs: out.pair_probabilities,
         particles,
         report,
         mode: PerceptionMode::Learned,
-    })
+    };
+    Ok((belief, timings))
 }
 
 /// P(same object) of patches `i` and `j` in a packed pair array.

@@ -46,6 +46,36 @@ pub fn publish_belief(
     Ok(Ok(()))
 }
 
+/// One belief laid out as the `belief/particles` message, in memory (for pictures and tools
+/// that read a belief without the shared memory).
+pub struct EncodedBelief {
+    pub header: BeliefHeader,
+    /// The payload in 16-byte aligned storage (the sections' alignment).
+    storage: Vec<u128>,
+    len: usize,
+}
+
+impl EncodedBelief {
+    /// The payload bytes, as [`jumble_types::belief::BeliefView::parse`] takes them.
+    pub fn bytes(&self) -> &[u8] {
+        &bytemuck::cast_slice::<u128, u8>(&self.storage)[..self.len]
+    }
+}
+
+/// Lay `belief` of `frame` out exactly as [`publish_belief`] would send it; a belief beyond the
+/// wire caps (or inconsistent) is refused the same way.
+pub fn encode_belief(frame: &CameraHeader, belief: &Belief) -> Result<EncodedBelief, BeliefError> {
+    let layout = Layout::of(belief)?;
+    let mut storage = vec![0u128; layout.bytes.div_ceil(16)];
+    let payload = &mut bytemuck::cast_slice_mut::<u128, u8>(&mut storage)[..layout.bytes];
+    layout.write(belief, payload)?;
+    Ok(EncodedBelief {
+        header: header(frame, belief, &layout),
+        storage,
+        len: layout.bytes,
+    })
+}
+
 /// The section table of one belief message, and what it holds.
 struct Layout {
     counts: BeliefCounts,
