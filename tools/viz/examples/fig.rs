@@ -8,7 +8,7 @@ use jumble_types::messages::Grasp;
 use jumble_types::{Intrinsics, PointXYZRGB, Pose};
 use jumble_viz::synthetic::{Rect, RectBelief};
 use jumble_viz::{
-    camera_image, draw_belief, draw_grasp, draw_hypothesis_ids, draw_patch_ids, draw_patches,
+    Zoom, camera_image, draw_belief, draw_grasp, draw_hypothesis_ids, draw_patch_ids, draw_patches,
     hstack, save_png, vstack,
 };
 
@@ -85,10 +85,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let view = belief.view();
 
     let camera = camera_image(W, H, &points)?;
+    let whole = Zoom::identity(W, H);
 
     let mut patch_panel = camera.clone();
-    draw_patches(&mut patch_panel, &view)?;
-    draw_patch_ids(&mut patch_panel, &view)?;
+    draw_patches(&mut patch_panel, &view, &whole)?;
+    draw_patch_ids(&mut patch_panel, &view, &whole)?;
 
     // Camera x = world x, camera y = -world y, camera z = -world z, 1 m above the table.
     let world_from_camera = Pose::from_rotation_translation(
@@ -106,14 +107,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         grasp_z: z,
     };
     let mut best_panel = camera.clone();
-    draw_belief(&mut best_panel, &view, 0)?;
-    draw_hypothesis_ids(&mut best_panel, &view, 0)?;
+    draw_belief(&mut best_panel, &view, 0, &whole)?;
+    draw_hypothesis_ids(&mut best_panel, &view, 0, &whole)?;
     draw_grasp(&mut best_panel, &grasp, &k, &world_from_camera)
         .ok_or("the grasp does not project into the camera")?;
 
     let mut other_panel = camera.clone();
-    draw_belief(&mut other_panel, &view, 1)?;
-    draw_hypothesis_ids(&mut other_panel, &view, 1)?;
+    draw_belief(&mut other_panel, &view, 1, &whole)?;
+    draw_hypothesis_ids(&mut other_panel, &view, 1, &whole)?;
 
     let top = hstack(&camera, &patch_panel);
     let bottom = hstack(&best_panel, &other_panel);

@@ -6,7 +6,14 @@
 //!   most likely composition outlined (Fig. 11).
 //! * [`draw_belief`]: the object hypotheses of one particle outlined, one colour each
 //!   (Fig. 13).
-//! * [`draw_patch_ids`] / [`draw_hypothesis_ids`]: small numbers (a built-in 3x5 pixel font).
+//! * [`draw_composition`]: one composition's hypotheses filled and outlined.
+//! * [`draw_connections`]: the possible direct connections between patches, coloured by their
+//!   pair probability ([`probability_colour`], [`probability_legend`]).
+//! * [`draw_patch_ids`] / [`draw_hypothesis_ids`]: small numbers; [`text`]: captions (a
+//!   built-in 3x5 pixel font).
+//! * [`Zoom`]: every drawing is made on the workspace's part of the image, cropped and enlarged
+//!   (or on the whole image with [`Zoom::identity`]); ids and lines are drawn at the enlarged
+//!   size, so they stay sharp and legible.
 //! * [`draw_grasp`]: the black finger line and the two fingers of a top grasp (Fig. 7).
 //! * [`hstack`], [`vstack`], [`save_png`].
 //! * [`synthetic::RectBelief`]: a belief made of pixel rectangles, for pictures and tests
@@ -16,8 +23,14 @@
 //! grasp that projects far outside it or behind the camera -- everything is clipped or skipped.
 
 pub mod synthetic;
+pub mod text;
+pub mod zoom;
 
-use image::{Rgb, RgbImage};
+/// The picture type of every drawing (re-exported so that callers need not depend on `image`).
+pub use image::{Rgb, RgbImage};
+pub use text::{draw_number, draw_text, with_caption};
+pub use zoom::Zoom;
+
 use jumble_types::belief::BeliefView;
 use jumble_types::messages::Grasp;
 use jumble_types::{Intrinsics, PointXYZRGB, Pose};
@@ -28,6 +41,9 @@ pub const NO_RETURN: Rgb<u8> = Rgb([40, 40, 40]);
 
 /// Opacity of the patch fill in [`draw_patches`].
 pub const PATCH_ALPHA: f32 = 0.55;
+
+/// Font scale of the ids written on patches and hypotheses (3x5 cells of this many pixels).
+pub const ID_SCALE: u32 = 2;
 
 #[derive(Debug, thiserror::Error)]
 pub enum VizError {
@@ -48,6 +64,15 @@ pub enum VizError {
         view_width: u32,
         view_height: u32,
     },
+    #[error("the picture is {width} x {height} but the zoom makes {zoom_width} x {zoom_height}")]
+    ZoomMismatch {
+        width: u32,
+        height: u32,
+        zoom_width: u32,
+        zoom_height: u32,
+    },
+    #[error("{got} hypothesis labels for {patches} patches")]
+    LabelCount { got: usize, patches: usize },
     #[error("particle {particle} does not exist (the belief has {count})")]
     NoSuchParticle { particle: usize, count: usize },
     #[error("{}: cannot write PNG: {source}", path.display())]
@@ -114,14 +139,24 @@ pub fn camera_image(width: u32, height: u32, points: &[PointXYZRGB]) -> Result<R
     Ok(img)
 }
 
-fn check_size(img: &RgbImage, view: &BeliefView) -> Result<(), VizError> {
+/// Checks that `view` is a belief of the zoom's native image and `img` the zoomed picture.
+fn check_size(img: &RgbImage, view: &BeliefView, zoom: &Zoom) -> Result<(), VizError> {
     let (w, h) = (view.header.width, view.header.height);
-    if img.dimensions() != (w, h) {
+    if (zoom.native_width, zoom.native_height) != (w, h) {
         return Err(VizError::SizeMismatch {
-            image_width: img.width(),
-            image_height: img.height(),
+            image_width: zoom.native_width,
+            image_height: zoom.native_height,
             view_width: w,
             view_height: h,
+        });
+    }
+    let (zw, zh) = zoom.size();
+    if img.dimensions() != (zw, zh) {
+        return Err(VizError::ZoomMismatch {
+            width: img.width(),
+            height: img.height(),
+            zoom_width: zw,
+            zoom_height: zh,
         });
     }
     Ok(())
@@ -146,6 +181,12 @@ fn owner_image(view: &BeliefView, n_pixels: usize, owner: impl Fn(usize) -> u32)
     owners
 }
 
+/// [`owner_image`] cropped and enlarged as the picture is.
+fn zoomed_owners(view: &BeliefView, zoom: &Zoom, owner: impl Fn(usize) -> u32) -> Vec<u32> {
+    let n_pixels = zoom.native_width as usize * zoom.native_height as usize;
+    zoom.map(&owner_image(view, n_pixels, owner), NONE)
+}
+
 /// Hypothesis labels of particle `k`, checked against the view (never panics).
 fn particle_labels<'a>(view: &BeliefView<'a>, particle: usize) -> Result<&'a [u16], VizError> {
     let n = view.patches.len();
@@ -160,13 +201,19 @@ fn particle_labels<'a>(view: &BeliefView<'a>, particle: usize) -> Result<&'a [u1
         .ok_or(no_such)
 }
 
-fn hypothesis_owners(
+/// Per-pixel hypothesis of `labels` (one per patch) in the zoomed picture.
+fn composition_owners(
     view: &BeliefView,
-    particle: usize,
-    n_pixels: usize,
+    labels: &[u16],
+    zoom: &Zoom,
 ) -> Result<Vec<u32>, VizError> {
-    let labels = particle_labels(view, particle)?;
-    Ok(owner_image(view, n_pixels, |i| u32::from(labels[i])))
+    if labels.len() != view.patches.len() {
+        return Err(VizError::LabelCount {
+            got: labels.len(),
+            patches: view.patches.len(),
+        });
+    }
+    Ok(zoomed_owners(view, zoom, |i| u32::from(labels[i])))
 }
 
 /// Pixels of a region whose 4-neighbourhood leaves the region, thickened by one pixel inwards
@@ -205,9 +252,33 @@ fn draw_outlines(img: &mut RgbImage, owners: &[u32], colour: impl Fn(u32) -> Rgb
 }
 
 /// Outline every object hypothesis of `particle`, one [`palette`] colour per hypothesis.
-pub fn draw_belief(img: &mut RgbImage, view: &BeliefView, particle: usize) -> Result<(), VizError> {
-    check_size(img, view)?;
-    let owners = hypothesis_owners(view, particle, img.len() / 3)?;
+pub fn draw_belief(
+    img: &mut RgbImage,
+    view: &BeliefView,
+    particle: usize,
+    zoom: &Zoom,
+) -> Result<(), VizError> {
+    check_size(img, view, zoom)?;
+    let owners = composition_owners(view, particle_labels(view, particle)?, zoom)?;
+    draw_outlines(img, &owners, |h| palette(h as usize));
+    Ok(())
+}
+
+/// One composition (`labels`: the hypothesis of every patch): each hypothesis filled with its
+/// [`palette`] colour blended over the picture, and outlined in it.
+pub fn draw_composition(
+    img: &mut RgbImage,
+    view: &BeliefView,
+    labels: &[u16],
+    zoom: &Zoom,
+) -> Result<(), VizError> {
+    check_size(img, view, zoom)?;
+    let owners = composition_owners(view, labels, zoom)?;
+    for (pixel, &owner) in img.pixels_mut().zip(&owners) {
+        if owner != NONE {
+            *pixel = blend(*pixel, palette(owner as usize), PATCH_ALPHA);
+        }
+    }
     draw_outlines(img, &owners, |h| palette(h as usize));
     Ok(())
 }
@@ -223,20 +294,16 @@ fn blend(under: Rgb<u8>, over: Rgb<u8>, alpha: f32) -> Rgb<u8> {
 
 /// Fill every patch with its own colour blended over the image, and outline the most likely
 /// composition (`header.best_particle`) in white.
-pub fn draw_patches(img: &mut RgbImage, view: &BeliefView) -> Result<(), VizError> {
-    check_size(img, view)?;
-    let n_pixels = img.len() / 3;
+pub fn draw_patches(img: &mut RgbImage, view: &BeliefView, zoom: &Zoom) -> Result<(), VizError> {
+    check_size(img, view, zoom)?;
     // Resolve the best composition first so that a bad view leaves the image untouched.
     let best_owners = if view.particles.is_empty() {
         None
     } else {
-        Some(hypothesis_owners(
-            view,
-            view.header.best_particle as usize,
-            n_pixels,
-        )?)
+        let labels = particle_labels(view, view.header.best_particle as usize)?;
+        Some(composition_owners(view, labels, zoom)?)
     };
-    let patch_owners = owner_image(view, n_pixels, |i| i as u32);
+    let patch_owners = zoomed_owners(view, zoom, |i| i as u32);
     for (pixel, &owner) in img.pixels_mut().zip(&patch_owners) {
         if owner != NONE {
             // Offset into the palette so patch colours differ from hypothesis colours.
@@ -249,61 +316,89 @@ pub fn draw_patches(img: &mut RgbImage, view: &BeliefView) -> Result<(), VizErro
     Ok(())
 }
 
-/// 3x5 bitmaps of the digits 0-9, one row per entry, the top bit of 3 is the left column.
-const DIGITS: [[u8; 5]; 10] = [
-    [0b111, 0b101, 0b101, 0b101, 0b111],
-    [0b010, 0b110, 0b010, 0b010, 0b111],
-    [0b111, 0b001, 0b111, 0b100, 0b111],
-    [0b111, 0b001, 0b111, 0b001, 0b111],
-    [0b101, 0b101, 0b111, 0b001, 0b001],
-    [0b111, 0b100, 0b111, 0b001, 0b111],
-    [0b111, 0b100, 0b111, 0b101, 0b111],
-    [0b111, 0b001, 0b010, 0b010, 0b010],
-    [0b111, 0b101, 0b111, 0b101, 0b111],
-    [0b111, 0b101, 0b111, 0b001, 0b111],
-];
-
-fn put_clipped(img: &mut RgbImage, x: i64, y: i64, colour: Rgb<u8>) {
-    if x >= 0 && y >= 0 && x < img.width() as i64 && y < img.height() as i64 {
-        img.put_pixel(x as u32, y as u32, colour);
-    }
+/// The colour of a pair probability: blue (0, surely two objects) through magenta to red (1,
+/// surely one object).
+pub fn probability_colour(p: f32) -> Rgb<u8> {
+    let p = if p.is_finite() {
+        p.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let low = [40.0, 110.0, 255.0];
+    let high = [255.0, 40.0, 40.0];
+    let mix = |k: usize| (low[k] + (high[k] - low[k]) * p).round() as u8;
+    Rgb([mix(0), mix(1), mix(2)])
 }
 
-/// Draw `number` centred at pixel (`cx`, `cy`) in the 3x5 font scaled by `scale`, white on a
-/// black box so it reads on any background; clipped to the image.
-pub fn draw_number(img: &mut RgbImage, number: u32, cx: i64, cy: i64, scale: u32) {
-    let scale = i64::from(scale.max(1));
-    let text = number.to_string();
-    let n = text.len() as i64;
-    // Glyphs are 3 wide with 1 column between them, plus a 1-pixel margin all round.
-    let box_w = (4 * n + 1) * scale;
-    let box_h = 7 * scale;
-    let (x0, y0) = (cx - box_w / 2, cy - box_h / 2);
-    for y in 0..box_h {
-        for x in 0..box_w {
-            put_clipped(img, x0 + x, y0 + y, Rgb([0, 0, 0]));
-        }
-    }
-    for (k, digit) in text.bytes().enumerate() {
-        let glyph = &DIGITS[usize::from(digit - b'0')];
-        let gx = x0 + (1 + 4 * k as i64) * scale;
-        for (row, bits) in glyph.iter().enumerate() {
-            for col in 0..3 {
-                if bits & (0b100 >> col) != 0 {
-                    for sy in 0..scale {
-                        for sx in 0..scale {
-                            put_clipped(
-                                img,
-                                gx + col * scale + sx,
-                                y0 + (1 + row as i64) * scale + sy,
-                                Rgb([255, 255, 255]),
-                            );
-                        }
-                    }
-                }
+/// A bar of [`probability_colour`] from 0 (left) to 1 (right), with its scale written below.
+pub fn probability_legend(width: u32, scale: u32) -> RgbImage {
+    let bar_h = 6 * scale.max(1);
+    let mut bar = RgbImage::from_fn(width.max(2), bar_h, |x, _| {
+        probability_colour(x as f32 / (width.max(2) - 1) as f32)
+    });
+    let (_, text_h) = text::text_size("", scale);
+    bar = vstack(
+        &bar,
+        &RgbImage::from_pixel(bar.width(), text_h, Rgb([0, 0, 0])),
+    );
+    let right = "1 SAME";
+    let (right_w, _) = text::text_size(right, scale);
+    text::draw_text(&mut bar, "0 APART", 0, i64::from(bar_h), scale);
+    let right_x = i64::from(bar.width()) - i64::from(right_w);
+    text::draw_text(&mut bar, right, right_x, i64::from(bar_h), scale);
+    bar
+}
+
+/// Half-widths (pixels) of a connection's black rim and coloured core.
+const CONNECTION_RIM: f64 = 3.0;
+const CONNECTION_CORE: f64 = 2.0;
+
+/// The possible direct connections (`view.edges`) as lines between the patches' label
+/// positions, coloured by the pair probability ([`probability_colour`]); the likelier ones are
+/// drawn last, on top. Edges naming a patch that does not exist are skipped.
+pub fn draw_connections(
+    img: &mut RgbImage,
+    view: &BeliefView,
+    zoom: &Zoom,
+) -> Result<(), VizError> {
+    check_size(img, view, zoom)?;
+    let n = view.patches.len();
+    let owners = zoomed_owners(view, zoom, |i| i as u32);
+    let at = label_positions(&owners, img.width() as usize, n);
+    type Line = (f32, (i64, i64), (i64, i64));
+    let mut lines: Vec<Line> = view
+        .edges
+        .iter()
+        .filter_map(|e| {
+            let (a, b) = (usize::from(e.a), usize::from(e.b));
+            if a == b || a >= n || b >= n {
+                return None;
             }
+            let p = *view.pairs.get(jumble_types::belief::pair_index(n, a, b))?;
+            Some((p, (*at.get(a)?)?, (*at.get(b)?)?))
+        })
+        .collect();
+    lines.sort_by(|x, y| x.0.total_cmp(&y.0));
+    for (p, a, b) in lines {
+        let (a, b) = ((a.0 as f64, a.1 as f64), (b.0 as f64, b.1 as f64));
+        let (ex, ey) = (b.0 - a.0, b.1 - a.1);
+        let len = (ex * ex + ey * ey).sqrt();
+        if len < 1e-9 {
+            continue;
         }
+        let d = (ex / len, ey / len);
+        let mid = ((a.0 + b.0) / 2.0, (a.1 + b.1) / 2.0);
+        fill_oriented_rect(img, mid, d, len / 2.0, CONNECTION_RIM, Rgb([0, 0, 0]));
+        fill_oriented_rect(
+            img,
+            mid,
+            d,
+            len / 2.0,
+            CONNECTION_CORE,
+            probability_colour(p),
+        );
     }
+    Ok(())
 }
 
 /// Where to write each owner id `0..count`: the owned pixel nearest to the owner's mean pixel
@@ -337,16 +432,16 @@ fn label_positions(owners: &[u32], width: usize, count: usize) -> Vec<Option<(i6
 }
 
 /// Write each patch's index on the patch, near its centroid.
-pub fn draw_patch_ids(img: &mut RgbImage, view: &BeliefView) -> Result<(), VizError> {
-    check_size(img, view)?;
-    let owners = owner_image(view, img.len() / 3, |i| i as u32);
+pub fn draw_patch_ids(img: &mut RgbImage, view: &BeliefView, zoom: &Zoom) -> Result<(), VizError> {
+    check_size(img, view, zoom)?;
+    let owners = zoomed_owners(view, zoom, |i| i as u32);
     let w = img.width() as usize;
     for (id, c) in label_positions(&owners, w, view.patches.len())
         .into_iter()
         .enumerate()
     {
         if let Some((x, y)) = c {
-            draw_number(img, id as u32, x, y, 2);
+            draw_number(img, id as u32, x, y, ID_SCALE);
         }
     }
     Ok(())
@@ -357,14 +452,15 @@ pub fn draw_hypothesis_ids(
     img: &mut RgbImage,
     view: &BeliefView,
     particle: usize,
+    zoom: &Zoom,
 ) -> Result<(), VizError> {
-    check_size(img, view)?;
-    let owners = hypothesis_owners(view, particle, img.len() / 3)?;
+    check_size(img, view, zoom)?;
+    let owners = composition_owners(view, particle_labels(view, particle)?, zoom)?;
     let count = usize::from(view.particles[particle].n_hypotheses);
     let w = img.width() as usize;
     for (id, c) in label_positions(&owners, w, count).into_iter().enumerate() {
         if let Some((x, y)) = c {
-            draw_number(img, id as u32, x, y, 2);
+            draw_number(img, id as u32, x, y, ID_SCALE);
         }
     }
     Ok(())
@@ -522,8 +618,13 @@ pub fn save_png(img: &RgbImage, path: impl AsRef<Path>) -> Result<(), VizError> 
 mod tests {
     use super::*;
     use crate::synthetic::RectBelief;
+    use jumble_types::belief::EdgeRecord;
 
     const GREY: Rgb<u8> = Rgb([128, 128, 128]);
+
+    fn whole(view: &BeliefView) -> Zoom {
+        Zoom::identity(view.header.width, view.header.height)
+    }
 
     /// Left block = patch 0, right block split into top (1) and bottom (2).
     fn two_blocks(compositions: &[&[u16]]) -> RectBelief {
@@ -557,7 +658,7 @@ mod tests {
         // Particle 0: left = hypothesis 0, right two patches = hypothesis 1.
         let s = two_blocks(&[&[0, 1, 1], &[0, 1, 2]]);
         let mut img = RgbImage::from_pixel(20, 10, GREY);
-        draw_belief(&mut img, &s.view(), 0).unwrap();
+        draw_belief(&mut img, &s.view(), 0, &whole(&s.view())).unwrap();
         for (u, v, pixel) in img.enumerate_pixels() {
             let want = match u {
                 8 | 9 => palette(0),
@@ -568,7 +669,7 @@ mod tests {
         }
         // Particle 1 splits the right block: its horizontal border appears too, 2 px per side.
         let mut img = RgbImage::from_pixel(20, 10, GREY);
-        draw_belief(&mut img, &s.view(), 1).unwrap();
+        draw_belief(&mut img, &s.view(), 1, &whole(&s.view())).unwrap();
         for v in 0..10 {
             let want = match v {
                 3 | 4 => palette(1),
@@ -586,7 +687,7 @@ mod tests {
         // One patch in the middle of empty pixels: a closed 2-px outline inside it.
         let s = RectBelief::new(12, 12, &[(3, 3, 9, 9)], &[&[0]]);
         let mut img = RgbImage::from_pixel(12, 12, GREY);
-        draw_belief(&mut img, &s.view(), 0).unwrap();
+        draw_belief(&mut img, &s.view(), 0, &whole(&s.view())).unwrap();
         for (u, v, pixel) in img.enumerate_pixels() {
             let inside = (3..9).contains(&u) && (3..9).contains(&v);
             let interior = (5..7).contains(&u) && (5..7).contains(&v);
@@ -600,7 +701,7 @@ mod tests {
         // A patch covering the whole image has no border at all.
         let s = RectBelief::new(6, 4, &[(0, 0, 6, 4)], &[&[0]]);
         let mut img = RgbImage::from_pixel(6, 4, GREY);
-        draw_belief(&mut img, &s.view(), 0).unwrap();
+        draw_belief(&mut img, &s.view(), 0, &whole(&s.view())).unwrap();
         assert!(img.pixels().all(|p| *p == GREY));
     }
 
@@ -609,7 +710,7 @@ mod tests {
         let mut s = two_blocks(&[&[0, 1, 2], &[0, 1, 1]]);
         s.header.best_particle = 1;
         let mut img = RgbImage::from_pixel(20, 10, GREY);
-        draw_patches(&mut img, &s.view()).unwrap();
+        draw_patches(&mut img, &s.view(), &whole(&s.view())).unwrap();
         let white = Rgb([255, 255, 255]);
         // Interior of patch 1 and 2: blended fill, distinct; border between them not outlined
         // (same hypothesis in the best particle).
@@ -629,31 +730,81 @@ mod tests {
     fn bad_requests_are_errors_not_panics() {
         let s = two_blocks(&[&[0, 1, 1]]);
         let mut small = RgbImage::new(10, 10);
-        let e = draw_belief(&mut small, &s.view(), 0)
+        let e = draw_belief(&mut small, &s.view(), 0, &whole(&s.view()))
+            .unwrap_err()
+            .to_string();
+        assert_eq!(e, "the picture is 10 x 10 but the zoom makes 20 x 10");
+        let e = draw_belief(&mut small, &s.view(), 0, &Zoom::identity(10, 10))
             .unwrap_err()
             .to_string();
         assert!(e.contains("10 x 10 but the belief is for a 20 x 10"), "{e}");
         let mut img = RgbImage::new(20, 10);
-        let e = draw_belief(&mut img, &s.view(), 3).unwrap_err().to_string();
+        let e = draw_belief(&mut img, &s.view(), 3, &whole(&s.view()))
+            .unwrap_err()
+            .to_string();
         assert_eq!(e, "particle 3 does not exist (the belief has 1)");
-        assert!(draw_hypothesis_ids(&mut img, &s.view(), 1).is_err());
+        assert!(draw_hypothesis_ids(&mut img, &s.view(), 1, &whole(&s.view())).is_err());
 
         // A corrupt (unvalidated) view: pixels and point ranges out of bounds, short labels.
         let mut s = two_blocks(&[&[0, 1, 1]]);
         s.points[0].pixel = 1_000_000;
         s.patches[2].point_count = 10_000;
         s.patches[1].point_start = u32::MAX;
-        draw_belief(&mut img, &s.view(), 0).unwrap();
-        draw_patches(&mut img, &s.view()).unwrap();
-        draw_patch_ids(&mut img, &s.view()).unwrap();
+        draw_belief(&mut img, &s.view(), 0, &whole(&s.view())).unwrap();
+        draw_patches(&mut img, &s.view(), &whole(&s.view())).unwrap();
+        draw_patch_ids(&mut img, &s.view(), &whole(&s.view())).unwrap();
         s.labels.pop();
-        assert!(draw_belief(&mut img, &s.view(), 0).is_err());
+        assert!(draw_belief(&mut img, &s.view(), 0, &whole(&s.view())).is_err());
         // A best particle out of range: an error, and nothing drawn.
         let mut s = two_blocks(&[&[0, 1, 1]]);
         s.header.best_particle = 5;
         let mut img = RgbImage::from_pixel(20, 10, GREY);
-        assert!(draw_patches(&mut img, &s.view()).is_err());
+        assert!(draw_patches(&mut img, &s.view(), &whole(&s.view())).is_err());
         assert!(img.pixels().all(|p| *p == GREY));
+    }
+
+    #[test]
+    fn a_composition_is_filled_and_outlined_per_hypothesis() {
+        let s = two_blocks(&[&[0, 1, 2]]);
+        let mut img = RgbImage::from_pixel(20, 10, GREY);
+        draw_composition(&mut img, &s.view(), &[0, 1, 1], &whole(&s.view())).unwrap();
+        assert_eq!(*img.get_pixel(4, 4), blend(GREY, palette(0), PATCH_ALPHA));
+        assert_eq!(*img.get_pixel(15, 4), blend(GREY, palette(1), PATCH_ALPHA));
+        // Patches 1 and 2 are one object: no border between them, one with patch 0.
+        assert_eq!(*img.get_pixel(15, 5), *img.get_pixel(15, 4));
+        assert_eq!(*img.get_pixel(10, 4), palette(1));
+        assert_eq!(*img.get_pixel(9, 4), palette(0));
+        let e = draw_composition(&mut img, &s.view(), &[0, 1], &whole(&s.view()));
+        assert_eq!(
+            e.unwrap_err().to_string(),
+            "2 hypothesis labels for 3 patches"
+        );
+    }
+
+    #[test]
+    fn connections_join_patches_in_the_colour_of_their_probability() {
+        let s = two_blocks(&[&[0, 1, 2]]);
+        // Pairs (0, 1), (0, 2), (1, 2); an edge to a patch that does not exist is skipped.
+        let pairs = [0.9, 0.5, 0.1];
+        let edges = [
+            EdgeRecord { a: 0, b: 1 },
+            EdgeRecord { a: 1, b: 2 },
+            EdgeRecord { a: 1, b: 7 },
+        ];
+        let mut view = s.view();
+        view.pairs = &pairs;
+        view.edges = &edges;
+        let mut img = RgbImage::from_pixel(20, 10, GREY);
+        draw_connections(&mut img, &view, &whole(&view)).unwrap();
+        // From patch 0's label position (4, 4) to patch 1's (14, 2), and down to (14, 7).
+        assert_eq!(*img.get_pixel(9, 3), probability_colour(0.9));
+        assert_eq!(*img.get_pixel(14, 6), probability_colour(0.1));
+        assert_eq!(*img.get_pixel(2, 9), GREY);
+        assert_ne!(probability_colour(0.0), probability_colour(1.0));
+        assert_eq!(probability_colour(f32::NAN), probability_colour(0.0));
+        let legend = probability_legend(100, 1);
+        assert_eq!(*legend.get_pixel(0, 0), probability_colour(0.0));
+        assert_eq!(*legend.get_pixel(99, 0), probability_colour(1.0));
     }
 
     fn synthetic_camera() -> (Intrinsics, RgbImage) {
@@ -742,7 +893,7 @@ mod tests {
         // Hypothesis 0 is two separate blocks: its mean pixel (9, 4) is outside it.
         let s = RectBelief::new(40, 10, &[(0, 0, 4, 10), (36, 0, 40, 10)], &[&[0, 0]]);
         let mut img = RgbImage::from_pixel(40, 10, GREY);
-        draw_hypothesis_ids(&mut img, &s.view(), 0).unwrap();
+        draw_hypothesis_ids(&mut img, &s.view(), 0, &whole(&s.view())).unwrap();
         // The number's 10 x 14 box is centred on (3, 4), the owned pixel nearest to the mean:
         // its right margin is column 7; nothing is drawn at the mean or on the far block.
         let black = Rgb([0, 0, 0]);
@@ -752,17 +903,6 @@ mod tests {
         assert_eq!(*img.get_pixel(8, 4), GREY);
         assert_eq!(*img.get_pixel(19, 4), GREY);
         assert_eq!(*img.get_pixel(37, 4), GREY);
-    }
-
-    #[test]
-    fn numbers_use_the_bitmap_font() {
-        let mut img = RgbImage::from_pixel(30, 20, GREY);
-        draw_number(&mut img, 8, 15, 10, 2);
-        let white = img.pixels().filter(|p| **p == Rgb([255, 255, 255])).count();
-        // The glyph 8 has 13 lit cells, each 2x2.
-        assert_eq!(white, 13 * 4);
-        let black = img.pixels().filter(|p| **p == Rgb([0, 0, 0])).count();
-        assert_eq!(black + white, 10 * 14);
     }
 
     #[test]

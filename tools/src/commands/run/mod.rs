@@ -4,9 +4,11 @@
 //! - [`launcher`]: the processes, their supervisor, the shared-memory clean-up.
 //! - [`episode`]: the per-episode loop (ask the world for a scene, follow the history).
 //! - [`rundir`]: what lands in the run directory (steps, pictures, summary, merged trace).
+//! - [`pictures`]: the step pictures of `frames/`.
 
 mod episode;
 mod launcher;
+pub(crate) mod pictures;
 mod rundir;
 
 use crate::config::{JumbleConfig, TaskArg};

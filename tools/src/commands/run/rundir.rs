@@ -3,14 +3,15 @@
 //! from the processes' traces in `trace/`. The processes write `logs/` and their own state.
 
 use super::episode::{EpisodeResult, mean_reward};
+pub use super::pictures::Recent;
+use super::pictures::draw_step;
 use crate::config::JumbleConfig;
 use crate::error::CliError;
 use anyhow::Context;
-use jumble_types::belief::{BeliefHeader, BeliefView, PerceptionMode};
-use jumble_types::messages::{CameraHeader, HistoryEntry, PlanAction, StageSample};
-use jumble_types::{Destination, GraspStatus, PointXYZRGB};
+use jumble_types::messages::{HistoryEntry, StageSample};
+use jumble_types::{Destination, GraspStatus};
 use serde_json::{Value, json};
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -159,87 +160,6 @@ fn step_line(entry: &HistoryEntry, stages: &[StageSample]) -> Value {
         "latency_ms": latency,
         "deadline_missed": missed,
     })
-}
-
-/// The frames, beliefs and actions of the last few frames, kept to draw the step pictures.
-#[derive(Default)]
-pub struct Recent {
-    frames: VecDeque<(CameraHeader, Vec<PointXYZRGB>)>,
-    /// The belief bytes in 16-byte aligned storage (the belief sections' alignment), and
-    /// their length.
-    beliefs: VecDeque<(BeliefHeader, Vec<u128>, usize)>,
-    actions: VecDeque<PlanAction>,
-}
-
-const RECENT: usize = 4;
-
-fn push<T>(q: &mut VecDeque<T>, v: T) {
-    if q.len() == RECENT {
-        q.pop_front();
-    }
-    q.push_back(v);
-}
-
-impl Recent {
-    pub fn frame(&mut self, header: CameraHeader, points: &[PointXYZRGB]) {
-        push(&mut self.frames, (header, points.to_vec()));
-    }
-
-    pub fn belief(&mut self, header: BeliefHeader, bytes: &[u8]) {
-        let mut buf = vec![0u128; bytes.len().div_ceil(16)];
-        bytemuck::cast_slice_mut::<u128, u8>(&mut buf)[..bytes.len()].copy_from_slice(bytes);
-        push(&mut self.beliefs, (header, buf, bytes.len()));
-    }
-
-    pub fn action(&mut self, action: PlanAction) {
-        push(&mut self.actions, action);
-    }
-}
-
-/// The camera image with the best composition and the grasp drawn; in the learned mode also
-/// the paper's Fig. 11 panel beside it: every patch coloured, the most likely composition
-/// outlined, patch ids.
-fn draw_step(recent: &Recent, entry: &HistoryEntry, path: &Path) -> anyhow::Result<()> {
-    let (header, points) = recent
-        .frames
-        .iter()
-        .find(|(h, _)| h.frame_id == entry.frame_id)
-        .context("the frame of this step was not kept")?;
-    let camera = jumble_viz::camera_image(header.width, header.height, points)?;
-    let mut img = camera.clone();
-    let mut patches_panel = None;
-    if let Some((bh, buf, len)) = recent
-        .beliefs
-        .iter()
-        .find(|(h, _, _)| h.frame_id == entry.frame_id)
-    {
-        let bytes = &bytemuck::cast_slice::<u128, u8>(buf)[..*len];
-        if let Ok(view) = BeliefView::parse(bh, bytes) {
-            jumble_viz::draw_belief(&mut img, &view, view.header.best_particle as usize)?;
-            if view.header.perception == PerceptionMode::Learned as u8 {
-                let mut panel = camera.clone();
-                jumble_viz::draw_patches(&mut panel, &view)?;
-                jumble_viz::draw_patch_ids(&mut panel, &view)?;
-                patches_panel = Some(panel);
-            }
-        }
-    }
-    let grasp = recent
-        .actions
-        .iter()
-        .find(|a| a.frame_id == entry.frame_id)
-        .map_or(entry.grasp, |a| a.grasp);
-    jumble_viz::draw_grasp(
-        &mut img,
-        &grasp,
-        &header.intrinsics,
-        &header.world_from_camera,
-    );
-    if let Some(panel) = patches_panel {
-        img = jumble_viz::hstack(&img, &panel);
-    }
-    jumble_viz::save_png(&img, path)?;
-    Ok(())
 }
 
 /// A process's Chrome trace: its name (the file stem), its start on the shared monotonic clock

@@ -1,0 +1,187 @@
+//! The step pictures of `frames/`: what the system saw and what it decided, readable by a
+//! person. Each picture is the workspace's part of the camera frame, enlarged, three times side
+//! by side -- the camera image, the most likely composition with the executed grasp, and (with
+//! learned perception) the patches with their ids and the best composition outlined -- and a
+//! caption: the step, the action and its destination, the planner's success probability, the
+//! outcome and the belief's size.
+
+use anyhow::Context;
+use jumble_types::belief::{BeliefHeader, BeliefView, PerceptionMode};
+use jumble_types::messages::{ACTION_STOP, CameraHeader, HistoryEntry, PlanAction, PolicyKind};
+use jumble_types::{Destination, GraspStatus, PointXYZRGB};
+use jumble_viz::RgbImage;
+use jumble_viz::Zoom;
+use std::collections::VecDeque;
+use std::path::Path;
+
+/// Margin (native pixels) kept around the workspace's projection.
+const WORKSPACE_MARGIN: u32 = 12;
+/// Font scale of captions.
+pub(crate) const CAPTION_SCALE: u32 = 2;
+/// Grey gap between panels, pixels.
+const GAP: u32 = 4;
+
+/// The workspace's part of a frame, enlarged (see [`Zoom::workspace`]).
+pub(crate) fn workspace_zoom(header: &CameraHeader) -> Zoom {
+    Zoom::workspace(
+        header.width,
+        header.height,
+        &header.intrinsics,
+        &header.world_from_camera,
+        &header.workspace,
+        WORKSPACE_MARGIN,
+    )
+}
+
+/// Panels side by side with a thin gap between them.
+pub(crate) fn row(panels: &[RgbImage]) -> RgbImage {
+    let mut out: Option<RgbImage> = None;
+    for panel in panels {
+        out = Some(match out {
+            None => panel.clone(),
+            Some(left) => {
+                let gap = RgbImage::from_pixel(GAP, panel.height(), jumble_viz::NO_RETURN);
+                jumble_viz::hstack(&jumble_viz::hstack(&left, &gap), panel)
+            }
+        });
+    }
+    out.unwrap_or_default()
+}
+
+/// A panel with its title written in its top-left corner.
+pub(crate) fn titled(mut panel: RgbImage, title: &str) -> RgbImage {
+    jumble_viz::draw_text(&mut panel, title, 0, 0, CAPTION_SCALE);
+    panel
+}
+
+/// The frames, beliefs and actions of the last few frames, kept to draw the step pictures.
+#[derive(Default)]
+pub struct Recent {
+    frames: VecDeque<(CameraHeader, Vec<PointXYZRGB>)>,
+    /// The belief bytes in 16-byte aligned storage (the belief sections' alignment), and
+    /// their length.
+    beliefs: VecDeque<(BeliefHeader, Vec<u128>, usize)>,
+    actions: VecDeque<PlanAction>,
+}
+
+const RECENT: usize = 4;
+
+fn push<T>(q: &mut VecDeque<T>, v: T) {
+    if q.len() == RECENT {
+        q.pop_front();
+    }
+    q.push_back(v);
+}
+
+impl Recent {
+    pub fn frame(&mut self, header: CameraHeader, points: &[PointXYZRGB]) {
+        push(&mut self.frames, (header, points.to_vec()));
+    }
+
+    pub fn belief(&mut self, header: BeliefHeader, bytes: &[u8]) {
+        let mut buf = vec![0u128; bytes.len().div_ceil(16)];
+        bytemuck::cast_slice_mut::<u128, u8>(&mut buf)[..bytes.len()].copy_from_slice(bytes);
+        push(&mut self.beliefs, (header, buf, bytes.len()));
+    }
+
+    pub fn action(&mut self, action: PlanAction) {
+        push(&mut self.actions, action);
+    }
+}
+
+/// Draw the picture of the step `entry` into `path` (see the module doc).
+pub fn draw_step(recent: &Recent, entry: &HistoryEntry, path: &Path) -> anyhow::Result<()> {
+    let (header, points) = recent
+        .frames
+        .iter()
+        .find(|(h, _)| h.frame_id == entry.frame_id)
+        .context("the frame of this step was not kept")?;
+    let zoom = workspace_zoom(header);
+    let camera = zoom.image(&jumble_viz::camera_image(
+        header.width,
+        header.height,
+        points,
+    )?);
+    let action = recent.actions.iter().find(|a| a.frame_id == entry.frame_id);
+    let mut best = camera.clone();
+    let mut patches = None;
+    let mut belief_line = "NO BELIEF KEPT FOR THIS FRAME".to_string();
+    if let Some((bh, buf, len)) = recent
+        .beliefs
+        .iter()
+        .find(|(h, _, _)| h.frame_id == entry.frame_id)
+    {
+        let bytes = &bytemuck::cast_slice::<u128, u8>(buf)[..*len];
+        if let Ok(view) = BeliefView::parse(bh, bytes) {
+            let k = view.header.best_particle as usize;
+            jumble_viz::draw_belief(&mut best, &view, k, &zoom)?;
+            jumble_viz::draw_hypothesis_ids(&mut best, &view, k, &zoom)?;
+            belief_line = belief_caption(&view);
+            if view.header.perception == PerceptionMode::Learned as u8 {
+                let mut panel = camera.clone();
+                jumble_viz::draw_patches(&mut panel, &view, &zoom)?;
+                jumble_viz::draw_patch_ids(&mut panel, &view, &zoom)?;
+                patches = Some(titled(panel, "PATCHES"));
+            }
+        }
+    }
+    let grasp = action.map_or(entry.grasp, |a| a.grasp);
+    jumble_viz::draw_grasp(
+        &mut best,
+        &grasp,
+        &zoom.intrinsics(&header.intrinsics),
+        &header.world_from_camera,
+    );
+    let mut panels = vec![titled(camera, "CAMERA"), titled(best, "BEST + GRASP")];
+    panels.extend(patches);
+    let caption = [
+        format!(
+            "EPISODE {} STEP {} FRAME {}",
+            entry.episode, entry.step, entry.frame_id
+        ),
+        action_caption(entry, action),
+        belief_line,
+    ];
+    let img = jumble_viz::with_caption(&row(&panels), &caption, CAPTION_SCALE);
+    jumble_viz::save_png(&img, path)?;
+    Ok(())
+}
+
+/// The action (from the planner when its message was kept) and its outcome.
+fn action_caption(entry: &HistoryEntry, action: Option<&PlanAction>) -> String {
+    let destination = Destination::from_code(entry.destination).map_or("?", |d| d.name());
+    let outcome = GraspStatus::from_code(entry.status).map_or("?", |s| s.name());
+    let planned = match action {
+        Some(a) if a.kind == ACTION_STOP => "STOP PLANNED".to_string(),
+        Some(a) => format!(
+            "P(SUCCESS) {:.2}, VALUE {:.2} ({})",
+            a.success_probability,
+            a.expected_value,
+            PolicyKind::from_code(a.policy).map_or("?", |p| p.name())
+        ),
+        None => "PLAN NOT KEPT".to_string(),
+    };
+    format!(
+        "GRASP TO {}, {planned}: {}, REWARD {:.2}",
+        destination.replace('_', " "),
+        outcome,
+        entry.reward
+    )
+}
+
+/// The belief's size and the weight of its most likely composition.
+fn belief_caption(view: &BeliefView) -> String {
+    let best = view
+        .particles
+        .get(view.header.best_particle as usize)
+        .map_or(0.0, |p| p.weight);
+    format!(
+        "{} PATCHES, {} COMPOSITIONS, BEST {:.2} ({} OBJECTS)",
+        view.patches.len(),
+        view.particles.len(),
+        best,
+        view.particles
+            .get(view.header.best_particle as usize)
+            .map_or(0, |p| p.n_hypotheses)
+    )
+}
