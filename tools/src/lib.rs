@@ -54,6 +54,9 @@ enum Command {
     EvalPerception(commands::eval_perception::Args),
     /// Per-stage latency table and SVG plot of a run directory.
     Latency(commands::latency::Args),
+    /// Perception and belief on recorded or real frames (PCD): patches, connections, the five
+    /// most likely compositions as pictures, and the time per stage.
+    Perceive(commands::perceive::Args),
 }
 
 pub fn main() -> ExitCode {
@@ -71,6 +74,7 @@ pub fn main() -> ExitCode {
         Command::Latency(args) => commands::latency::run(args),
         Command::TrainPairs(args) => commands::train_pairs::run(args),
         Command::EvalPerception(args) => commands::eval_perception::run(args),
+        Command::Perceive(args) => commands::perceive::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -2,6 +2,7 @@
 pub mod bench_ipc;
 pub mod eval_perception;
 pub mod latency;
+pub mod perceive;
 pub mod pomdp;
 pub mod run;
 pub mod sample;
