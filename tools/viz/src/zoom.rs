@@ -82,20 +82,53 @@ impl Zoom {
         let y0 = clip((bounds.1 - m).floor(), height);
         let x1 = clip((bounds.2 + m).ceil() + 1.0, width);
         let y1 = clip((bounds.3 + m).ceil() + 1.0, height);
-        if x1 <= x0 || y1 <= y0 {
-            return full;
+        Zoom::fit(width, height, (x0, y0, x1, y1)).unwrap_or(full)
+    }
+
+    /// The bounding box of `pixels` (row-major indices into the image; others are ignored),
+    /// grown by `margin` pixels and clipped to the image, enlarged as [`Zoom::workspace`] does;
+    /// None without a pixel in the image.
+    pub fn around(
+        width: u32,
+        height: u32,
+        pixels: impl IntoIterator<Item = u32>,
+        margin: u32,
+    ) -> Option<Zoom> {
+        let n = u64::from(width) * u64::from(height);
+        let (mut x0, mut y0, mut x1, mut y1) = (u32::MAX, u32::MAX, 0, 0);
+        for p in pixels {
+            if u64::from(p) >= n {
+                continue;
+            }
+            let (x, y) = (p % width, p / width);
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x + 1), y1.max(y + 1));
+        }
+        let grown = (
+            x0.saturating_sub(margin),
+            y0.saturating_sub(margin),
+            x1.saturating_add(margin).min(width),
+            y1.saturating_add(margin).min(height),
+        );
+        Zoom::fit(width, height, grown)
+    }
+
+    /// The crop `(x0, y0, x1, y1)` (half-open, inside the image), enlarged by the largest
+    /// whole factor (1 to [`MAX_SCALE`]) that keeps it within the native image's size; None
+    /// for an empty crop.
+    fn fit(width: u32, height: u32, (x0, y0, x1, y1): (u32, u32, u32, u32)) -> Option<Zoom> {
+        if x1 <= x0 || y1 <= y0 || x1 > width || y1 > height {
+            return None;
         }
         let (w, h) = (x1 - x0, y1 - y0);
-        let scale = (width / w).min(height / h).clamp(1, MAX_SCALE);
-        Zoom {
+        Some(Zoom {
             native_width: width,
             native_height: height,
             x0,
             y0,
             width: w,
             height: h,
-            scale,
-        }
+            scale: (width / w).min(height / h).clamp(1, MAX_SCALE),
+        })
     }
 
     /// Size of the zoomed picture.
@@ -191,6 +224,19 @@ mod tests {
         let aside = Aabb::new([5.0, 5.0, 0.0], [6.0, 6.0, 0.1]);
         let z = Zoom::workspace(640, 480, &k, &top_down(), &aside, 10);
         assert_eq!(z, Zoom::identity(640, 480));
+    }
+
+    #[test]
+    fn a_crop_around_pixels_holds_them_all_with_the_margin() {
+        // Pixels (10, 20) and (49, 59) of a 640 x 480 image, and one index beyond the image.
+        let z = Zoom::around(640, 480, [20 * 640 + 10, 59 * 640 + 49, 640 * 480], 5).unwrap();
+        assert_eq!((z.x0, z.y0, z.width, z.height), (5, 15, 50, 50));
+        assert_eq!(z.scale, MAX_SCALE);
+        // At the image border the margin is clipped.
+        let z = Zoom::around(640, 480, [0, 640 * 480 - 1], 5).unwrap();
+        assert_eq!(z, Zoom::identity(640, 480));
+        assert_eq!(Zoom::around(640, 480, [], 5), None);
+        assert_eq!(Zoom::around(640, 480, [u32::MAX], 5), None);
     }
 
     #[test]

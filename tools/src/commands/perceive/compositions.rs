@@ -116,8 +116,8 @@ mod tests {
         let p: Vec<f64> = t.iter().map(|c| c.probability).collect();
         assert_eq!(p, [3.0 / 7.0, 2.0 / 7.0, 1.0 / 7.0]);
         assert_eq!(t[0].objects, vec![vec![0, 1, 2]]);
-        // [0 1][2] sorts before [0][1 2]: the tie goes to the canonically smaller one.
-        assert_eq!(t[2].objects, vec![vec![0, 1], vec![2]]);
+        // [0][1][2] and [0 1][2] tie; [0][1][2] sorts first ([0] < [0 1]) and is kept.
+        assert_eq!(t[2].objects, vec![vec![0], vec![1], vec![2]]);
     }
 
     #[test]

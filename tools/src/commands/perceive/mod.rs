@@ -241,7 +241,9 @@ fn check_calibration(frame: &ReplayedFrame) -> Result<(), CliError> {
     eprintln!(
         "jumble: {}: no calibration sidecar {}; using the replay defaults: Kinect v1 intrinsics \
          (fx {} fy {} cx {} cy {}), the camera frame as the world frame (z forward, y down), \
-         the workspace box {:?}..{:?} m, the table height unknown (fitted by RANSAC)",
+         the workspace box {:?}..{:?} m, the table height unknown (a RANSAC plane, horizontal \
+         in that world: a table seen at an angle is not, and few or no patches are found); \
+         write the sidecar (format {}) with the camera's calibration",
         frame.path.display(),
         sidecar.display(),
         d.intrinsics.fx,
@@ -250,6 +252,7 @@ fn check_calibration(frame: &ReplayedFrame) -> Result<(), CliError> {
         d.intrinsics.cy,
         d.workspace.min,
         d.workspace.max,
+        jumble_sensor::pcd::SIDECAR_FORMAT,
     );
     Ok(())
 }
@@ -319,7 +322,10 @@ fn table(frames: &[Value]) -> String {
             .unwrap_or("?");
         s += &format!(
             "{:<24} {:>7} {:>7} {:>5}",
-            name, f["counts"]["points"], f["counts"]["patches"], f["counts"]["edges"]
+            name,
+            f["counts"]["points"].as_u64().unwrap_or(0),
+            f["counts"]["patches"].as_u64().unwrap_or(0),
+            f["counts"]["edges"].as_u64().unwrap_or(0)
         );
         for stage in STAGES {
             s += &format!(

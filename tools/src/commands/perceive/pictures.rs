@@ -1,8 +1,9 @@
 //! The pictures of one perceived frame, cropped to the workspace and enlarged as the step
-//! pictures of `jumble run` are: `patches.png`, `connections.png`, `compositions.png`.
+//! pictures of `jumble run` are (around the pile): `patches.png`, `connections.png`,
+//! `compositions.png`.
 
 use super::compositions::Composition;
-use crate::commands::run::pictures::{CAPTION_SCALE, row, titled, workspace_zoom};
+use crate::commands::run::pictures::{CAPTION_SCALE, row, titled, zoom_of};
 use jumble_types::belief::BeliefView;
 use jumble_types::messages::CameraHeader;
 use jumble_viz::{Rgb, RgbImage, Zoom};
@@ -24,7 +25,7 @@ impl<'a> Pictures<'a> {
         view: &'a BeliefView<'a>,
         points: &[jumble_types::PointXYZRGB],
     ) -> anyhow::Result<Pictures<'a>> {
-        let zoom = workspace_zoom(header);
+        let zoom = zoom_of(header, Some(view));
         let camera = zoom.image(&jumble_viz::camera_image(
             header.width,
             header.height,
@@ -88,7 +89,7 @@ impl<'a> Pictures<'a> {
             jumble_viz::draw_composition(&mut panel, self.view, &c.labels(n), &self.zoom)?;
             jumble_viz::draw_patch_ids(&mut panel, self.view, &self.zoom)?;
             let title = format!(
-                "#{} P {:.3}, {} OBJECTS",
+                "{}) P {:.3}, {} OBJECTS",
                 k + 1,
                 c.probability,
                 c.objects.len()
@@ -103,7 +104,7 @@ impl<'a> Pictures<'a> {
                 })
                 .collect();
             caption.push(format!(
-                "#{} P {:.3}: {}",
+                "{}) P {:.3}: {}",
                 k + 1,
                 c.probability,
                 objects.join(" ")

@@ -14,23 +14,36 @@ use jumble_viz::Zoom;
 use std::collections::VecDeque;
 use std::path::Path;
 
-/// Margin (native pixels) kept around the workspace's projection.
-const WORKSPACE_MARGIN: u32 = 12;
+/// Margin (native pixels) kept around the pile (or the workspace's projection).
+const MARGIN: u32 = 24;
 /// Font scale of captions.
 pub(crate) const CAPTION_SCALE: u32 = 2;
 /// Grey gap between panels, pixels.
 const GAP: u32 = 4;
 
-/// The workspace's part of a frame, enlarged (see [`Zoom::workspace`]).
-pub(crate) fn workspace_zoom(header: &CameraHeader) -> Zoom {
-    Zoom::workspace(
-        header.width,
-        header.height,
-        &header.intrinsics,
-        &header.world_from_camera,
-        &header.workspace,
-        WORKSPACE_MARGIN,
-    )
+/// The part of a frame a person needs, enlarged: the pile -- the belief's patch points, which
+/// are the points inside the workspace above the table -- with a margin, or the workspace's
+/// projection when there is no belief or no patch. (The workspace box alone is not enough: a
+/// camera close to the table sees it fill most of the image.)
+pub(crate) fn zoom_of(header: &CameraHeader, view: Option<&BeliefView>) -> Zoom {
+    view.and_then(|v| {
+        Zoom::around(
+            header.width,
+            header.height,
+            v.points.iter().map(|p| p.pixel),
+            MARGIN,
+        )
+    })
+    .unwrap_or_else(|| {
+        Zoom::workspace(
+            header.width,
+            header.height,
+            &header.intrinsics,
+            &header.world_from_camera,
+            &header.workspace,
+            MARGIN,
+        )
+    })
 }
 
 /// Panels side by side with a thin gap between them.
@@ -96,7 +109,14 @@ pub fn draw_step(recent: &Recent, entry: &HistoryEntry, path: &Path) -> anyhow::
         .iter()
         .find(|(h, _)| h.frame_id == entry.frame_id)
         .context("the frame of this step was not kept")?;
-    let zoom = workspace_zoom(header);
+    let view = recent
+        .beliefs
+        .iter()
+        .find(|(h, _, _)| h.frame_id == entry.frame_id)
+        .and_then(|(bh, buf, len)| {
+            BeliefView::parse(bh, &bytemuck::cast_slice::<u128, u8>(buf)[..*len]).ok()
+        });
+    let zoom = zoom_of(header, view.as_ref());
     let camera = zoom.image(&jumble_viz::camera_image(
         header.width,
         header.height,
@@ -106,23 +126,16 @@ pub fn draw_step(recent: &Recent, entry: &HistoryEntry, path: &Path) -> anyhow::
     let mut best = camera.clone();
     let mut patches = None;
     let mut belief_line = "NO BELIEF KEPT FOR THIS FRAME".to_string();
-    if let Some((bh, buf, len)) = recent
-        .beliefs
-        .iter()
-        .find(|(h, _, _)| h.frame_id == entry.frame_id)
-    {
-        let bytes = &bytemuck::cast_slice::<u128, u8>(buf)[..*len];
-        if let Ok(view) = BeliefView::parse(bh, bytes) {
-            let k = view.header.best_particle as usize;
-            jumble_viz::draw_belief(&mut best, &view, k, &zoom)?;
-            jumble_viz::draw_hypothesis_ids(&mut best, &view, k, &zoom)?;
-            belief_line = belief_caption(&view);
-            if view.header.perception == PerceptionMode::Learned as u8 {
-                let mut panel = camera.clone();
-                jumble_viz::draw_patches(&mut panel, &view, &zoom)?;
-                jumble_viz::draw_patch_ids(&mut panel, &view, &zoom)?;
-                patches = Some(titled(panel, "PATCHES"));
-            }
+    if let Some(view) = &view {
+        let k = view.header.best_particle as usize;
+        jumble_viz::draw_belief(&mut best, view, k, &zoom)?;
+        jumble_viz::draw_hypothesis_ids(&mut best, view, k, &zoom)?;
+        belief_line = belief_caption(view);
+        if view.header.perception == PerceptionMode::Learned as u8 {
+            let mut panel = camera.clone();
+            jumble_viz::draw_patches(&mut panel, view, &zoom)?;
+            jumble_viz::draw_patch_ids(&mut panel, view, &zoom)?;
+            patches = Some(titled(panel, "PATCHES"));
         }
     }
     let grasp = action.map_or(entry.grasp, |a| a.grasp);
