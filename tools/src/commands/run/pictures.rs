@@ -129,7 +129,6 @@ pub fn draw_step(recent: &Recent, entry: &HistoryEntry, path: &Path) -> anyhow::
     if let Some(view) = &view {
         let k = view.header.best_particle as usize;
         jumble_viz::draw_belief(&mut best, view, k, &zoom)?;
-        jumble_viz::draw_hypothesis_ids(&mut best, view, k, &zoom)?;
         belief_line = belief_caption(view);
         if view.header.perception == PerceptionMode::Learned as u8 {
             let mut panel = camera.clone();
@@ -145,6 +144,11 @@ pub fn draw_step(recent: &Recent, entry: &HistoryEntry, path: &Path) -> anyhow::
         &zoom.intrinsics(&header.intrinsics),
         &header.world_from_camera,
     );
+    // The ids last, so that the grasp never hides one.
+    if let Some(view) = &view {
+        let k = view.header.best_particle as usize;
+        jumble_viz::draw_hypothesis_ids(&mut best, view, k, &zoom)?;
+    }
     let mut panels = vec![titled(camera, "CAMERA"), titled(best, "BEST + GRASP")];
     panels.extend(patches);
     let caption = [
