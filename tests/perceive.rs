@@ -210,8 +210,17 @@ fn bad_input_exits_2_naming_the_file() {
          HEIGHT 2\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 4\nDATA ascii\n0 0 1 0\n0 0 1 0\n0 0 1 0\n0 0 1 0\n",
     )
     .unwrap();
-    let cases: [(Vec<PathBuf>, &str); 5] = [
+    // Beyond the `camera/points` caps: refused from the header, before any data is read.
+    let huge = tmp.path().join("huge.pcd");
+    std::fs::write(
+        &huge,
+        "VERSION 0.7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\nWIDTH 4000\n\
+         HEIGHT 3000\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 12000000\nDATA ascii\n",
+    )
+    .unwrap();
+    let cases: [(Vec<PathBuf>, &str); 6] = [
         (vec![tmp.path().join("missing.pcd")], "missing.pcd"),
+        (vec![huge], "huge.pcd: absurd dimensions 4000 x 3000"),
         (vec![junk.clone()], "junk.pcd: bad header"),
         (vec![line], "unorganized cloud"),
         (vec![small], "without its calibration sidecar"),

@@ -8,6 +8,8 @@
 //! MCMC over compositions. `DIR/<file stem>/` then holds `patches.png`, `connections.png`,
 //! `compositions.png` (the five most likely compositions, particles that are the same
 //! composition aggregated) and `perceive.json` (counts, compositions, stage times in ms).
+//! The perception is always the learned one (`[sampler] perception = "oracle"` is ignored: the
+//! oracle reads ground truth, it does not perceive), and the grasp history is empty.
 //!
 //! A frame without a calibration sidecar (`NAME.pcd.json`) is read as `jumble sensor --replay`
 //! reads it: with [`ReplayDefaults`], which is said on stderr. Bad input -- a missing file, not
