@@ -60,6 +60,9 @@ enum Command {
     /// Per-method summaries and rank tests (Mann-Whitney, Kruskal-Wallis, Conover; Wilcoxon,
     /// Friedman) of rewards in a JSON Lines file.
     Stats(commands::stats::Args),
+    /// Perception and belief on recorded or real frames (PCD): patches, connections, the five
+    /// most likely compositions as pictures, and the time per stage.
+    Perceive(commands::perceive::Args),
 }
 
 pub fn main() -> ExitCode {
@@ -79,6 +82,7 @@ pub fn main() -> ExitCode {
         Command::TrainPairs(args) => commands::train_pairs::run(args),
         Command::EvalPerception(args) => commands::eval_perception::run(args),
         Command::Stats(args) => commands::stats::run(args),
+        Command::Perceive(args) => commands::perceive::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

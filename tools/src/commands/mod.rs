@@ -3,6 +3,7 @@ pub mod bench_ipc;
 pub mod eval_perception;
 pub mod experiment;
 pub mod latency;
+pub mod perceive;
 pub mod pomdp;
 pub mod run;
 pub mod sample;
