@@ -155,10 +155,10 @@ impl<'a> Job<'a> {
 
     /// The running system if it is `method`'s; otherwise a new one (the old one stopped).
     fn system_for(&mut self, method: PolicyKind) -> anyhow::Result<&mut System> {
-        if self.system.as_ref().is_some_and(|s| s.method != method) {
-            if let Some(old) = self.system.take() {
-                old.finish();
-            }
+        if self.system.as_ref().is_some_and(|s| s.method != method)
+            && let Some(old) = self.system.take()
+        {
+            old.finish();
         }
         if self.system.is_none() {
             self.started += 1;
@@ -172,12 +172,8 @@ impl<'a> Job<'a> {
                 self.started
             ));
             let run_dir = RunDir::create(&path, &config).map_err(|e| e.error)?;
-            let launch = Launch::start(
-                &run_dir,
-                &config.deployment,
-                None,
-                self.setup.stop.clone(),
-            )?;
+            let launch =
+                Launch::start(&run_dir, &config.deployment, None, self.setup.stop.clone())?;
             tracing::info!(method = method.name(), job = self.job, dir = %path.display(), "started a system");
             self.system = Some(System {
                 method,

@@ -100,11 +100,7 @@ impl Experiment {
         };
         let mut methods: Vec<PolicyKind> = Vec::new();
         for m in args.methods.iter().map(|&m| PolicyKind::from(m)) {
-            crate::ensure_input!(
-                !methods.contains(&m),
-                "--methods names {} twice",
-                m.name()
-            );
+            crate::ensure_input!(!methods.contains(&m), "--methods names {} twice", m.name());
             methods.push(m);
         }
         crate::ensure_input!(scenes > 0, "--scenes must be at least 1");
@@ -251,7 +247,10 @@ fn play(args: PlayArgs) -> CliResult {
     let skipped = experiment.units().len() - todo.len();
     let mut board = Board::new(&experiment.methods, &existing.lines, todo.len());
     if skipped > 0 {
-        eprintln!("jumble: {skipped} episodes already in {}", results_path.display());
+        eprintln!(
+            "jumble: {skipped} episodes already in {}",
+            results_path.display()
+        );
     }
     let stop = crate::commands::run::launcher::stop_on_ctrl_c()?;
     let setup = jobs::Setup {

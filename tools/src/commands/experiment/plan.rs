@@ -57,11 +57,13 @@ pub fn units(methods: &[PolicyKind], scenes: u32, seed: u64, shard: Shard) -> Ve
     methods
         .iter()
         .flat_map(|&method| {
-            (0..scenes).filter(|&k| shard.plays(k)).map(move |scene| Unit {
-                scene,
-                scene_seed: scene_seed(seed, scene),
-                method,
-            })
+            (0..scenes)
+                .filter(|&k| shard.plays(k))
+                .map(move |scene| Unit {
+                    scene,
+                    scene_seed: scene_seed(seed, scene),
+                    method,
+                })
         })
         .collect()
 }

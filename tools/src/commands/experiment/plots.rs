@@ -83,7 +83,11 @@ pub fn reward_bars(path: &Path, title: &str, bars: &[Bar]) -> anyhow::Result<()>
             vec![(x - 0.1, h), (x + 0.1, h)],
         ];
         chart
-            .draw_series(whisker.into_iter().map(|p| PathElement::new(p, BLACK.stroke_width(2))))
+            .draw_series(
+                whisker
+                    .into_iter()
+                    .map(|p| PathElement::new(p, BLACK.stroke_width(2))),
+            )
             .map_err(|e| plot_error(path, e))?;
     }
     root.present().map_err(|e| plot_error(path, e))
@@ -95,12 +99,16 @@ pub fn reward_distribution(
     title: &str,
     rewards: &[(String, Vec<f64>)],
 ) -> anyhow::Result<()> {
-    let mut values: Vec<f64> = rewards.iter().flat_map(|(_, r)| r.iter().copied()).collect();
+    let mut values: Vec<f64> = rewards
+        .iter()
+        .flat_map(|(_, r)| r.iter().copied())
+        .collect();
     values.sort_by(f64::total_cmp);
     values.dedup();
     let k = values.len().max(1);
     let m = rewards.len().max(1);
-    let share = |r: &[f64], v: f64| r.iter().filter(|&&x| x == v).count() as f64 / r.len().max(1) as f64;
+    let share =
+        |r: &[f64], v: f64| r.iter().filter(|&&x| x == v).count() as f64 / r.len().max(1) as f64;
     let top = rewards
         .iter()
         .flat_map(|(_, r)| values.iter().map(move |&v| share(r, v)))
@@ -236,13 +244,20 @@ pub const COMPONENTS: [(&str, &[&str]); 4] = [
     ),
     (
         "belief",
-        &["sampler.mcmc", "sampler.conditioning", "sampler.hallucination"],
+        &[
+            "sampler.mcmc",
+            "sampler.conditioning",
+            "sampler.hallucination",
+        ],
     ),
     ("planning", &["planner.total"]),
 ];
 
 pub fn component_ms(step: &BTreeMap<String, f64>, stages: &[&str]) -> Option<f64> {
-    let present: Vec<f64> = stages.iter().filter_map(|s| step.get(*s).copied()).collect();
+    let present: Vec<f64> = stages
+        .iter()
+        .filter_map(|s| step.get(*s).copied())
+        .collect();
     (!present.is_empty()).then(|| present.iter().sum())
 }
 
@@ -285,7 +300,11 @@ mod tests {
         for f in [p, d, t] {
             let text = std::fs::read_to_string(&f).expect("svg");
             assert!(text.starts_with("<svg"), "{}", f.display());
-            assert!(text.contains("pomdp") || text.contains("share"), "{}", f.display());
+            assert!(
+                text.contains("pomdp") || text.contains("share"),
+                "{}",
+                f.display()
+            );
         }
     }
 

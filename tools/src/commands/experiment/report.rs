@@ -221,10 +221,7 @@ fn method_facts(merged: &Merged, method: &str) -> MethodFacts {
         wrong_boxed: mean(lines.iter().map(|l| f64::from(l.wrong_boxed))),
         stop_reasons,
         restarts: lines.iter().map(|l| l.restarts).sum(),
-        deadline_misses: lines
-            .iter()
-            .flat_map(|l| l.deadline_misses.values())
-            .sum(),
+        deadline_misses: lines.iter().flat_map(|l| l.deadline_misses.values()).sum(),
         wall_s: lines.iter().map(|l| l.wall_s).sum(),
         grasp_to_grasp: quantile(&mut between.clone(), 0.5)
             .zip(quantile(&mut between, 0.99))
@@ -306,11 +303,7 @@ impl Report {
             .iter()
             .map(|f| (f.method.clone(), f.rewards.clone()))
             .collect();
-        plots::reward_distribution(
-            &out.join("reward_distribution.svg"),
-            "rewards",
-            &rewards,
-        )?;
+        plots::reward_distribution(&out.join("reward_distribution.svg"), "rewards", &rewards)?;
         let times: Vec<RunningTime> = self
             .facts
             .iter()
@@ -401,11 +394,23 @@ impl Report {
             m.git_revision, m.config.sha256, m.seed
         );
         for (name, pinned) in &m.models {
-            let _ = writeln!(md, "Model {name}: {} (sha256 {}).", pinned.path, pinned.sha256);
+            let _ = writeln!(
+                md,
+                "Model {name}: {} (sha256 {}).",
+                pinned.path, pinned.sha256
+            );
         }
         if !merged.missing_shards.is_empty() {
-            let missing: Vec<String> = merged.missing_shards.iter().map(ToString::to_string).collect();
-            let _ = writeln!(md, "\n**Incomplete:** shards {} are not included.", missing.join(", "));
+            let missing: Vec<String> = merged
+                .missing_shards
+                .iter()
+                .map(ToString::to_string)
+                .collect();
+            let _ = writeln!(
+                md,
+                "\n**Incomplete:** shards {} are not included.",
+                missing.join(", ")
+            );
         }
         md.push('\n');
     }
@@ -428,15 +433,22 @@ impl Report {
                 s.ci95[0],
                 s.ci95[1],
                 s.median,
-                f.success_rate.map_or("-".into(), |r| format!("{:.0} %", r * 100.0)),
+                f.success_rate
+                    .map_or("-".into(), |r| format!("{:.0} %", r * 100.0)),
                 f.moves,
                 f.moved_aside,
                 f.wrong_boxed,
                 f.wall_s
             );
         }
-        let _ = writeln!(md, "\n![mean reward with 95 % confidence intervals](reward.svg)\n");
-        let _ = writeln!(md, "![share of scenes at each reward](reward_distribution.svg)\n");
+        let _ = writeln!(
+            md,
+            "\n![mean reward with 95 % confidence intervals](reward.svg)\n"
+        );
+        let _ = writeln!(
+            md,
+            "![share of scenes at each reward](reward_distribution.svg)\n"
+        );
     }
 
     fn write_running_time(&self, md: &mut String) {
@@ -447,9 +459,9 @@ impl Report {
         );
         let _ = writeln!(md, "|---|---|---|---|---|---|---|");
         for f in &self.facts {
-            let (p50, p99) = f
-                .grasp_to_grasp
-                .map_or(("-".into(), "-".into()), |[a, b]| (format!("{a:.0}"), format!("{b:.0}")));
+            let (p50, p99) = f.grasp_to_grasp.map_or(("-".into(), "-".into()), |[a, b]| {
+                (format!("{a:.0}"), format!("{b:.0}"))
+            });
             let reasons: Vec<String> = f
                 .stop_reasons
                 .iter()
@@ -477,7 +489,10 @@ fn shell_words(words: &[String]) -> String {
     words
         .iter()
         .map(|w| {
-            if !w.is_empty() && w.chars().all(|c| c.is_ascii_alphanumeric() || "-_./,=:".contains(c)) {
+            if !w.is_empty()
+                && w.chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "-_./,=:".contains(c))
+            {
                 w.clone()
             } else {
                 format!("'{}'", w.replace('\'', "'\\''"))

@@ -137,7 +137,7 @@ pub fn stop_reason(run_dir: &Path, episode: u32, end: &str) -> String {
         .filter_map(|l| serde_json::from_str::<Value>(l).ok())
         .filter(|v| v["type"] == "episode_end" && v["episode"] == episode)
         .filter_map(|v| v["reason"].as_str().map(str::to_string))
-        .last()
+        .next_back()
         .unwrap_or_else(|| end.to_string())
 }
 

@@ -185,7 +185,11 @@ pub(crate) fn refuse_training_scenes(config: &JumbleConfig, seeds: &[u64]) -> Re
     let model = jumble_sampler::pair_model(&config.sampler).bad_input()?;
     let training = &model.training;
     let trained = training.seed..training.seed.saturating_add(u64::from(training.scenes));
-    let overlap: Vec<u64> = seeds.iter().copied().filter(|s| trained.contains(s)).collect();
+    let overlap: Vec<u64> = seeds
+        .iter()
+        .copied()
+        .filter(|s| trained.contains(s))
+        .collect();
     let (Some(first), Some(last)) = (overlap.first(), overlap.last()) else {
         return Ok(());
     };
@@ -193,7 +197,9 @@ pub(crate) fn refuse_training_scenes(config: &JumbleConfig, seeds: &[u64]) -> Re
         .sampler
         .pair_model
         .as_ref()
-        .map_or("the shipped pair model".to_string(), |p| p.display().to_string());
+        .map_or("the shipped pair model".to_string(), |p| {
+            p.display().to_string()
+        });
     Err(CliError::bad_input(anyhow::anyhow!(
         "{} of the {} scenes (simulator seeds {first}..={last}) are training scenes of {source} \
          (its `training` block: seeds {}..={}); choose another --seed (seed S plays scenes \
