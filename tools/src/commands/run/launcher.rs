@@ -8,6 +8,7 @@ use jumble_ipc as ipc;
 use jumble_types::services::{Deployment, PROCESSES};
 use std::collections::BTreeMap;
 use std::fs::OpenOptions;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
@@ -166,12 +167,31 @@ impl Supervisor {
             .create(true)
             .append(true)
             .open(self.logs.join(format!("{}.log", p.name)))?;
-        let child = Command::new(&self.exe)
+        let mut command = Command::new(&self.exe);
+        command
             .args(&p.args)
             .stdin(Stdio::null())
             .stdout(log.try_clone()?)
-            .stderr(log)
-            .spawn()?;
+            .stderr(log);
+        // SAFETY: the closure runs in the forked child before exec and only calls prctl(2) and
+        // getppid(2), which are async-signal-safe, and allocates nothing. If the launcher dies (kill -9, a crash) the kernel sends
+        // the process SIGTERM, so no orphaned system runs on without its launcher; a clean
+        // stop goes through `shutdown`. (The signal follows the spawning thread, which owns
+        // the supervisor for its whole life.)
+        let launcher = std::process::id();
+        unsafe {
+            command.pre_exec(move || {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                // The launcher died before the request took effect: do not start orphaned.
+                if libc::getppid() as u32 != launcher {
+                    return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
+                }
+                Ok(())
+            });
+        }
+        let child = command.spawn()?;
         tracing::debug!(process = p.name, pid = child.id(), "started");
         p.child = Some(child);
         p.last_start = Instant::now();
