@@ -145,6 +145,10 @@ fn an_experiment_killed_halfway_and_restarted_plays_every_scene_once() {
         );
         std::thread::sleep(Duration::from_millis(20));
     }
+    // A second experiment into the same directory is refused while the first plays.
+    let second = run(experiment(&dir, "best-segmentation", scenes, &[]));
+    assert_eq!(second.status.code(), Some(2), "{}", stderr(&second));
+    assert!(stderr(&second).contains("in use"), "{}", stderr(&second));
     child.kill().expect("kill -9 the experiment");
     child.wait().expect("reap");
     let before = result_lines(&dir);

@@ -180,10 +180,49 @@ impl Experiment {
     }
 }
 
+/// The experiment directory's lock, held while an experiment plays into it: two experiments
+/// writing one results file would play every scene twice.
+struct DirLock {
+    _file: std::fs::File,
+}
+
+impl DirLock {
+    fn take(dir: &std::path::Path) -> Result<DirLock, CliError> {
+        use std::io::{Read, Seek, Write};
+        use std::os::fd::AsRawFd;
+        let path = dir.join("lock");
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(|e| anyhow::anyhow!("open {}: {e}", path.display()))?;
+        // SAFETY: flock(2) on a descriptor this function owns; the lock goes with the file.
+        if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+            let mut holder = String::new();
+            let _ = file.read_to_string(&mut holder);
+            return Err(CliError::bad_input(anyhow::anyhow!(
+                "{} is in use by another jumble experiment (pid {}); wait for it, or stop it",
+                dir.display(),
+                holder.trim()
+            )));
+        }
+        file.set_len(0)
+            .and_then(|()| file.rewind())
+            .and_then(|()| write!(file, "{}", std::process::id()))
+            .map_err(|e| anyhow::anyhow!("write {}: {e}", path.display()))?;
+        Ok(DirLock { _file: file })
+    }
+}
+
 /// Creates the experiment directory, or checks that it holds this experiment; writes the
-/// manifest (the union of the methods and scenes played so far, the newest command).
-fn prepare_dir(experiment: &Experiment) -> Result<(), CliError> {
+/// manifest (the union of the methods and scenes played so far, the newest command). Returns
+/// the directory's lock.
+fn prepare_dir(experiment: &Experiment) -> Result<DirLock, CliError> {
     let dir = &experiment.out;
+    std::fs::create_dir_all(dir).map_err(|e| anyhow::anyhow!("create {}: {e}", dir.display()))?;
+    let lock = DirLock::take(dir)?;
     let config_text = experiment.base.to_toml()?;
     let mut manifest = experiment.manifest(&config_text)?;
     let manifest_path = dir.join("manifest.json");
@@ -222,13 +261,13 @@ fn prepare_dir(experiment: &Experiment) -> Result<(), CliError> {
             .map_err(|e| anyhow::anyhow!("write config.toml: {e}"))?;
     }
     manifest.write(&manifest_path)?;
-    Ok(())
+    Ok(lock)
 }
 
 fn play(args: PlayArgs) -> CliResult {
     let _t = crate::telemetry::init_at("experiment", None, "warn")?;
     let experiment = Experiment::from_args(&args)?;
-    prepare_dir(&experiment)?;
+    let _lock = prepare_dir(&experiment)?;
     let results_path = experiment.out.join("results.jsonl");
     let existing = results::read(&results_path, results::Tail::Repair)?;
     if let Some(message) = &existing.recovered {
