@@ -14,7 +14,22 @@
 //!
 //! Where SciPy returns NaN the value is `None` (`null` in JSON), and the field's doc says when
 //! that happens. Where SciPy raises, the functions return a [`StatsError`]. The functions
-//! refuse non-finite values: SciPy's tests are not defined on them either.
+//! refuse non-finite values: SciPy's tests are not defined on them either. The edges:
+//!
+//! - every value tied: Mann–Whitney p = 1 (as SciPy); Kruskal–Wallis H and p, Conover's p and
+//!   (every scene tied) Friedman's statistic and p are `None`. SciPy computes 0/0 there and
+//!   returns NaN, or ±inf when round-off leaves its numerator a few ulps from zero; `None` is
+//!   the honest answer to both;
+//! - every group a single value: Conover's p is `None` (no degrees of freedom; SciPy NaN);
+//! - groups each constant but different: Conover's variance term is zero up to round-off, and
+//!   the arithmetic follows scikit-posthocs' step by step so that its p-values (0 to within
+//!   1e-20, or 1 for equal groups) come out the same;
+//! - Wilcoxon with every difference zero: p = 1 with at most 13 scenes (SciPy's permutation
+//!   test), `None` with more (SciPy's normal approximation divides 0 by 0); a single scene with
+//!   a zero difference is [`StatsError::SingleZeroDifference`] (SciPy raises).
+//!
+//! Agreement measured on `fixtures/reference.json` (111 cases, 4 071 numbers): every number
+//! within 1e-9 of SciPy's (absolute up to 1, relative beyond); the test asserts 1e-6.
 //!
 //! The crate is plain computation: no I/O; the `jumble stats` command and the experiment
 //! report read the files.
