@@ -2,6 +2,7 @@
 //! interval (the paper's Figs. 12 and 15), the distribution of the rewards per method, and the
 //! running time per component, method and time step (Fig. 18).
 
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -141,22 +142,41 @@ pub fn reward_distribution(
     let width = 0.8 / m as f64;
     for (j, (method, r)) in rewards.iter().enumerate() {
         let c = colour(j);
-        chart
-            .draw_series(values.iter().enumerate().map(|(i, &v)| {
-                let x0 = i as f64 - 0.4 + j as f64 * width;
-                Rectangle::new([(x0, 0.0), (x0 + width * 0.9, share(r, v))], c.filled())
-            }))
-            .map_err(|e| plot_error(path, e))?
-            .label(method.as_str())
-            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 10, y + 5)], c.filled()));
+        let bars = values.iter().enumerate().map(|(i, &v)| {
+            let x0 = i as f64 - 0.4 + j as f64 * width;
+            Rectangle::new([(x0, 0.0), (x0 + width * 0.9, share(r, v))], c.filled())
+        });
+        labelled_bars(&mut chart, bars, method, c, path)?;
     }
+    draw_legend(&mut chart, path)?;
+    root.present().map_err(|e| plot_error(path, e))
+}
+
+type Chart<'a, 'b> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Bars of one colour, under `label` in the legend.
+fn labelled_bars(
+    chart: &mut Chart,
+    bars: impl IntoIterator<Item = Rectangle<(f64, f64)>>,
+    label: &str,
+    c: RGBColor,
+    path: &Path,
+) -> anyhow::Result<()> {
+    chart
+        .draw_series(bars)
+        .map_err(|e| plot_error(path, e))?
+        .label(label)
+        .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 10, y + 5)], c.filled()));
+    Ok(())
+}
+
+fn draw_legend<'b>(chart: &mut Chart<'b, 'b>, path: &Path) -> anyhow::Result<()> {
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()
-        .map_err(|e| plot_error(path, e))?;
-    root.present().map_err(|e| plot_error(path, e))
+        .map_err(|e| plot_error(path, e))
 }
 
 /// One method's mean running time per component (ms) at each time step.
@@ -218,18 +238,9 @@ pub fn running_time(path: &Path, methods: &[RunningTime]) -> anyhow::Result<()> 
                     Some(bar)
                 })
                 .collect();
-            chart
-                .draw_series(bars)
-                .map_err(|e| plot_error(path, e))?
-                .label(name.as_str())
-                .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 10, y + 5)], col.filled()));
+            labelled_bars(&mut chart, bars, name, col, path)?;
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| plot_error(path, e))?;
+        draw_legend(&mut chart, path)?;
     }
     root.present().map_err(|e| plot_error(path, e))
 }
