@@ -22,9 +22,16 @@ fn number(x: f64) -> String {
 }
 
 impl Analysis {
-    /// The per-method table, then Mann–Whitney U per pair, then (three or more methods)
-    /// Kruskal–Wallis and Conover's post hoc test.
+    /// The per-method table, then [`Analysis::tests_markdown`].
     pub fn to_markdown(&self) -> String {
+        let mut out = self.methods_markdown();
+        out.push('\n');
+        out.push_str(&self.tests_markdown());
+        out
+    }
+
+    /// The per-method table: n, mean, 95 % confidence interval, median.
+    pub fn methods_markdown(&self) -> String {
         let mut out = String::new();
         out.push_str("| method | n | mean | 95% CI | median |\n|---|---:|---:|---:|---:|\n");
         for m in &self.methods {
@@ -40,8 +47,15 @@ impl Analysis {
                 number(s.median)
             );
         }
+        out
+    }
+
+    /// Mann–Whitney U per pair, then (three or more methods) Kruskal–Wallis and Conover's post
+    /// hoc test.
+    pub fn tests_markdown(&self) -> String {
+        let mut out = String::new();
         out.push_str(
-            "\nMann–Whitney U (U of a; p one-sided for \"a greater than b\", and two-sided):\n\n\
+            "Mann–Whitney U (U of a; p one-sided for \"a greater than b\", and two-sided):\n\n\
              | a | b | U | p (a > b) | p (two-sided) | method |\n|---|---|---:|---:|---:|---|\n",
         );
         for r in &self.mann_whitney {

@@ -114,7 +114,8 @@ pub fn reward_distribution(
         .iter()
         .flat_map(|(_, r)| values.iter().map(move |&v| share(r, v)))
         .fold(0.0f64, f64::max);
-    let root = SVGBackend::new(path, (60 * (k * m) as u32 + 200, 420)).into_drawing_area();
+    let width = ((24 * k * m) as u32 + 320).min(1400);
+    let root = SVGBackend::new(path, (width, 420)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 20))
@@ -187,10 +188,13 @@ pub struct RunningTime {
 }
 
 /// Fig. 18: one panel per method, the components stacked per time step.
-pub fn running_time(path: &Path, methods: &[RunningTime]) -> anyhow::Result<()> {
+pub fn running_time(path: &Path, title: &str, methods: &[RunningTime]) -> anyhow::Result<()> {
     let panels = methods.len().max(1);
-    let root = SVGBackend::new(path, (360 * panels as u32, 420)).into_drawing_area();
+    let root = SVGBackend::new(path, (360 * panels as u32, 440)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
+    let root = root
+        .titled(title, ("sans-serif", 20))
+        .map_err(|e| plot_error(path, e))?;
     let stacked = |rt: &RunningTime, k: usize| {
         rt.components
             .iter()
@@ -307,7 +311,7 @@ mod tests {
                 ("planning".into(), vec![Some(200.0), Some(190.0)]),
             ],
         };
-        running_time(&t, &[rt]).expect("running time");
+        running_time(&t, "clearing", &[rt]).expect("running time");
         for f in [p, d, t] {
             let text = std::fs::read_to_string(&f).expect("svg");
             assert!(text.starts_with("<svg"), "{}", f.display());

@@ -32,7 +32,7 @@ pub fn run(args: Args) -> CliResult {
         .unwrap_or_else(|| args.dirs[0].join("report"));
     std::fs::create_dir_all(&out).map_err(|e| anyhow::anyhow!("create {}: {e}", out.display()))?;
     let report = Report::compute(&merged)?;
-    report.draw(&out)?;
+    report.draw(&out, &Report::title(&merged))?;
     let markdown = report.markdown(&merged);
     let json = report.json(&merged);
     jumble_types::fs::write_atomically(&out.join("report.md"), markdown.as_bytes())
@@ -287,7 +287,8 @@ impl Report {
         format!("{}, {} perception", m.task, m.perception)
     }
 
-    pub fn draw(&self, out: &Path) -> anyhow::Result<()> {
+    /// The plots, titled with `title` (the task and perception).
+    pub fn draw(&self, out: &Path, title: &str) -> anyhow::Result<()> {
         let bars: Vec<Bar> = self
             .facts
             .iter()
@@ -297,13 +298,16 @@ impl Report {
                 ci95: f.summary.ci95,
             })
             .collect();
-        plots::reward_bars(&out.join("reward.svg"), "mean reward per scene", &bars)?;
+        let reward_title = format!("{title}: mean reward per scene");
+        plots::reward_bars(&out.join("reward.svg"), &reward_title, &bars)?;
         let rewards: Vec<(String, Vec<f64>)> = self
             .facts
             .iter()
             .map(|f| (f.method.clone(), f.rewards.clone()))
             .collect();
-        plots::reward_distribution(&out.join("reward_distribution.svg"), "rewards", &rewards)?;
+        let distribution_title = format!("{title}: rewards");
+        let distribution = out.join("reward_distribution.svg");
+        plots::reward_distribution(&distribution, &distribution_title, &rewards)?;
         let times: Vec<RunningTime> = self
             .facts
             .iter()
@@ -312,7 +316,8 @@ impl Report {
                 components: f.running_time.components.clone(),
             })
             .collect();
-        plots::running_time(&out.join("running_time.svg"), &times)
+        let time_title = format!("{title}: mean running time per component and time step");
+        plots::running_time(&out.join("running_time.svg"), &time_title, &times)
     }
 
     pub fn json(&self, merged: &Merged) -> Value {
@@ -363,7 +368,7 @@ impl Report {
         self.write_rewards(&mut md);
         let _ = writeln!(md, "## Tests on independent samples (as the paper)\n");
         match &self.analysis {
-            Ok(a) => md.push_str(&a.to_markdown()),
+            Ok(a) => md.push_str(&a.tests_markdown()),
             Err(e) => {
                 let _ = writeln!(md, "No tests: {e}.");
             }
