@@ -211,7 +211,6 @@ struct FrameWork<'a> {
     budget: Budget,
 }
 
-/// The sampler's work on a frame, oracle or learned.
 /// The pair model the learned perception uses: the configured file, or the shipped one.
 pub fn pair_model(
     config: &SamplerConfig,
@@ -222,6 +221,7 @@ pub fn pair_model(
     }
 }
 
+/// The sampler's work on a frame, oracle or learned.
 struct Stage {
     config: SamplerConfig,
     grasp: jumble_grasp::GraspModelConfig,
