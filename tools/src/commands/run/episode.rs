@@ -3,7 +3,8 @@
 //! frame, until the episode is done, times out or Ctrl-C is pressed.
 
 use super::launcher::Launch;
-use super::rundir::{Recent, RunDir, StepsFile};
+use super::pictures::{Painter, Recent};
+use super::rundir::{RunDir, StepsFile};
 use crate::config::JumbleConfig;
 use iceoryx2::port::client::Client;
 use iceoryx2::port::notifier::Notifier;
@@ -179,6 +180,8 @@ pub struct Driver<'a> {
     ports: Ports,
     timings: StageTimings,
     recent: Recent,
+    /// Draws the step pictures when the run asks for them.
+    painter: Option<Painter>,
     progress: indicatif::ProgressBar,
 }
 
@@ -208,6 +211,7 @@ impl<'a> Driver<'a> {
             launch,
             timings: StageTimings::default(),
             recent: Recent::default(),
+            painter: config.experiment.frames.then(Painter::start),
             progress,
         })
     }
@@ -359,6 +363,10 @@ impl<'a> Driver<'a> {
         while wait.elapsed() < Duration::from_millis(300) && !self.timings.complete(entry.frame_id)
         {
             self.timings.receive(&self.ports.stats)?;
+            // Frames keep coming meanwhile; the camera's subscriber buffers only two.
+            if self.config.experiment.frames {
+                self.receive_pictures()?;
+            }
             std::thread::sleep(Duration::from_millis(2));
         }
         let stages = self.timings.of(entry.frame_id);
@@ -366,8 +374,9 @@ impl<'a> Driver<'a> {
         tally.lines.push(line);
         tally.previous = Some(*entry);
         tally.reward += entry.reward as f64;
-        if self.config.experiment.frames {
-            self.run_dir.draw_frame(&self.recent, entry);
+        if let Some(painter) = &self.painter {
+            let recent = self.recent.of_frame(entry.frame_id);
+            painter.paint(recent, *entry, self.run_dir.frame_path(entry));
         }
         tally.written += 1;
         self.progress.set_message(format!(

@@ -12,7 +12,7 @@ use jumble_types::{Destination, GraspStatus, PointXYZRGB};
 use jumble_viz::RgbImage;
 use jumble_viz::Zoom;
 use std::collections::VecDeque;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Margin (native pixels) kept around the pile (or the workspace's projection).
 const MARGIN: u32 = 24;
@@ -99,6 +99,80 @@ impl Recent {
 
     pub fn action(&mut self, action: PlanAction) {
         push(&mut self.actions, action);
+    }
+
+    /// The frame, belief and action of `frame_id` alone: what one step's picture is drawn
+    /// from, to draw while newer ones arrive.
+    pub fn of_frame(&self, frame_id: u64) -> Recent {
+        Recent {
+            frames: self
+                .frames
+                .iter()
+                .filter(|(h, _)| h.frame_id == frame_id)
+                .cloned()
+                .collect(),
+            beliefs: self
+                .beliefs
+                .iter()
+                .filter(|(h, _, _)| h.frame_id == frame_id)
+                .cloned()
+                .collect(),
+            actions: self
+                .actions
+                .iter()
+                .filter(|a| a.frame_id == frame_id)
+                .copied()
+                .collect(),
+        }
+    }
+}
+
+/// One step's picture to draw: its data, its entry, its file.
+type Job = (Recent, HistoryEntry, PathBuf);
+
+/// Draws the step pictures on a thread of its own, so that the episode driver keeps receiving
+/// frames while a picture is encoded: the camera's subscriber buffers two frames, and a slow
+/// draw (a debug build takes a good part of a second) would let the frame of the next step be
+/// overwritten before it is kept. Dropping the painter waits for the pictures still queued.
+pub struct Painter {
+    jobs: Option<std::sync::mpsc::Sender<Job>>,
+    worker: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Painter {
+    pub fn start() -> Painter {
+        let (jobs, queue) = std::sync::mpsc::channel::<Job>();
+        let worker = std::thread::spawn(move || {
+            for (recent, entry, path) in queue {
+                if let Err(err) = draw_step(&recent, &entry, &path) {
+                    tracing::warn!(error = %err, "could not draw the step picture");
+                }
+            }
+        });
+        Painter {
+            jobs: Some(jobs),
+            worker: Some(worker),
+        }
+    }
+
+    /// Queues the picture of step `entry`, drawn from `recent` (see [`Recent::of_frame`]).
+    pub fn paint(&self, recent: Recent, entry: HistoryEntry, path: PathBuf) {
+        if let Some(jobs) = &self.jobs
+            && jobs.send((recent, entry, path)).is_err()
+        {
+            tracing::warn!("the picture thread has stopped; the step picture is not drawn");
+        }
+    }
+}
+
+impl Drop for Painter {
+    fn drop(&mut self) {
+        drop(self.jobs.take());
+        if let Some(worker) = self.worker.take()
+            && worker.join().is_err()
+        {
+            tracing::warn!("the picture thread panicked");
+        }
     }
 }
 

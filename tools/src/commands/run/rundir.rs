@@ -3,8 +3,6 @@
 //! from the processes' traces in `trace/`. The processes write `logs/` and their own state.
 
 use super::episode::{EpisodeResult, mean_reward};
-pub use super::pictures::Recent;
-use super::pictures::draw_step;
 use crate::config::JumbleConfig;
 use crate::error::CliError;
 use anyhow::Context;
@@ -63,14 +61,10 @@ impl RunDir {
     }
 
     /// Draws the step's picture into `frames/`; a failure is logged, never the end of the run.
-    pub fn draw_frame(&self, recent: &Recent, entry: &HistoryEntry) {
-        let path = self
-            .path
+    pub fn frame_path(&self, entry: &HistoryEntry) -> PathBuf {
+        self.path
             .join("frames")
-            .join(format!("e{:03}_s{:02}.png", entry.episode, entry.step));
-        if let Err(err) = draw_step(recent, entry, &path) {
-            tracing::warn!(error = %err, "could not draw the step picture");
-        }
+            .join(format!("e{:03}_s{:02}.png", entry.episode, entry.step))
     }
 
     /// `summary.json` (the latency summary of steps.jsonl, the episodes, the mean reward and
