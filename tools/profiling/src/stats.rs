@@ -281,6 +281,23 @@ struct Report<'a> {
     steps: usize,
     latency_ms: BTreeMap<&'a StageName, StageReport>,
     deadline_misses: &'a BTreeMap<StageName, u64>,
+    /// From the end of one grasp to the end of the next, and the sum of the same steps'
+    /// stages; `null` without a step that follows another.
+    grasp_to_grasp_ms: Option<StageReport>,
+    step_stage_sum_ms: Option<StageReport>,
+}
+
+impl From<&StageStats> for StageReport {
+    fn from(s: &StageStats) -> Self {
+        StageReport {
+            count: s.count,
+            p50: round_us(s.p50),
+            p90: round_us(s.p90),
+            p99: round_us(s.p99),
+            max: round_us(s.max),
+            mean: round_us(s.mean),
+        }
+    }
 }
 
 fn round_us(ms: f64) -> f64 {
@@ -295,21 +312,11 @@ pub fn report_json(summary: &LatencySummary) -> Result<String, serde_json::Error
         latency_ms: summary
             .stages
             .iter()
-            .map(|(name, s)| {
-                (
-                    name,
-                    StageReport {
-                        count: s.count,
-                        p50: round_us(s.p50),
-                        p90: round_us(s.p90),
-                        p99: round_us(s.p99),
-                        max: round_us(s.max),
-                        mean: round_us(s.mean),
-                    },
-                )
-            })
+            .map(|(name, s)| (name, s.into()))
             .collect(),
         deadline_misses: &summary.deadline_misses,
+        grasp_to_grasp_ms: summary.grasp_to_grasp.as_ref().map(Into::into),
+        step_stage_sum_ms: summary.stage_sum.as_ref().map(Into::into),
     };
     serde_json::to_string_pretty(&report)
 }
@@ -522,6 +529,9 @@ mod tests {
         assert_eq!(value["grasp_to_grasp_ms"]["count"], json!(1));
         assert_eq!(value["step_stage_sum_ms"]["max"], json!(260.0));
         assert!(format_table(&summary).contains("grasp to grasp: p50 1840"));
+        let report: Value = serde_json::from_str(&report_json(&summary).expect("json")).unwrap();
+        assert_eq!(report["grasp_to_grasp_ms"]["max"], json!(1840.0));
+        assert_eq!(report["step_stage_sum_ms"]["p50"], json!(260.0));
     }
 
     #[test]
@@ -556,6 +566,7 @@ mod tests {
         assert_eq!(value["latency_ms"]["planner.total"]["p90"], json!(2.0));
         assert_eq!(value["latency_ms"]["planner.total"]["count"], json!(1));
         assert_eq!(value["deadline_misses"]["planner"], json!(1));
+        assert_eq!(value["grasp_to_grasp_ms"], Value::Null);
     }
 
     #[test]
