@@ -78,14 +78,19 @@ pub const STEP_STAGES: [&[&str]; 4] = [
     &["control.total"],
 ];
 
+/// The sum of a step's stage latencies ([`STEP_STAGES`], stage name to ms); none when a
+/// process's stage is missing (its stats did not arrive in time).
+pub fn stage_sum_ms(latency_ms: &BTreeMap<String, f64>) -> Option<f64> {
+    STEP_STAGES
+        .iter()
+        .map(|names| names.iter().find_map(|n| latency_ms.get(*n).copied()))
+        .sum()
+}
+
 impl StepRecord {
-    /// The sum of the step's stage latencies ([`STEP_STAGES`]); none when a process's stage is
-    /// missing (its stats did not arrive in time).
+    /// The sum of the step's stage latencies: [`stage_sum_ms`] of `latency_ms`.
     pub fn stage_sum_ms(&self) -> Option<f64> {
-        STEP_STAGES
-            .iter()
-            .map(|names| names.iter().find_map(|n| self.latency_ms.get(*n).copied()))
-            .sum()
+        stage_sum_ms(&self.latency_ms)
     }
 
     /// A record of step `step` of `episode` with these stage latencies and deadline misses.

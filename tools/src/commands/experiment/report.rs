@@ -5,7 +5,7 @@ use super::plan::{Manifest, Shard};
 use super::plots::{self, Bar, COMPONENTS, RunningTime, component_ms};
 use super::results::{self, ResultLine, Tail};
 use crate::error::{BadInput, CliError, CliResult};
-use jumble_profiling::steps::STEP_STAGES;
+use jumble_profiling::steps::stage_sum_ms;
 use serde_json::{Value, json};
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
@@ -168,14 +168,6 @@ fn mean(values: impl Iterator<Item = f64>) -> f64 {
     if n == 0 { f64::NAN } else { sum / n as f64 }
 }
 
-/// The sum of a step's stages, as `jumble_profiling` defines it.
-fn stage_sum(step: &BTreeMap<String, f64>) -> Option<f64> {
-    STEP_STAGES
-        .iter()
-        .map(|names| names.iter().find_map(|n| step.get(*n).copied()))
-        .sum()
-}
-
 fn method_facts(merged: &Merged, method: &str) -> MethodFacts {
     let lines: Vec<&ResultLine> = merged.of(method).collect();
     let rewards: Vec<f64> = lines.iter().map(|l| l.reward).collect();
@@ -189,7 +181,7 @@ fn method_facts(merged: &Merged, method: &str) -> MethodFacts {
     let mut sums = Vec::new();
     for l in &lines {
         for (step, g2g) in l.steps.iter().zip(&l.steps_grasp_to_grasp_ms) {
-            if let (Some(g), Some(s)) = (g2g, stage_sum(step)) {
+            if let (Some(g), Some(s)) = (g2g, stage_sum_ms(step)) {
                 between.push(*g);
                 sums.push(s);
             }
