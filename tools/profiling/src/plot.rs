@@ -122,6 +122,11 @@ const COLOURS: [RGBColor; 8] = [
     RGBColor(127, 127, 127),
 ];
 
+/// The `index`-th colour of jumble's plots (cycling through eight).
+pub fn colour(index: usize) -> RGBColor {
+    COLOURS[index % COLOURS.len()]
+}
+
 /// Draws the stacked per-step plot as SVG to `path`.
 pub fn write_latency_svg(path: &Path, records: &[StepRecord]) -> Result<(), ReportError> {
     let plot_error = |message: String| ReportError::Plot {
@@ -190,7 +195,7 @@ pub fn write_latency_svg(path: &Path, records: &[StepRecord]) -> Result<(), Repo
 
         let mut base = vec![0.0f64; step_count];
         for (index, component) in components.iter().enumerate() {
-            let colour = COLOURS[index % COLOURS.len()];
+            let colour = colour(index);
             let mut bars = Vec::new();
             for (k, mean) in component.mean_ms_per_step.iter().enumerate() {
                 if let Some(ms) = mean {

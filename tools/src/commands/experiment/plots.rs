@@ -14,18 +14,8 @@ pub struct Bar {
     pub ci95: [f64; 2],
 }
 
-const COLOURS: [RGBColor; 6] = [
-    RGBColor(0x4c, 0x72, 0xb0),
-    RGBColor(0xdd, 0x84, 0x52),
-    RGBColor(0x55, 0xa8, 0x68),
-    RGBColor(0xc4, 0x4e, 0x52),
-    RGBColor(0x81, 0x72, 0xb3),
-    RGBColor(0x93, 0x78, 0x60),
-];
-
-fn colour(i: usize) -> RGBColor {
-    COLOURS[i % COLOURS.len()]
-}
+/// The palette of jumble's plots (`jumble_profiling::plot`), so a method's colour reads alike.
+use jumble_profiling::plot::colour;
 
 fn plot_error(path: &Path, e: impl std::fmt::Debug) -> anyhow::Error {
     anyhow::anyhow!("draw {}: {e:?}", path.display())
@@ -46,29 +36,15 @@ pub fn reward_bars(path: &Path, title: &str, bars: &[Bar]) -> anyhow::Result<()>
     let (lo, hi) = range_with_zero(bars.iter().flat_map(|b| [b.mean, b.ci95[0], b.ci95[1]]));
     let root = SVGBackend::new(path, (160 * n as u32 + 160, 420)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 20))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(56)
-        .build_cartesian_2d(-0.5f64..n as f64 - 0.5, lo..hi)
-        .map_err(|e| plot_error(path, e))?;
     let names: Vec<String> = bars.iter().map(|b| b.method.clone()).collect();
-    chart
-        .configure_mesh()
-        .disable_x_mesh()
-        .x_labels(n)
-        .x_label_formatter(&|x| {
-            let i = x.round();
-            if (x - i).abs() < 1e-6 && i >= 0.0 {
-                names.get(i as usize).cloned().unwrap_or_default()
-            } else {
-                String::new()
-            }
-        })
-        .y_desc("mean reward per scene (95 % CI)")
-        .draw()
-        .map_err(|e| plot_error(path, e))?;
+    let axes = Axes {
+        title,
+        categories: &names,
+        x_desc: None,
+        y_desc: "mean reward per scene (95 % CI)",
+        y: lo..hi,
+    };
+    let mut chart = axes.chart(&root, path)?;
     chart
         .draw_series(bars.iter().enumerate().map(|(i, b)| {
             let x = i as f64;
@@ -117,29 +93,15 @@ pub fn reward_distribution(
     let width = ((24 * k * m) as u32 + 320).min(1400);
     let root = SVGBackend::new(path, (width, 420)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 20))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(56)
-        .build_cartesian_2d(-0.5f64..k as f64 - 0.5, 0.0..(top * 1.15).max(0.1))
-        .map_err(|e| plot_error(path, e))?;
-    let labels = values.clone();
-    chart
-        .configure_mesh()
-        .disable_x_mesh()
-        .x_labels(k)
-        .x_label_formatter(&|x| {
-            let i = x.round();
-            match labels.get(i as usize) {
-                Some(v) if (x - i).abs() < 1e-6 && i >= 0.0 => format!("{v}"),
-                _ => String::new(),
-            }
-        })
-        .x_desc("reward of a scene")
-        .y_desc("share of scenes")
-        .draw()
-        .map_err(|e| plot_error(path, e))?;
+    let labels: Vec<String> = values.iter().map(|v| format!("{v}")).collect();
+    let axes = Axes {
+        title,
+        categories: &labels,
+        x_desc: Some("reward of a scene"),
+        y_desc: "share of scenes",
+        y: 0.0..(top * 1.15).max(0.1),
+    };
+    let mut chart = axes.chart(&root, path)?;
     let width = 0.8 / m as f64;
     for (j, (method, r)) in rewards.iter().enumerate() {
         let c = colour(j);
@@ -154,6 +116,50 @@ pub fn reward_distribution(
 }
 
 type Chart<'a, 'b> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// The axes of a bar chart over categories (methods, reward values): category i is centred on
+/// x = i and labelled there.
+struct Axes<'a> {
+    title: &'a str,
+    categories: &'a [String],
+    x_desc: Option<&'a str>,
+    y_desc: &'a str,
+    y: std::ops::Range<f64>,
+}
+
+impl Axes<'_> {
+    fn chart<'a, 'b>(
+        &self,
+        root: &'a DrawingArea<SVGBackend<'b>, plotters::coord::Shift>,
+        path: &Path,
+    ) -> anyhow::Result<Chart<'a, 'b>> {
+        let n = self.categories.len();
+        let mut chart = ChartBuilder::on(root)
+            .caption(self.title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(56)
+            .build_cartesian_2d(-0.5f64..n as f64 - 0.5, self.y.clone())
+            .map_err(|e| plot_error(path, e))?;
+        let label = |x: &f64| {
+            let i = x.round();
+            match self.categories.get(i as usize) {
+                Some(name) if (x - i).abs() < 1e-6 && i >= 0.0 => name.clone(),
+                _ => String::new(),
+            }
+        };
+        let mut mesh = chart.configure_mesh();
+        mesh.disable_x_mesh()
+            .x_labels(n)
+            .x_label_formatter(&label)
+            .y_desc(self.y_desc);
+        if let Some(x_desc) = self.x_desc {
+            mesh.x_desc(x_desc);
+        }
+        mesh.draw().map_err(|e| plot_error(path, e))?;
+        Ok(chart)
+    }
+}
 
 /// Bars of one colour, under `label` in the legend.
 fn labelled_bars(
@@ -171,7 +177,7 @@ fn labelled_bars(
     Ok(())
 }
 
-fn draw_legend<'b>(chart: &mut Chart<'b, 'b>, path: &Path) -> anyhow::Result<()> {
+fn draw_legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, path: &Path) -> anyhow::Result<()> {
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.8))
