@@ -2,8 +2,12 @@
 //! dev-dependencies): a test starts from one of these and changes the fields it is about, so
 //! every test of a receiver starts from the same message that passes validation.
 
+use crate::domain::GraspStatus;
 use crate::geometry::{Aabb, Intrinsics, Pose};
-use crate::messages::{ACTION_GRASP, CameraHeader, Grasp, PlanAction, PolicyKind, WIRE_VERSION};
+use crate::messages::{
+    ACTION_GRASP, CameraHeader, Grasp, GraspOutcome, PlanAction, PolicyKind, WIRE_VERSION,
+    encode_reason,
+};
 
 /// A valid 640 x 480 Kinect frame header: identity camera pose, a 40 x 30 x 15 cm workspace
 /// around the origin, the table at z = 0, captured at 1000 ns.
@@ -50,5 +54,22 @@ pub fn plan_action(frame_id: u64) -> PlanAction {
         hypothesis_mask: [1, 0, 0, 0],
         target_occlusion: 0.0,
         _pad: 0,
+    }
+}
+
+/// A valid answer of the arm to command `command_id`: lifted and moved, 3 cm closing width,
+/// 40 ms, object 3 moved for a reward of 1, the motion ended at 1500 ns.
+pub fn grasp_outcome(command_id: u64) -> GraspOutcome {
+    GraspOutcome {
+        version: WIRE_VERSION,
+        status: GraspStatus::Success as u8,
+        _pad: [0; 3],
+        command_id,
+        closing_width: 0.03,
+        duration_ms: 40.0,
+        moved_object: 3,
+        reward: 1.0,
+        settled_ns: 1500,
+        reason: encode_reason("lifted and moved"),
     }
 }

@@ -745,16 +745,9 @@ mod tests {
         bad.grasp.yaw = f32::NAN;
         assert!(bad.validate().is_err());
         let out = GraspOutcome {
-            version: WIRE_VERSION,
             status: GraspStatus::Rejected as u8,
-            _pad: [0; 3],
-            command_id: 1,
-            closing_width: 0.0,
-            duration_ms: 0.0,
-            moved_object: 0,
-            reward: 0.0,
-            settled_ns: 0,
             reason: encode_reason("outside the workspace"),
+            ..crate::fixtures::grasp_outcome(1)
         };
         assert!(out.validate().is_ok());
         assert_eq!(decode_reason(&out.reason), "outside the workspace");

@@ -455,18 +455,8 @@ mod tests {
 
     #[test]
     fn the_motion_ends_when_the_arm_says_within_the_call() {
-        let mut outcome = GraspOutcome {
-            version: WIRE_VERSION,
-            status: GraspStatus::Success as u8,
-            _pad: [0; 3],
-            command_id: 1,
-            closing_width: 0.03,
-            duration_ms: 40.0,
-            moved_object: 3,
-            reward: 2.0,
-            settled_ns: 150,
-            reason: [0; jumble_types::messages::REASON_LEN],
-        };
+        let mut outcome = jumble_types::fixtures::grasp_outcome(1);
+        outcome.settled_ns = 150;
         // The frame the world published at 150 is captured after 150: it is fresh.
         assert_eq!(motion_end(100, Some(&outcome), 200), 150);
         // An arm clock before the command or after the answer is not believed.
