@@ -187,6 +187,7 @@ fn draw_legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, path: &Path) -> anyhow::Re
 }
 
 /// One method's mean running time per component (ms) at each time step.
+#[derive(Clone)]
 pub struct RunningTime {
     pub method: String,
     /// Component name to its mean per time step (`None` where no step had it).

@@ -215,7 +215,7 @@ fn method_facts(merged: &Merged, method: &str) -> MethodFacts {
         restarts: lines.iter().map(|l| l.restarts).sum(),
         deadline_misses: lines.iter().flat_map(|l| l.deadline_misses.values()).sum(),
         wall_s: lines.iter().map(|l| l.wall_s).sum(),
-        grasp_to_grasp: quantile(&mut between.clone(), 0.5)
+        grasp_to_grasp: quantile(&mut between, 0.5)
             .zip(quantile(&mut between, 0.99))
             .map(|(a, b)| [a, b]),
         stage_sum_p50: quantile(&mut sums, 0.5),
@@ -300,14 +300,7 @@ impl Report {
         let distribution_title = format!("{title}: rewards");
         let distribution = out.join("reward_distribution.svg");
         plots::reward_distribution(&distribution, &distribution_title, &rewards)?;
-        let times: Vec<RunningTime> = self
-            .facts
-            .iter()
-            .map(|f| RunningTime {
-                method: f.running_time.method.clone(),
-                components: f.running_time.components.clone(),
-            })
-            .collect();
+        let times: Vec<RunningTime> = self.facts.iter().map(|f| f.running_time.clone()).collect();
         let time_title = format!("{title}: mean running time per component and time step");
         plots::running_time(&out.join("running_time.svg"), &time_title, &times)
     }
