@@ -278,12 +278,13 @@ fn play(args: PlayArgs) -> CliResult {
         .iter()
         .map(|l| (l.scene, l.method.clone()))
         .collect();
-    let todo: Vec<Unit> = experiment
-        .units()
+    let units = experiment.units();
+    let total = units.len();
+    let todo: Vec<Unit> = units
         .into_iter()
         .filter(|u| !finished.contains(&(u.scene, u.method.name().to_string())))
         .collect();
-    let skipped = experiment.units().len() - todo.len();
+    let skipped = total - todo.len();
     let mut board = Board::new(&experiment.methods, &existing.lines, todo.len());
     if skipped > 0 {
         eprintln!(
