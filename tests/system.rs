@@ -281,7 +281,10 @@ fn the_oracle_belief_cannot_hallucinate() {
 fn a_killed_service_is_restarted_and_nothing_is_executed_twice() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let dir = tmp.path().join("run");
-    let child = start_run(&dir, "clearing", "oracle", 3, 21);
+    // Enough episodes that the run outlives the kills: a clearing episode with the oracle takes
+    // well under a second.
+    let episodes = 10;
+    let mut child = start_run(&dir, "clearing", "oracle", episodes, 21);
     wait_for("the effective config", Duration::from_secs(60), || {
         deployment(&dir).is_some()
     });
@@ -296,12 +299,21 @@ fn a_killed_service_is_restarted_and_nothing_is_executed_twice() {
             // SAFETY: sending SIGKILL to a process of our own test run.
             unsafe { libc::kill(pid, libc::SIGKILL) };
             killed += 1;
+            // The next kill waits for this one's restart (or for the run's end, which the
+            // restart count below then catches).
+            let t = Instant::now();
+            while t.elapsed() < Duration::from_secs(20)
+                && child.try_wait().expect("poll the run").is_none()
+                && service_pids(&d, victim).iter().all(|&p| p == pid)
+            {
+                std::thread::sleep(Duration::from_millis(20));
+            }
         }
-        std::thread::sleep(Duration::from_millis(1500));
+        std::thread::sleep(Duration::from_millis(300));
     }
     let (ok, stderr) = finish(child);
     assert!(ok, "jumble run failed after kills: {stderr}");
-    let summary = check_run_dir(&dir, 3);
+    let summary = check_run_dir(&dir, episodes as usize);
     let restarts: u64 = summary["restarts"]
         .as_object()
         .expect("restarts")
