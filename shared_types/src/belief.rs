@@ -149,7 +149,61 @@ pub struct PatchRecord {
     pub border_occluded: u32,
     /// Hidden volume behind the patch (m^3), for hallucinating hidden objects.
     pub hidden_volume: f32,
-    pub _pad: u32,
+    /// The patches that occlude the most of this patch's border, most first (unused slots are
+    /// [`OccluderRecord::NONE`]): the planner recomputes a hypothesis' occlusion when it plans
+    /// to move one of them.
+    pub occluders: [OccluderRecord; PATCH_OCCLUDERS],
+}
+
+/// Occluders recorded per patch.
+pub const PATCH_OCCLUDERS: usize = 4;
+
+/// Border pixels of a patch occluded by one other patch.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Pod, Zeroable)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[cfg_attr(feature = "zero-copy", type_name("jumble::OccluderRecord"))]
+pub struct OccluderRecord {
+    /// Index of the occluding patch, or `u16::MAX` for an unused slot.
+    pub patch: u16,
+    /// Occluded border pixels it accounts for (saturated at `u16::MAX`).
+    pub pixels: u16,
+}
+
+impl OccluderRecord {
+    /// An unused slot.
+    pub const NONE: OccluderRecord = OccluderRecord {
+        patch: u16::MAX,
+        pixels: 0,
+    };
+
+    /// The `PATCH_OCCLUDERS` largest of `(patch, pixels)` counts, largest first (ties by
+    /// patch), scaled down if needed so that together they account for at most `occluded`
+    /// pixels (the counts of a border scan may count a pixel once per neighbour).
+    pub fn top(counts: &[(u16, u32)], occluded: u32) -> [OccluderRecord; PATCH_OCCLUDERS] {
+        let mut sorted: Vec<(u16, u32)> = counts.iter().copied().filter(|c| c.1 > 0).collect();
+        sorted.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+        let all: u64 = sorted.iter().map(|c| u64::from(c.1)).sum();
+        let scale = if all > u64::from(occluded) {
+            f64::from(occluded) / all as f64
+        } else {
+            1.0
+        };
+        let mut out = [OccluderRecord::NONE; PATCH_OCCLUDERS];
+        for (slot, &(patch, pixels)) in out.iter_mut().zip(&sorted) {
+            let scaled = (f64::from(pixels) * scale).floor() as u32;
+            *slot = OccluderRecord {
+                patch,
+                pixels: scaled.min(u32::from(u16::MAX)) as u16,
+            };
+        }
+        out
+    }
+
+    /// Whether the slot is unused.
+    pub fn is_none(&self) -> bool {
+        self.patch == u16::MAX
+    }
 }
 
 impl PatchRecord {
@@ -490,6 +544,22 @@ impl<'a> BeliefView<'a> {
                 p.border_occluded > p.border_total,
                 "more occluded border than border",
             )?;
+            let mut by_occluders = 0u64;
+            for o in &p.occluders {
+                if o.is_none() {
+                    bad(o.pixels != 0, "an unused occluder slot counts pixels")?;
+                    continue;
+                }
+                bad(
+                    o.patch as usize >= self.patches.len() || o.patch as usize == i,
+                    "occluder is not another patch",
+                )?;
+                by_occluders += u64::from(o.pixels);
+            }
+            bad(
+                by_occluders > u64::from(p.border_occluded),
+                "occluders account for more than the occluded border",
+            )?;
         }
         Ok(())
     }
@@ -651,7 +721,7 @@ mod tests {
                     border_total: 10,
                     border_occluded: 2,
                     hidden_volume: 0.0,
-                    _pad: 0,
+                    occluders: [OccluderRecord::NONE; PATCH_OCCLUDERS],
                 };
             }
             for (k, p) in s.points.iter_mut().enumerate() {
@@ -696,6 +766,30 @@ mod tests {
         assert_eq!(view.hidden_of(0).len(), 1);
         assert!((view.pair(1, 0) - 0.7).abs() < 1e-6);
         assert_eq!(view.patch_points(1)[0].pixel, 2);
+    }
+
+    #[test]
+    fn the_largest_occluders_are_kept_within_the_occluded_border() {
+        let top = OccluderRecord::top(&[(3, 10), (1, 30), (2, 0), (5, 20), (7, 5), (4, 20)], 200);
+        let kept: Vec<(u16, u16)> = top.iter().map(|o| (o.patch, o.pixels)).collect();
+        assert_eq!(kept, vec![(1, 30), (4, 20), (5, 20), (3, 10)]);
+        // Counted twice by a scan (85 pair counts for 17 occluded pixels): scaled down.
+        let scaled = OccluderRecord::top(&[(1, 60), (2, 25)], 17);
+        assert_eq!(
+            scaled[0],
+            OccluderRecord {
+                patch: 1,
+                pixels: 12
+            }
+        );
+        assert_eq!(
+            scaled[1],
+            OccluderRecord {
+                patch: 2,
+                pixels: 5
+            }
+        );
+        assert!(scaled[2].is_none() && scaled[3].is_none());
     }
 
     #[test]
@@ -783,6 +877,38 @@ mod tests {
             recs[1] = rec;
         });
         assert!(matches!(e, WireError::Item { what: "patch", .. }));
+        // A patch occluding itself, and occluders that account for more than the occluded
+        // border (2 pixels in the example).
+        let occluded_by = |occluder: OccluderRecord| {
+            expect_err(move |h, p| {
+                let mut rec = patch_mut(h, p, 1);
+                rec.occluders[0] = occluder;
+                let s = h.sections[SECTION_PATCHES];
+                let recs: &mut [PatchRecord] = bytemuck::cast_slice_mut(
+                    &mut p[s.offset as usize..(s.offset + s.len) as usize],
+                );
+                recs[1] = rec;
+            })
+        };
+        for bad in [
+            OccluderRecord {
+                patch: 1,
+                pixels: 1,
+            },
+            OccluderRecord {
+                patch: 0,
+                pixels: 3,
+            },
+            OccluderRecord {
+                patch: u16::MAX,
+                pixels: 1,
+            },
+        ] {
+            assert!(matches!(
+                occluded_by(bad),
+                WireError::Item { what: "patch", .. }
+            ));
+        }
         // An edge with a == b.
         let e = expect_err(|h, p| {
             let s = h.sections[SECTION_EDGES];

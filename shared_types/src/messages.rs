@@ -12,7 +12,7 @@ use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped whenever a layout changes; a receiver refuses other versions.
-pub const WIRE_VERSION: u32 = 2;
+pub const WIRE_VERSION: u32 = 3;
 
 /// Largest organized cloud accepted on `camera/points` (Kinect v1 resolution).
 pub const MAX_WIDTH: u32 = 1280;

@@ -124,6 +124,10 @@ impl JumbleConfig {
         );
         jumble_grasp::GraspModel::new(self.planner.grasp.clone())
             .map_err(|e| anyhow::anyhow!("config [planner.grasp]: {e}"))?;
+        self.planner
+            .colour
+            .validate()
+            .map_err(|e| anyhow::anyhow!("config [planner.colour]: {e}"))?;
         Ok(())
     }
 

@@ -192,7 +192,7 @@ fn bench_post(c: &mut Criterion) {
         b.iter(|| {
             black_box(
                 model
-                    .hallucinate(&result.compositions, 3)
+                    .hallucinate(&result.compositions)
                     .expect("hallucinates"),
             )
         })

@@ -2,17 +2,21 @@
 //!
 //! Each patch hides the workspace volume between its voxels and their projection (from the
 //! camera) onto the workspace boundary. With `V_total = 2 d A_C` (d the mean height of the
-//! patches above the floor, A_C the floor area), `V_visible = V_total - V_hidden` and the
-//! occupancy density `n_objects / V_visible`, a hypothesis h hiding `V_h` is expected to hide
-//! `n_h = density * V_h` objects, and one hidden object is hallucinated behind it with
-//! probability `1 - Phi((1 - n_h) / sqrt(n_h / 4))` (at most one per occluder, as in the paper's
+//! patches above the floor, A_C the floor area of the container the objects were emptied from:
+//! the paper's "cube floor area", not the whole workspace), `V_visible = V_total - V_hidden` and
+//! the occupancy density `n_objects / V_visible`, a hypothesis h hiding `V_h` is expected to
+//! hide `n_h = density * V_h` objects, and one hidden object is behind it with probability
+//! `1 - Phi((1 - n_h) / sqrt(n_h / 4))` (at most one per occluder, as in the paper's
 //! experiments). Hidden objects get the attribute prior "red with probability
 //! (visible red fraction) scaled linearly into [0.2, 0.8]".
+//!
+//! The model does not draw whether an object exists: it records the probability behind every
+//! hypothesis that hides enough, and the planner draws existence once per planning state, so
+//! that the belief's few distinct compositions still give the planner many hidden-object
+//! outcomes (drawing here too would count the probability twice, p^2).
 
 use std::collections::HashMap;
 
-use rand::{Rng, SeedableRng};
-use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 use statrs::function::erf::erfc;
 
@@ -37,6 +41,14 @@ pub struct HiddenObjectConfig {
     /// The visible red fraction is scaled linearly into this range (the paper: [0.2, 0.8],
     /// "to always allow for both nonred and red hidden objects").
     pub red_probability_range: [f64; 2],
+    /// A_C, m^2: the floor of the container the objects were emptied from (the simulated drop
+    /// box is 0.15 x 0.12 m). Set it to the bin a real pile comes from.
+    pub floor_area_m2: f64,
+    /// Hidden objects less likely than this are not recorded.
+    pub min_probability: f64,
+    /// At most this many hidden objects per composition, the most likely first (the belief
+    /// message holds four per particle).
+    pub max_per_composition: usize,
 }
 
 impl Default for HiddenObjectConfig {
@@ -45,6 +57,9 @@ impl Default for HiddenObjectConfig {
             voxel_size: 0.01,
             min_visible_fraction: 0.05,
             red_probability_range: [0.2, 0.8],
+            floor_area_m2: 0.15 * 0.12,
+            min_probability: 0.01,
+            max_per_composition: 4,
         }
     }
 }
@@ -86,6 +101,10 @@ pub enum HiddenObjectError {
     BadVisibleFraction(f64),
     #[error("red probability range {0:?} must satisfy 0 <= lo <= hi <= 1")]
     BadRedRange([f64; 2]),
+    #[error("floor_area_m2 {0} must be finite and > 0")]
+    BadFloorArea(f64),
+    #[error("min_probability {0} must be in [0, 1]")]
+    BadMinProbability(f64),
 }
 
 /// One hallucinated hidden object.
@@ -93,7 +112,7 @@ pub enum HiddenObjectError {
 pub struct HiddenObject {
     /// The label (within its composition) of the hypothesis it is hidden behind.
     pub behind: u32,
-    /// The probability with which it was hallucinated.
+    /// The probability that it exists.
     pub probability: f64,
     /// Prior probability that it is red.
     pub red_probability: f64,
@@ -110,14 +129,14 @@ pub struct HiddenVolumeSummary {
     pub visible_volume: f64,
     /// Mean patch height above the floor (d), m.
     pub mean_patch_height: f64,
-    /// Floor area (A_C), m^2.
+    /// Container floor area (A_C), m^2.
     pub floor_area: f64,
 }
 
 /// The result of [`OcclusionModel::hallucinate`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Hallucination {
-    /// `hidden[c]`: the hidden objects sampled for composition `c`, by increasing `behind`.
+    /// `hidden[c]`: the possible hidden objects of composition `c`, by increasing `behind`.
     pub hidden: Vec<Vec<HiddenObject>>,
     /// Weighted mean number of visible hypotheses per composition, at least 1 (n_objects).
     pub mean_objects: f64,
@@ -224,6 +243,12 @@ fn validate_inputs(
     if !(0.0 <= lo && lo <= hi && hi <= 1.0) {
         return Err(HiddenObjectError::BadRedRange(config.red_probability_range));
     }
+    if !(config.floor_area_m2.is_finite() && config.floor_area_m2 > 0.0) {
+        return Err(HiddenObjectError::BadFloorArea(config.floor_area_m2));
+    }
+    if !(0.0..=1.0).contains(&config.min_probability) {
+        return Err(HiddenObjectError::BadMinProbability(config.min_probability));
+    }
     if redness.len() != patches {
         return Err(HiddenObjectError::RednessCount {
             redness: redness.len(),
@@ -329,8 +354,7 @@ impl OcclusionModel {
         } else {
             a
         };
-        let floor_area = f64::from(workspace.max[0] - workspace.min[0])
-            * f64::from(workspace.max[1] - workspace.min[1]);
+        let floor_area = config.floor_area_m2;
         let total_volume = 2.0 * mean_patch_height * floor_area;
         let visible_volume =
             (total_volume - hidden_volume).max(config.min_visible_fraction * total_volume);
@@ -468,38 +492,44 @@ impl OcclusionModel {
         Self::mean_objects(compositions) / self.summary.visible_volume
     }
 
-    /// Samples, for every hypothesis of every composition, whether one object is hidden behind
-    /// it. Deterministic for a given `seed`.
+    /// The possible hidden object behind every hypothesis of every composition, with the
+    /// probability that it exists: those of at least `min_probability`, at most
+    /// `max_per_composition` per composition (the most likely).
     pub fn hallucinate(
         &self,
         compositions: &[Composition],
-        seed: u64,
     ) -> Result<Hallucination, HiddenObjectError> {
         self.check(compositions)?;
         let mean_objects = Self::mean_objects(compositions);
         let occupancy_density = mean_objects / self.summary.visible_volume;
         let [lo, hi] = self.config.red_probability_range;
         let red_probability = lo + (hi - lo) * self.visible_red_fraction(compositions);
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
-        // Particles repeat compositions: compute each distinct one's probabilities once.
-        let mut by_composition: HashMap<&[u32], Vec<f64>> = HashMap::new();
+        let (floor, cap) = (self.config.min_probability, self.config.max_per_composition);
+        // Particles repeat compositions: compute each distinct one's objects once.
+        let mut by_composition: HashMap<&[u32], Vec<HiddenObject>> = HashMap::new();
         let hidden = compositions
             .iter()
             .map(|c| {
                 by_composition
                     .entry(&c.labels)
-                    .or_insert_with(|| self.probabilities(c, occupancy_density))
-                    .iter()
-                    .copied()
-                    .enumerate()
-                    .filter_map(|(label, probability)| {
-                        (rng.random::<f64>() < probability).then_some(HiddenObject {
-                            behind: label as u32,
-                            probability,
-                            red_probability,
-                        })
+                    .or_insert_with(|| {
+                        let mut objects: Vec<HiddenObject> = self
+                            .probabilities(c, occupancy_density)
+                            .into_iter()
+                            .enumerate()
+                            .filter(|&(_, p)| p > 0.0 && p >= floor)
+                            .map(|(label, probability)| HiddenObject {
+                                behind: label as u32,
+                                probability,
+                                red_probability,
+                            })
+                            .collect();
+                        objects.sort_by(|a, b| b.probability.total_cmp(&a.probability));
+                        objects.truncate(cap);
+                        objects.sort_by_key(|o| o.behind);
+                        objects
                     })
-                    .collect()
+                    .clone()
             })
             .collect();
         Ok(Hallucination {
@@ -557,14 +587,13 @@ mod tests {
             square(0.12, 0.12, 0.005, 0.05, step),
             square(-0.12, 0.1, 0.005, 0.05, step),
         ];
-        let model = OcclusionModel::new(
-            &patches,
-            &[0.0, 1.0, 0.5],
-            camera,
-            workspace,
-            HiddenObjectConfig::default(),
-        )
-        .expect("valid scene");
+        // The objects came from a container as wide as the workspace.
+        let config = HiddenObjectConfig {
+            floor_area_m2: 0.16,
+            ..HiddenObjectConfig::default()
+        };
+        let model = OcclusionModel::new(&patches, &[0.0, 1.0, 0.5], camera, workspace, config)
+            .expect("valid scene");
         Scene {
             model,
             tall_exact: frustum(0.0256, 1.0, 0.2),
@@ -598,22 +627,21 @@ mod tests {
         assert!((summary.total_volume - total).abs() < 1e-6 * total);
         let flat_exact = 2.0 * frustum(0.0025, 1.0, 0.005);
         let visible = total - s.tall_exact - flat_exact;
-        let density = 3.0 / visible;
-        let expected = hidden_object_probability(density * s.tall_exact);
-        let particles = 4000;
         let compositions = vec![
             Composition {
                 labels: vec![0, 1, 2],
-                weight: 1.0 / particles as f64,
-            };
-            particles
+                weight: 0.5,
+            },
+            Composition {
+                labels: vec![0, 0, 1],
+                weight: 0.5,
+            },
         ];
-        let result = s
-            .model
-            .hallucinate(&compositions, 11)
-            .expect("hallucinates");
+        let result = s.model.hallucinate(&compositions).expect("hallucinates");
         // Probability range from a 2% error in the tall volume (and so in V_visible and the
-        // density), propagated through the formula with margin: +-4% in n.
+        // density), propagated through the formula with margin: +-4% in n. n_objects is 2.5.
+        let density = 2.5 / visible;
+        let expected = hidden_object_probability(density * s.tall_exact);
         let lo = hidden_object_probability(density * s.tall_exact * 0.96);
         let hi = hidden_object_probability(density * s.tall_exact * 1.04);
         let p = s
@@ -625,25 +653,23 @@ mod tests {
         );
         assert!(p[0] >= lo && p[0] <= hi, "p = {} not in [{lo}, {hi}]", p[0]);
         assert!(p[1] < 1e-9 && p[2] < 1e-9, "flat patches: {p:?}");
-        let behind_tall = result
-            .hidden
-            .iter()
-            .filter(|h| h.iter().any(|o| o.behind == 0))
-            .count();
-        let behind_flat = result
-            .hidden
-            .iter()
-            .filter(|h| h.iter().any(|o| o.behind != 0))
-            .count();
-        // Binomial, 4.4 standard deviations: false alarm rate about 1e-5.
-        let sd = (p[0] * (1.0 - p[0]) / particles as f64).sqrt();
-        let freq = behind_tall as f64 / particles as f64;
-        assert!((freq - p[0]).abs() < 4.4 * sd, "{freq} vs {}", p[0]);
-        assert_eq!(behind_flat, 0);
-        // Mean redness of hypotheses {0.0, 1.0, 0.5} is 0.5, scaled into [0.2, 0.8].
-        assert!((result.red_probability - 0.5).abs() < 1e-9);
-        // At most one hidden object per occluder.
-        assert!(result.hidden.iter().all(|h| h.len() <= 3));
+        // Every composition records the one object the tall box may hide, with its probability
+        // (the planner draws existence): nothing behind the flat patches.
+        for objects in &result.hidden {
+            assert_eq!(objects.len(), 1, "{objects:?}");
+            assert_eq!(objects[0].behind, 0);
+        }
+        assert!((result.hidden[0][0].probability - p[0]).abs() < 1e-12);
+        // Mean redness of the hypotheses: {0.0, 1.0, 0.5} -> 0.5; with patches 0 (64 x 64
+        // points, redness 0) and 1 (20 x 20, redness 1) merged, {400 / 4496, 0.5}; the
+        // weighted mean scaled into [0.2, 0.8].
+        let fraction = 0.5 * 0.5 + 0.5 * (400.0 / 4496.0 + 0.5) / 2.0;
+        let want = 0.2 + 0.6 * fraction;
+        assert!(
+            (result.red_probability - want).abs() < 1e-9,
+            "{}",
+            result.red_probability
+        );
     }
 
     #[test]
@@ -683,6 +709,14 @@ mod tests {
             ),
             Err(HiddenObjectError::BadVoxelSize(_))
         ));
+        let no_floor = HiddenObjectConfig {
+            floor_area_m2: 0.0,
+            ..cfg
+        };
+        assert!(matches!(
+            OcclusionModel::new(&pts, &[0.5], [0.5, 0.5, 2.0], ws, no_floor),
+            Err(HiddenObjectError::BadFloorArea(_))
+        ));
         assert!(matches!(
             OcclusionModel::new(&pts, &[1.5], [0.5, 0.5, 2.0], ws, cfg),
             Err(HiddenObjectError::BadRedness { patch: 0, .. })
@@ -714,7 +748,7 @@ mod tests {
             weight: 1.0,
         }];
         assert!(matches!(
-            model.hallucinate(&wrong, 0),
+            model.hallucinate(&wrong),
             Err(HiddenObjectError::PatchCount { .. })
         ));
         let huge = vec![Composition {
@@ -722,7 +756,7 @@ mod tests {
             weight: 1.0,
         }];
         assert!(matches!(
-            model.hallucinate(&huge, 0),
+            model.hallucinate(&huge),
             Err(HiddenObjectError::BadLabel { patch: 0, .. })
         ));
     }

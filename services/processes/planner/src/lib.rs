@@ -2,6 +2,7 @@
 //! action. The policies are plain functions of a validated belief view and the grasp history,
 //! so they are tested without IPC; [`run`] is the thin IPC loop around them.
 
+pub mod colour;
 pub mod manipulation;
 pub mod policy;
 

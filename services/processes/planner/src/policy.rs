@@ -2,9 +2,10 @@
 //! baselines, and multistep planning with the manipulation POMDP ("POMDP", and "POMDP with
 //! hallucination" when the belief carries hidden objects).
 
+use crate::colour::ColourModel;
 use crate::manipulation::{
-    self, HiddenObject, ManipulationAction, ManipulationConfig, ManipulationPomdp,
-    ManipulationProblem, ProblemParticle,
+    self, HiddenObject, HypothesisView, ManipulationAction, ManipulationConfig, ManipulationPomdp,
+    ManipulationProblem, ProblemGrasp, ProblemParticle,
 };
 use jumble_grasp::{
     GraspHistory, GraspModel, GraspModelConfig, PatchBorder, PatchCloud, hypothesis_occlusion,
@@ -14,7 +15,7 @@ use jumble_pomdp::{
 };
 use jumble_types::belief::BeliefView;
 use jumble_types::messages::{ACTION_GRASP, ACTION_STOP, Grasp, HistoryEntry, PolicyKind};
-use jumble_types::{Destination, Task, reward};
+use jumble_types::{Destination, GraspStatus, Task, reward};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
@@ -29,8 +30,14 @@ pub struct PlannerConfig {
     pub budget_ms: f64,
     /// A grasp whose success probability is below this is not worth trying: stop instead.
     pub min_success: f32,
-    /// A hypothesis counts as observed red when at least this fraction of its points is red.
+    /// A hypothesis looks red when at least this fraction of its points is red.
     pub red_fraction: f32,
+    /// Whether a hypothesis is fully red given how it looks and how occluded it is (maximum
+    /// utility and the POMDP policies; best segmentation takes "looks red" for fully red).
+    pub colour: ColourModel,
+    /// Moves an episode may take (`jumble run` sets it from the task's move budget): the POMDP
+    /// plans over the moves that are left.
+    pub max_moves: u32,
     /// Maximum utility: the most probable distinct hypotheses considered (grasp synthesis cost
     /// grows with them).
     pub max_hypotheses: usize,
@@ -98,6 +105,8 @@ impl Default for PlannerConfig {
             budget_ms: 200.0,
             min_success: 0.05,
             red_fraction: 0.8,
+            colour: ColourModel::default(),
+            max_moves: 6,
             max_hypotheses: 64,
             max_actions: jumble_grasp::DEFAULT_MAX_ACTIONS,
             grasp: GraspModelConfig::default(),
@@ -393,8 +402,10 @@ struct Prepared {
     occlusions: Vec<f32>,
     /// Hypothesis indices whose grasps form the restricted action set.
     actions: Vec<usize>,
-    /// Per hypothesis: observed red (at least `red_fraction` of its points).
-    red: Vec<bool>,
+    /// Per hypothesis: looks red (at least `red_fraction` of its points are red).
+    looks_red: Vec<bool>,
+    /// Per hypothesis: the probability that it is fully red ([`ColourModel`]).
+    p_red: Vec<f64>,
 }
 
 impl Prepared {
@@ -417,9 +428,14 @@ impl Prepared {
         let actions = jumble_grasp::restricted_action_set(&eval.success, &prob, limits.actions)
             .map_err(|e| format!("restricted action set: {e}"))?
             .chosen;
-        let red = hyps
+        let looks_red: Vec<bool> = hyps
             .iter()
             .map(|h| hypothesis_redness(view, h) >= config.red_fraction)
+            .collect();
+        let p_red = looks_red
+            .iter()
+            .zip(&occlusions)
+            .map(|(&red, &occ)| config.colour.p_fully_red(red, f64::from(occ)))
             .collect();
         Ok(Prepared {
             hyps,
@@ -428,7 +444,8 @@ impl Prepared {
             eval,
             occlusions,
             actions,
-            red,
+            looks_red,
+            p_red,
         })
     }
 
@@ -452,29 +469,54 @@ impl Prepared {
         best.filter(|b| b.1 > threshold)
     }
 
-    /// Per hypothesis, the task's reward for moving it to `destination` ([`reward`], the rule
-    /// the simulator scores with; an observed-red hypothesis counts as fully red).
+    /// Per hypothesis, the expected task reward for moving it to `destination` ([`reward`],
+    /// the rule the simulator scores with, over whether it is fully red).
     fn rewards(&self, task: Task, destination: Destination) -> Vec<f32> {
-        self.red
+        self.p_red
             .iter()
-            .map(|&red| reward(task, red, destination) as f32)
+            .map(|&p| {
+                let red = f64::from(reward(task, true, destination));
+                let other = f64::from(reward(task, false, destination));
+                (p * red + (1.0 - p) * other) as f32
+            })
             .collect()
     }
 
-    /// The manipulation POMDP of this belief: the restricted action set's success rows over
-    /// the kept hypotheses, and per particle its hypotheses (with their hidden objects when
+    /// The manipulation POMDP of this belief: the restricted action set over the kept
+    /// hypotheses, what the camera saw of each hypothesis (its colour, its border and who
+    /// occludes it), and per particle its hypotheses (with their hidden objects when
     /// `hallucinate`).
     fn manipulation_problem(
         &self,
         view: &BeliefView<'_>,
-        task: Task,
+        config: &PlannerConfig,
+        moves_left: u16,
         hallucinate: bool,
     ) -> ManipulationProblem {
-        let n = self.hyps.len();
-        let mut success = Vec::with_capacity(self.actions.len() * n);
-        for &a in &self.actions {
-            success.extend((0..n).map(|h| self.eval.success.get(a, h)));
-        }
+        let views = self.hypothesis_views(view);
+        let occlusion_model = config.grasp.occlusion.clone();
+        let grasps = self
+            .actions
+            .iter()
+            .map(|&a| ProblemGrasp {
+                hypothesis: a,
+                reach: (0..self.hyps.len())
+                    .map(|h| {
+                        // The grasp model's success at the current occlusion, without its
+                        // occlusion factor: the POMDP applies that factor at the occlusion of
+                        // each planned state.
+                        let factor = occlusion_model.success_probability(self.occlusions[h]);
+                        let p = self.eval.success.get(a, h);
+                        if factor > 0.0 {
+                            (p / factor).clamp(0.0, 1.0)
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect(),
+                blockers: vec![0; self.hyps.len()],
+            })
+            .collect();
         let particles = self
             .per_particle
             .iter()
@@ -490,12 +532,53 @@ impl Prepared {
             })
             .collect();
         ManipulationProblem {
-            task,
-            red: self.red.clone(),
-            success,
-            grasps: self.actions.len(),
+            task: config.task,
+            hypotheses: views,
+            grasps,
+            occlusion_model,
+            colour: config.colour,
             particles,
+            moves_left,
         }
+    }
+
+    /// Per kept hypothesis: looks red, its border and occluded border (summed over its
+    /// patches), and the hypotheses that occlude it, from the per-patch occluders of the belief
+    /// (a patch's occluder is charged to every kept hypothesis that contains it: in one
+    /// particle at most one of them exists).
+    fn hypothesis_views(&self, view: &BeliefView<'_>) -> Vec<HypothesisView> {
+        let mut holders: Vec<Vec<usize>> = vec![Vec::new(); view.patches.len()];
+        for (h, members) in self.hyps.iter().enumerate() {
+            for &p in members {
+                holders[p as usize].push(h);
+            }
+        }
+        self.hyps
+            .iter()
+            .enumerate()
+            .map(|(h, members)| {
+                let mut seen = HypothesisView {
+                    looks_red: self.looks_red[h],
+                    ..HypothesisView::default()
+                };
+                let mut by: std::collections::BTreeMap<usize, u32> = Default::default();
+                for &p in members {
+                    let patch = &view.patches[p as usize];
+                    seen.border += patch.border_total;
+                    seen.occluded += patch.border_occluded.min(patch.border_total);
+                    for o in patch.occluders.iter().filter(|o| !o.is_none()) {
+                        if members.binary_search(&u32::from(o.patch)).is_ok() {
+                            continue;
+                        }
+                        for &j in &holders[o.patch as usize] {
+                            *by.entry(j).or_default() += u32::from(o.pixels);
+                        }
+                    }
+                }
+                seen.occluders = by.into_iter().collect();
+                seen
+            })
+            .collect()
     }
 
     /// The decision for the action the POMDP solver chose; its value and success are the
@@ -646,7 +729,10 @@ pub fn plan_pomdp(
     if prepared.actions.is_empty() {
         return Decision::stop("no grasp in the restricted action set");
     }
-    let problem = prepared.manipulation_problem(view, config.task, hallucinate);
+    let Some(moves_left) = moves_left(history, config.max_moves) else {
+        return Decision::stop("the episode's moves are spent");
+    };
+    let problem = prepared.manipulation_problem(view, config, moves_left, hallucinate);
     let pomdp = match ManipulationPomdp::new(problem, config.pomdp.model) {
         Ok(m) => m,
         Err(e) => return Decision::stop(format!("manipulation POMDP: {e}")),
@@ -670,6 +756,24 @@ pub fn plan_pomdp(
         return greedy_fallback("no complete PPGI pass within the budget");
     }
     prepared.pomdp_decision(view, config, action, &stats)
+}
+
+/// The moves an episode of `max_moves` has left after `history` (every grasp the arm executed
+/// spent one, whatever its outcome), if any.
+fn moves_left(history: &[HistoryEntry], max_moves: u32) -> Option<u16> {
+    let spent = history
+        .iter()
+        .filter(|e| {
+            matches!(
+                GraspStatus::from_code(e.status),
+                Ok(GraspStatus::Success | GraspStatus::Failure)
+            )
+        })
+        .count();
+    let left = (max_moves as usize)
+        .saturating_sub(spent)
+        .min(usize::from(u16::MAX));
+    (left > 0).then_some(left as u16)
 }
 
 /// Plans on `pomdp` with the configured solver until `until`, from a belief of
@@ -788,8 +892,8 @@ mod tests {
     use super::*;
     use jumble_grasp::synthetic::SyntheticBox;
     use jumble_types::belief::{
-        BeliefCounts, BeliefHeader, EdgeRecord, HiddenRecord, ParticleRecord, PatchPoint,
-        PatchRecord, PerceptionMode, sections_mut,
+        BeliefCounts, BeliefHeader, EdgeRecord, HiddenRecord, OccluderRecord, PATCH_OCCLUDERS,
+        ParticleRecord, PatchPoint, PatchRecord, PerceptionMode, sections_mut,
     };
     use jumble_types::messages::WIRE_VERSION;
     use jumble_types::{Aabb, Pose};
@@ -849,7 +953,7 @@ mod tests {
                     border_total: 100,
                     border_occluded: 0,
                     hidden_volume: 0.0,
-                    _pad: 0,
+                    occluders: [OccluderRecord::NONE; PATCH_OCCLUDERS],
                 };
                 at += cloud.len();
             }

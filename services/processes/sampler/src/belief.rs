@@ -244,7 +244,7 @@ fn hallucinate(
         },
         config.hidden,
     )?;
-    let h = model.hallucinate(compositions, request.seed ^ 0x5eed)?;
+    let h = model.hallucinate(compositions)?;
     let volumes = model.patch_hidden_volume();
     Ok(h.hidden
         .iter()
@@ -275,7 +275,9 @@ fn hallucinate(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use jumble_types::belief::{EdgeRecord, PatchPoint, PatchRecord};
+    use jumble_types::belief::{
+        EdgeRecord, OccluderRecord, PATCH_OCCLUDERS, PatchPoint, PatchRecord,
+    };
     use jumble_types::{Aabb, Pose};
     use std::time::Duration;
 
@@ -321,7 +323,7 @@ mod tests {
             border_total: 10,
             border_occluded: 0,
             hidden_volume: 0.0,
-            _pad: 0,
+            occluders: [OccluderRecord::NONE; PATCH_OCCLUDERS],
         }
     }
 

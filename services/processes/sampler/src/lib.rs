@@ -387,10 +387,20 @@ pub fn learned_belief_of(
             out.n_patches()
         ));
     }
-    // The oversegmentation's border statistics bridge dropout gaps: use them.
-    for (rec, info) in set.patches.iter_mut().zip(&out.patches) {
+    // The oversegmentation's border statistics bridge dropout gaps: use them, and charge each
+    // patch's occluded border to the touching patches in front of it.
+    let mut in_front: Vec<Vec<(u16, u32)>> = vec![Vec::new(); set.patches.len()];
+    for e in &out.adjacency {
+        let (a, b) = (e.a as usize, e.b as usize);
+        if a < in_front.len() && b < in_front.len() {
+            in_front[b].push((e.a, e.a_front));
+            in_front[a].push((e.b, e.b_front));
+        }
+    }
+    for ((rec, info), front) in set.patches.iter_mut().zip(&out.patches).zip(&in_front) {
         rec.border_total = info.border_total;
         rec.border_occluded = info.border_occluded.min(info.border_total);
+        rec.occluders = jumble_types::belief::OccluderRecord::top(front, rec.border_occluded);
     }
     set.edges = out.connections.clone();
     set.dropped = out.dropped_patches;

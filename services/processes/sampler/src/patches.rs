@@ -5,7 +5,9 @@
 //! `learned` mode; everything downstream is the same.
 
 pub use jumble_perception::NO_PATCH;
-use jumble_types::belief::{EdgeRecord, MAX_PATCHES, PatchPoint, PatchRecord};
+use jumble_types::belief::{
+    EdgeRecord, MAX_PATCHES, OccluderRecord, PATCH_OCCLUDERS, PatchPoint, PatchRecord,
+};
 use jumble_types::{CameraFrame, PointXYZRGB};
 
 /// Patches of one frame, ready to be written into a belief message.
@@ -45,6 +47,7 @@ pub fn build_patches(frame: &CameraFrame, patch_of_pixel: &[u16], min_points: us
             record.point_count = starts[k + 1] - starts[k];
             record.border_total = borders.total[k];
             record.border_occluded = borders.occluded[k];
+            record.occluders = borders.occluders[k];
             record
         })
         .collect();
@@ -157,12 +160,14 @@ impl<'a> PatchMap<'a> {
     }
 
     /// Borders: a patch pixel with a 4-neighbour outside the patch. The border is occluded
-    /// when that neighbour is another patch (or any return) nearer to the camera. Patches
-    /// that share a border are adjacent.
+    /// when that neighbour is another patch (or any return) nearer to the camera; an occluded
+    /// pixel is charged to the first occluding patch among its neighbours. Patches that share
+    /// a border are adjacent.
     fn borders(&self, points: &[PointXYZRGB]) -> Borders {
         let (width, height) = (self.width, self.height);
         let mut total = vec![0u32; self.n];
         let mut occluded_count = vec![0u32; self.n];
+        let mut by: std::collections::BTreeMap<(usize, u16), u32> = Default::default();
         let mut adjacent = std::collections::BTreeSet::new();
         for v in 0..height {
             for u in 0..width {
@@ -171,6 +176,7 @@ impl<'a> PatchMap<'a> {
                 let z = points[px].z;
                 let mut on_border = false;
                 let mut occluded = false;
+                let mut occluder = None;
                 let neighbours = [
                     (u > 0).then(|| px - 1),
                     (u + 1 < width).then(|| px + 1),
@@ -187,17 +193,31 @@ impl<'a> PatchMap<'a> {
                     }
                     if points[q].is_valid() && points[q].z < z - OCCLUSION_STEP {
                         occluded = true;
+                        occluder = occluder.or(self.patch_at(q));
                     }
                 }
                 if on_border {
                     total[k] += 1;
                     occluded_count[k] += u32::from(occluded);
+                    if let Some(j) = occluder {
+                        *by.entry((k, j as u16)).or_default() += 1;
+                    }
                 }
             }
         }
+        let mut counts: Vec<Vec<(u16, u32)>> = vec![Vec::new(); self.n];
+        for ((k, j), pixels) in by {
+            counts[k].push((j, pixels));
+        }
+        let occluders = counts
+            .iter()
+            .zip(&occluded_count)
+            .map(|(c, &occluded)| OccluderRecord::top(c, occluded))
+            .collect();
         Borders {
             total,
             occluded: occluded_count,
+            occluders,
             edges: adjacent
                 .into_iter()
                 .map(|(a, b)| EdgeRecord { a, b })
@@ -210,6 +230,7 @@ impl<'a> PatchMap<'a> {
 struct Borders {
     total: Vec<u32>,
     occluded: Vec<u32>,
+    occluders: Vec<[OccluderRecord; PATCH_OCCLUDERS]>,
     edges: Vec<EdgeRecord>,
 }
 
@@ -248,7 +269,7 @@ fn patch_record(pts: &[PatchPoint], image: &[PointXYZRGB]) -> PatchRecord {
         border_total: 0,
         border_occluded: 0,
         hidden_volume: 0.0,
-        _pad: 0,
+        occluders: [OccluderRecord::NONE; PATCH_OCCLUDERS],
     }
 }
 
@@ -325,6 +346,16 @@ mod tests {
         // The left patch is farther: its border column next to the right patch is occluded.
         assert_eq!(left.border_occluded, 4);
         assert_eq!(right.border_occluded, 0);
+        // The right patch is the one in front.
+        assert_eq!(
+            left.occluders[0],
+            OccluderRecord {
+                patch: 1,
+                pixels: 4
+            }
+        );
+        assert!(left.occluders[1..].iter().all(OccluderRecord::is_none));
+        assert!(right.occluders.iter().all(OccluderRecord::is_none));
         assert!(left.normal[2] > 0.99 || left.normal[2] < -0.99 || left.normal == [0.0, 0.0, 1.0]);
     }
 

@@ -167,6 +167,7 @@ pub(crate) fn settle(config: &mut JumbleConfig, suffix: &str) -> Result<(), CliE
         Task::Clearing => config.sim.episode.clearing_max_moves,
         Task::Search => config.sim.episode.search_max_moves,
     };
+    config.planner.max_moves = config.control.max_moves;
     let keep = 31usize.saturating_sub(suffix.len()).min(20);
     let base: String = config.deployment.name.chars().take(keep).collect();
     config.deployment = Deployment::new(format!("{base}-{suffix}"))
