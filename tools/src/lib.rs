@@ -63,12 +63,16 @@ enum Command {
     /// Perception and belief on recorded or real frames (PCD): patches, connections, the five
     /// most likely compositions as pictures, and the time per stage.
     Perceive(commands::perceive::Args),
+    /// The belief's "fully red" and hidden-object probabilities against the simulator's
+    /// ground truth; fits the colour model.
+    CalibrateBelief(commands::calibrate_belief::Args),
 }
 
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(args) => commands::run::run(args),
+        Command::CalibrateBelief(args) => commands::calibrate_belief::run(args),
         Command::Experiment(args) => commands::experiment::run(args),
         Command::Sensor(args) => commands::services::sensor(args),
         Command::Sampler(args) => commands::services::sampler(args),

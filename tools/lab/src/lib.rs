@@ -6,13 +6,17 @@
 //!   perception as a [`jumble_types::CameraFrame`].
 //! - [`train`](mod@train): the pair model fitted on training scenes (`jumble train-pairs`).
 //! - [`eval`]: the perception measured on held-out scenes (`jumble eval-perception`).
+//! - [`belief_check`]: the belief's colour and hidden-object models against ground truth
+//!   (`jumble calibrate-belief`).
 
+pub mod belief_check;
 pub mod eval;
 pub mod scene;
 pub mod train;
 
 use jumble_perception::{ModelError, PerceptionError};
 
+pub use belief_check::{BeliefCheckOptions, BeliefCheckReport, check_belief};
 pub use eval::{EvalOptions, EvalReport, evaluate};
 pub use scene::{Scenes, render_scene};
 pub use train::{TrainOptions, TrainReport, train};

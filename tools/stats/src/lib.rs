@@ -11,6 +11,7 @@
 //! | [`Conover`] | `scikit_posthocs.posthoc_conover`, raw and `p_adjust="holm"` | Fig. 15 post hoc |
 //! | [`Wilcoxon`] | `scipy.stats.wilcoxon(a, b)`, defaults | paired scenes (beyond the paper) |
 //! | [`Friedman`] | `scipy.stats.friedmanchisquare` | paired scenes (beyond the paper) |
+//! | [`CalibrationBuilder`] | reliability table, ECE (count-weighted bin gap), Brier, log loss | model diagnostics |
 //!
 //! Where SciPy returns NaN the value is `None` (`null` in JSON), and the field's doc says when
 //! that happens. Where SciPy raises, the functions return a [`StatsError`]. The functions
@@ -33,6 +34,7 @@
 //!
 //! The crate is plain computation: no I/O; the `jumble stats` command and the experiment
 //! report read the files.
+mod calibration;
 mod describe;
 mod kruskal;
 mod mann_whitney;
@@ -42,6 +44,7 @@ mod wilcoxon;
 
 use serde::{Deserialize, Serialize};
 
+pub use calibration::{Calibration, CalibrationBuilder, ReliabilityBin};
 pub use describe::{Summary, describe};
 pub use kruskal::{Conover, Kruskal};
 pub use mann_whitney::MannWhitney;

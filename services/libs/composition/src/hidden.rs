@@ -2,8 +2,9 @@
 //!
 //! Each patch hides the workspace volume between its voxels and their projection (from the
 //! camera) onto the workspace boundary. With `V_total = 2 d A_C` (d the mean height of the
-//! patches above the floor, A_C the floor area of the container the objects were emptied from:
-//! the paper's "cube floor area", not the whole workspace), `V_visible = V_total - V_hidden` and
+//! patches above the floor, A_C the paper's "cube floor area", a configured number fitted to
+//! the simulator's piles: [`HiddenObjectConfig::floor_area_m2`]), `V_visible = V_total -
+//! V_hidden` and
 //! the occupancy density `n_objects / V_visible`, a hypothesis h hiding `V_h` is expected to
 //! hide `n_h = density * V_h` objects, and one hidden object is behind it with probability
 //! `1 - Phi((1 - n_h) / sqrt(n_h / 4))` (at most one per occluder, as in the paper's
@@ -41,8 +42,12 @@ pub struct HiddenObjectConfig {
     /// The visible red fraction is scaled linearly into this range (the paper: [0.2, 0.8],
     /// "to always allow for both nonred and red hidden objects").
     pub red_probability_range: [f64; 2],
-    /// A_C, m^2: the floor of the container the objects were emptied from (the simulated drop
-    /// box is 0.15 x 0.12 m). Set it to the bin a real pile comes from.
+    /// A_C, m^2: the paper's "cube floor area". The default is fitted by `jumble
+    /// calibrate-belief --task search --scenes 100 --seed 7000000` (maximum likelihood of the
+    /// hidden objects the simulator really has, first 70 scenes; held-out ECE 0.077): 0.108,
+    /// about the 0.40 x 0.30 m workspace floor the pile spreads over, not the 0.15 x 0.12 m box
+    /// it was emptied from (which predicts a hidden object behind nearly every hypothesis: ECE
+    /// 0.85). Fit it again for another pile.
     pub floor_area_m2: f64,
     /// Hidden objects less likely than this are not recorded.
     pub min_probability: f64,
@@ -57,7 +62,7 @@ impl Default for HiddenObjectConfig {
             voxel_size: 0.01,
             min_visible_fraction: 0.05,
             red_probability_range: [0.2, 0.8],
-            floor_area_m2: 0.15 * 0.12,
+            floor_area_m2: 0.108,
             min_probability: 0.01,
             max_per_composition: 4,
         }

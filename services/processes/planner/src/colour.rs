@@ -3,16 +3,19 @@
 //! observing an object's attributes depends on how occluded it is").
 //!
 //! A hypothesis *looks red* when at least the planner's `red_fraction` of its visible points is
-//! red. An object that is not fully red (a red brick fused to a blue one, say) looks red only
-//! when its non-red part is hidden, which is likelier the more of it is occluded: with `occ` the
-//! occluded share of its border, `P(looks red | not fully red, occ) = hidden_part_slope * occ`.
-//! A fully red object looks red with probability `seen_red_when_fully_red`. Bayes' rule with
-//! the prior `prior_fully_red` (over objects that show red) gives `P(fully red | looks, occ)`.
+//! red. Something that is not fully red looks red in two ways: its non-red part is hidden, which
+//! is likelier the more of it is occluded, or the hypothesis is only the red part of a
+//! multi-coloured object (the composition split it; nothing hides anything). With `occ` the
+//! occluded share of its border, `P(looks red | not fully red, occ) = false_red_unoccluded +
+//! hidden_part_slope * occ` (at most 1). A fully red object looks red with probability
+//! `seen_red_when_fully_red`. Bayes' rule with the prior `prior_fully_red` gives
+//! `P(fully red | looks, occ)`. `jumble calibrate-belief` fits the four numbers against the
+//! simulator's ground truth.
 //!
-//! The model is consistent under uncovering: if a not fully red object that looked red at
-//! occlusion `occ` is uncovered to `occ' < occ`, its non-red part stays hidden with probability
-//! `occ' / occ` (its threshold is uniform in `[0, occ]`), so the posterior after it still looks
-//! red is the same formula at `occ'`. The POMDP uses exactly that to value uncovering.
+//! The occlusion part is consistent under uncovering: if a not fully red object that looked red
+//! because of occlusion `occ` is uncovered to `occ' < occ`, its non-red part stays hidden with
+//! probability `occ' / occ` (its threshold is uniform in `[0, occ]`). The POMDP uses that to
+//! value uncovering.
 
 use serde::{Deserialize, Serialize};
 
@@ -27,16 +30,25 @@ pub struct ColourModel {
     /// Probability that a fully red object looks red (the red test misses shaded or noisy
     /// points).
     pub seen_red_when_fully_red: f64,
-    /// `P(looks red | not fully red, occlusion) = hidden_part_slope * occlusion`.
+    /// `P(looks red | not fully red, occlusion) = false_red_unoccluded + hidden_part_slope *
+    /// occlusion`.
+    pub false_red_unoccluded: f64,
     pub hidden_part_slope: f64,
 }
 
 impl Default for ColourModel {
+    /// Fitted by `jumble calibrate-belief --task search --scenes 100 --seed 7000000` (maximum
+    /// likelihood on the first 70 scenes; held-out ECE 0.021 against 0.20 for the prior guess
+    /// 0.7 / 0.98 / 0 / 1). In the simulated search scenes a red-looking hypothesis is fully red
+    /// about half the time whether occluded or not: the false reds are the red parts of
+    /// multi-coloured compounds that the composition split off, not colours hidden by
+    /// occlusion (the fitted slope is 0).
     fn default() -> Self {
         ColourModel {
-            prior_fully_red: 0.7,
-            seen_red_when_fully_red: 0.98,
-            hidden_part_slope: 1.0,
+            prior_fully_red: 0.21,
+            seen_red_when_fully_red: 0.995,
+            false_red_unoccluded: 0.22,
+            hidden_part_slope: 0.0,
         }
     }
 }
@@ -57,6 +69,7 @@ impl ColourModel {
         for (field, value) in [
             ("prior_fully_red", self.prior_fully_red),
             ("seen_red_when_fully_red", self.seen_red_when_fully_red),
+            ("false_red_unoccluded", self.false_red_unoccluded),
             ("hidden_part_slope", self.hidden_part_slope),
         ] {
             if !(value.is_finite() && (0.0..=1.0).contains(&value)) {
@@ -76,7 +89,7 @@ impl ColourModel {
         };
         let prior = self.prior_fully_red;
         let hit = self.seen_red_when_fully_red;
-        let false_alarm = self.hidden_part_slope * occ;
+        let false_alarm = self.false_red_of(occ);
         let (red, other) = if looks_red {
             (hit * prior, false_alarm * (1.0 - prior))
         } else {
@@ -90,13 +103,41 @@ impl ColourModel {
     }
 }
 
+impl ColourModel {
+    /// `P(looks red | not fully red, occlusion)`.
+    pub fn false_red_of(&self, occlusion: f64) -> f64 {
+        (self.false_red_unoccluded + self.hidden_part_slope * occlusion).min(1.0)
+    }
+
+    /// Of the not fully red hypotheses that look red at `occlusion`, the share that do because
+    /// their other colour is hidden (uncovering can show it), rather than split off.
+    pub fn hidden_share(&self, occlusion: f64) -> f64 {
+        let all = self.false_red_of(occlusion);
+        if all > 0.0 {
+            (all - self.false_red_unoccluded.min(all)) / all
+        } else {
+            0.0
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    /// The occlusion-only model: fully visible and red means fully red.
+    fn occlusion_only() -> ColourModel {
+        ColourModel {
+            prior_fully_red: 0.7,
+            seen_red_when_fully_red: 0.98,
+            false_red_unoccluded: 0.0,
+            hidden_part_slope: 1.0,
+        }
+    }
+
     #[test]
     fn occlusion_makes_a_red_look_less_certain() {
-        let m = ColourModel::default();
+        let m = occlusion_only();
         // Fully visible and red: a not fully red object cannot hide its other colour.
         assert_eq!(m.p_fully_red(true, 0.0), 1.0);
         let half = m.p_fully_red(true, 0.5);
@@ -108,6 +149,20 @@ mod tests {
         assert!(m.p_fully_red(false, 0.0) < 0.05);
         assert!(m.p_fully_red(false, 0.9) > m.p_fully_red(false, 0.0));
         assert_eq!(m.p_fully_red(true, f64::NAN), full);
+        assert_eq!(m.hidden_share(0.5), 1.0);
+    }
+
+    #[test]
+    fn split_off_red_parts_make_even_a_visible_red_uncertain() {
+        let m = ColourModel {
+            false_red_unoccluded: 0.2,
+            ..occlusion_only()
+        };
+        // 0.98 * 0.7 / (0.98 * 0.7 + 0.2 * 0.3) = 0.9196.
+        assert!((m.p_fully_red(true, 0.0) - 0.919_6).abs() < 1e-3);
+        // At occlusion 0.2 half the false reds are hidden colours.
+        assert!((m.hidden_share(0.2) - 0.5).abs() < 1e-12);
+        assert_eq!(m.hidden_share(0.0), 0.0);
     }
 
     #[test]

@@ -571,10 +571,10 @@ impl ManipulationPomdp {
         }
     }
 
-    /// The uniform threshold in `[0, 1)` of hypothesis `h` in `state` (a pure function of the
+    /// Uniform number `which` in `[0, 1)` of hypothesis `h` in `state` (a pure function of the
     /// state, so that states stay small and copies agree).
-    fn threshold(state: &ManipulationState, h: usize) -> f64 {
-        let bits = mix(&[u64::from(state.colour_seed), h as u64]);
+    fn threshold(state: &ManipulationState, h: usize, which: u64) -> f64 {
+        let bits = mix(&[u64::from(state.colour_seed), h as u64, which]);
         (bits >> 11) as f64 / (1u64 << 53) as f64
     }
 
@@ -607,11 +607,12 @@ impl ManipulationPomdp {
         if state.fully_red & (1 << h) != 0 {
             return Uncovered::StillRed(h as u8);
         }
-        // Its other colour shows once the occlusion drops below its threshold, uniform in
-        // [0, initial occlusion].
+        // If it looked red because its other colour is hidden, that colour shows once the
+        // occlusion drops below its threshold, uniform in [0, initial occlusion].
         let view = &self.hypotheses[h];
         let initial = view.occlusion(0);
-        if view.occlusion(state.moved) < Self::threshold(state, h) * initial {
+        let hidden_colour = Self::threshold(state, h, 1) < self.colour.hidden_share(initial);
+        if hidden_colour && view.occlusion(state.moved) < Self::threshold(state, h, 0) * initial {
             state.unmasked |= 1 << h;
             Uncovered::NotRed(h as u8)
         } else {
@@ -881,7 +882,12 @@ mod tests {
             hypotheses,
             grasps,
             occlusion_model: flat(),
-            colour: ColourModel::default(),
+            colour: ColourModel {
+                prior_fully_red: 0.7,
+                seen_red_when_fully_red: 0.98,
+                false_red_unoccluded: 0.0,
+                hidden_part_slope: 1.0,
+            },
             particles,
             moves_left: 12,
         }
