@@ -25,7 +25,7 @@ pub fn render_scene(
     Ok(world.camera().render_frame(&world.snapshot(), &mut rng))
 }
 
-/// The scenes of one simulator configuration, with the brick catalogue they are built from.
+/// The scenes of one simulator configuration, with the catalogue it chooses.
 pub struct Scenes {
     sim: SimConfig,
     catalogue: Catalogue,
@@ -35,7 +35,7 @@ pub struct Scenes {
 impl Scenes {
     /// `first_seed` names the run in the error when the catalogue cannot be loaded.
     pub fn new(sim: &SimConfig, first_seed: u64) -> Result<Scenes, LabError> {
-        let catalogue = Catalogue::embedded().map_err(|e| LabError::Sim {
+        let catalogue = sim.catalogue.load().map_err(|e| LabError::Sim {
             seed: first_seed,
             message: e.to_string(),
         })?;
@@ -151,5 +151,58 @@ mod tests {
             .filter(|(a, b)| (**a == NO_PATCH) == (**b == NO_PATCH))
             .count();
         assert!(same as f64 > 0.99 * out.patch_of_pixel.len() as f64);
+    }
+
+    /// The household catalogue makes piles the way the bricks do: both tasks' scenes settle
+    /// inside the workspace, the search scene holds multi-part objects, and the camera sees
+    /// most of the objects.
+    #[test]
+    fn household_scenes_build_settle_and_render() {
+        let sim = SimConfig {
+            catalogue: jumble_sim::CatalogueChoice::Household,
+            ..SimConfig::default()
+        };
+        let catalogue = sim.catalogue.load().expect("household catalogue");
+        let workspace = sim.workspace.aabb();
+        for (task, seed) in [(Task::Clearing, 4_600_000), (Task::Search, 4_600_001)] {
+            let world = Scene::generate(&sim, &catalogue, task, seed).expect("a scene");
+            assert!(world.scene_report().settled, "{task:?} settles");
+            let states = world.object_states();
+            assert!(states.len() >= 8, "{task:?}: {} objects", states.len());
+            assert_eq!(world.objects_on_table(), states.len());
+            for state in &states {
+                let p = state.pose.position;
+                assert!(
+                    (0..3).all(|k| workspace.min[k] <= p[k] && p[k] <= workspace.max[k]),
+                    "{task:?} object {} at {p:?}",
+                    state.id
+                );
+            }
+            let multi_part = states
+                .iter()
+                .filter(|s| {
+                    catalogue
+                        .get(s.kind as usize)
+                        .is_some_and(|k| k.is_compound())
+                })
+                .count();
+            match task {
+                Task::Clearing => assert_eq!(multi_part, 0),
+                Task::Search => assert!(multi_part > 0),
+            }
+            let frame = Scenes::new(&sim, seed)
+                .expect("scenes")
+                .render(task, seed)
+                .expect("frame");
+            let mut seen: Vec<u16> = frame.labels.iter().copied().filter(|&l| l != 0).collect();
+            seen.sort_unstable();
+            seen.dedup();
+            assert!(
+                2 * seen.len() >= states.len(),
+                "{task:?}: {} of {} objects seen",
+                seen.len(),
+                states.len()
+            );
+        }
     }
 }

@@ -62,7 +62,7 @@ pub fn sensor(args: SensorArgs) -> CliResult {
             },
             None => jumble_sensor::Source::Sim {
                 sim: Box::new(config.sim.clone()),
-                catalogue: jumble_sim::Catalogue::embedded()?,
+                catalogue: config.sim.catalogue.load()?,
             },
         };
         if let Some(dir) = &args.record {
@@ -135,10 +135,11 @@ pub fn control(args: StatefulArgs) -> CliResult {
 
 pub fn hardware(args: StatefulArgs) -> CliResult {
     args.common.serve("hardware", |config, deployment| {
+        let catalogue = config.sim.catalogue.load()?;
         jumble_hardware::run(jumble_hardware::HardwareArgs {
             deployment,
             sim: config.sim,
-            catalogue: jumble_sim::Catalogue::embedded()?,
+            catalogue,
             run_dir: args.run_dir,
         })
     })

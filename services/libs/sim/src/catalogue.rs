@@ -1,9 +1,13 @@
-//! The object catalogue: Lego/Duplo-like bricks and compounds of 2-3 fused bricks, read from a
-//! TOML data file (`data/catalogue.toml` is embedded as the default).
+//! The object catalogues, read from TOML data files. Two are embedded: `data/catalogue.toml`, the
+//! Lego/Duplo-like bricks and compounds of 2-3 fused bricks the experiments are played on (the
+//! default), and `data/household.toml`, household-like boxes, cans, cups, books and printed
+//! packaging that a transfer pair model is trained on. [`CatalogueChoice`] names one of them or
+//! a file.
 //!
-//! Every object is a rigid compound of cuboid parts; studs are omitted.
+//! Every object is a rigid compound of cuboid parts; studs are omitted, round objects are
+//! stepped compounds of cuboids.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
@@ -12,10 +16,14 @@ use crate::SimError;
 /// The embedded default catalogue file.
 pub const DEFAULT_CATALOGUE_TOML: &str = include_str!("../data/catalogue.toml");
 
-/// Parts fused into one compound object, at most.
-pub const MAX_PARTS: usize = 3;
+/// The embedded household catalogue file.
+pub const HOUSEHOLD_CATALOGUE_TOML: &str = include_str!("../data/household.toml");
 
-/// The colours a brick can have.
+/// Parts fused into one compound object, at most: a cup is a bottom and four walls, a labelled
+/// can two bands of three slabs.
+pub const MAX_PARTS: usize = 6;
+
+/// The colours an object part can have.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Colour {
@@ -25,16 +33,24 @@ pub enum Colour {
     Yellow,
     White,
     Orange,
+    Black,
+    Grey,
+    Brown,
+    Purple,
 }
 
 impl Colour {
-    pub const ALL: [Colour; 6] = [
+    pub const ALL: [Colour; 10] = [
         Colour::Red,
         Colour::Blue,
         Colour::Green,
         Colour::Yellow,
         Colour::White,
         Colour::Orange,
+        Colour::Black,
+        Colour::Grey,
+        Colour::Brown,
+        Colour::Purple,
     ];
 
     pub fn name(self) -> &'static str {
@@ -45,6 +61,10 @@ impl Colour {
             Colour::Yellow => "yellow",
             Colour::White => "white",
             Colour::Orange => "orange",
+            Colour::Black => "black",
+            Colour::Grey => "grey",
+            Colour::Brown => "brown",
+            Colour::Purple => "purple",
         }
     }
 
@@ -52,7 +72,8 @@ impl Colour {
         Colour::ALL.into_iter().find(|c| c.name() == name)
     }
 
-    /// Linear albedo in [0, 1] (before shading), roughly the plastic as a Kinect v1 sees it.
+    /// Linear albedo in [0, 1] (before shading), roughly the plastic (or the printed card) as a
+    /// Kinect v1 sees it.
     pub fn albedo(self) -> [f32; 3] {
         match self {
             Colour::Red => [0.80, 0.08, 0.08],
@@ -61,6 +82,10 @@ impl Colour {
             Colour::Yellow => [0.95, 0.80, 0.05],
             Colour::White => [0.92, 0.92, 0.90],
             Colour::Orange => [0.95, 0.45, 0.05],
+            Colour::Black => [0.06, 0.06, 0.07],
+            Colour::Grey => [0.45, 0.46, 0.48],
+            Colour::Brown => [0.45, 0.28, 0.14],
+            Colour::Purple => [0.42, 0.12, 0.55],
         }
     }
 }
@@ -175,9 +200,14 @@ struct PartEntry {
 const CONTACT_TOLERANCE: f32 = 1e-5;
 
 impl Catalogue {
-    /// The embedded default catalogue.
+    /// The embedded default catalogue (the bricks).
     pub fn embedded() -> Result<Catalogue, SimError> {
         Catalogue::from_toml_str(DEFAULT_CATALOGUE_TOML, "embedded catalogue")
+    }
+
+    /// The embedded household catalogue.
+    pub fn household() -> Result<Catalogue, SimError> {
+        Catalogue::from_toml_str(HOUSEHOLD_CATALOGUE_TOML, "embedded household catalogue")
     }
 
     /// Load a catalogue file.
@@ -293,6 +323,86 @@ impl Catalogue {
     }
 }
 
+/// Which catalogue scenes are built from: an embedded one by name, or a file. In a config it is
+/// one string: `"bricks"` (the default), `"household"`, or a path to a catalogue TOML file (a
+/// path ends in `.toml` or contains a `/`, so that a misspelt name is an error, not a missing
+/// file). A relative path is relative to the working directory.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub enum CatalogueChoice {
+    /// `data/catalogue.toml`: the toy bricks of the experiments.
+    #[default]
+    Bricks,
+    /// `data/household.toml`: the transfer model's training objects.
+    Household,
+    File(PathBuf),
+}
+
+impl CatalogueChoice {
+    /// The names of the embedded catalogues.
+    pub const NAMES: [&'static str; 2] = ["bricks", "household"];
+
+    /// Parse a config or command-line value; the error lists the choices.
+    pub fn parse(value: &str) -> Result<CatalogueChoice, String> {
+        match value {
+            "bricks" => Ok(CatalogueChoice::Bricks),
+            "household" => Ok(CatalogueChoice::Household),
+            path if path.ends_with(".toml") || path.contains('/') => {
+                Ok(CatalogueChoice::File(PathBuf::from(path)))
+            }
+            other => Err(format!(
+                "unknown catalogue \"{other}\": choose {}, or a path to a catalogue file \
+                 (ending in .toml or containing a /)",
+                CatalogueChoice::NAMES.join(", ")
+            )),
+        }
+    }
+
+    /// The value as a config spells it.
+    pub fn name(&self) -> String {
+        match self {
+            CatalogueChoice::Bricks => "bricks".into(),
+            CatalogueChoice::Household => "household".into(),
+            CatalogueChoice::File(path) => path.display().to_string(),
+        }
+    }
+
+    pub fn is_bricks(&self) -> bool {
+        *self == CatalogueChoice::Bricks
+    }
+
+    /// Load and validate the chosen catalogue.
+    pub fn load(&self) -> Result<Catalogue, SimError> {
+        match self {
+            CatalogueChoice::Bricks => Catalogue::embedded(),
+            CatalogueChoice::Household => Catalogue::household(),
+            CatalogueChoice::File(path) => Catalogue::load(path),
+        }
+    }
+}
+
+impl TryFrom<String> for CatalogueChoice {
+    type Error = String;
+
+    fn try_from(value: String) -> Result<Self, Self::Error> {
+        CatalogueChoice::parse(&value)
+    }
+}
+
+impl From<CatalogueChoice> for String {
+    fn from(choice: CatalogueChoice) -> String {
+        choice.name()
+    }
+}
+
+impl std::str::FromStr for CatalogueChoice {
+    type Err = String;
+
+    fn from_str(value: &str) -> Result<Self, Self::Err> {
+        CatalogueChoice::parse(value)
+    }
+}
+
 fn half_extents_from_mm(size_mm: [f32; 3], entry: &str) -> Result<[f32; 3], SimError> {
     if !size_mm.iter().all(|v| v.is_finite() && *v > 0.0) {
         return Err(SimError::Catalogue {
@@ -303,7 +413,7 @@ fn half_extents_from_mm(size_mm: [f32; 3], entry: &str) -> Result<[f32; 3], SimE
     if size_mm.iter().any(|v| *v > 500.0) {
         return Err(SimError::Catalogue {
             entry: entry.to_string(),
-            message: format!("size_mm {size_mm:?} is larger than 500 mm: not a toy brick"),
+            message: format!("size_mm {size_mm:?} is larger than 500 mm: not a tabletop object"),
         });
     }
     Ok(size_mm.map(|v| v * 0.5e-3))
@@ -436,11 +546,11 @@ mod tests {
             [[brick]]
             name = "b"
             size_mm = [10.0, 10.0, 10.0]
-            colours = ["purple"]
+            colours = ["pink"]
         "#;
         // Each bad entry, and what its error must mention.
         let cases = [
-            (bad_colour.to_string(), ["brick \"b\"", "purple"]),
+            (bad_colour.to_string(), ["brick \"b\"", "pink"]),
             (
                 compound(
                     "c",
@@ -470,8 +580,88 @@ mod tests {
             assert!(mentions.iter().all(|m| err.contains(m)), "{err}");
         }
 
+        let seven = (0..=MAX_PARTS)
+            .map(|i| (cube, [10.0 * i as f32, 0.0, 0.0], "red"))
+            .collect::<Vec<_>>();
+        let err = Catalogue::from_toml_str(&compound("long", &seven), "t.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("long") && err.contains("2 to 6"), "{err}");
+
         let unknown_field =
             "[[brick]]\nname = \"x\"\nsize_mm = [1.0, 1.0, 1.0]\ncolours = [\"red\"]\nmass = 3\n";
         assert!(Catalogue::from_toml_str(unknown_field, "t.toml").is_err());
+    }
+
+    /// Every household object loads (the loader checks that parts are sized, coloured, fused
+    /// and do not overlap), and the catalogue has what both tasks' scene plans draw from.
+    #[test]
+    fn household_catalogue_is_valid_and_serves_both_tasks() {
+        let cat = Catalogue::household().expect("household catalogue parses");
+        let kinds = cat.kinds();
+        let count = |pred: &dyn Fn(&ObjectKind) -> bool| kinds.iter().filter(|k| pred(k)).count();
+        // Clearing draws single parts; search buries small fully red single parts first.
+        assert!(count(&|k| !k.is_compound()) >= 10);
+        assert!(
+            count(&|k| {
+                !k.is_compound()
+                    && k.redness() == Redness::FullyRed
+                    && k.half_extents().iter().all(|h| *h <= 0.0161)
+            }) >= 2
+        );
+        for redness in [Redness::FullyRed, Redness::PartlyRed, Redness::NotRed] {
+            assert!(count(&|k| k.redness() == redness) >= 3, "{redness:?}");
+        }
+        let cup = cat.get(cat.find("cup/white").expect("a cup")).unwrap();
+        assert_eq!(cup.parts.len(), 5);
+        // Every object fits the drop box (0.15 x 0.12 m) lying down and the workspace (0.15 m
+        // high) standing up; some fit across the 40 mm gripper, some fit no way.
+        let fits_gripper = |k: &ObjectKind| k.half_extents().iter().any(|h| 2.0 * h <= 0.040);
+        for kind in kinds {
+            let mut size = kind.half_extents().map(|h| 2.0 * h);
+            size.sort_by(f32::total_cmp);
+            assert!(
+                size[1] < 0.12 && size[2] < 0.15,
+                "{} is {size:?} m",
+                kind.name
+            );
+            assert!(kind.volume() > 0.0);
+        }
+        assert!(count(&fits_gripper) >= 20);
+        assert!(count(&|k| !fits_gripper(k)) >= 3);
+        assert!(
+            cat.find("duplo_2x2/red").is_none(),
+            "no bricks in the household"
+        );
+    }
+
+    #[test]
+    fn catalogue_choice_names_the_embedded_ones_and_refuses_a_typo() {
+        assert_eq!(CatalogueChoice::default(), CatalogueChoice::Bricks);
+        for (text, choice) in [
+            ("bricks", CatalogueChoice::Bricks),
+            ("household", CatalogueChoice::Household),
+            ("my.toml", CatalogueChoice::File("my.toml".into())),
+            ("data/objects", CatalogueChoice::File("data/objects".into())),
+        ] {
+            let parsed = CatalogueChoice::parse(text).expect("a choice");
+            assert_eq!(parsed, choice);
+            assert_eq!(parsed.name(), text);
+        }
+        let err = CatalogueChoice::parse("houshold").unwrap_err();
+        assert!(
+            err.contains("houshold") && err.contains("bricks, household"),
+            "{err}"
+        );
+        assert_eq!(
+            CatalogueChoice::Bricks.load().unwrap(),
+            Catalogue::embedded().unwrap()
+        );
+        assert_ne!(
+            CatalogueChoice::Household.load().unwrap(),
+            Catalogue::embedded().unwrap()
+        );
+        let missing = CatalogueChoice::File("/nonexistent/objects.toml".into()).load();
+        assert!(matches!(missing, Err(SimError::Io { .. })));
     }
 }

@@ -5,11 +5,17 @@ use jumble_types::{Aabb, Intrinsics};
 use serde::{Deserialize, Serialize};
 
 use crate::SimError;
+use crate::catalogue::CatalogueChoice;
 use Rule::{Finite, Holds, NonNegative, Positive, Range, Unit};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
+    /// The objects scenes are built from: `"bricks"` (the default), `"household"` or a catalogue
+    /// file. Left out of a written config when it is the bricks, so that configs written before
+    /// the choice existed read (and hash) the same.
+    #[serde(skip_serializing_if = "CatalogueChoice::is_bricks")]
+    pub catalogue: CatalogueChoice,
     pub camera: CameraConfig,
     pub noise: NoiseConfig,
     /// The region the arm may act in and where scenes must end up (world frame, metres, z up,
@@ -404,6 +410,15 @@ impl SimConfig {
 
     /// Check every value, section by section; the error names the field.
     pub fn validate(&self) -> Result<(), SimError> {
+        if let CatalogueChoice::File(path) = &self.catalogue {
+            // Caught when the config is read rather than when a process first builds a scene.
+            if !path.is_file() {
+                return Err(SimError::Config {
+                    field: "catalogue".into(),
+                    message: format!("no catalogue file {}", path.display()),
+                });
+            }
+        }
         self.camera.validate()?;
         self.noise.validate()?;
         self.workspace.validate()?;
@@ -686,6 +701,31 @@ mod tests {
         // Parsing validates: the default passes every check.
         let parsed = SimConfig::from_toml_str(&text).expect("the default config is valid");
         assert_eq!(parsed, config);
+    }
+
+    #[test]
+    fn the_catalogue_is_chosen_by_name_or_file() {
+        // The default is the bricks and is left out of a written config.
+        let text = toml::to_string(&SimConfig::default()).expect("serialises");
+        assert!(!text.contains("catalogue"), "{text}");
+        let household = SimConfig::from_toml_str("catalogue = \"household\"\n").expect("named");
+        assert_eq!(household.catalogue, CatalogueChoice::Household);
+        let written = toml::to_string(&household).expect("serialises");
+        assert_eq!(
+            SimConfig::from_toml_str(&written).expect("parses"),
+            household
+        );
+        let err = SimConfig::from_toml_str("catalogue = \"duplo\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("unknown catalogue \"duplo\""), "{err}");
+        let err = SimConfig::from_toml_str("catalogue = \"/nonexistent/objects.toml\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("catalogue") && err.contains("/nonexistent/objects.toml"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -5,7 +5,8 @@
 //! World frame: metres, z up, table top at z = 0. Camera frame: z forward, x right, y down.
 //!
 //! - [`Catalogue`]: the Lego/Duplo-like bricks and fused compounds of the experiments, from
-//!   `data/catalogue.toml`; [`Redness`] is what the object-search task scores (Sec. VI).
+//!   `data/catalogue.toml`, or the household objects of `data/household.toml` (chosen by
+//!   [`CatalogueChoice`]); [`Redness`] is what the object-search task scores (Sec. VI).
 //! - [`Scene::generate`]: the experiments' piles, made the paper's way: objects dropped into a
 //!   box above the table, the box emptied onto it (seeded, deterministic); the result is a
 //!   [`World`] (rapier3d physics and the objects' bookkeeping).
@@ -32,7 +33,7 @@ pub mod world;
 
 pub use arm::{GraspEffect, GraspFailure, GraspRejection, GraspRequest, GraspResult};
 pub use camera::{Camera, Frame, ObjectVisibility, RenderStats};
-pub use catalogue::{Catalogue, Colour, ObjectKind, Part, Redness};
+pub use catalogue::{Catalogue, CatalogueChoice, Colour, ObjectKind, Part, Redness};
 pub use config::{
     ArmConfig, CameraConfig, EpisodeConfig, NoiseConfig, PhysicsConfig, SceneConfig, SimConfig,
     SuccessModel, TableConfig, WorkspaceConfig,
