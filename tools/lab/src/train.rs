@@ -22,6 +22,11 @@ use crate::scene::{Scenes, check_seed_range, summary};
 /// Default first training seed (held-out evaluation uses 2_000_000 and up).
 pub const DEFAULT_TRAIN_SEED: u64 = 1_000_000;
 
+/// Default first training seed on the household catalogue: clear of the brick model's training
+/// seeds (1_000_000..), the tuning range (2_000_000..), and the scenes `jumble experiment --seed
+/// S` plays (S * 1_000_003 + k), so no brick scene of any evaluation shares its seed.
+pub const DEFAULT_HOUSEHOLD_TRAIN_SEED: u64 = 4_500_000;
+
 /// Salt of the per-scene seed that subsamples the non-connection pairs.
 const SUBSAMPLE_SALT: u64 = 0x0DD5_EED5;
 
@@ -87,6 +92,8 @@ impl TrainOptions {
 #[derive(Clone, Debug, Serialize)]
 pub struct TrainReport {
     pub scenes: u32,
+    /// The catalogue the scenes were built from.
+    pub catalogue: String,
     pub fit_scenes: u32,
     pub calibration_scenes: u32,
     pub connected: HeldOutScores,
@@ -111,6 +118,7 @@ pub fn train(
         fit_scenes,
         calibration_scenes,
         tasks: opts.tasks.iter().map(|t| t.name().to_string()).collect(),
+        catalogue: opts.sim.catalogue.name(),
         connected_pairs: cp,
         connected_positives: cpos,
         other_pairs: op,
@@ -122,6 +130,7 @@ pub fn train(
         fit.model,
         TrainReport {
             scenes: opts.scenes,
+            catalogue: opts.sim.catalogue.name(),
             fit_scenes,
             calibration_scenes,
             connected: fit.connected,
@@ -185,6 +194,8 @@ mod tests {
         assert_eq!(m1, m2);
         assert_eq!((r1.fit_scenes, r1.calibration_scenes), (1, 1));
         assert_eq!(m1.training.seed, 4_100_000);
+        assert_eq!(m1.training.catalogue, "bricks");
+        assert_eq!(r1.catalogue, "bricks");
         let reloaded = PairModel::from_json_str(&m1.to_json_string(), "trained").expect("parse");
         assert_eq!(reloaded, m1);
 

@@ -36,7 +36,7 @@ use serde::{Deserialize, Serialize};
 
 pub use eval::{EvalMetrics, Evaluation};
 pub use graph::{PatchAdjacency, PatchGraph, PatchSummary};
-pub use model::{ModelError, PairModel};
+pub use model::{ModelError, PairModel, PairModelChoice};
 pub use preprocess::{Plane, PlaneSource};
 pub use train::{HeldOutScores, PairExamples, PairFit, Split};
 

@@ -53,8 +53,13 @@ pub fn default_interactions() -> Vec<[u16; 2]> {
     out
 }
 
-/// The shipped default model (trained by `jumble train-pairs`).
+/// The shipped default model, trained on the bricks the experiments are played on (by
+/// `jumble train-pairs`).
 const EMBEDDED: &str = include_str!("../data/pair_model.json");
+
+/// The shipped transfer model, trained on the household catalogue only (`jumble train-pairs
+/// --catalogue household`): perception that meets the bricks first at test time.
+const EMBEDDED_TRANSFER: &str = include_str!("../data/pair_model_transfer.json");
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum ModelError {
@@ -150,11 +155,19 @@ pub struct TrainingInfo {
     pub calibration_scenes: u32,
     /// Tasks of the training scenes, cycled.
     pub tasks: Vec<String>,
+    /// The simulator catalogue the training scenes were built from (`bricks`, `household` or a
+    /// file); files written before it was recorded were trained on the bricks.
+    #[serde(default = "bricks")]
+    pub catalogue: String,
     pub connected_pairs: u64,
     pub connected_positives: u64,
     pub other_pairs: u64,
     pub other_positives: u64,
     pub l2: f64,
+}
+
+fn bricks() -> String {
+    "bricks".into()
 }
 
 /// The pair model file.
@@ -171,6 +184,110 @@ pub struct PairModel {
     /// For all other pairs.
     pub other: LogisticModel,
     pub training: TrainingInfo,
+}
+
+/// Which pair model the learned perception uses: a shipped one by name, or a file. In a config
+/// it is one string: `"in-domain"` (the default: trained on the bricks), `"transfer"` (trained
+/// on the household catalogue), or a path to a model JSON file (a path ends in `.json` or
+/// contains a `/`, so that a misspelt name is an error, not a missing file).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub enum PairModelChoice {
+    #[default]
+    InDomain,
+    Transfer,
+    File(std::path::PathBuf),
+}
+
+impl PairModelChoice {
+    /// The names of the shipped models.
+    pub const NAMES: [&'static str; 2] = ["in-domain", "transfer"];
+
+    /// Parse a config or command-line value; the error lists the choices.
+    pub fn parse(value: &str) -> Result<PairModelChoice, String> {
+        match value {
+            "in-domain" => Ok(PairModelChoice::InDomain),
+            "transfer" => Ok(PairModelChoice::Transfer),
+            path if path.ends_with(".json") || path.contains('/') => {
+                Ok(PairModelChoice::File(path.into()))
+            }
+            other => Err(format!(
+                "unknown pair model \"{other}\": choose {}, or a path to a model file (ending \
+                 in .json or containing a /)",
+                PairModelChoice::NAMES.join(", ")
+            )),
+        }
+    }
+
+    /// The value as a config spells it.
+    pub fn name(&self) -> String {
+        match self {
+            PairModelChoice::InDomain => "in-domain".into(),
+            PairModelChoice::Transfer => "transfer".into(),
+            PairModelChoice::File(path) => path.display().to_string(),
+        }
+    }
+
+    pub fn is_in_domain(&self) -> bool {
+        *self == PairModelChoice::InDomain
+    }
+
+    /// Where the model comes from, as an experiment's manifest records it: the embedded file's
+    /// path in the repository, or the file given.
+    pub fn source(&self) -> String {
+        match self {
+            PairModelChoice::InDomain => {
+                "embedded:services/libs/perception/data/pair_model.json".into()
+            }
+            PairModelChoice::Transfer => {
+                "embedded:services/libs/perception/data/pair_model_transfer.json".into()
+            }
+            PairModelChoice::File(path) => path.display().to_string(),
+        }
+    }
+
+    /// The model file's bytes (what an experiment pins by hash).
+    pub fn file_bytes(&self) -> Result<Vec<u8>, ModelError> {
+        match self {
+            PairModelChoice::InDomain => Ok(EMBEDDED.as_bytes().to_vec()),
+            PairModelChoice::Transfer => Ok(EMBEDDED_TRANSFER.as_bytes().to_vec()),
+            PairModelChoice::File(path) => std::fs::read(path).map_err(|e| ModelError::Io {
+                path: path.display().to_string(),
+                message: e.to_string(),
+            }),
+        }
+    }
+
+    /// Load and validate the chosen model.
+    pub fn load(&self) -> Result<PairModel, ModelError> {
+        match self {
+            PairModelChoice::InDomain => PairModel::embedded(),
+            PairModelChoice::Transfer => PairModel::embedded_transfer(),
+            PairModelChoice::File(path) => PairModel::load(path),
+        }
+    }
+}
+
+impl TryFrom<String> for PairModelChoice {
+    type Error = String;
+
+    fn try_from(value: String) -> Result<Self, Self::Error> {
+        PairModelChoice::parse(&value)
+    }
+}
+
+impl From<PairModelChoice> for String {
+    fn from(choice: PairModelChoice) -> String {
+        choice.name()
+    }
+}
+
+impl std::str::FromStr for PairModelChoice {
+    type Err = String;
+
+    fn from_str(value: &str) -> Result<Self, Self::Err> {
+        PairModelChoice::parse(value)
+    }
 }
 
 impl PairModel {
@@ -197,6 +314,7 @@ impl PairModel {
                 fit_scenes: 0,
                 calibration_scenes: 0,
                 tasks: Vec::new(),
+                catalogue: bricks(),
                 connected_pairs: 0,
                 connected_positives: 0,
                 other_pairs: 0,
@@ -206,7 +324,7 @@ impl PairModel {
         }
     }
 
-    /// The model shipped in `data/pair_model.json`.
+    /// The model shipped in `data/pair_model.json` (in-domain: trained on the bricks).
     pub fn embedded() -> Result<PairModel, ModelError> {
         PairModel::from_json_str(EMBEDDED, "embedded pair_model.json")
     }
@@ -214,6 +332,11 @@ impl PairModel {
     /// The shipped model's file, as built into the binary (what an experiment pins by hash).
     pub fn embedded_json() -> &'static str {
         EMBEDDED
+    }
+
+    /// The model shipped in `data/pair_model_transfer.json` (trained on household objects).
+    pub fn embedded_transfer() -> Result<PairModel, ModelError> {
+        PairModel::from_json_str(EMBEDDED_TRANSFER, "embedded pair_model_transfer.json")
     }
 
     pub fn load(path: &Path) -> Result<PairModel, ModelError> {
@@ -688,5 +811,59 @@ mod tests {
             PairModel::load(Path::new("/nonexistent/model.json")),
             Err(ModelError::Io { .. })
         ));
+    }
+
+    #[test]
+    fn both_shipped_models_load_and_differ_in_what_they_were_trained_on() {
+        let in_domain = PairModelChoice::InDomain.load().expect("in-domain model");
+        let transfer = PairModelChoice::Transfer.load().expect("transfer model");
+        assert_eq!(in_domain, PairModel::embedded().unwrap());
+        assert_eq!(in_domain.training.catalogue, "bricks");
+        assert_eq!(transfer.training.catalogue, "household");
+        assert_ne!(in_domain.connected, transfer.connected);
+        let end = |t: &TrainingInfo| t.seed + u64::from(t.scenes);
+        assert!(
+            end(&transfer.training) <= in_domain.training.seed
+                || end(&in_domain.training) <= transfer.training.seed,
+            "disjoint training seeds"
+        );
+        assert_ne!(
+            PairModelChoice::InDomain.file_bytes().unwrap(),
+            PairModelChoice::Transfer.file_bytes().unwrap()
+        );
+        assert!(
+            PairModelChoice::Transfer
+                .source()
+                .ends_with("pair_model_transfer.json")
+        );
+    }
+
+    #[test]
+    fn pair_model_choice_names_the_shipped_models_and_refuses_a_typo() {
+        assert_eq!(PairModelChoice::default(), PairModelChoice::InDomain);
+        for (text, choice) in [
+            ("in-domain", PairModelChoice::InDomain),
+            ("transfer", PairModelChoice::Transfer),
+            ("model.json", PairModelChoice::File("model.json".into())),
+            ("runs/model", PairModelChoice::File("runs/model".into())),
+        ] {
+            let parsed: PairModelChoice =
+                serde_json::from_str(&format!("\"{text}\"")).expect("a choice");
+            assert_eq!(parsed, choice);
+            assert_eq!(
+                serde_json::to_string(&parsed).unwrap(),
+                format!("\"{text}\"")
+            );
+        }
+        let err = serde_json::from_str::<PairModelChoice>("\"tranfser\"")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("unknown pair model \"tranfser\"") && err.contains("in-domain, transfer"),
+            "{err}"
+        );
+        let missing = PairModelChoice::File("/nonexistent/model.json".into());
+        assert!(matches!(missing.load(), Err(ModelError::Io { .. })));
+        assert!(matches!(missing.file_bytes(), Err(ModelError::Io { .. })));
     }
 }

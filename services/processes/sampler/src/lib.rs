@@ -51,8 +51,12 @@ pub struct SamplerConfig {
     pub min_patch_points: usize,
     /// Learned mode: the oversegmentation.
     pub segmentation: jumble_perception::PerceptionConfig,
-    /// Learned mode: the pair model file (JSON); the model shipped in the repository when absent.
-    pub pair_model: Option<std::path::PathBuf>,
+    /// Learned mode: the pair model, `"in-domain"` (the default: shipped, trained on the
+    /// bricks), `"transfer"` (shipped, trained on household objects) or a model file (JSON).
+    /// Left out of a written config when it is the default, so that configs written before the
+    /// named choice existed read (and hash) the same.
+    #[serde(skip_serializing_if = "jumble_perception::PairModelChoice::is_in_domain")]
+    pub pair_model: jumble_perception::PairModelChoice,
     /// Learned mode: MCMC, conditioning and hallucination.
     pub belief: belief::BeliefConfig,
 }
@@ -65,7 +69,7 @@ impl Default for SamplerConfig {
             publish_reserve_ms: 10.0,
             min_patch_points: 20,
             segmentation: jumble_perception::PerceptionConfig::default(),
-            pair_model: None,
+            pair_model: jumble_perception::PairModelChoice::InDomain,
             belief: belief::BeliefConfig::default(),
         }
     }
@@ -211,14 +215,11 @@ struct FrameWork<'a> {
     budget: Budget,
 }
 
-/// The pair model the learned perception uses: the configured file, or the shipped one.
+/// The pair model the learned perception uses: the configured shipped model or file.
 pub fn pair_model(
     config: &SamplerConfig,
 ) -> Result<jumble_perception::PairModel, jumble_perception::ModelError> {
-    match &config.pair_model {
-        Some(path) => jumble_perception::PairModel::load(path),
-        None => jumble_perception::PairModel::embedded(),
-    }
+    config.pair_model.load()
 }
 
 /// The sampler's work on a frame, oracle or learned.
@@ -261,8 +262,7 @@ impl Stage {
     }
 }
 
-/// The learned perception of `config`: its oversegmentation with its pair model (the model
-/// shipped in the repository when none is configured).
+/// The learned perception of `config`: its oversegmentation with its pair model.
 pub fn learned_perception(config: &SamplerConfig) -> anyhow::Result<jumble_perception::Perception> {
     Ok(jumble_perception::Perception::new(
         config.segmentation.clone(),

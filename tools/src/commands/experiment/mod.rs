@@ -143,20 +143,9 @@ impl Experiment {
     fn manifest(&self, config_text: &str) -> Result<Manifest, CliError> {
         let mut models = BTreeMap::new();
         if self.base.sampler.perception == jumble_sampler::Perception::Learned {
-            let (path, bytes) = match &self.base.sampler.pair_model {
-                Some(path) => (
-                    path.display().to_string(),
-                    std::fs::read(path)
-                        .map_err(|e| anyhow::anyhow!("read {}: {e}", path.display()))
-                        .bad_input()?,
-                ),
-                None => (
-                    "embedded:services/libs/perception/data/pair_model.json".to_string(),
-                    jumble_perception::PairModel::embedded_json()
-                        .as_bytes()
-                        .to_vec(),
-                ),
-            };
+            let choice = &self.base.sampler.pair_model;
+            let bytes = choice.file_bytes().bad_input()?;
+            let path = choice.source();
             let sha256 = plan::sha256_hex(&bytes);
             models.insert("pair_model".to_string(), Pinned { path, sha256 });
         }

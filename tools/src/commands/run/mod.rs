@@ -193,13 +193,10 @@ pub(crate) fn refuse_training_scenes(config: &JumbleConfig, seeds: &[u64]) -> Re
     let (Some(first), Some(last)) = (overlap.first(), overlap.last()) else {
         return Ok(());
     };
-    let source = config
-        .sampler
-        .pair_model
-        .as_ref()
-        .map_or("the shipped pair model".to_string(), |p| {
-            p.display().to_string()
-        });
+    let source = match &config.sampler.pair_model {
+        jumble_perception::PairModelChoice::File(path) => path.display().to_string(),
+        shipped => format!("the shipped {} pair model", shipped.name()),
+    };
     Err(CliError::bad_input(anyhow::anyhow!(
         "{} of the {} scenes (simulator seeds {first}..={last}) are training scenes of {source} \
          (its `training` block: seeds {}..={}); choose another --seed (seed S plays scenes \
