@@ -1,6 +1,7 @@
 //! Evaluation on held-out simulated scenes (`jumble eval-perception`): every task's scenes
 //! through the perception, scored against the simulator's labels by
-//! [`jumble_perception::eval`] (whose docs define the metrics), pooled per task and over all.
+//! [`jumble_perception::eval`] (whose docs define the metrics), and the belief over
+//! compositions sampled from them ([`crate::compositions`]), pooled per task and over all.
 
 use jumble_perception::{EvalMetrics, Evaluation, PairModel, Perception, PerceptionConfig};
 use jumble_sim::SimConfig;
@@ -8,6 +9,7 @@ use jumble_types::Task;
 use serde::Serialize;
 
 use crate::LabError;
+use crate::compositions::{CompositionMetrics, CompositionTally};
 use crate::scene::{Scenes, check_seed_range, summary};
 
 /// Default first evaluation seed (training uses 1_000_000 and up).
@@ -21,6 +23,8 @@ pub struct EvalOptions {
     pub tasks: Vec<Task>,
     /// Pass NaN as the table height so that the RANSAC plane is used (as for real frames).
     pub unknown_table: bool,
+    /// What the report calls the model (e.g. `in-domain`, `transfer` or its file).
+    pub model_name: String,
     pub perception: PerceptionConfig,
     pub sim: SimConfig,
 }
@@ -32,6 +36,7 @@ impl Default for EvalOptions {
             seed: DEFAULT_EVAL_SEED,
             tasks: vec![Task::Clearing, Task::Search],
             unknown_table: false,
+            model_name: "in-domain".into(),
             perception: PerceptionConfig::default(),
             sim: SimConfig::default(),
         }
@@ -69,6 +74,7 @@ pub struct TaskMetrics {
     pub task: String,
     #[serde(flatten)]
     pub metrics: EvalMetrics,
+    pub compositions: CompositionMetrics,
 }
 
 /// The evaluation report: the metrics over all tasks at the top level, then per task.
@@ -77,10 +83,16 @@ pub struct EvalReport {
     pub scenes_per_task: u32,
     pub seed: u64,
     pub unknown_table: bool,
+    /// The catalogue of the evaluation scenes.
+    pub catalogue: String,
+    pub model: String,
+    /// The catalogue of the model's training scenes.
+    pub model_training_catalogue: String,
     pub model_training_seed: u64,
     pub model_training_scenes: u32,
     #[serde(flatten)]
     pub overall: EvalMetrics,
+    pub compositions: CompositionMetrics,
     pub by_task: Vec<TaskMetrics>,
 }
 
@@ -95,13 +107,16 @@ pub fn evaluate(
     let scenes = Scenes::new(&opts.sim, opts.seed)?;
     let mut perception = Perception::new(opts.perception.clone(), model.clone())?;
     let mut overall = Evaluation::default();
+    let mut overall_compositions = CompositionTally::default();
     let mut by_task = Vec::new();
     for &task in &opts.tasks {
         let mut evaluation = Evaluation::default();
+        let mut compositions = CompositionTally::default();
         for i in 0..opts.scenes {
             let seed = opts.seed + i as u64;
             let (frame, out) = scenes.perceive(&mut perception, task, seed, opts.unknown_table)?;
             evaluation.add_frame(&out, &frame.labels, opts.perception.min_patch_pixels);
+            compositions.add_frame(&out, &frame.labels, seed)?;
             progress(&format!(
                 "{task:?} scene {}/{} seed {seed}: {}",
                 i + 1,
@@ -110,18 +125,24 @@ pub fn evaluate(
             ));
         }
         overall.merge(&evaluation);
+        overall_compositions.merge(&compositions);
         by_task.push(TaskMetrics {
             task: task.name().to_string(),
             metrics: evaluation.metrics(),
+            compositions: compositions.metrics(),
         });
     }
     Ok(EvalReport {
         scenes_per_task: opts.scenes,
         seed: opts.seed,
         unknown_table: opts.unknown_table,
+        catalogue: opts.sim.catalogue.name(),
+        model: opts.model_name.clone(),
+        model_training_catalogue: model.training.catalogue.clone(),
         model_training_seed: model.training.seed,
         model_training_scenes: model.training.scenes,
         overall: overall.metrics(),
+        compositions: overall_compositions.metrics(),
         by_task,
     })
 }

@@ -5,8 +5,10 @@
 //! - [`scene`]: scene (task, seed) generated and rendered deterministically, and seen by the
 //!   perception as a [`jumble_types::CameraFrame`].
 //! - [`train`](mod@train): the pair model fitted on training scenes (`jumble train-pairs`).
-//! - [`eval`]: the perception measured on held-out scenes (`jumble eval-perception`).
+//! - [`eval`]: the perception measured on held-out scenes (`jumble eval-perception`), with
+//!   the belief over compositions sampled from it ([`compositions`]).
 
+pub mod compositions;
 pub mod eval;
 pub mod scene;
 pub mod train;
@@ -32,4 +34,6 @@ pub enum LabError {
     Perception(#[from] PerceptionError),
     #[error("{0}")]
     Model(#[from] ModelError),
+    #[error("sampling compositions, seed {seed}: {message}")]
+    Compositions { seed: u64, message: String },
 }

@@ -6,11 +6,11 @@
 //! pairs, and per-stage timings. `--json` prints one object (`purity`, `patches_per_object`,
 //! `pair_auc`, `brier`, `ece`, `ms_p50`, ..., and `by_task`). Exit code 2 for bad options or
 //! input files (the model, the configs).
-use std::path::PathBuf;
-
 use anyhow::Context;
+use jumble_lab::compositions::CompositionMetrics;
 use jumble_lab::eval::{DEFAULT_EVAL_SEED, EvalOptions, EvalReport, evaluate};
-use jumble_perception::{EvalMetrics, PairModel};
+use jumble_perception::{EvalMetrics, PairModelChoice};
+use jumble_sim::CatalogueChoice;
 
 use super::scene_inputs::{SceneArgs, lab_failure, print_report, progress, score};
 use crate::{BadInput, CliResult};
@@ -23,9 +23,14 @@ pub struct Args {
     /// First simulator seed (must not overlap the model's training seeds).
     #[arg(long, default_value_t = DEFAULT_EVAL_SEED)]
     seed: u64,
-    /// Pair model file (JSON; default: the shipped model).
+    /// Pair model: in-domain (the shipped model trained on the bricks), transfer (the shipped
+    /// model trained on household objects), or a model file (JSON).
+    #[arg(long, default_value = "in-domain")]
+    model: PairModelChoice,
+    /// The objects of the scenes: bricks, household, or a catalogue file (overrides the
+    /// simulator config's `catalogue`).
     #[arg(long)]
-    model: Option<PathBuf>,
+    catalogue: Option<CatalogueChoice>,
     #[command(flatten)]
     inputs: SceneArgs,
     /// Hide the table height from the pipeline (RANSAC plane, as for replayed real frames).
@@ -39,7 +44,7 @@ pub struct Args {
     quiet: bool,
 }
 
-fn print_metrics(name: &str, m: &EvalMetrics) {
+fn print_metrics(name: &str, m: &EvalMetrics, c: &CompositionMetrics) {
     println!(
         "{name}: {} frames, {:.1} patches/frame",
         m.frames, m.patches_per_frame
@@ -72,6 +77,14 @@ fn print_metrics(name: &str, m: &EvalMetrics) {
         "  best segmentation: precision {:.3}, recall {:.3}, objects split {:.3} merged {:.3} (of {})",
         m.best_precision, m.best_recall, m.objects_split, m.objects_merged, m.objects
     );
+    println!(
+        "  compositions (MCMC, the paper's settings): most likely p mean {:.3} median {:.3}; it is the true one in {:.1}% of frames; true composition p mean {:.3}; {:.1} distinct per frame",
+        c.map_probability_mean,
+        c.map_probability_median,
+        100.0 * c.map_is_truth,
+        c.truth_probability_mean,
+        c.compositions_mean
+    );
     let s = &m.stage_ms_p50;
     println!(
         "  ms: p50 {:.2} p90 {:.2} max {:.2}; stage p50: preprocess {:.2}, normals {:.2}, segment {:.2}, graph {:.2}, pairs {:.2}; truncated frames {}",
@@ -89,15 +102,20 @@ fn print_metrics(name: &str, m: &EvalMetrics) {
 
 pub fn run(args: Args) -> CliResult {
     let model = match &args.model {
-        Some(path) => PairModel::load(path).bad_input()?,
-        None => PairModel::embedded().context("the shipped pair model")?,
+        PairModelChoice::File(_) => args.model.load().bad_input()?,
+        shipped => shipped.load().context("the shipped pair model")?,
     };
-    let inputs = args.inputs.load()?;
+    let mut inputs = args.inputs.load()?;
+    if let Some(catalogue) = &args.catalogue {
+        inputs.sim.catalogue = catalogue.clone();
+        inputs.sim.validate().bad_input()?;
+    }
     let opts = EvalOptions {
         scenes: args.scenes,
         seed: args.seed,
         tasks: inputs.tasks,
         unknown_table: args.unknown_table,
+        model_name: args.model.name(),
         perception: inputs.perception,
         sim: inputs.sim,
     };
@@ -108,9 +126,12 @@ pub fn run(args: Args) -> CliResult {
 
 fn print_text(report: &EvalReport) {
     println!(
-        "held-out seeds {}..{} per task (model trained on seeds {}..{}){}",
+        "held-out {} seeds {}..{} per task (model {} trained on {} seeds {}..{}){}",
+        report.catalogue,
         report.seed,
         report.seed + report.scenes_per_task as u64,
+        report.model,
+        report.model_training_catalogue,
         report.model_training_seed,
         report.model_training_seed + report.model_training_scenes as u64,
         if report.unknown_table {
@@ -119,8 +140,8 @@ fn print_text(report: &EvalReport) {
             ""
         }
     );
-    print_metrics("all tasks", &report.overall);
+    print_metrics("all tasks", &report.overall, &report.compositions);
     for t in &report.by_task {
-        print_metrics(&t.task, &t.metrics);
+        print_metrics(&t.task, &t.metrics, &t.compositions);
     }
 }
