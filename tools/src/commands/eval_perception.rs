@@ -145,3 +145,55 @@ fn print_text(report: &EvalReport) {
         print_metrics(&t.task, &t.metrics, &t.compositions);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::config::JumbleConfig;
+    use crate::error::Exit;
+    use jumble_perception::{PairModel, PairModelChoice};
+    use jumble_sim::CatalogueChoice;
+
+    fn load(dir: &std::path::Path, text: &str) -> Result<JumbleConfig, String> {
+        let path = dir.join("jumble.toml");
+        std::fs::write(&path, text).expect("write config");
+        JumbleConfig::load(Some(&path)).map_err(|e| {
+            assert_eq!(e.exit, Exit::BadInput, "{:#}", e.error);
+            format!("{:#}", e.error)
+        })
+    }
+
+    #[test]
+    fn the_config_chooses_the_pair_model_and_the_catalogue_by_name() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let named = load(
+            dir.path(),
+            "[sim]\ncatalogue = \"household\"\n[sampler]\npair_model = \"transfer\"\n",
+        )
+        .expect("named choices");
+        assert_eq!(named.sim.catalogue, CatalogueChoice::Household);
+        let model = jumble_sampler::pair_model(&named.sampler).expect("the transfer model");
+        assert_eq!(model.training.catalogue, "household");
+
+        // A config that names a model file, as before the names existed, still works.
+        let file = dir.path().join("model.json");
+        PairModel::embedded().unwrap().save(&file).expect("save");
+        let old = load(
+            dir.path(),
+            &format!("[sampler]\npair_model = \"{}\"\n", file.display()),
+        )
+        .expect("a model file");
+        assert_eq!(old.sampler.pair_model, PairModelChoice::File(file));
+
+        let err = load(dir.path(), "[sampler]\npair_model = \"tranfer\"\n").unwrap_err();
+        assert!(err.contains("unknown pair model \"tranfer\""), "{err}");
+        let err = load(dir.path(), "[sim]\ncatalogue = \"kitchen\"\n").unwrap_err();
+        assert!(err.contains("unknown catalogue \"kitchen\""), "{err}");
+
+        // The defaults are left out of a written config, which therefore hashes as before.
+        let text = JumbleConfig::default().to_toml().expect("serialise");
+        assert!(
+            !text.contains("pair_model") && !text.contains("catalogue"),
+            "{text}"
+        );
+    }
+}
