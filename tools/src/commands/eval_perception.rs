@@ -3,9 +3,12 @@
 //! refused). Reports patch purity, patches per object, split / merged objects, the object
 //! precision / recall of the best segmentation (components over connections with P > 0.5),
 //! pair ROC AUC, Brier score and ECE (10 bins) for the possible direct connections and for all
-//! pairs, and per-stage timings. `--json` prints one object (`purity`, `patches_per_object`,
-//! `pair_auc`, `brier`, `ece`, `ms_p50`, ..., and `by_task`). Exit code 2 for bad options or
-//! input files (the model, the configs).
+//! pairs, per-stage timings, and the belief over compositions the MCMC samples from each frame
+//! (the most likely composition's probability, how often it is the true one). `--model` names
+//! a shipped model (`in-domain`, `transfer`) or a file; `--catalogue` the scenes' objects.
+//! `--json` prints one object (`purity`, `patches_per_object`, `pair_auc`, `brier`, `ece`,
+//! `ms_p50`, ..., `compositions`, and `by_task`). Exit code 2 for bad options or input files
+//! (the model, the configs).
 use anyhow::Context;
 use jumble_lab::compositions::CompositionMetrics;
 use jumble_lab::eval::{DEFAULT_EVAL_SEED, EvalOptions, EvalReport, evaluate};
