@@ -1059,9 +1059,18 @@ mod tests {
         let (h, buf, len) = belief_with_hidden(boxes, red, particles, hidden);
         let bytes = &bytemuck::cast_slice::<u128, u8>(&buf)[..len];
         let view = BeliefView::parse(&h, bytes).expect("valid belief");
+        // The synthetic bricks are single-coloured and in plain view: a brick that looks red
+        // is red (the fitted default model doubts it, for the compounds of the simulator).
+        let colour = ColourModel {
+            prior_fully_red: 0.7,
+            seen_red_when_fully_red: 0.98,
+            false_red_unoccluded: 0.0,
+            hidden_part_slope: 1.0,
+        };
         let config = PlannerConfig {
             policy,
             task,
+            colour,
             ..PlannerConfig::default()
         };
         let model = GraspModel::new(config.grasp.clone()).expect("model");
