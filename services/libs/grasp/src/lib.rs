@@ -34,7 +34,7 @@ pub use blocking::ObstacleIndex;
 pub use cloud::PatchCloud;
 pub use config::{
     BlockingConfig, GraspModelConfig, HistoryConfig, OcclusionModel, SynthesisConfig,
-    UniformDensity,
+    UniformDensity, WidthModel, logistic,
 };
 pub use error::{ConfigError, GraspError};
 pub use footprint::Footprint;

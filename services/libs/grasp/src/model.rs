@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::blocking::ObstacleIndex;
 use crate::cloud::{PatchCloud, is_finite_point};
-use crate::config::{GraspModelConfig, HistoryConfig};
+use crate::config::{GraspModelConfig, HistoryConfig, logistic};
 use crate::error::{ConfigError, GraspError};
 use crate::occlusion::{PatchBorder, SharedBorder, hypothesis_occlusion};
 use crate::synthesis::{GraspCandidate, GraspSynthesizer, HypothesisGrasp};
@@ -49,9 +49,24 @@ impl GraspModel {
         grasp.width.is_finite() && grasp.width <= self.config.synthesis.max_opening
     }
 
-    /// Occlusion-specific grasp success probability ([52]'s model, see [`crate::OcclusionModel`]).
+    /// Whether the gripper can make the grasp at all: it opens wide enough, and the grasp is
+    /// not narrower than the fingers can hold ([`crate::WidthModel::min_width`]).
+    pub fn is_feasible(&self, grasp: &GraspCandidate) -> bool {
+        self.fits_gripper(grasp) && self.config.width.graspable(grasp.width)
+    }
+
+    /// Occlusion-specific grasp success probability at the width model's reference width
+    /// (see [`crate::OcclusionModel`]).
     pub fn occlusion_probability(&self, occlusion: f32) -> f32 {
         self.config.occlusion.success_probability(occlusion)
+    }
+
+    /// Success probability of a feasible grasp of `width` on a hypothesis it fits perfectly
+    /// (quality 1) with border occlusion `occlusion`: the logistic of the occlusion and width
+    /// terms. Feasibility (gripper range, blocked way, history) is not checked here.
+    pub fn base_probability(&self, occlusion: f32, width: f32) -> f32 {
+        let c = &self.config;
+        logistic(c.occlusion.logit(occlusion) + c.width.logit(width)) as f32
     }
 
     /// Quality of the grasp optimised for hypothesis Y (`grasp_for_y`) when applied to
@@ -96,8 +111,9 @@ impl GraspModel {
         quality.clamp(0.0, 1.0) as f32
     }
 
-    /// Success probability of the grasp optimised for Y applied to X:
-    /// quality x occlusion probability of X x feasibility (gripper opening, blocked way, history).
+    /// Success probability of the grasp optimised for Y applied to X: quality x
+    /// [`Self::base_probability`] (X's occlusion, the grasp's width) x feasibility (gripper
+    /// range, blocked way, history).
     pub fn success_probability(
         &self,
         grasp_for_y: &GraspCandidate,
@@ -105,13 +121,25 @@ impl GraspModel {
         x_occlusion: f32,
         constraints: GraspConstraints,
     ) -> f32 {
-        if constraints.blocked
-            || constraints.ruled_out_by_history
-            || !self.fits_gripper(grasp_for_y)
+        if constraints.blocked || constraints.ruled_out_by_history || !self.is_feasible(grasp_for_y)
         {
             return 0.0;
         }
-        self.grasp_quality(grasp_for_y, x) * self.occlusion_probability(x_occlusion)
+        self.grasp_quality(grasp_for_y, x) * self.base_probability(x_occlusion, grasp_for_y.width)
+    }
+
+    /// [`Self::success_probability`] from its features, for a grasp that is not blocked nor
+    /// ruled out: `quality x base_probability(occlusion, width)`, or 0 when the gripper cannot
+    /// make a grasp of `width` (too wide, too narrow, not finite). The calibration scores the
+    /// model through this.
+    pub fn success_of(&self, quality: f32, occlusion: f32, width: f32) -> f32 {
+        let feasible = width.is_finite()
+            && width <= self.config.synthesis.max_opening
+            && self.config.width.graspable(width);
+        if !feasible {
+            return 0.0;
+        }
+        quality.clamp(0.0, 1.0) * self.base_probability(occlusion, width)
     }
 
     /// `log P(history | X) = sum_k log P(grasp_k fails | X) = sum_k log(1 - P_success(grasp_k on X))`
@@ -143,7 +171,8 @@ impl GraspModel {
     /// `S[a][i]` = success of the grasp of hypothesis `a` applied to hypothesis `i`, with the
     /// blocked-way check against every patch outside hypothesis `i` and the history rule
     /// (grasp `a` ruled out if it already failed at hypothesis `a`'s current occlusion).
-    /// Hypotheses without a grasp (too few points, too large) give a zero row and column.
+    /// Hypotheses without a grasp (too few points, too large) give a zero row and column, and
+    /// an infeasible grasp ([`Self::is_feasible`]) a zero row.
     pub fn evaluate<H: AsRef<[u32]>>(
         &self,
         cloud: &PatchCloud<'_>,
@@ -172,7 +201,7 @@ impl GraspModel {
         for (a, grasp_a) in grasps.iter().enumerate() {
             let Ok(grasp_a) = grasp_a else { continue };
             let candidate = &grasp_a.candidate;
-            if !self.fits_gripper(candidate)
+            if !self.is_feasible(candidate)
                 || history.rules_out(candidate, occlusions[a], &self.config.history)
             {
                 continue;
@@ -183,7 +212,8 @@ impl GraspModel {
                 if quality <= 0.0 || index.is_blocked(candidate, hypotheses[i].as_ref())? {
                     continue;
                 }
-                success.set(a, i, quality * self.occlusion_probability(occlusions[i]));
+                let base = self.base_probability(occlusions[i], candidate.width);
+                success.set(a, i, quality * base);
             }
         }
         Ok(GraspEvaluation { grasps, success })
@@ -437,5 +467,111 @@ impl<'a> HistoryLikelihood<'a> {
     /// [`Self::try_log_likelihood`] to see the error.
     pub fn log_likelihood(&self, members: &[u32]) -> f64 {
         self.try_log_likelihood(members).unwrap_or(0.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    // `[0..n]` is a list of one patch range, not a collected range.
+    #![allow(clippy::single_range_in_vec_init)]
+
+    use super::*;
+    use crate::synthetic::SyntheticBox;
+
+    const TABLE_Z: f32 = 0.0;
+
+    /// A box lying with its short side `width` across, alone on the table.
+    fn lone_box(width: f32) -> Vec<[f32; 3]> {
+        SyntheticBox {
+            centre: [0.0, 0.0],
+            bottom_z: TABLE_Z,
+            yaw: 0.3,
+            size: [0.032, width, 0.019],
+        }
+        .sample(0.0015)
+    }
+
+    fn config_with_width_terms() -> GraspModelConfig {
+        GraspModelConfig {
+            occlusion: crate::OcclusionModel::PRIOR,
+            width: crate::WidthModel {
+                per_cm: 0.1,
+                narrow_per_cm: -6.0,
+                reference_width: 0.02,
+                narrow_below: 0.01,
+                min_width: 0.005,
+            },
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_grasp_narrower_than_the_gripper_can_hold_gets_near_zero_success() {
+        let model = GraspModel::new(config_with_width_terms()).unwrap();
+        let min = model.config().width.min_width;
+        assert_eq!(model.success_of(1.0, 0.0, 0.5 * min), 0.0);
+        // Just above the minimum the hinge keeps it low; a brick-wide grasp is likely.
+        let narrow = model.success_of(1.0, 0.0, min + 0.0005);
+        let wide = model.success_of(1.0, 0.0, 0.016);
+        assert!(narrow < 0.5 * wide && wide > 0.8, "{narrow} {wide}");
+        assert_eq!(model.success_of(1.0, 0.0, f32::NAN), 0.0);
+        assert_eq!(
+            model.success_of(1.0, 0.0, 0.05),
+            0.0,
+            "wider than the opening"
+        );
+
+        // Through synthesis and the success matrix: a sliver (a side face seen edge-on).
+        let points = lone_box(0.5 * min);
+        let ranges = [0..points.len() as u32];
+        let cloud = PatchCloud::new(&points, &ranges).unwrap();
+        let eval = model
+            .evaluate(&cloud, &[vec![0u32]], &[0.0], TABLE_Z, &GraspHistory::new())
+            .unwrap();
+        let grasp = eval.grasps[0].as_ref().expect("a grasp");
+        assert!(grasp.candidate.width < min, "{}", grasp.candidate.width);
+        assert!(!model.is_feasible(&grasp.candidate));
+        assert_eq!(eval.success.get(0, 0), 0.0);
+    }
+
+    /// Eq. 2 with the same success probability as the planner's: a failed grasp lowers the
+    /// hypothesis' likelihood by `ln(1 - p)`, and the same grasp at the same occlusion is then
+    /// ruled out (success 0), while a changed occlusion lets it be tried again.
+    #[test]
+    fn a_failed_grasp_lowers_the_next_one_on_the_same_hypothesis() {
+        let model = GraspModel::new(config_with_width_terms()).unwrap();
+        let points = lone_box(0.016);
+        let ranges = [0..points.len() as u32];
+        let cloud = PatchCloud::new(&points, &ranges).unwrap();
+        let hyps = [vec![0u32]];
+        let occlusion = 0.2;
+        let before = model
+            .evaluate(&cloud, &hyps, &[occlusion], TABLE_Z, &GraspHistory::new())
+            .unwrap();
+        let p = before.success.get(0, 0);
+        let grasp = before.grasps[0].as_ref().unwrap();
+        let expected = model.base_probability(occlusion, grasp.candidate.width);
+        assert!(p > 0.3 && (p - expected).abs() < 1e-6, "{p} {expected}");
+
+        let log_p = model.log_p_history_given_hypothesis(grasp, occlusion, [&grasp.candidate]);
+        assert!((log_p - (1.0 - f64::from(p)).ln()).abs() < 1e-6, "{log_p}");
+
+        let mut history = GraspHistory::new();
+        history.record(
+            GraspRecord {
+                grasp: grasp.candidate,
+                target_occlusion: occlusion,
+                succeeded: false,
+            },
+            &model.config().history,
+        );
+        let after = model
+            .evaluate(&cloud, &hyps, &[occlusion], TABLE_Z, &history)
+            .unwrap();
+        assert_eq!(after.success.get(0, 0), 0.0);
+        let uncovered = model
+            .evaluate(&cloud, &hyps, &[0.0], TABLE_Z, &history)
+            .unwrap();
+        assert!(uncovered.success.get(0, 0) > p);
     }
 }

@@ -293,7 +293,7 @@ fn grasp_quality_same_shifted_and_disjoint() {
     assert_eq!(model.grasp_quality(&x.candidate, &far), 0.0);
     // Success probability multiplies in the occlusion model.
     let p = model.success_probability(&y.candidate, &x, 0.5, GraspConstraints::default());
-    assert!((p - q * model.occlusion_probability(0.5)).abs() < 1e-6);
+    assert!((p - q * model.base_probability(0.5, y.candidate.width)).abs() < 1e-6);
     let blocked = GraspConstraints {
         blocked: true,
         ..Default::default()
