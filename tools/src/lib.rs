@@ -55,6 +55,9 @@ enum Command {
     TrainPairs(commands::train_pairs::Args),
     /// Measure the perception (patches, pair probabilities, best segmentation) on held-out scenes.
     EvalPerception(commands::eval_perception::Args),
+    /// Fit the grasp success model to grasps executed by the simulated arm and report its
+    /// calibration (ECE, Brier, reliability diagram) on held-out scenes.
+    CalibrateGrasps(commands::calibrate_grasps::Args),
     /// Per-stage latency table and SVG plot of a run directory.
     Latency(commands::latency::Args),
     /// Per-method summaries and rank tests (Mann-Whitney, Kruskal-Wallis, Conover; Wilcoxon,
@@ -81,6 +84,7 @@ pub fn main() -> ExitCode {
         Command::Latency(args) => commands::latency::run(args),
         Command::TrainPairs(args) => commands::train_pairs::run(args),
         Command::EvalPerception(args) => commands::eval_perception::run(args),
+        Command::CalibrateGrasps(args) => commands::calibrate_grasps::run(args),
         Command::Stats(args) => commands::stats::run(args),
         Command::Perceive(args) => commands::perceive::run(args),
     };

@@ -6,8 +6,14 @@
 //!   perception as a [`jumble_types::CameraFrame`].
 //! - [`train`](mod@train): the pair model fitted on training scenes (`jumble train-pairs`).
 //! - [`eval`]: the perception measured on held-out scenes (`jumble eval-perception`).
+//! - [`grasps`]: grasps the planner would consider, executed by the simulated arm.
+//! - [`calibration`]: the grasp success model fitted to them ([`logistic`]) and its
+//!   calibration (`jumble calibrate-grasps`).
 
+pub mod calibration;
 pub mod eval;
+pub mod grasps;
+pub mod logistic;
 pub mod scene;
 pub mod train;
 

@@ -1,5 +1,6 @@
 //! One module per subcommand; `scene_inputs` holds what the simulated-scene commands share.
 pub mod bench_ipc;
+pub mod calibrate_grasps;
 pub mod eval_perception;
 pub mod experiment;
 pub mod latency;
