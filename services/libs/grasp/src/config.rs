@@ -95,15 +95,17 @@ impl Default for BlockingConfig {
 
 /// The occlusion part of the grasp success logit: `intercept + slope * occ`, with `occ` the
 /// occluded fraction of the target hypothesis' border in [0, 1]. With the width part
-/// ([`WidthModel`]) the success probability of a feasible grasp is
-/// `quality * 1 / (1 + exp(-(intercept + slope * occ + width terms)))`.
+/// ([`WidthModel`]) and the quality part ([`QualityModel`]) the success probability of a
+/// feasible grasp of quality `q` (Fig. 8) is
+/// `q * 1 / (1 + exp(-(intercept + slope * occ + width terms + quality term)))`.
 ///
 /// The T-RO paper (Sec. VI-A) used "the parameters estimated for the coffee cups in [52]"
 /// (Pajarinen & Kyrki, Artificial Intelligence 247, 2017), which are not available to us. The
-/// defaults are fitted to grasps executed by the simulated arm on perceived scenes:
-/// `jumble calibrate-grasps --scenes 400 --seed 6000000 --out calibration` (the README's
-/// "Grasp success calibration" has its numbers); [`OcclusionModel::PRIOR`] is the invented
-/// model they replace.
+/// defaults are fitted to grasps the simulated arm executed on 750 perceived scenes:
+/// `jumble calibrate-grasps --scenes 1000 --seed 6000000 --out DIR` (the README's "Grasp
+/// success calibration" has its numbers; rerun it when the arm, the perception or the
+/// synthesis change); [`OcclusionModel::PRIOR`] is the invented model they replace, about
+/// 0.9 unoccluded against the fitted 0.76, and 0.4 fully occluded against 0.16.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct OcclusionModel {
@@ -122,8 +124,8 @@ impl Default for OcclusionModel {
 
 /// Fitted by `jumble calibrate-grasps` (see [`OcclusionModel`]).
 const FITTED: OcclusionModel = OcclusionModel {
-    intercept: 2.197_224_6,
-    slope: -2.602_689_7,
+    intercept: 1.163_203_755,
+    slope: -2.851_619_933,
 };
 
 impl OcclusionModel {
@@ -162,6 +164,41 @@ pub fn logistic(z: f64) -> f64 {
     }
 }
 
+/// The quality part of the grasp success logit, `slope * (1 - q)`: a grasp optimised for another
+/// hypothesis (quality `q` < 1, Fig. 8) fails more often than the factor `q` alone says (its
+/// fingers land off the target's centre, often on a neighbour). 0 for `q = 1`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct QualityModel {
+    pub slope: f64,
+}
+
+impl Default for QualityModel {
+    fn default() -> Self {
+        Self {
+            slope: FITTED_QUALITY_SLOPE,
+        }
+    }
+}
+
+/// Fitted by `jumble calibrate-grasps` (see [`OcclusionModel`]).
+const FITTED_QUALITY_SLOPE: f64 = -4.107_793_116;
+
+impl QualityModel {
+    /// The paper's model: success is proportional to quality, nothing more.
+    pub const NONE: QualityModel = QualityModel { slope: 0.0 };
+
+    /// The quality part of the logit; quality is clamped to [0, 1] (non-finite: 0).
+    pub fn logit(&self, quality: f32) -> f64 {
+        let q = if quality.is_finite() {
+            f64::from(quality.clamp(0.0, 1.0))
+        } else {
+            0.0
+        };
+        self.slope * (1.0 - q)
+    }
+}
+
 /// The width part of the grasp success logit. With `w` the grasp width (the closing width the
 /// synthesis asks for, in cm) and `w_ref`, `w_narrow` the two widths below in cm:
 /// `per_cm * (w - w_ref) + narrow_per_cm * max(0, w_narrow - w)`. The hinge lets grasps
@@ -178,7 +215,9 @@ pub struct WidthModel {
     pub reference_width: f32,
     /// Width (m) below which the hinge term acts.
     pub narrow_below: f32,
-    /// Narrowest grasp (m) the gripper can make; narrower ones have success 0.
+    /// Narrowest grasp (m) the gripper can make; narrower ones have success 0. The default:
+    /// of the simulated arm's grasps narrower than 7 mm, 1 in 318 lifted its object (the
+    /// fingers, opened by control's margin, come down on the object the sliver belongs to).
     pub min_width: f32,
 }
 
@@ -190,11 +229,11 @@ impl Default for WidthModel {
 
 /// Fitted by `jumble calibrate-grasps` (see [`OcclusionModel`]).
 const FITTED_WIDTH: WidthModel = WidthModel {
-    per_cm: 0.0,
-    narrow_per_cm: 0.0,
+    per_cm: -0.023_016_265,
+    narrow_per_cm: -2.241_405_598,
     reference_width: 0.02,
-    narrow_below: 0.01,
-    min_width: 0.005,
+    narrow_below: 0.012,
+    min_width: 0.007,
 };
 
 impl WidthModel {
@@ -257,6 +296,7 @@ pub struct GraspModelConfig {
     pub blocking: BlockingConfig,
     pub occlusion: OcclusionModel,
     pub width: WidthModel,
+    pub quality: QualityModel,
     pub history: HistoryConfig,
     /// Success probabilities are clamped to [floor, 1 - floor] inside logarithms so a
     /// log-likelihood stays finite.
@@ -270,6 +310,7 @@ impl Default for GraspModelConfig {
             blocking: BlockingConfig::default(),
             occlusion: OcclusionModel::default(),
             width: WidthModel::default(),
+            quality: QualityModel::default(),
             history: HistoryConfig::default(),
             probability_floor: 1e-6,
         }
@@ -430,6 +471,9 @@ mod tests {
         assert!(!w.graspable(w.min_width * 0.5) && !w.graspable(f32::NAN));
         assert!(w.graspable(w.min_width));
         assert_eq!(WidthModel::NONE.logit(0.001), 0.0);
+        let q = QualityModel { slope: -4.0 };
+        assert_eq!(q.logit(1.0), 0.0);
+        assert!((q.logit(0.75) + 1.0).abs() < 1e-9 && (q.logit(f32::NAN) + 4.0).abs() < 1e-9);
         assert!((logistic(0.0) - 0.5).abs() < 1e-12 && logistic(-800.0) >= 0.0);
     }
 

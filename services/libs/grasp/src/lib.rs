@@ -33,7 +33,7 @@ pub use action_set::{
 pub use blocking::ObstacleIndex;
 pub use cloud::PatchCloud;
 pub use config::{
-    BlockingConfig, GraspModelConfig, HistoryConfig, OcclusionModel, SynthesisConfig,
+    BlockingConfig, GraspModelConfig, HistoryConfig, OcclusionModel, QualityModel, SynthesisConfig,
     UniformDensity, WidthModel, logistic,
 };
 pub use error::{ConfigError, GraspError};

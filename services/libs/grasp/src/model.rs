@@ -65,8 +65,19 @@ impl GraspModel {
     /// (quality 1) with border occlusion `occlusion`: the logistic of the occlusion and width
     /// terms. Feasibility (gripper range, blocked way, history) is not checked here.
     pub fn base_probability(&self, occlusion: f32, width: f32) -> f32 {
+        self.probability_with_quality(1.0, occlusion, width)
+    }
+
+    /// `quality x logistic(occlusion, width and quality terms)`, feasibility not checked.
+    fn probability_with_quality(&self, quality: f32, occlusion: f32, width: f32) -> f32 {
         let c = &self.config;
-        logistic(c.occlusion.logit(occlusion) + c.width.logit(width)) as f32
+        let z = c.occlusion.logit(occlusion) + c.width.logit(width) + c.quality.logit(quality);
+        let q = if quality.is_finite() {
+            quality.clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        q * logistic(z) as f32
     }
 
     /// Quality of the grasp optimised for hypothesis Y (`grasp_for_y`) when applied to
@@ -111,9 +122,9 @@ impl GraspModel {
         quality.clamp(0.0, 1.0) as f32
     }
 
-    /// Success probability of the grasp optimised for Y applied to X: quality x
-    /// [`Self::base_probability`] (X's occlusion, the grasp's width) x feasibility (gripper
-    /// range, blocked way, history).
+    /// Success probability of the grasp optimised for Y applied to X: with q the grasp's
+    /// quality on X, `q x logistic(X's occlusion, the grasp's width, q)` (see
+    /// [`crate::OcclusionModel`]) x feasibility (gripper range, blocked way, history).
     pub fn success_probability(
         &self,
         grasp_for_y: &GraspCandidate,
@@ -125,11 +136,12 @@ impl GraspModel {
         {
             return 0.0;
         }
-        self.grasp_quality(grasp_for_y, x) * self.base_probability(x_occlusion, grasp_for_y.width)
+        let quality = self.grasp_quality(grasp_for_y, x);
+        self.probability_with_quality(quality, x_occlusion, grasp_for_y.width)
     }
 
     /// [`Self::success_probability`] from its features, for a grasp that is not blocked nor
-    /// ruled out: `quality x base_probability(occlusion, width)`, or 0 when the gripper cannot
+    /// ruled out: `quality x logistic(occlusion, width and quality terms)`, or 0 when the gripper cannot
     /// make a grasp of `width` (too wide, too narrow, not finite). The calibration scores the
     /// model through this.
     pub fn success_of(&self, quality: f32, occlusion: f32, width: f32) -> f32 {
@@ -139,7 +151,7 @@ impl GraspModel {
         if !feasible {
             return 0.0;
         }
-        quality.clamp(0.0, 1.0) * self.base_probability(occlusion, width)
+        self.probability_with_quality(quality, occlusion, width)
     }
 
     /// `log P(history | X) = sum_k log P(grasp_k fails | X) = sum_k log(1 - P_success(grasp_k on X))`
@@ -212,8 +224,8 @@ impl GraspModel {
                 if quality <= 0.0 || index.is_blocked(candidate, hypotheses[i].as_ref())? {
                     continue;
                 }
-                let base = self.base_probability(occlusions[i], candidate.width);
-                success.set(a, i, quality * base);
+                let p = self.probability_with_quality(quality, occlusions[i], candidate.width);
+                success.set(a, i, p);
             }
         }
         Ok(GraspEvaluation { grasps, success })

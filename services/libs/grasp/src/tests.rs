@@ -51,8 +51,16 @@ fn line_angle_difference(a: f32, b: f32) -> f32 {
     d.min(PI - d)
 }
 
+/// The prior success model (0.9 unoccluded, 0.4 occluded, times quality, no width terms):
+/// round numbers for the geometry and history scenarios; the fitted terms have their own tests.
 fn model() -> GraspModel {
-    GraspModel::new(GraspModelConfig::default()).unwrap()
+    GraspModel::new(GraspModelConfig {
+        occlusion: OcclusionModel::PRIOR,
+        width: WidthModel::NONE,
+        quality: QualityModel::NONE,
+        ..Default::default()
+    })
+    .unwrap()
 }
 
 fn synthesize_one(points: &[[f32; 3]]) -> Result<HypothesisGrasp, GraspError> {
@@ -293,7 +301,7 @@ fn grasp_quality_same_shifted_and_disjoint() {
     assert_eq!(model.grasp_quality(&x.candidate, &far), 0.0);
     // Success probability multiplies in the occlusion model.
     let p = model.success_probability(&y.candidate, &x, 0.5, GraspConstraints::default());
-    assert!((p - q * model.base_probability(0.5, y.candidate.width)).abs() < 1e-6);
+    assert!((p - model.success_of(q, 0.5, y.candidate.width)).abs() < 1e-6);
     let blocked = GraspConstraints {
         blocked: true,
         ..Default::default()
