@@ -4,7 +4,7 @@
 //! The dataset is [`crate::grasps`]'s. Scene i uses seed `seed + i` and task
 //! `tasks[i % tasks.len()]`; the last `holdout_fraction` of the scenes are held out. The fit
 //! ([`crate::logistic`]) is the grasp model's own form: success = quality x
-//! logistic(intercept + slope * occlusion + width terms), over grasps the planner's
+//! logistic(intercept + slope * occlusion + width terms + quality term), over grasps the planner's
 //! blocked-way check lets through and the gripper can make (wider than the minimum width);
 //! the report scores each model's `GraspModel::success_of` on the held-out grasps that are
 //! not blocked (the ones the planner chooses among; a grasp narrower than the minimum is in
@@ -13,7 +13,7 @@
 use std::collections::BTreeMap;
 use std::ops::Range;
 
-use jumble_grasp::{GraspModel, GraspModelConfig, OcclusionModel, WidthModel};
+use jumble_grasp::{GraspModel, GraspModelConfig, OcclusionModel, QualityModel, WidthModel};
 use jumble_types::Task;
 use serde::Serialize;
 
@@ -33,7 +33,13 @@ pub const RESERVED_SEEDS: Range<u64> = 2_000_000..4_000_000;
 pub const BINS: usize = 10;
 
 /// Names of the fitted weights, in order.
-pub const FEATURES: [&str; 4] = ["intercept", "occlusion", "width_per_cm", "narrow_per_cm"];
+pub const FEATURES: [&str; 5] = [
+    "intercept",
+    "occlusion",
+    "width_per_cm",
+    "narrow_per_cm",
+    "quality_loss",
+];
 
 #[derive(Clone, Debug)]
 pub struct CalibrateOptions {
@@ -135,6 +141,7 @@ impl CalibrateOptions {
                 slope: weights[1],
             },
             width: self.width(weights[2], weights[3]),
+            quality: QualityModel { slope: weights[4] },
             ..self.collect.grasp.clone()
         }
     }
@@ -147,6 +154,7 @@ impl CalibrateOptions {
             f64::from(s.occlusion.clamp(0.0, 1.0)),
             cm(s.width) - cm(self.reference_width),
             (cm(self.narrow_below) - cm(s.width)).max(0.0),
+            1.0 - f64::from(s.quality.clamp(0.0, 1.0)),
         ]
     }
 }
@@ -235,6 +243,7 @@ pub struct ModelScore {
     pub name: String,
     pub occlusion: OcclusionModel,
     pub width: WidthModel,
+    pub quality: QualityModel,
     pub train: Calibration,
     pub held_out: Calibration,
 }
@@ -337,11 +346,13 @@ pub fn fit_and_score(
     let prior = GraspModelConfig {
         occlusion: OcclusionModel::PRIOR,
         width: WidthModel::NONE,
+        quality: QualityModel::NONE,
         ..opts.collect.grasp.clone()
     };
     let default = GraspModelConfig {
         occlusion: OcclusionModel::default(),
         width: WidthModel::default(),
+        quality: QualityModel::default(),
         ..opts.collect.grasp.clone()
     };
     let models = [
@@ -407,6 +418,7 @@ fn score(
         name: name.to_string(),
         occlusion: config.occlusion,
         width: config.width,
+        quality: config.quality,
         train: part(train),
         held_out: part(held_out),
     })
@@ -488,6 +500,7 @@ mod tests {
         let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(3);
         let opts = CalibrateOptions {
             scenes: 100,
+            narrow_below: 0.01,
             ..Default::default()
         };
         let samples: Vec<GraspSample> = (0..4000)

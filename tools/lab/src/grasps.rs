@@ -20,7 +20,7 @@ use jumble_grasp::{
     hypothesis_occlusion,
 };
 use jumble_sampler::{Belief, LearnedRequest, SamplerConfig, learned_belief_of};
-use jumble_sim::{Catalogue, GraspEffect, GraspFailure, GraspRequest, Scene, SimConfig, World};
+use jumble_sim::{Catalogue, GraspEffect, GraspRequest, Scene, SimConfig, World};
 use jumble_types::{CameraFrame, Destination, Task};
 use rand::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -100,18 +100,18 @@ pub struct GraspSample {
     pub arm_probability: f32,
 }
 
-/// The arm's outcome by name (the serde names of [`GraspFailure`]).
-fn outcome_name(effect: GraspEffect) -> &'static str {
+/// The arm's outcome by name: "lifted", "refused", or the failure's serde name (so a failure
+/// the arm learns later is named without a change here).
+fn outcome_name(effect: GraspEffect) -> String {
     match effect {
-        GraspEffect::Lifted => "lifted",
-        GraspEffect::Refused(_) => "refused",
-        GraspEffect::Failed(f) => match f {
-            GraspFailure::Blocked { .. } => "blocked",
-            GraspFailure::Empty => "empty",
-            GraspFailure::NotClamped { .. } => "not_clamped",
-            GraspFailure::TwoObjects { .. } => "two_objects",
-            GraspFailure::TooThin { .. } => "too_thin",
-            GraspFailure::Slipped { .. } => "slipped",
+        GraspEffect::Lifted => "lifted".into(),
+        GraspEffect::Refused(_) => "refused".into(),
+        GraspEffect::Failed(failure) => match serde_json::to_value(failure) {
+            Ok(serde_json::Value::String(name)) => name,
+            Ok(serde_json::Value::Object(fields)) => {
+                fields.keys().next().cloned().unwrap_or_default()
+            }
+            _ => "failed".into(),
         },
     }
 }
@@ -197,7 +197,7 @@ impl GraspCollector {
             samples.push(GraspSample {
                 scene_seed: seed,
                 task: task.name().to_string(),
-                outcome: outcome_name(result.effect).to_string(),
+                outcome: outcome_name(result.effect),
                 succeeded: result.is_success(),
                 arm_probability: result.success_probability,
                 ..grasp.sample
@@ -361,6 +361,18 @@ fn hypotheses(labels: &[u16]) -> Vec<Vec<u32>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn outcomes_are_named_as_the_arm_spells_them() {
+        use jumble_sim::GraspFailure;
+        assert_eq!(outcome_name(GraspEffect::Lifted), "lifted");
+        assert_eq!(
+            outcome_name(GraspEffect::Failed(GraspFailure::Empty)),
+            "empty"
+        );
+        let blocked = GraspFailure::Blocked { object: 3 };
+        assert_eq!(outcome_name(GraspEffect::Failed(blocked)), "blocked");
+    }
 
     #[test]
     fn hypotheses_group_patches_by_label() {

@@ -74,10 +74,10 @@ pub fn fit(examples: &[Example], l2: f64) -> Option<LogisticFit> {
             let y = if e.y { 1.0 } else { 0.0 };
             let g = (y - p) / (p * (1.0 - p)) * dp;
             let h = dp * dp / (p * (1.0 - p));
-            for i in 0..d {
-                gradient[i] += g * e.x[i] / n;
-                for j in 0..d {
-                    fisher[i][j] += h * e.x[i] * e.x[j] / n;
+            for ((gi, row), &xi) in gradient.iter_mut().zip(&mut fisher).zip(&e.x) {
+                *gi += g * xi / n;
+                for (f, &xj) in row.iter_mut().zip(&e.x) {
+                    *f += h * xi * xj / n;
                 }
             }
         }
@@ -132,12 +132,14 @@ fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
         }
         a.swap(col, pivot);
         b.swap(col, pivot);
-        for row in col + 1..d {
-            let f = a[row][col] / a[col][col];
-            for k in col..d {
-                a[row][k] -= f * a[col][k];
+        let (upper, lower) = a.split_at_mut(col + 1);
+        let pivot_row = &upper[col];
+        for (offset, row) in lower.iter_mut().enumerate() {
+            let f = row[col] / pivot_row[col];
+            for (v, p) in row[col..].iter_mut().zip(&pivot_row[col..]) {
+                *v -= f * p;
             }
-            b[row] -= f * b[col];
+            b[col + 1 + offset] -= f * b[col];
         }
     }
     let mut x = vec![0.0; d];

@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
-use jumble_grasp::{OcclusionModel, WidthModel};
+use jumble_grasp::{OcclusionModel, QualityModel, WidthModel};
 use jumble_lab::calibration::{
     CalibrateOptions, Calibration, CalibrationReport, DEFAULT_GRASP_SEED, collect, fit_and_score,
 };
@@ -127,6 +127,7 @@ struct FittedPlanner<'a> {
 struct FittedGrasp<'a> {
     occlusion: &'a OcclusionModel,
     width: &'a WidthModel,
+    quality: &'a QualityModel,
 }
 
 /// The fitted model as a TOML config fragment, headed by where it came from.
@@ -137,6 +138,7 @@ fn fitted_toml(report: &CalibrationReport) -> anyhow::Result<String> {
             grasp: FittedGrasp {
                 occlusion: &fitted.occlusion,
                 width: &fitted.width,
+                quality: &fitted.quality,
             },
         },
     })?;
@@ -191,7 +193,7 @@ fn print_text(report: &CalibrationReport, out: &Path) {
     for m in &report.models {
         let h = &m.held_out;
         println!(
-            "{:<8} {:>8.4} {:>8.4} {:>8.4} {:>9.3} {:>9.3}   intercept {:.3}, occlusion {:.3}, width {:.3}/cm, narrow {:.3}/cm below {:.1} mm, min {:.1} mm",
+            "{:<8} {:>8.4} {:>8.4} {:>8.4} {:>9.3} {:>9.3}   intercept {:.3}, occlusion {:.3}, width {:.3}/cm, narrow {:.3}/cm below {:.1} mm, min {:.1} mm, quality loss {:.3}",
             m.name,
             h.ece,
             h.brier,
@@ -203,7 +205,8 @@ fn print_text(report: &CalibrationReport, out: &Path) {
             m.width.per_cm,
             m.width.narrow_per_cm,
             m.width.narrow_below * 1e3,
-            m.width.min_width * 1e3
+            m.width.min_width * 1e3,
+            m.quality.slope
         );
     }
     println!(
@@ -352,6 +355,7 @@ mod tests {
         config.planner.grasp.validate().expect("valid");
         assert_eq!(config.planner.grasp.occlusion, report.fitted().occlusion);
         assert_eq!(config.planner.grasp.width, report.fitted().width);
+        assert_eq!(config.planner.grasp.quality, report.fitted().quality);
         let dir = tempfile::tempdir().expect("temp dir");
         write_outputs(dir.path(), &samples, &report).expect("outputs");
         let svg = std::fs::read_to_string(dir.path().join("reliability.svg")).expect("svg");
