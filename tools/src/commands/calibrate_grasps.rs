@@ -56,9 +56,11 @@ pub struct Args {
     /// it the MCMC's own stopping rules end it and the dataset does not depend on the load.
     #[arg(long)]
     mcmc_budget_ms: Option<f64>,
-    /// Narrowest grasp (m) the gripper can make; narrower grasps get success 0.
-    #[arg(long, default_value_t = WidthModel::default().min_width)]
-    min_width: f32,
+    /// Narrowest grasp (m) the gripper can make; narrower grasps get success 0. The config's
+    /// `[planner.grasp.width] min_width` when absent (as are the hinge's knot and the
+    /// reference width).
+    #[arg(long)]
+    min_width: Option<f32>,
     /// Print the report as JSON on standard output.
     #[arg(long)]
     json: bool,
@@ -92,12 +94,15 @@ pub fn run(args: Args) -> CliResult {
 /// The lab's options from the flags and the deployment config.
 fn options(args: &Args, config: &JumbleConfig) -> CalibrateOptions {
     let defaults = CalibrateOptions::default();
+    let width = &config.planner.grasp.width;
     CalibrateOptions {
         scenes: args.scenes,
         seed: args.seed,
         tasks: args.task.iter().map(|&t| t.into()).collect(),
         holdout_fraction: args.holdout_fraction,
-        min_width: args.min_width,
+        min_width: args.min_width.unwrap_or(width.min_width),
+        reference_width: width.reference_width,
+        narrow_below: width.narrow_below,
         collect: CollectOptions {
             sim: config.sim.clone(),
             sampler: config.sampler.clone(),

@@ -8,6 +8,8 @@
 //! - [`ObstacleIndex`]: the blocked-way check against other hypotheses.
 //! - [`GraspModel`]: grasp quality (Fig. 8), success probability (Sec. V-A3), the history
 //!   likelihood (Eq. 2) and the planner's success matrix; [`GraspHistory`] the history rule.
+//!   The success probability's terms ([`OcclusionModel`], [`WidthModel`], [`QualityModel`])
+//!   are fitted to the simulated arm by `jumble calibrate-grasps`.
 //! - [`HistoryLikelihood::log_likelihood`]: what the composition sampler calls per hypothesis.
 //! - [`restricted_action_set`]: greedy Eq. 3.
 //! - [`hypothesis_occlusion`]: a hypothesis' occlusion from per-patch border counts.
