@@ -9,10 +9,16 @@
 //!   the belief over compositions sampled from it ([`compositions`]).
 //! - [`belief_check`]: the belief's colour and hidden-object models against ground truth
 //!   (`jumble calibrate-belief`).
+//! - [`grasps`]: grasps the planner would consider, executed by the simulated arm.
+//! - [`calibration`]: the grasp success model fitted to them ([`logistic`]) and its
+//!   calibration (`jumble calibrate-grasps`).
 
 pub mod belief_check;
+pub mod calibration;
 pub mod compositions;
 pub mod eval;
+pub mod grasps;
+pub mod logistic;
 pub mod scene;
 pub mod train;
 

@@ -198,9 +198,13 @@ impl HypothesisView {
 pub struct ProblemGrasp {
     /// The hypothesis it was synthesised for.
     pub hypothesis: usize,
-    /// Per hypothesis: its success probability without the occlusion factor (grasp quality,
-    /// the gripper's and the history's feasibility), 0 where the grasp misses it.
-    pub reach: Vec<f32>,
+    /// Per hypothesis: the grasp's quality on it (Fig. 8), 0 where the grasp misses it or
+    /// cannot succeed at all (the gripper cannot make it, or the history rules it out).
+    pub quality: Vec<f32>,
+    /// Per hypothesis: the grasp model's logit at the hypothesis' current occlusion; its success
+    /// is `quality * logistic(logit + occlusion_slope * (occlusion now - occlusion at first))`
+    /// (the fitted model of `jumble_grasp`, evaluated as planned moves uncover it).
+    pub logit: Vec<f32>,
     /// Per hypothesis: the hypotheses in the fingers' way, all of which must have moved before
     /// the grasp can act on it (0: the way is clear).
     pub blockers: Vec<u64>,
@@ -215,8 +219,8 @@ pub struct ManipulationProblem {
     pub hypotheses: Vec<HypothesisView>,
     /// The restricted action set.
     pub grasps: Vec<ProblemGrasp>,
-    /// The grasp model's occlusion factor, `1 / (1 + exp(-(intercept + slope * occlusion)))`.
-    pub occlusion_model: jumble_grasp::OcclusionModel,
+    /// The grasp model's occlusion slope (its logit per unit of border occlusion).
+    pub occlusion_slope: f64,
     /// The attribute observation model.
     pub colour: ColourModel,
     /// The belief's particles.
@@ -317,7 +321,7 @@ pub struct ManipulationPomdp {
     task: Task,
     hypotheses: Vec<HypothesisView>,
     grasps: Vec<ProblemGrasp>,
-    occlusion_model: jumble_grasp::OcclusionModel,
+    occlusion_slope: f64,
     cumulative: Vec<f64>,
     particle_hypotheses: Vec<u64>,
     hidden: Vec<Vec<HiddenObject>>,
@@ -366,7 +370,8 @@ fn check_tables(problem: &ManipulationProblem) -> Result<(), ManipulationError> 
             return Err(bad("grasp", g, grasp.hypothesis));
         }
         for (what, got) in [
-            ("reach", grasp.reach.len()),
+            ("quality", grasp.quality.len()),
+            ("logit", grasp.logit.len()),
             ("blockers", grasp.blockers.len()),
         ] {
             if got != n {
@@ -378,8 +383,14 @@ fn check_tables(problem: &ManipulationProblem) -> Result<(), ManipulationError> 
                 });
             }
         }
-        for &p in &grasp.reach {
-            check_probability("grasp reach", f64::from(p))?;
+        for &q in &grasp.quality {
+            check_probability("grasp quality", f64::from(q))?;
+        }
+        if let Some(&z) = grasp.logit.iter().find(|z| z.is_nan()) {
+            return Err(ManipulationError::Probability {
+                what: "grasp logit",
+                value: f64::from(z),
+            });
         }
         let all = if n == 64 { u64::MAX } else { (1u64 << n) - 1 };
         if let Some(h) = grasp.blockers.iter().position(|&b| b & !all != 0) {
@@ -401,6 +412,12 @@ impl ManipulationPomdp {
             return Err(ManipulationError::Discount(config.discount));
         }
         check_probability("revealed_grasp_success", config.revealed_grasp_success)?;
+        if !problem.occlusion_slope.is_finite() {
+            return Err(ManipulationError::Probability {
+                what: "occlusion slope",
+                value: problem.occlusion_slope,
+            });
+        }
         problem.colour.validate()?;
         if problem.moves_left == 0 {
             return Err(ManipulationError::NoMoves);
@@ -453,7 +470,7 @@ impl ManipulationPomdp {
             task: problem.task,
             hypotheses: problem.hypotheses,
             grasps: problem.grasps,
-            occlusion_model: problem.occlusion_model,
+            occlusion_slope: problem.occlusion_slope,
             cumulative,
             particle_hypotheses,
             hidden,
@@ -477,12 +494,14 @@ impl ManipulationPomdp {
     /// of the fingers as they are after the moves so far).
     fn success(&self, state: &ManipulationState, g: usize, h: usize) -> f64 {
         let grasp = &self.grasps[g];
-        let reach = f64::from(grasp.reach[h]);
-        if reach <= 0.0 || grasp.blockers[h] & !state.moved != 0 {
+        let quality = f64::from(grasp.quality[h]);
+        if quality <= 0.0 || grasp.blockers[h] & !state.moved != 0 {
             return 0.0;
         }
-        let occlusion = self.hypotheses[h].occlusion(state.moved) as f32;
-        reach * f64::from(self.occlusion_model.success_probability(occlusion))
+        let view = &self.hypotheses[h];
+        let uncovered = view.occlusion(state.moved) - view.occlusion(0);
+        let z = f64::from(grasp.logit[h]) + self.occlusion_slope * uncovered;
+        quality / (1.0 + (-z).exp())
     }
 
     /// The hypothesis still on the table that grasp `grasp` is most likely to lift in `state`,
@@ -854,20 +873,14 @@ mod tests {
         }
     }
 
-    /// A grasp synthesised for `hypothesis` with the given reach per hypothesis, unblocked.
-    fn grasp(hypothesis: usize, reach: &[f32]) -> ProblemGrasp {
+    /// A grasp synthesised for `hypothesis` that succeeds with `p[h]` on hypothesis h whatever
+    /// its occlusion, unblocked.
+    fn grasp(hypothesis: usize, p: &[f32]) -> ProblemGrasp {
         ProblemGrasp {
             hypothesis,
-            reach: reach.to_vec(),
-            blockers: vec![0; reach.len()],
-        }
-    }
-
-    /// An occlusion factor of 1 everywhere: the reach is the success probability.
-    fn flat() -> jumble_grasp::OcclusionModel {
-        jumble_grasp::OcclusionModel {
-            intercept: 40.0,
-            slope: 0.0,
+            quality: p.to_vec(),
+            logit: vec![40.0; p.len()],
+            blockers: vec![0; p.len()],
         }
     }
 
@@ -881,7 +894,7 @@ mod tests {
             task,
             hypotheses,
             grasps,
-            occlusion_model: flat(),
+            occlusion_slope: 0.0,
             colour: ColourModel {
                 prior_fully_red: 0.7,
                 seen_red_when_fully_red: 0.98,
@@ -978,10 +991,10 @@ mod tests {
         let config = ManipulationConfig::default();
         let refused = |p: ManipulationProblem| ManipulationPomdp::new(p, config).unwrap_err();
         let mut p = good.clone();
-        p.grasps[0].reach.pop();
+        p.grasps[0].quality.pop();
         assert!(matches!(refused(p), ManipulationError::GraspShape { .. }));
         let mut p = good.clone();
-        p.grasps[0].reach[0] = 1.5;
+        p.grasps[0].quality[0] = 1.5;
         assert!(matches!(refused(p), ManipulationError::Probability { .. }));
         let mut p = good.clone();
         p.particles[0].hypotheses.push(7);
@@ -1123,7 +1136,13 @@ mod tests {
             ],
             vec![particle(1.0, &[0, 1, 2])],
         );
-        p.occlusion_model = jumble_grasp::OcclusionModel::default();
+        // The grasp model: logit 2.2 - 2.6 * occlusion.
+        p.occlusion_slope = -2.6;
+        for g in &mut p.grasps {
+            for (h, z) in g.logit.iter_mut().enumerate() {
+                *z = if h == 1 { 2.2 - 2.6 * 0.5 } else { 2.2 };
+            }
+        }
         p.grasps[2].blockers[2] = 1 << 0;
         let model = ManipulationPomdp::new(p, ManipulationConfig::default()).expect("ok");
         let mut state = model.sample_initial_state(&mut SimRng::seed_from_u64(2));
@@ -1133,7 +1152,8 @@ mod tests {
         model.uncover(&mut state, 0);
         let uncovered = model.success(&state, 1, 1);
         assert!(covered < uncovered, "{covered} -> {uncovered}");
-        assert!((uncovered - unoccluded).abs() < 1e-9);
+        // Equal up to the f32 logits.
+        assert!((uncovered - unoccluded).abs() < 1e-6);
         assert!(
             (model.success(&state, 2, 2) - unoccluded).abs() < 1e-9,
             "way clear"

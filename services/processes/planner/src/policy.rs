@@ -489,33 +489,16 @@ impl Prepared {
     fn manipulation_problem(
         &self,
         view: &BeliefView<'_>,
+        model: &GraspModel,
         config: &PlannerConfig,
         moves_left: u16,
         hallucinate: bool,
     ) -> ManipulationProblem {
         let views = self.hypothesis_views(view);
-        let occlusion_model = config.grasp.occlusion.clone();
         let grasps = self
             .actions
             .iter()
-            .map(|&a| ProblemGrasp {
-                hypothesis: a,
-                reach: (0..self.hyps.len())
-                    .map(|h| {
-                        // The grasp model's success at the current occlusion, without its
-                        // occlusion factor: the POMDP applies that factor at the occlusion of
-                        // each planned state.
-                        let factor = occlusion_model.success_probability(self.occlusions[h]);
-                        let p = self.eval.success.get(a, h);
-                        if factor > 0.0 {
-                            (p / factor).clamp(0.0, 1.0)
-                        } else {
-                            0.0
-                        }
-                    })
-                    .collect(),
-                blockers: vec![0; self.hyps.len()],
-            })
+            .map(|&a| self.problem_grasp(a, model))
             .collect();
         let particles = self
             .per_particle
@@ -535,10 +518,39 @@ impl Prepared {
             task: config.task,
             hypotheses: views,
             grasps,
-            occlusion_model,
+            occlusion_slope: config.grasp.occlusion.slope,
             colour: config.colour,
             particles,
             moves_left,
+        }
+    }
+
+    /// The POMDP's view of the grasp synthesised for hypothesis `a`: per hypothesis its quality
+    /// and the grasp model's logit at the current occlusion, recovered from the success matrix
+    /// (`success = quality * logistic(logit)`), so the POMDP can re-evaluate the success as
+    /// planned moves uncover the hypothesis.
+    fn problem_grasp(&self, a: usize, model: &GraspModel) -> ProblemGrasp {
+        let n = self.hyps.len();
+        let (mut quality, mut logit) = (vec![0.0f32; n], vec![0.0f32; n]);
+        if let Ok(grasp) = &self.eval.grasps[a] {
+            for h in 0..n {
+                let p = self.eval.success.get(a, h);
+                let Ok(target) = &self.eval.grasps[h] else {
+                    continue;
+                };
+                let q = model.grasp_quality(&grasp.candidate, target);
+                if p > 0.0 && q > 0.0 {
+                    let r = f64::from(p / q).clamp(1e-6, 1.0 - 1e-6);
+                    quality[h] = q;
+                    logit[h] = (r / (1.0 - r)).ln() as f32;
+                }
+            }
+        }
+        ProblemGrasp {
+            hypothesis: a,
+            quality,
+            logit,
+            blockers: vec![0; n],
         }
     }
 
@@ -732,7 +744,7 @@ pub fn plan_pomdp(
     let Some(moves_left) = moves_left(history, config.max_moves) else {
         return Decision::stop("the episode's moves are spent");
     };
-    let problem = prepared.manipulation_problem(view, config, moves_left, hallucinate);
+    let problem = prepared.manipulation_problem(view, model, config, moves_left, hallucinate);
     let pomdp = match ManipulationPomdp::new(problem, config.pomdp.model) {
         Ok(m) => m,
         Err(e) => return Decision::stop(format!("manipulation POMDP: {e}")),
