@@ -518,7 +518,10 @@ mod tests {
         let [prior, _, fitted] = &report.models[..] else {
             panic!("three models")
         };
-        assert!(fitted.held_out.ece < 0.05, "{}", fitted.held_out.ece);
+        // A perfectly calibrated model scores an ECE of about 0.04 on the ~1,000 held-out
+        // grasps in 10 bins from sampling noise alone; the prior is far worse.
+        assert!(fitted.held_out.ece < 0.08, "{}", fitted.held_out.ece);
+        assert!(fitted.held_out.ece < prior.held_out.ece / 2.0);
         assert!(fitted.held_out.brier < prior.held_out.brier);
         let w = &report.fit.weights;
         assert!(
