@@ -14,6 +14,7 @@ use std::collections::BTreeMap;
 use std::ops::Range;
 
 use jumble_grasp::{GraspModel, GraspModelConfig, OcclusionModel, QualityModel, WidthModel};
+use jumble_stats::{Calibration, CalibrationBuilder};
 use jumble_types::Task;
 use serde::Serialize;
 
@@ -159,82 +160,15 @@ impl CalibrateOptions {
     }
 }
 
-/// One reliability bin: predictions in `[lower, upper)` (the last bin includes 1).
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct Bin {
-    pub lower: f64,
-    pub upper: f64,
-    pub count: usize,
-    pub mean_predicted: f64,
-    pub observed: f64,
-}
-
-/// How well predicted probabilities match outcomes.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct Calibration {
-    pub grasps: usize,
-    pub predicted_mean: f64,
-    pub observed_rate: f64,
-    /// Expected calibration error over [`BINS`] equal-width bins: `sum_b n_b / n |mean p_b - rate_b|`.
-    pub ece: f64,
-    /// Mean `(p - y)^2`.
-    pub brier: f64,
-    /// Mean `-(y ln p + (1 - y) ln(1 - p))`, p clamped to [1e-6, 1 - 1e-6].
-    pub log_loss: f64,
-    pub bins: Vec<Bin>,
-}
-
-/// Calibration of `predicted` against `outcomes`; all zeros for no grasps. Predictions are
-/// clamped to [0, 1] (a non-finite one counts as 0.5, a caller bug made visible).
+/// Calibration of `predicted` against `outcomes` (paired in order; the longer slice's extra
+/// entries are ignored) over [`BINS`] equal-width bins; all zeros and no bins for no grasps.
+/// Out-of-range predictions are treated as [`CalibrationBuilder::add`] says.
 pub fn calibration(predicted: &[f64], outcomes: &[bool]) -> Calibration {
-    let n = predicted.len().min(outcomes.len());
-    let mut bins: Vec<(usize, f64, f64)> = vec![(0, 0.0, 0.0); BINS];
-    let (mut brier, mut log_loss, mut sum_p, mut sum_y) = (0.0, 0.0, 0.0, 0.0);
-    for (&p, &y) in predicted.iter().zip(outcomes).take(n) {
-        let p = if p.is_finite() {
-            p.clamp(0.0, 1.0)
-        } else {
-            0.5
-        };
-        let y = if y { 1.0 } else { 0.0 };
-        let b = ((p * BINS as f64) as usize).min(BINS - 1);
-        bins[b].0 += 1;
-        bins[b].1 += p;
-        bins[b].2 += y;
-        brier += (p - y) * (p - y);
-        let pc = p.clamp(1e-6, 1.0 - 1e-6);
-        log_loss -= y * pc.ln() + (1.0 - y) * (1.0 - pc).ln();
-        sum_p += p;
-        sum_y += y;
+    let mut builder = CalibrationBuilder::new(BINS);
+    for (&p, &y) in predicted.iter().zip(outcomes) {
+        builder.add(p, y);
     }
-    let per = |v: f64| if n > 0 { v / n as f64 } else { 0.0 };
-    let bins: Vec<Bin> = bins
-        .into_iter()
-        .enumerate()
-        .map(|(b, (count, p, y))| {
-            let mean = |v: f64| if count > 0 { v / count as f64 } else { 0.0 };
-            Bin {
-                lower: b as f64 / BINS as f64,
-                upper: (b + 1) as f64 / BINS as f64,
-                count,
-                mean_predicted: mean(p),
-                observed: mean(y),
-            }
-        })
-        .collect();
-    let ece = bins
-        .iter()
-        .map(|b| per(b.count as f64) * (b.mean_predicted - b.observed).abs())
-        .sum();
-    Calibration {
-        grasps: n,
-        predicted_mean: per(sum_p),
-        observed_rate: per(sum_y),
-        ece,
-        brier: per(brier),
-        log_loss: per(log_loss),
-        bins,
-    }
+    builder.finish()
 }
 
 /// One success model and its calibration on the fit's and the held-out grasps.
@@ -428,11 +362,16 @@ fn score(
 mod tests {
     use super::*;
 
+    /// The count of the bin starting at `lo`, `None` when the bin is empty (not listed).
+    fn bin_count(c: &Calibration, lo: f64) -> Option<u64> {
+        c.bins.iter().find(|b| b.lo == lo).map(|b| b.count)
+    }
+
     #[test]
     fn ece_and_brier_of_known_inputs() {
         // Two bins: 0.25 predicted for outcomes 1, 0 (rate 0.5), 0.85 for 1, 1 (rate 1).
         let c = calibration(&[0.25, 0.25, 0.85, 0.85], &[true, false, true, true]);
-        assert_eq!(c.grasps, 4);
+        assert_eq!(c.count, 4);
         assert!(
             (c.ece - (0.5 * 0.25 + 0.5 * 0.15)).abs() < 1e-12,
             "{}",
@@ -442,14 +381,22 @@ mod tests {
         assert!((c.brier - brier).abs() < 1e-12, "{}", c.brier);
         let ll = -(0.25f64.ln() + 0.75f64.ln() + 2.0 * 0.85f64.ln()) / 4.0;
         assert!((c.log_loss - ll).abs() < 1e-12);
-        assert_eq!(c.bins[2].count, 2);
-        assert_eq!(c.bins[8].count, 2);
-        assert_eq!(c.bins[8].observed, 1.0);
+        assert!((c.mean_predicted - 0.55).abs() < 1e-12 && (c.observed - 0.75).abs() < 1e-12);
+        // Only the two filled bins of the ten are listed.
+        assert_eq!(c.bins.len(), 2);
+        assert_eq!(bin_count(&c, 0.2), Some(2));
+        assert_eq!(bin_count(&c, 0.8), Some(2));
+        assert_eq!(c.bins[1].observed, 1.0);
+        assert_eq!(c.bins[1].hi, 0.9);
         // A perfect forecaster of certain outcomes has no error; p = 1 lands in the last bin.
         let perfect = calibration(&[1.0, 0.0], &[true, false]);
         assert_eq!((perfect.ece, perfect.brier), (0.0, 0.0));
-        assert_eq!(perfect.bins[9].count, 1);
-        assert_eq!(calibration(&[], &[]).ece, 0.0);
+        assert_eq!(bin_count(&perfect, 0.9), Some(1));
+        assert_eq!(bin_count(&perfect, 0.0), Some(1));
+        let none = calibration(&[], &[]);
+        assert_eq!((none.count, none.ece, none.bins.len()), (0, 0.0, 0));
+        // Unpaired predictions are not scored.
+        assert_eq!(calibration(&[0.5, 0.5, 0.5], &[true]).count, 1);
     }
 
     #[test]

@@ -19,9 +19,10 @@ use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use jumble_grasp::{OcclusionModel, QualityModel, WidthModel};
 use jumble_lab::calibration::{
-    CalibrateOptions, Calibration, CalibrationReport, DEFAULT_GRASP_SEED, collect, fit_and_score,
+    CalibrateOptions, CalibrationReport, DEFAULT_GRASP_SEED, collect, fit_and_score,
 };
 use jumble_lab::grasps::{CollectOptions, GraspSample};
+use jumble_stats::Calibration;
 use plotters::prelude::*;
 use serde::Serialize;
 
@@ -203,8 +204,8 @@ fn print_text(report: &CalibrationReport, out: &Path) {
             h.ece,
             h.brier,
             h.log_loss,
-            h.predicted_mean,
-            h.observed_rate,
+            h.mean_predicted,
+            h.observed,
             m.occlusion.intercept,
             m.occlusion.slope,
             m.width.per_cm,
@@ -225,7 +226,8 @@ fn plot_error(path: &Path, e: impl std::fmt::Debug) -> anyhow::Error {
 }
 
 /// One reliability diagram per model, side by side: observed success per bin of predicted
-/// success on the held-out grasps, the diagonal of perfect calibration, and each bin's count.
+/// success on the held-out grasps, the diagonal of perfect calibration, and each bin's count
+/// (empty bins are not drawn).
 fn reliability_svg(path: &Path, report: &CalibrationReport) -> anyhow::Result<()> {
     let n = report.models.len().max(1);
     let root = SVGBackend::new(path, (380 * n as u32, 420)).into_drawing_area();
@@ -272,7 +274,8 @@ fn reliability_panel(
         ))
         .map_err(|e| plot_error(path, e))?;
     let colour = jumble_profiling::plot::colour(index);
-    let filled: Vec<_> = calibration.bins.iter().filter(|b| b.count > 0).collect();
+    // `jumble_stats` lists the filled bins only: the line skips empty ones.
+    let filled = &calibration.bins;
     chart
         .draw_series(LineSeries::new(
             filled.iter().map(|b| (b.mean_predicted, b.observed)),
