@@ -1,5 +1,8 @@
 //! "Blocked way" check (last paragraph of Sec. V-A1): a grasp gets success probability zero if
-//! some part of another hypothesis lies above the fingers' path.
+//! another hypothesis blocks the direct path up from its two contact points, i.e. the way down
+//! of the finger outside each contact. As the simulated arm's fingers do, a finger is stopped by
+//! what reaches under the flat end of its tip (its footprint eroded by the tip's bevel); what
+//! only reaches under the bevel is pushed aside.
 //!
 //! The scene is indexed once per frame as a coarse xy grid that stores, per cell, the highest
 //! point of every patch present in it. A query for a grasp on a hypothesis then scans only the
@@ -102,8 +105,11 @@ impl ObstacleIndex {
     }
 
     /// Whether a point of a patch outside `members` is more than `height_margin` above the
-    /// grasp height within `finger_radius` of the fingers' closing segment (which contains
-    /// both contacts). `members` must be strictly increasing (as for synthesis).
+    /// grasp height under the flat end of either fingertip as the fingers come down: for each
+    /// contact, the rectangle from `finger_gap` to `finger_reach` beyond it along the closing
+    /// line and `finger_radius` to either side, eroded by `tip_bevel`. A cell counts when any
+    /// part of it may lie in that rectangle. `members` must be strictly increasing (as for
+    /// synthesis).
     pub fn is_blocked(&self, grasp: &GraspCandidate, members: &[u32]) -> Result<bool, GraspError> {
         if let Some(position) = members.windows(2).position(|w| w[0] >= w[1]) {
             return Err(GraspError::UnsortedMembers {
@@ -114,17 +120,12 @@ impl ObstacleIndex {
         if self.entries.is_empty() {
             return Ok(false);
         }
-        let a = [
-            f64::from(grasp.contacts[0][0]),
-            f64::from(grasp.contacts[0][1]),
-        ];
-        let b = [
-            f64::from(grasp.contacts[1][0]),
-            f64::from(grasp.contacts[1][1]),
-        ];
-        // The fingers descend outside the contacts: the checked footprint is the rectangle from
-        // one finger's outer face to the other's, as wide as a finger, padded by half a
-        // (nominal) cell so that a cell partly under a finger counts.
+        let [a, b] = grasp.contacts.map(|c| [f64::from(c[0]), f64::from(c[1])]);
+        let threshold = grasp.grasp_height + self.config.height_margin;
+        if !(a.iter().chain(&b).all(|v| v.is_finite()) && threshold.is_finite()) {
+            // A grasp with non-finite geometry cannot be executed safely.
+            return Ok(true);
+        }
         let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
         let len = dx.hypot(dy);
         let (ux, uy) = if len > 1e-9 {
@@ -132,37 +133,55 @@ impl ObstacleIndex {
         } else {
             (f64::from(grasp.yaw.cos()), f64::from(grasp.yaw.sin()))
         };
-        let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
-        let pad =
-            f64::from(self.config.cell_size).min(self.cell_size) * std::f64::consts::FRAC_1_SQRT_2;
-        let half_length = len / 2.0 + f64::from(self.config.finger_reach) + pad;
-        let half_width = f64::from(self.config.finger_radius) + pad;
-        let radius = half_length.hypot(half_width);
-        // The cell range below covers the rectangle's circumscribed circle.
-        let (a, b) = (mid, mid);
-        let threshold = grasp.grasp_height + self.config.height_margin;
-        if !(a.iter().chain(&b).all(|v| v.is_finite()) && threshold.is_finite()) {
-            // A grasp with non-finite geometry cannot be executed safely.
-            return Ok(true);
+        let c = &self.config;
+        let bevel = f64::from(c.tip_bevel);
+        // The flat end's extent beyond a contact along the outward closing direction, and to
+        // either side of the closing line.
+        let near = f64::from(c.finger_gap) + bevel;
+        let far = (f64::from(c.finger_reach) - bevel).max(near);
+        let half_width = (f64::from(c.finger_radius) - bevel).max(0.0);
+        for (contact, outward) in [(a, [-ux, -uy]), (b, [ux, uy])] {
+            let centre = [
+                contact[0] + outward[0] * 0.5 * (near + far),
+                contact[1] + outward[1] * 0.5 * (near + far),
+            ];
+            let tip = FlatEnd {
+                centre,
+                along: outward,
+                half_length: 0.5 * (far - near),
+                half_width,
+            };
+            if self.blocks(&tip, threshold, members) {
+                return Ok(true);
+            }
         }
+        Ok(false)
+    }
+
+    /// Whether a cell that may overlap `tip` holds a patch outside `members` higher than
+    /// `threshold`.
+    fn blocks(&self, tip: &FlatEnd, threshold: f32, members: &[u32]) -> bool {
         let c = self.cell_size;
+        // A cell overlaps the rectangle if its centre is within half a (nominal) cell diagonal
+        // of it.
+        let pad = f64::from(self.config.cell_size).min(c) * std::f64::consts::FRAC_1_SQRT_2;
+        let (half_length, half_width) = (tip.half_length + pad, tip.half_width + pad);
+        let radius = half_length.hypot(half_width);
         let lo = [
-            (cell_index(a[0].min(b[0]) - radius, c) - self.origin[0]).max(0),
-            (cell_index(a[1].min(b[1]) - radius, c) - self.origin[1]).max(0),
+            (cell_index(tip.centre[0] - radius, c) - self.origin[0]).max(0),
+            (cell_index(tip.centre[1] - radius, c) - self.origin[1]).max(0),
         ];
         let hi = [
-            (cell_index(a[0].max(b[0]) + radius, c) - self.origin[0])
+            (cell_index(tip.centre[0] + radius, c) - self.origin[0])
                 .min(i64::from(self.dims[0]) - 1),
-            (cell_index(a[1].max(b[1]) + radius, c) - self.origin[1])
+            (cell_index(tip.centre[1] + radius, c) - self.origin[1])
                 .min(i64::from(self.dims[1]) - 1),
         ];
+        let [ux, uy] = tip.along;
         for cy in lo[1]..=hi[1] {
             for cx in lo[0]..=hi[0] {
-                let centre = [
-                    (self.origin[0] + cx) as f64 * c + 0.5 * c,
-                    (self.origin[1] + cy) as f64 * c + 0.5 * c,
-                ];
-                let (px, py) = (centre[0] - mid[0], centre[1] - mid[1]);
+                let px = (self.origin[0] + cx) as f64 * c + 0.5 * c - tip.centre[0];
+                let py = (self.origin[1] + cy) as f64 * c + 0.5 * c - tip.centre[1];
                 if (px * ux + py * uy).abs() > half_length || (px * uy - py * ux).abs() > half_width
                 {
                     continue;
@@ -173,10 +192,19 @@ impl ObstacleIndex {
                     .iter()
                     .any(|&(patch, z)| z > threshold && members.binary_search(&patch).is_err());
                 if blocked {
-                    return Ok(true);
+                    return true;
                 }
             }
         }
-        Ok(false)
+        false
     }
+}
+
+/// The flat end of one fingertip in the wrist plane: a rectangle around `centre`, `along` the
+/// (unit) outward closing direction.
+struct FlatEnd {
+    centre: [f64; 2],
+    along: [f64; 2],
+    half_length: f64,
+    half_width: f64,
 }

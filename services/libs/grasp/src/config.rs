@@ -61,19 +61,28 @@ impl Default for SynthesisConfig {
     }
 }
 
-/// The "blocked way" check (last paragraph of Sec. V-A1).
+/// The "blocked way" check (last paragraph of Sec. V-A1): whether another hypothesis blocks the
+/// direct path up from the two grasp contacts, i.e. the way down of the finger outside each
+/// contact. The defaults are the simulated arm's fingers (`[sim.arm]`) with control's default
+/// opening margin.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct BlockingConfig {
     /// Cell of the scene's max-height grid (per cell and patch).
     pub cell_size: f32,
-    /// Half the finger's width across the closing direction: the checked footprint's radius
-    /// around the closing line.
+    /// Half the finger's width across the closing direction.
     pub finger_radius: f32,
-    /// How far a finger's outer face reaches beyond its contact point along the closing line:
-    /// half the opening margin control adds (the fingers open wider than the object) plus the
-    /// finger's thickness. The simulated arm with control's default margin: 3 mm + 10 mm.
+    /// How far a finger's outer face is beyond its contact point along the closing line: half
+    /// the opening margin control adds (the fingers open wider than the object) plus the
+    /// finger's thickness. The simulated arm with control's default margin: 3 mm + 8 mm.
     pub finger_reach: f32,
+    /// How far a finger's inner face is beyond its contact point as it comes down: half the
+    /// opening margin control adds.
+    pub finger_gap: f32,
+    /// Width of the bevel around the fingertip's flat end (`[sim.arm] tip_bevel`): another
+    /// hypothesis only under the bevel is pushed aside, so only one that reaches under the flat
+    /// end (the finger's footprint eroded by the bevel) blocks.
+    pub tip_bevel: f32,
     /// Another hypothesis' point blocks only if it is higher than the grasp height by this much;
     /// absorbs sensor noise on surfaces at finger-tip level (e.g. the table-level skirt of a pile).
     pub height_margin: f32,
@@ -84,9 +93,11 @@ pub struct BlockingConfig {
 impl Default for BlockingConfig {
     fn default() -> Self {
         Self {
-            cell_size: 0.004,
+            cell_size: 0.001,
             finger_radius: 0.010,
-            finger_reach: 0.013,
+            finger_reach: 0.011,
+            finger_gap: 0.003,
+            tip_bevel: 0.003,
             height_margin: 0.002,
             max_cells_per_axis: 2048,
         }
@@ -235,6 +246,15 @@ impl GraspModelConfig {
         let b = &self.blocking;
         positive("blocking.cell_size", f64::from(b.cell_size))?;
         non_negative("blocking.finger_radius", f64::from(b.finger_radius))?;
+        non_negative("blocking.finger_gap", f64::from(b.finger_gap))?;
+        non_negative("blocking.tip_bevel", f64::from(b.tip_bevel))?;
+        if !(b.finger_reach.is_finite() && b.finger_reach >= b.finger_gap) {
+            return Err(ConfigError {
+                field: "blocking.finger_reach",
+                value: f64::from(b.finger_reach),
+                requirement: ">= blocking.finger_gap (the outer face is beyond the inner one)",
+            });
+        }
         non_negative("blocking.height_margin", f64::from(b.height_margin))?;
         positive(
             "blocking.max_cells_per_axis",

@@ -668,11 +668,13 @@ fn closing_direction_is_accurate_for_one_sided_views() {
 
 #[test]
 fn a_neighbour_under_a_finger_blocks_but_one_beyond_the_fingers_does_not() {
-    // Brick long in x, so it is grasped across y: contacts at y = +-8 mm, the fingers' outer
-    // faces (5 mm opening margin + 10 mm thick fingers) at +-23 mm.
+    // Brick long in x, so it is grasped across y: contacts at y = +-8 mm, the fingers' inner
+    // faces 3 mm (half control's opening margin) and outer faces 11 mm (+ 8 mm thick fingers)
+    // beyond them, at 11 and 19 mm; the flat end of the tip (3 mm bevel) spans 14 to 16 mm.
     let target = brick(0.0, 0.0, 0.0);
     let model = model();
-    for (gap_centre_y, blocked) in [(0.028, true), (0.045, false)] {
+    // Near face under the flat end; under the bevel only (pushed aside); beyond the finger.
+    for (gap_centre_y, blocked) in [(0.021, true), (0.025, false), (0.045, false)] {
         // A taller neighbour long in x whose near face is at gap_centre_y - 8 mm.
         let neighbour = SyntheticBox {
             centre: [0.0, gap_centre_y],

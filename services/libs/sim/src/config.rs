@@ -269,10 +269,17 @@ impl Default for PhysicsConfig {
 pub struct ArmConfig {
     /// Maximum opening between the fingers' inner faces (metres).
     pub max_opening: f32,
-    /// Finger size along the closing direction.
+    /// Finger size along the closing direction (a real parallel gripper's fingers are thin
+    /// plates).
     pub finger_thickness: f32,
     /// Finger size across the closing direction.
     pub finger_width: f32,
+    /// Horizontal width of the bevel around a fingertip's flat end. An object edge that the
+    /// descending finger meets under the bevel slides off its slope and is pushed aside; one
+    /// under the flat end (the fingertip eroded by the bevel) stops the finger.
+    pub tip_bevel: f32,
+    /// Heaviest object a descending finger pushes aside (kg); a heavier one stops it.
+    pub max_push_mass: f32,
     /// Vertical length of the fingers (their contact faces span grasp_z .. grasp_z + length).
     pub finger_length: f32,
     /// The closed fingers must be at least this far apart to hold an object.
@@ -285,8 +292,10 @@ impl Default for ArmConfig {
     fn default() -> Self {
         ArmConfig {
             max_opening: 0.04,
-            finger_thickness: 0.01,
+            finger_thickness: 0.008,
             finger_width: 0.02,
+            tip_bevel: 0.003,
+            max_push_mass: 0.1,
             finger_length: 0.05,
             min_closing_width: 0.003,
             max_settle_steps: 1200,
@@ -651,6 +660,16 @@ impl ArmConfig {
             ("arm.max_opening", Positive(self.max_opening)),
             ("arm.finger_thickness", Positive(self.finger_thickness)),
             ("arm.finger_width", Positive(self.finger_width)),
+            (
+                "arm.tip_bevel",
+                Holds(
+                    self.tip_bevel.is_finite()
+                        && self.tip_bevel >= 0.0
+                        && 2.0 * self.tip_bevel < self.finger_thickness.min(self.finger_width),
+                    "must be >= 0 and leave the fingertip a flat end (2 * tip_bevel < finger_thickness, finger_width)",
+                ),
+            ),
+            ("arm.max_push_mass", NonNegative(self.max_push_mass)),
             ("arm.finger_length", Positive(self.finger_length)),
             (
                 "arm.min_closing_width",

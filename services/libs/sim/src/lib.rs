@@ -12,8 +12,10 @@
 //! - [`Camera`]: a Kinect v1-like camera rendered by parry3d ray casting, with ground-truth
 //!   labels and per-object occlusion ([`ObjectVisibility`]); the real sensor of Sec. VI.
 //! - [`World::execute_grasp`]: the top-down parallel-jaw grasp of Sec. V-A acted out on the
-//!   physics, with the occlusion-dependent success of [`SuccessModel`] (the paper's assumption:
-//!   a failed grasp moves nothing); [`GraspResult`] says what happened.
+//!   physics, with the occlusion-dependent success of [`SuccessModel`]; thin fingers push a
+//!   light neighbour under their bevelled tips aside, otherwise a failed grasp moves nothing
+//!   (the paper's assumption); [`GraspResult`] says what happened, and
+//!   [`World::liftable_objects`] which objects the arm could still lift.
 //! - [`Episode`] and [`reward`]: table clearing and object search (Sec. VI), scored with the
 //!   shared reward rule (`jumble_types::reward`; the task itself is `jumble_types::Task`).
 //! - [`WorldSnapshot`]: the world's state as the sensor sees it, to render without physics.

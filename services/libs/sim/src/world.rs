@@ -669,6 +669,31 @@ impl World {
         Some(settle)
     }
 
+    /// Slide objects on the table by horizontal `shifts` (a finger pushing them aside on its
+    /// way down) and let the pile settle for at most `max_settle_steps`. Ids that are not on
+    /// the table are skipped.
+    pub(crate) fn shift_objects(
+        &mut self,
+        shifts: &[(InstanceLabel, Vector)],
+        max_settle_steps: u32,
+    ) -> SettleOutcome {
+        for (id, shift) in shifts {
+            let body = self
+                .objects
+                .iter()
+                .find(|o| o.id == *id)
+                .and_then(|o| o.body);
+            if let Some(body) = body.and_then(|h| self.physics.bodies.get_mut(h)) {
+                let moved = body.translation() + *shift;
+                body.set_translation(moved, true);
+            }
+        }
+        self.physics.wake_up_all(true);
+        let settle = self.settle(max_settle_steps);
+        self.update_visibility();
+        settle
+    }
+
     fn update_visibility(&mut self) {
         let visibility = self.camera.occlusion(&self.snapshot());
         self.report.fully_occluded = visibility
