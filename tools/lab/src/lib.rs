@@ -6,13 +6,16 @@
 //!   perception as a [`jumble_types::CameraFrame`].
 //! - [`train`](mod@train): the pair model fitted on training scenes (`jumble train-pairs`).
 //! - [`eval`]: the perception measured on held-out scenes (`jumble eval-perception`).
+//! - [`blocking`]: the planner's blocked-way test against the simulated arm.
 
+pub mod blocking;
 pub mod eval;
 pub mod scene;
 pub mod train;
 
 use jumble_perception::{ModelError, PerceptionError};
 
+pub use blocking::{Agreement, blocking_agreement};
 pub use eval::{EvalOptions, EvalReport, evaluate};
 pub use scene::{Scenes, render_scene};
 pub use train::{TrainOptions, TrainReport, train};

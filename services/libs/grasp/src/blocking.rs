@@ -106,8 +106,9 @@ impl ObstacleIndex {
 
     /// Whether a point of a patch outside `members` is more than `height_margin` above the
     /// grasp height under the flat end of either fingertip as the fingers come down: for each
-    /// contact, the rectangle from `finger_gap` to `finger_reach` beyond it along the closing
-    /// line and `finger_radius` to either side, eroded by `tip_bevel`. A cell counts when any
+    /// contact (half the grasp width from its centre along the closing direction, where the
+    /// closed fingers touch), the rectangle from `finger_gap` to `finger_reach` beyond it along
+    /// the closing line and `finger_radius` to either side, eroded by `tip_bevel`. A cell counts when any
     /// part of it may lie in that rectangle. `members` must be strictly increasing (as for
     /// synthesis).
     pub fn is_blocked(&self, grasp: &GraspCandidate, members: &[u32]) -> Result<bool, GraspError> {
@@ -120,19 +121,23 @@ impl ObstacleIndex {
         if self.entries.is_empty() {
             return Ok(false);
         }
-        let [a, b] = grasp.contacts.map(|c| [f64::from(c[0]), f64::from(c[1])]);
+        // The fingers come down where the arm puts them: symmetric about the grasp centre,
+        // `width / 2 + finger_gap` from it along the closing direction (control opens the
+        // gripper `2 * finger_gap` wider than the grasp).
+        let centre = [f64::from(grasp.centre[0]), f64::from(grasp.centre[1])];
+        let half = 0.5 * f64::from(grasp.width);
         let threshold = grasp.grasp_height + self.config.height_margin;
-        if !(a.iter().chain(&b).all(|v| v.is_finite()) && threshold.is_finite()) {
+        let (ux, uy) = (f64::from(grasp.yaw.cos()), f64::from(grasp.yaw.sin()));
+        if !(centre.iter().all(|v| v.is_finite())
+            && half.is_finite()
+            && ux.is_finite()
+            && threshold.is_finite())
+        {
             // A grasp with non-finite geometry cannot be executed safely.
             return Ok(true);
         }
-        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-        let len = dx.hypot(dy);
-        let (ux, uy) = if len > 1e-9 {
-            (dx / len, dy / len)
-        } else {
-            (f64::from(grasp.yaw.cos()), f64::from(grasp.yaw.sin()))
-        };
+        let a = [centre[0] - half * ux, centre[1] - half * uy];
+        let b = [centre[0] + half * ux, centre[1] + half * uy];
         let c = &self.config;
         let bevel = f64::from(c.tip_bevel);
         // The flat end's extent beyond a contact along the outward closing direction, and to
@@ -158,15 +163,12 @@ impl ObstacleIndex {
         Ok(false)
     }
 
-    /// Whether a cell that may overlap `tip` holds a patch outside `members` higher than
-    /// `threshold`.
+    /// Whether some patch outside `members` is higher than `threshold` in at least
+    /// `min_cells` cells whose centres lie under `tip`: a few scattered cells are sensor noise
+    /// around a neighbour's face, an object edge under the fingertip fills a row of them.
     fn blocks(&self, tip: &FlatEnd, threshold: f32, members: &[u32]) -> bool {
         let c = self.cell_size;
-        // A cell overlaps the rectangle if its centre is within half a (nominal) cell diagonal
-        // of it.
-        let pad = f64::from(self.config.cell_size).min(c) * std::f64::consts::FRAC_1_SQRT_2;
-        let (half_length, half_width) = (tip.half_length + pad, tip.half_width + pad);
-        let radius = half_length.hypot(half_width);
+        let radius = tip.half_length.hypot(tip.half_width);
         let lo = [
             (cell_index(tip.centre[0] - radius, c) - self.origin[0]).max(0),
             (cell_index(tip.centre[1] - radius, c) - self.origin[1]).max(0),
@@ -178,21 +180,37 @@ impl ObstacleIndex {
                 .min(i64::from(self.dims[1]) - 1),
         ];
         let [ux, uy] = tip.along;
+        let min_cells = self.config.min_cells.max(1);
+        // (patch, cells) of the patches met so far.
+        let mut counts: Vec<(u32, u32)> = Vec::new();
         for cy in lo[1]..=hi[1] {
             for cx in lo[0]..=hi[0] {
                 let px = (self.origin[0] + cx) as f64 * c + 0.5 * c - tip.centre[0];
                 let py = (self.origin[1] + cy) as f64 * c + 0.5 * c - tip.centre[1];
-                if (px * ux + py * uy).abs() > half_length || (px * uy - py * ux).abs() > half_width
+                if (px * ux + py * uy).abs() > tip.half_length
+                    || (px * uy - py * ux).abs() > tip.half_width
                 {
                     continue;
                 }
                 let cell = cy as usize * self.dims[0] as usize + cx as usize;
                 let range = self.offsets[cell] as usize..self.offsets[cell + 1] as usize;
-                let blocked = self.entries[range]
-                    .iter()
-                    .any(|&(patch, z)| z > threshold && members.binary_search(&patch).is_err());
-                if blocked {
-                    return true;
+                for &(patch, z) in &self.entries[range] {
+                    if z <= threshold || members.binary_search(&patch).is_ok() {
+                        continue;
+                    }
+                    let count = match counts.iter_mut().find(|(p, _)| *p == patch) {
+                        Some((_, n)) => {
+                            *n += 1;
+                            *n
+                        }
+                        None => {
+                            counts.push((patch, 1));
+                            1
+                        }
+                    };
+                    if count >= min_cells {
+                        return true;
+                    }
                 }
             }
         }

@@ -86,6 +86,10 @@ pub struct BlockingConfig {
     /// Another hypothesis' point blocks only if it is higher than the grasp height by this much;
     /// absorbs sensor noise on surfaces at finger-tip level (e.g. the table-level skirt of a pile).
     pub height_margin: f32,
+    /// Another hypothesis blocks a finger only where it is in at least this many cells under the
+    /// flat end: an object edge under it fills a row of cells, while depth noise scatters a
+    /// neighbour's face points into a few cells in front of the face.
+    pub min_cells: u32,
     /// Largest scene grid, in cells per axis; a larger scene gets proportionally coarser cells.
     pub max_cells_per_axis: u32,
 }
@@ -99,6 +103,7 @@ impl Default for BlockingConfig {
             finger_gap: 0.003,
             tip_bevel: 0.003,
             height_margin: 0.002,
+            min_cells: 3,
             max_cells_per_axis: 2048,
         }
     }

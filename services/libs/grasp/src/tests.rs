@@ -542,6 +542,7 @@ fn degenerate_inputs_give_errors_not_panics() {
     // A grasp with non-finite geometry is treated as blocked.
     let mut broken = with_nans.candidate;
     broken.contacts[0][0] = nan;
+    broken.centre[0] = nan;
     let real_index = ObstacleIndex::build(&cloud, &model.config().blocking);
     assert!(real_index.is_blocked(&broken, &[5]).unwrap());
     assert_eq!(model.grasp_quality(&broken, &with_nans), 0.0);

@@ -139,6 +139,9 @@ struct MethodFacts {
     moved_aside: f64,
     wrong_boxed: f64,
     stop_reasons: BTreeMap<String, usize>,
+    /// Of the episodes whose end was measured, the share the planner stopped while the arm
+    /// could still lift an object, and how many were measured.
+    stopped_early: Option<(f64, usize)>,
     restarts: u32,
     deadline_misses: u64,
     wall_s: f64,
@@ -187,6 +190,11 @@ fn method_facts(merged: &Merged, method: &str) -> MethodFacts {
             }
         }
     }
+    let early: Vec<bool> = lines.iter().filter_map(|l| l.stopped_early()).collect();
+    let stopped_early = (!early.is_empty()).then(|| {
+        let n = early.iter().filter(|&&e| e).count();
+        (n as f64 / early.len() as f64, early.len())
+    });
     let steps = lines.iter().map(|l| l.steps.len()).max().unwrap_or(0);
     let components = COMPONENTS
         .iter()
@@ -212,6 +220,7 @@ fn method_facts(merged: &Merged, method: &str) -> MethodFacts {
         moved_aside: mean(lines.iter().map(|l| f64::from(l.moved_aside))),
         wrong_boxed: mean(lines.iter().map(|l| f64::from(l.wrong_boxed))),
         stop_reasons,
+        stopped_early,
         restarts: lines.iter().map(|l| l.restarts).sum(),
         deadline_misses: lines.iter().flat_map(|l| l.deadline_misses.values()).sum(),
         wall_s: lines.iter().map(|l| l.wall_s).sum(),
@@ -321,6 +330,7 @@ impl Report {
                     "moved_aside": f.moved_aside,
                     "wrong_boxed": f.wrong_boxed,
                     "stop_reasons": f.stop_reasons,
+                    "stopped_early": f.stopped_early.map(|(share, measured)| json!({"share": share, "measured": measured})),
                     "restarts": f.restarts,
                     "deadline_misses": f.deadline_misses,
                     "wall_s": f.wall_s,
@@ -409,14 +419,14 @@ impl Report {
         let _ = writeln!(md, "## Reward per method\n");
         let _ = writeln!(
             md,
-            "| method | n | mean | 95 % CI | median | grasp success | moves | moved aside | wrong box | wall (s) |"
+            "| method | n | mean | 95 % CI | median | grasp success | moves | moved aside | wrong box | stopped early | wall (s) |"
         );
-        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|");
         for f in &self.facts {
             let s = &f.summary;
             let _ = writeln!(
                 md,
-                "| {} | {} | {:.3} | [{:.3}, {:.3}] | {} | {} | {:.2} | {:.2} | {:.2} | {:.0} |",
+                "| {} | {} | {:.3} | [{:.3}, {:.3}] | {} | {} | {:.2} | {:.2} | {:.2} | {} | {:.0} |",
                 f.method,
                 s.n,
                 s.mean,
@@ -428,9 +438,18 @@ impl Report {
                 f.moves,
                 f.moved_aside,
                 f.wrong_boxed,
+                f.stopped_early
+                    .map_or("-".into(), |(share, _)| format!("{:.0} %", share * 100.0)),
                 f.wall_s
             );
         }
+        let _ = writeln!(
+            md,
+            "\n*Stopped early*: the planner stopped while the simulated arm could still have \
+             lifted an object from the table (ground truth: some top-down grasp of the arm on \
+             it, tried on the world as it was at the stop), as a share of the episodes where \
+             that was measured."
+        );
         let _ = writeln!(
             md,
             "\n![mean reward with 95 % confidence intervals](reward.svg)\n"

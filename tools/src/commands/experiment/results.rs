@@ -47,6 +47,11 @@ pub struct ResultLine {
     pub wrong_boxed: u32,
     /// `planner stopped`, `move limit`, or `timeout`.
     pub stop_reason: String,
+    /// At the end, the objects on the table that some top-down grasp of the simulated arm could
+    /// lift (ground truth); absent in results written before it was measured, or when the
+    /// world's state could not be read.
+    #[serde(default)]
+    pub liftable_at_stop: Option<u32>,
     /// Each stage's p50/p99 over the episode's steps.
     pub latency_ms: BTreeMap<String, Quantiles>,
     pub grasp_to_grasp_ms: Option<Quantiles>,
@@ -89,6 +94,7 @@ impl ResultLine {
             moved_aside: 0,
             wrong_boxed: 0,
             stop_reason: facts.stop_reason,
+            liftable_at_stop: episode.liftable_at_end,
             latency_ms: summary
                 .stages
                 .iter()
@@ -110,6 +116,13 @@ impl ResultLine {
             line.count_outcome(step);
         }
         line
+    }
+
+    /// Whether the planner stopped while the arm could still have lifted an object (`None`
+    /// when that was not measured). Stops at the move limit or by a timeout are not early.
+    pub fn stopped_early(&self) -> Option<bool> {
+        self.liftable_at_stop
+            .map(|n| n > 0 && self.stop_reason == "planner stopped")
     }
 
     fn count_outcome(&mut self, step: &Value) {
@@ -256,6 +269,7 @@ pub(crate) mod tests {
             moved_aside: 0,
             wrong_boxed: 0,
             stop_reason: "move limit".into(),
+            liftable_at_stop: None,
             latency_ms: BTreeMap::new(),
             grasp_to_grasp_ms: None,
             stage_sum_ms: None,
@@ -277,6 +291,7 @@ pub(crate) mod tests {
             reward: 0.0,
             steps: 5,
             end: "done".into(),
+            liftable_at_end: Some(2),
             lines: vec![
                 step("success", "red_box", 1.0),
                 step("success", "red_box", -1.0),

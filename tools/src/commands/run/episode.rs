@@ -29,6 +29,10 @@ pub struct EpisodeResult {
     pub steps: u32,
     /// `done`, `timeout` or `interrupted`.
     pub end: String,
+    /// At the end, the objects on the table that some top-down grasp of the simulated arm
+    /// could lift (the ground truth of [`jumble_sim::World::liftable_objects`]); `None` when
+    /// the simulated world's state could not be read.
+    pub liftable_at_end: Option<u32>,
     /// The episode's lines of steps.jsonl.
     pub lines: Vec<serde_json::Value>,
 }
@@ -71,6 +75,31 @@ fn progress_bar(episodes: u32) -> indicatif::ProgressBar {
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     progress
+}
+
+/// The objects some top-down grasp of the simulated arm could lift in the world state file at
+/// `path` (the hardware process's `world_state.json`), which must be of episode `e`.
+pub fn liftable_in(
+    path: &std::path::Path,
+    e: u32,
+    sim: &jumble_sim::SimConfig,
+) -> anyhow::Result<u32> {
+    #[derive(serde::Deserialize)]
+    struct Persisted {
+        episode: u32,
+        task: jumble_types::Task,
+        states: Vec<jumble_sim::ObjectState>,
+    }
+    let text = std::fs::read_to_string(path)?;
+    let persisted: Persisted = serde_json::from_str(&text)?;
+    anyhow::ensure!(
+        persisted.episode == e,
+        "the state is of episode {}",
+        persisted.episode
+    );
+    let catalogue = jumble_sim::Catalogue::embedded()?;
+    let world = jumble_sim::World::from_states(sim, &catalogue, persisted.task, &persisted.states)?;
+    Ok(world.liftable_objects().len() as u32)
 }
 
 /// The services the driver talks to.
@@ -308,8 +337,22 @@ impl<'a> Driver<'a> {
             reward: tally.reward,
             steps: tally.written as u32,
             end: end.into(),
+            liftable_at_end: self.liftable_at_end(e),
             lines: tally.lines,
         })
+    }
+
+    /// How many objects the simulated arm could still lift in episode `e`'s world as the
+    /// hardware process last persisted it (after every step, before the episode's end is
+    /// announced); `None`, with a warning, when that state is missing, of another episode or
+    /// unreadable.
+    fn liftable_at_end(&self, e: u32) -> Option<u32> {
+        let path = self.run_dir.path().join("world_state.json");
+        let counted = liftable_in(&path, e, &self.config.sim);
+        if let Err(why) = &counted {
+            tracing::warn!(episode = e, path = %path.display(), "no liftable count: {why:#}");
+        }
+        counted.ok()
     }
 
     /// The frames, beliefs and actions the step pictures are drawn from.
