@@ -7,7 +7,7 @@
 
 use std::ops::Range;
 
-use jumble_grasp::{GraspModel, GraspModelConfig, ObstacleIndex, PatchCloud};
+use jumble_grasp::{BlockingConfig, GraspModel, GraspModelConfig, ObstacleIndex, PatchCloud};
 use jumble_sim::{GraspEffect, GraspFailure, GraspRequest, Scene, SimConfig, World};
 use jumble_types::{Destination, Task};
 use rand::SeedableRng;
@@ -84,9 +84,11 @@ impl Agreement {
     }
 }
 
-/// The agreement over the scenes of `task` with simulator seeds `seeds`.
+/// The agreement over the scenes of `task` with simulator seeds `seeds`, the planner's test
+/// set up by `blocking`.
 pub fn blocking_agreement(
     sim: &SimConfig,
+    blocking: &BlockingConfig,
     task: Task,
     seeds: Range<u64>,
 ) -> Result<Agreement, LabError> {
@@ -100,13 +102,17 @@ pub fn blocking_agreement(
             seed,
             message: e.to_string(),
         })?;
-        total.merge(&world_agreement(&world, seed)?);
+        total.merge(&world_agreement(&world, blocking, seed)?);
     }
     Ok(total)
 }
 
 /// The agreement on one world, its frame rendered with noise seeded by `seed`.
-pub fn world_agreement(world: &World, seed: u64) -> Result<Agreement, LabError> {
+pub fn world_agreement(
+    world: &World,
+    blocking: &BlockingConfig,
+    seed: u64,
+) -> Result<Agreement, LabError> {
     let sim_error = |message: String| LabError::Sim { seed, message };
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ 0xF4A3_E5C1_0B1D_2C37);
     let frame = world.camera().render_frame(&world.snapshot(), &mut rng);
@@ -126,8 +132,11 @@ pub fn world_agreement(world: &World, seed: u64) -> Result<Agreement, LabError> 
         ranges.push(start..points.len() as u32);
     }
     let cloud = PatchCloud::new(&points, &ranges).map_err(|e| sim_error(e.to_string()))?;
-    let model =
-        GraspModel::new(GraspModelConfig::default()).map_err(|e| sim_error(e.to_string()))?;
+    let config = GraspModelConfig {
+        blocking: blocking.clone(),
+        ..GraspModelConfig::default()
+    };
+    let model = GraspModel::new(config).map_err(|e| sim_error(e.to_string()))?;
     let index = ObstacleIndex::build(&cloud, &model.config().blocking);
     let mut synthesizer = model.synthesizer();
     let table_z = world.config().workspace.min[2];
@@ -228,7 +237,7 @@ mod tests {
                 lying(&cat, 2, "duplo_2x4/blue", [0.0, 0.5 * offset]),
             ];
             let world = World::from_states(&sim, &cat, Task::Clearing, &states).expect("world");
-            let got = world_agreement(&world, 7).expect("agreement");
+            let got = world_agreement(&world, &BlockingConfig::default(), 7).expect("agreement");
             assert_eq!(got, want, "bricks {offset} m apart (centres)");
         }
     }

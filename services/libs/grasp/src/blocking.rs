@@ -104,12 +104,12 @@ impl ObstacleIndex {
         self.cell_size
     }
 
-    /// Whether a point of a patch outside `members` is more than `height_margin` above the
-    /// grasp height under the flat end of either fingertip as the fingers come down: for each
-    /// contact (half the grasp width from its centre along the closing direction, where the
-    /// closed fingers touch), the rectangle from `finger_gap` to `finger_reach` beyond it along
-    /// the closing line and `finger_radius` to either side, eroded by `tip_bevel`. A cell counts when any
-    /// part of it may lie in that rectangle. `members` must be strictly increasing (as for
+    /// Whether a patch outside `members` is more than `height_margin` above the grasp height
+    /// under the flat end of either fingertip as the fingers come down (in at least `min_cells`
+    /// grid cells whose centres lie there): for each contact (half the grasp width from the
+    /// grasp centre along the closing direction, where the closed fingers touch), the rectangle
+    /// from `finger_gap` to `finger_reach` beyond it along the closing line and `finger_radius`
+    /// to either side, eroded by `tip_bevel`. `members` must be strictly increasing (as for
     /// synthesis).
     pub fn is_blocked(&self, grasp: &GraspCandidate, members: &[u32]) -> Result<bool, GraspError> {
         if let Some(position) = members.windows(2).position(|w| w[0] >= w[1]) {
@@ -164,8 +164,7 @@ impl ObstacleIndex {
     }
 
     /// Whether some patch outside `members` is higher than `threshold` in at least
-    /// `min_cells` cells whose centres lie under `tip`: a few scattered cells are sensor noise
-    /// around a neighbour's face, an object edge under the fingertip fills a row of them.
+    /// `min_cells` cells whose centres lie under `tip`.
     fn blocks(&self, tip: &FlatEnd, threshold: f32, members: &[u32]) -> bool {
         let c = self.cell_size;
         let radius = tip.half_length.hypot(tip.half_width);

@@ -87,8 +87,9 @@ pub struct BlockingConfig {
     /// absorbs sensor noise on surfaces at finger-tip level (e.g. the table-level skirt of a pile).
     pub height_margin: f32,
     /// Another hypothesis blocks a finger only where it is in at least this many cells under the
-    /// flat end: an object edge under it fills a row of cells, while depth noise scatters a
-    /// neighbour's face points into a few cells in front of the face.
+    /// flat end. 1 counts any cell; more ignores a few cells of depth noise in front of a
+    /// neighbour's face, but also misses edges that reach only a little way under the finger
+    /// (on simulated clearing scenes 1 agreed best with the arm).
     pub min_cells: u32,
     /// Largest scene grid, in cells per axis; a larger scene gets proportionally coarser cells.
     pub max_cells_per_axis: u32,
@@ -103,7 +104,7 @@ impl Default for BlockingConfig {
             finger_gap: 0.003,
             tip_bevel: 0.003,
             height_margin: 0.002,
-            min_cells: 3,
+            min_cells: 1,
             max_cells_per_axis: 2048,
         }
     }
