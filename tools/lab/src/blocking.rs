@@ -34,6 +34,9 @@ pub struct Agreement {
     pub refused: u32,
     /// Grasps on whose way down the fingers pushed something aside.
     pub pushed: u32,
+    /// Of `planner_only`, the grasps whose fingers came down but closed on another object than
+    /// the target (the planner's test also counts another hypothesis between the fingers).
+    pub planner_only_on_another: u32,
 }
 
 impl Agreement {
@@ -53,6 +56,7 @@ impl Agreement {
         self.neither += other.neither;
         self.refused += other.refused;
         self.pushed += other.pushed;
+        self.planner_only_on_another += other.planner_only_on_another;
     }
 
     /// Grasps with both verdicts.
@@ -71,7 +75,8 @@ impl Agreement {
             "| | arm: blocked | arm: came down |\n|---|---|---|\n\
              | planner: blocked | {} | {} |\n| planner: free | {} | {} |\n\n\
              agreement {:.1} % of {} grasps ({} refused by the arm; on {} the fingers pushed \
-             something aside)\n",
+             something aside; of the {} the planner alone calls blocked, the fingers closed on \
+             another object than the target on {})\n",
             self.both_blocked,
             self.planner_only,
             self.arm_only,
@@ -79,7 +84,9 @@ impl Agreement {
             100.0 * self.agreement(),
             self.judged(),
             self.refused,
-            self.pushed
+            self.pushed,
+            self.planner_only,
+            self.planner_only_on_another
         )
     }
 }
@@ -141,7 +148,8 @@ pub fn world_agreement(
     let mut synthesizer = model.synthesizer();
     let table_z = world.config().workspace.min[2];
     let mut agreement = Agreement::default();
-    for patch in 0..ranges.len() as u32 {
+    let labels: Vec<u16> = by_label.keys().copied().collect();
+    for (patch, &target) in (0u32..).zip(&labels) {
         let Ok(grasp) = synthesizer.synthesize(&cloud, &[patch], table_z) else {
             continue;
         };
@@ -170,10 +178,25 @@ pub fn world_agreement(
         if result.pushed > 0 {
             agreement.pushed += 1;
         }
+        let another = match result.effect {
+            GraspEffect::Failed(GraspFailure::TwoObjects { .. }) => true,
+            GraspEffect::Failed(
+                GraspFailure::NotClamped { object }
+                | GraspFailure::TooThin { object }
+                | GraspFailure::Slipped { object },
+            ) => object != target,
+            GraspEffect::Lifted => result.moved_object != Some(target),
+            _ => false,
+        };
         match result.effect {
             GraspEffect::Refused(_) => agreement.refused += 1,
             GraspEffect::Failed(GraspFailure::Blocked { .. }) => agreement.add(planner, true),
-            _ => agreement.add(planner, false),
+            _ => {
+                agreement.add(planner, false);
+                if planner && another {
+                    agreement.planner_only_on_another += 1;
+                }
+            }
         }
     }
     Ok(agreement)
@@ -185,6 +208,7 @@ mod tests {
     use jumble_sim::{Catalogue, ObjectPose, ObjectState};
     use jumble_types::Location;
 
+    /// A brick lying at `position`, its long side along y.
     fn lying(cat: &Catalogue, id: u16, name: &str, position: [f32; 2]) -> ObjectState {
         let kind = cat.find(name).expect("kind");
         let hz = cat.get(kind).expect("kind").half_extents()[2];
@@ -193,15 +217,20 @@ mod tests {
             kind: kind as u32,
             pose: ObjectPose {
                 position: [position[0], position[1], hz],
-                rotation: [0.0, 0.0, 0.0, 1.0],
+                rotation: [
+                    0.0,
+                    0.0,
+                    std::f32::consts::FRAC_1_SQRT_2,
+                    std::f32::consts::FRAC_1_SQRT_2,
+                ],
             },
             location: Location::OnTable,
         }
     }
 
-    /// Two Duplo 2x4 side by side, long in x, each grasped across its 32 mm (fingers' inner
+    /// Two Duplo 2x4 side by side, long in y (across the camera's view), each grasped across its 32 mm (fingers' inner
     /// faces 3 mm and outer faces 11 mm beyond the contacts, the flat end of the tip 6 to 8 mm
-    /// beyond them): touching, each lands squarely on the other; 10.5 mm apart, only the bevel
+    /// beyond them): touching, each lands squarely on the other; 9.5 mm apart, only the bevel
     /// meets the other's edge and pushes it; 38 mm apart, nothing is in the way.
     #[test]
     fn the_planner_and_the_arm_agree_on_neighbours_beside_a_brick() {
@@ -216,7 +245,7 @@ mod tests {
                 },
             ),
             (
-                0.0425,
+                0.0415,
                 Agreement {
                     neither: 2,
                     pushed: 2,
@@ -233,8 +262,8 @@ mod tests {
         ];
         for (offset, want) in cases {
             let states = [
-                lying(&cat, 1, "duplo_2x4/red", [0.0, -0.5 * offset]),
-                lying(&cat, 2, "duplo_2x4/blue", [0.0, 0.5 * offset]),
+                lying(&cat, 1, "duplo_2x4/red", [-0.5 * offset, 0.0]),
+                lying(&cat, 2, "duplo_2x4/blue", [0.5 * offset, 0.0]),
             ];
             let world = World::from_states(&sim, &cat, Task::Clearing, &states).expect("world");
             let got = world_agreement(&world, &BlockingConfig::default(), 7).expect("agreement");

@@ -106,11 +106,11 @@ impl ObstacleIndex {
 
     /// Whether a patch outside `members` is more than `height_margin` above the grasp height
     /// under the flat end of either fingertip as the fingers come down (in at least `min_cells`
-    /// grid cells whose centres lie there): for each contact (half the grasp width from the
+    /// grid cells that may overlap it): for each contact (half the grasp width from the
     /// grasp centre along the closing direction, where the closed fingers touch), the rectangle
     /// from `finger_gap` to `finger_reach` beyond it along the closing line and `finger_radius`
-    /// to either side, eroded by `tip_bevel`. `members` must be strictly increasing (as for
-    /// synthesis).
+    /// to either side, eroded by `tip_bevel`; or between the fingers, where they would close on
+    /// it instead of the hypothesis. `members` must be strictly increasing (as for synthesis).
     pub fn is_blocked(&self, grasp: &GraspCandidate, members: &[u32]) -> Result<bool, GraspError> {
         if let Some(position) = members.windows(2).position(|w| w[0] >= w[1]) {
             return Err(GraspError::UnsortedMembers {
@@ -160,14 +160,26 @@ impl ObstacleIndex {
                 return Ok(true);
             }
         }
-        Ok(false)
+        // Another hypothesis between the fingers is what they would close on instead.
+        let between = FlatEnd {
+            centre,
+            along: [ux, uy],
+            half_length: half + f64::from(c.finger_gap),
+            half_width: f64::from(c.finger_radius),
+        };
+        Ok(self.blocks(&between, threshold, members))
     }
 
     /// Whether some patch outside `members` is higher than `threshold` in at least
-    /// `min_cells` cells whose centres lie under `tip`.
+    /// `min_cells` cells that may lie under `tip`.
     fn blocks(&self, tip: &FlatEnd, threshold: f32, members: &[u32]) -> bool {
         let c = self.cell_size;
-        let radius = tip.half_length.hypot(tip.half_width);
+        // A cell counts when any part of it may lie under the flat end: its centre within half
+        // a (nominal) cell diagonal of it. This also keeps a cloud sparser than the flat end is
+        // wide from slipping through it.
+        let pad = f64::from(self.config.cell_size).min(c) * std::f64::consts::FRAC_1_SQRT_2;
+        let (half_length, half_width) = (tip.half_length + pad, tip.half_width + pad);
+        let radius = half_length.hypot(half_width);
         let lo = [
             (cell_index(tip.centre[0] - radius, c) - self.origin[0]).max(0),
             (cell_index(tip.centre[1] - radius, c) - self.origin[1]).max(0),
@@ -186,8 +198,7 @@ impl ObstacleIndex {
             for cx in lo[0]..=hi[0] {
                 let px = (self.origin[0] + cx) as f64 * c + 0.5 * c - tip.centre[0];
                 let py = (self.origin[1] + cy) as f64 * c + 0.5 * c - tip.centre[1];
-                if (px * ux + py * uy).abs() > tip.half_length
-                    || (px * uy - py * ux).abs() > tip.half_width
+                if (px * ux + py * uy).abs() > half_length || (px * uy - py * ux).abs() > half_width
                 {
                     continue;
                 }
@@ -217,8 +228,8 @@ impl ObstacleIndex {
     }
 }
 
-/// The flat end of one fingertip in the wrist plane: a rectangle around `centre`, `along` the
-/// (unit) outward closing direction.
+/// A rectangle in the wrist plane (the flat end of one fingertip, or the space between the
+/// fingers) around `centre`, `along` the (unit) closing direction.
 struct FlatEnd {
     centre: [f64; 2],
     along: [f64; 2],

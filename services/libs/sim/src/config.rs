@@ -717,6 +717,11 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("arm.max_opening"), "{err}");
+        // A bevel as wide as half the 8 mm finger leaves no flat end to land on.
+        let err = SimConfig::from_toml_str("[arm]\ntip_bevel = 0.004\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("arm.tip_bevel"), "{err}");
         let err = SimConfig::from_toml_str("[scene]\nclearing_objects = [5, 2]\n")
             .unwrap_err()
             .to_string();
