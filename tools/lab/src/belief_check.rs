@@ -124,7 +124,7 @@ pub fn check_belief(
             reason: format!("{} must be in (0, 1)", options.fit_share),
         });
     }
-    let catalogue = Catalogue::embedded().map_err(|e| LabError::Sim {
+    let catalogue = sim.catalogue.load().map_err(|e| LabError::Sim {
         seed: options.seed,
         message: e.to_string(),
     })?;

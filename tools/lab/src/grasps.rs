@@ -126,7 +126,7 @@ pub struct GraspCollector {
 
 impl GraspCollector {
     pub fn new(opts: CollectOptions) -> Result<GraspCollector, LabError> {
-        let catalogue = Catalogue::embedded().map_err(|e| LabError::Sim {
+        let catalogue = opts.sim.catalogue.load().map_err(|e| LabError::Sim {
             seed: 0,
             message: e.to_string(),
         })?;

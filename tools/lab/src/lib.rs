@@ -12,8 +12,10 @@
 //! - [`grasps`]: grasps the planner would consider, executed by the simulated arm.
 //! - [`calibration`]: the grasp success model fitted to them ([`logistic`]) and its
 //!   calibration (`jumble calibrate-grasps`).
+//! - [`blocking`]: the planner's blocked-way test against the simulated arm.
 
 pub mod belief_check;
+pub mod blocking;
 pub mod calibration;
 pub mod compositions;
 pub mod eval;
@@ -25,6 +27,7 @@ pub mod train;
 use jumble_perception::{ModelError, PerceptionError};
 
 pub use belief_check::{BeliefCheckOptions, BeliefCheckReport, check_belief};
+pub use blocking::{Agreement, blocking_agreement};
 pub use eval::{EvalOptions, EvalReport, evaluate};
 pub use scene::{Scenes, render_scene};
 pub use train::{TrainOptions, TrainReport, train};
