@@ -122,7 +122,7 @@ impl Default for BlockingConfig {
 /// `jumble calibrate-grasps --scenes 1000 --seed 6000000 --out DIR` (the README's "Grasp
 /// success calibration" has its numbers; rerun it when the arm, the perception or the
 /// synthesis change); [`OcclusionModel::PRIOR`] is the invented model they replace, about
-/// 0.9 unoccluded against the fitted 0.76, and 0.4 fully occluded against 0.16.
+/// 0.9 unoccluded against the fitted 0.76, and 0.4 fully occluded against 0.02.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct OcclusionModel {
@@ -141,8 +141,8 @@ impl Default for OcclusionModel {
 
 /// Fitted by `jumble calibrate-grasps` (see [`OcclusionModel`]).
 const FITTED: OcclusionModel = OcclusionModel {
-    intercept: 1.163_203_755,
-    slope: -2.851_619_933,
+    intercept: 1.136_604_273,
+    slope: -5.171_360_944,
 };
 
 impl OcclusionModel {
@@ -199,7 +199,7 @@ impl Default for QualityModel {
 }
 
 /// Fitted by `jumble calibrate-grasps` (see [`OcclusionModel`]).
-const FITTED_QUALITY_SLOPE: f64 = -4.107_793_116;
+const FITTED_QUALITY_SLOPE: f64 = -2.301_806_232;
 
 impl QualityModel {
     /// The paper's model: success is proportional to quality, nothing more.
@@ -233,7 +233,7 @@ pub struct WidthModel {
     /// Width (m) below which the hinge term acts.
     pub narrow_below: f32,
     /// Narrowest grasp (m) the gripper can make; narrower ones have success 0. The default:
-    /// of the simulated arm's grasps narrower than 7 mm, 1 in 318 lifted its object (the
+    /// of the simulated arm's grasps narrower than 7 mm, 6 in 2,858 lifted their object (the
     /// fingers, opened by control's margin, come down on the object the sliver belongs to).
     pub min_width: f32,
 }
@@ -246,8 +246,8 @@ impl Default for WidthModel {
 
 /// Fitted by `jumble calibrate-grasps` (see [`OcclusionModel`]).
 const FITTED_WIDTH: WidthModel = WidthModel {
-    per_cm: -0.023_016_265,
-    narrow_per_cm: -2.241_405_598,
+    per_cm: 0.062_059_892,
+    narrow_per_cm: -1.737_127_968,
     reference_width: 0.02,
     narrow_below: 0.012,
     min_width: 0.007,
