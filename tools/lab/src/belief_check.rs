@@ -18,17 +18,16 @@ use jumble_composition::{
 };
 use jumble_planner::colour::ColourModel;
 use jumble_sampler::{LearnedRequest, SamplerConfig, encode_belief, learned_belief_of};
-use jumble_sim::{Catalogue, Redness, Scene, SimConfig};
+use jumble_sim::{Catalogue, Redness, SimConfig};
 use jumble_stats::{Calibration, CalibrationBuilder};
+use jumble_types::Task;
 use jumble_types::belief::BeliefView;
 use jumble_types::messages::{CameraHeader, WIRE_VERSION};
-use jumble_types::{CameraFrame, Task};
-use rand::SeedableRng;
-use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::Serialize;
 use std::time::{Duration, Instant};
 
 use crate::LabError;
+use crate::scene::{camera_view, generate_scene};
 
 /// What to check.
 #[derive(Clone, Debug)]
@@ -298,13 +297,8 @@ impl SceneTruth {
         task: Task,
         seed: u64,
     ) -> Result<Self, LabError> {
-        let world = Scene::generate(sim, catalogue, task, seed).map_err(|e| LabError::Sim {
-            seed,
-            message: e.to_string(),
-        })?;
+        let (world, frame) = generate_scene(sim, catalogue, task, seed)?;
         let snapshot = world.snapshot();
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ 0xF4A3_E5C1_0B1D_2C37);
-        let frame = world.camera().render_frame(&snapshot, &mut rng);
         let states = world.object_states();
         let max_id = states.iter().map(|s| s.id as usize).max().unwrap_or(0);
         let mut fully_red = vec![false; max_id + 1];
@@ -349,14 +343,7 @@ impl SceneTruth {
         out: &mut Vec<HypothesisSample>,
     ) -> Result<(), LabError> {
         let f = &self.frame;
-        let camera = CameraFrame {
-            points: &f.points,
-            width: f.width as usize,
-            height: f.height as usize,
-            world_from_camera: f.world_from_camera,
-            workspace: self.workspace,
-            table_z: self.workspace.min[2],
-        };
+        let camera = camera_view(f, self.workspace, false);
         let seen = perception.process(&camera)?;
         let request = LearnedRequest {
             history: &[],

@@ -20,20 +20,19 @@ use jumble_grasp::{
     hypothesis_occlusion,
 };
 use jumble_sampler::{Belief, LearnedRequest, SamplerConfig, learned_belief_of};
-use jumble_sim::{Catalogue, GraspEffect, GraspRequest, Scene, SimConfig, World};
-use jumble_types::{CameraFrame, Destination, Task};
+use jumble_sim::{Catalogue, GraspEffect, GraspRequest, SimConfig, World};
+use jumble_types::{Destination, Task};
 use rand::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
 use crate::LabError;
+use crate::scene::{camera_view, generate_scene};
 
 /// Salt of the per-grasp seed of the arm's slip draw.
 const ARM_SALT: u64 = 0x6A5F_C0DE_0A2B_17E5;
 /// A deadline no MCMC run reaches (its stopping rules end it first).
 const UNBOUNDED_MS: f64 = 3.6e6;
-/// Salt of the render noise (the same as the perception's training scenes use).
-const RENDER_SALT: u64 = 0xF4A3_E5C1_0B1D_2C37;
 
 /// How the dataset is collected: the settings of the processes it stands in for.
 #[derive(Clone, Debug)]
@@ -151,20 +150,10 @@ impl GraspCollector {
             seed,
             message: e.to_string(),
         };
-        let world =
-            Scene::generate(&self.opts.sim, &self.catalogue, task, seed).map_err(sim_error)?;
+        let (world, frame) = generate_scene(&self.opts.sim, &self.catalogue, task, seed)?;
         let states = world.object_states();
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ RENDER_SALT);
-        let frame = world.camera().render_frame(&world.snapshot(), &mut rng);
         let workspace = self.opts.sim.workspace.aabb();
-        let view = CameraFrame {
-            points: &frame.points,
-            width: frame.width as usize,
-            height: frame.height as usize,
-            world_from_camera: frame.world_from_camera,
-            workspace,
-            table_z: workspace.min[2],
-        };
+        let view = camera_view(&frame, workspace, false);
         let out = self.perception.process(&view)?;
         let sampler = &self.opts.sampler;
         let budget_ms = self.opts.mcmc_budget_ms.unwrap_or(UNBOUNDED_MS).max(1.0);

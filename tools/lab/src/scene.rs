@@ -3,12 +3,32 @@
 //! simulator's workspace and table height.
 
 use jumble_perception::{Perception, PerceptionOutput};
-use jumble_sim::{Catalogue, Frame, Scene, SimConfig};
+use jumble_sim::{Catalogue, Frame, Scene, SimConfig, World};
 use jumble_types::{Aabb, CameraFrame, Task};
 use rand::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
 
 use crate::LabError;
+
+/// Salt of the render noise of a scene's first frame (the perception's training scenes and
+/// every check over scenes render with it, so they see the same frames).
+const RENDER_SALT: u64 = 0xF4A3_E5C1_0B1D_2C37;
+
+/// Generate the world of scene (`task`, `seed`) and render its first frame.
+pub fn generate_scene(
+    sim: &SimConfig,
+    catalogue: &Catalogue,
+    task: Task,
+    seed: u64,
+) -> Result<(World, Frame), LabError> {
+    let world = Scene::generate(sim, catalogue, task, seed).map_err(|e| LabError::Sim {
+        seed,
+        message: e.to_string(),
+    })?;
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ RENDER_SALT);
+    let frame = world.camera().render_frame(&world.snapshot(), &mut rng);
+    Ok((world, frame))
+}
 
 /// Generate the scene for (`task`, `seed`) and render one frame.
 pub fn render_scene(
@@ -17,12 +37,24 @@ pub fn render_scene(
     task: Task,
     seed: u64,
 ) -> Result<Frame, LabError> {
-    let world = Scene::generate(sim, catalogue, task, seed).map_err(|e| LabError::Sim {
-        seed,
-        message: e.to_string(),
-    })?;
-    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ 0xF4A3_E5C1_0B1D_2C37);
-    Ok(world.camera().render_frame(&world.snapshot(), &mut rng))
+    Ok(generate_scene(sim, catalogue, task, seed)?.1)
+}
+
+/// `frame` as the perception sees it: the `workspace` box, and the table at the workspace
+/// floor unless `unknown_table` (NaN, so the RANSAC plane is used as for real frames).
+pub fn camera_view(frame: &Frame, workspace: Aabb, unknown_table: bool) -> CameraFrame<'_> {
+    CameraFrame {
+        points: &frame.points,
+        width: frame.width as usize,
+        height: frame.height as usize,
+        world_from_camera: frame.world_from_camera,
+        workspace,
+        table_z: if unknown_table {
+            f32::NAN
+        } else {
+            workspace.min[2]
+        },
+    }
 }
 
 /// The scenes of one simulator configuration, with the catalogue it chooses.
@@ -53,18 +85,7 @@ impl Scenes {
     /// `frame` as the perception sees it: the workspace box, and the table at the workspace
     /// floor unless `unknown_table` (NaN, so the RANSAC plane is used as for real frames).
     pub fn view<'a>(&self, frame: &'a Frame, unknown_table: bool) -> CameraFrame<'a> {
-        CameraFrame {
-            points: &frame.points,
-            width: frame.width as usize,
-            height: frame.height as usize,
-            world_from_camera: frame.world_from_camera,
-            workspace: self.workspace,
-            table_z: if unknown_table {
-                f32::NAN
-            } else {
-                self.workspace.min[2]
-            },
-        }
+        camera_view(frame, self.workspace, unknown_table)
     }
 
     /// Render scene (`task`, `seed`) and run `perception` on it.
