@@ -112,6 +112,46 @@ impl ObstacleIndex {
     /// to either side, eroded by `tip_bevel`; or between the fingers, where they would close on
     /// it instead of the hypothesis. `members` must be strictly increasing (as for synthesis).
     pub fn is_blocked(&self, grasp: &GraspCandidate, members: &[u32]) -> Result<bool, GraspError> {
+        let mut blocked = false;
+        self.scan(grasp, members, &mut |_| {
+            blocked = true;
+            true
+        })?;
+        Ok(blocked)
+    }
+
+    /// The patches outside `members` that block `grasp` ([`Self::is_blocked`]'s test), sorted
+    /// and distinct, into `out` (cleared first), and true; false (and `out` empty) for a grasp
+    /// of non-finite geometry, which no move clears. The planner uses them to know which moves
+    /// would clear the way.
+    pub fn blocking_patches(
+        &self,
+        grasp: &GraspCandidate,
+        members: &[u32],
+        out: &mut Vec<u32>,
+    ) -> Result<bool, GraspError> {
+        out.clear();
+        let finite = self.scan(grasp, members, &mut |patch| {
+            out.push(patch);
+            false
+        })?;
+        if !finite {
+            out.clear();
+        }
+        out.sort_unstable();
+        out.dedup();
+        Ok(finite)
+    }
+
+    /// Calls `found(patch)` for every patch that blocks `grasp` (a patch may come more than
+    /// once) until it returns true. Returns false, having called nothing, for a grasp of
+    /// non-finite geometry (blocked whatever moves).
+    fn scan(
+        &self,
+        grasp: &GraspCandidate,
+        members: &[u32],
+        found: &mut dyn FnMut(u32) -> bool,
+    ) -> Result<bool, GraspError> {
         if let Some(position) = members.windows(2).position(|w| w[0] >= w[1]) {
             return Err(GraspError::UnsortedMembers {
                 position: position + 1,
@@ -119,7 +159,7 @@ impl ObstacleIndex {
             });
         }
         if self.entries.is_empty() {
-            return Ok(false);
+            return Ok(true);
         }
         // The fingers come down where the arm puts them: symmetric about the grasp centre,
         // `width / 2 + finger_gap` from it along the closing direction (control opens the
@@ -134,7 +174,8 @@ impl ObstacleIndex {
             && threshold.is_finite())
         {
             // A grasp with non-finite geometry cannot be executed safely.
-            return Ok(true);
+            found(u32::MAX);
+            return Ok(false);
         }
         let a = [centre[0] - half * ux, centre[1] - half * uy];
         let b = [centre[0] + half * ux, centre[1] + half * uy];
@@ -156,7 +197,7 @@ impl ObstacleIndex {
                 half_length: 0.5 * (far - near),
                 half_width,
             };
-            if self.blocks(&tip, threshold, members) {
+            if self.blocks(&tip, threshold, members, found) {
                 return Ok(true);
             }
         }
@@ -167,12 +208,19 @@ impl ObstacleIndex {
             half_length: half + f64::from(c.finger_gap),
             half_width: f64::from(c.finger_radius),
         };
-        Ok(self.blocks(&between, threshold, members))
+        self.blocks(&between, threshold, members, found);
+        Ok(true)
     }
 
-    /// Whether some patch outside `members` is higher than `threshold` in at least
-    /// `min_cells` cells that may lie under `tip`.
-    fn blocks(&self, tip: &FlatEnd, threshold: f32, members: &[u32]) -> bool {
+    /// Calls `found` for each patch outside `members` higher than `threshold` in at least
+    /// `min_cells` cells that may lie under `tip`; true as soon as `found` does.
+    fn blocks(
+        &self,
+        tip: &FlatEnd,
+        threshold: f32,
+        members: &[u32],
+        found: &mut dyn FnMut(u32) -> bool,
+    ) -> bool {
         let c = self.cell_size;
         // A cell counts when any part of it may lie under the flat end: its centre within half
         // a (nominal) cell diagonal of it. This also keeps a cloud sparser than the flat end is
@@ -218,7 +266,7 @@ impl ObstacleIndex {
                             1
                         }
                     };
-                    if count >= min_cells {
+                    if count == min_cells && found(patch) {
                         return true;
                     }
                 }

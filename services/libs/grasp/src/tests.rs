@@ -225,9 +225,23 @@ fn brick_lying_on_a_contact_blocks_the_grasp() {
         .unwrap();
     check_brick_grasp(&target, &grasp.candidate);
     assert!(index.is_blocked(&grasp.candidate, &[0]).unwrap());
+    // The lying brick is what blocks: moving it would clear the way.
+    let mut in_the_way = Vec::new();
+    assert!(
+        index
+            .blocking_patches(&grasp.candidate, &[0], &mut in_the_way)
+            .unwrap()
+    );
+    assert_eq!(in_the_way, vec![1]);
     // With the lying brick counted as part of the hypothesis, the remaining others (the far
     // brick and the low flat object) do not block.
     assert!(!index.is_blocked(&grasp.candidate, &[0, 1]).unwrap());
+    assert!(
+        index
+            .blocking_patches(&grasp.candidate, &[0, 1], &mut in_the_way)
+            .unwrap()
+    );
+    assert!(in_the_way.is_empty());
     let (points2, ranges2) = scene(&[
         target.sample(0.0015),
         far.sample(0.0015),
@@ -553,6 +567,14 @@ fn degenerate_inputs_give_errors_not_panics() {
     broken.centre[0] = nan;
     let real_index = ObstacleIndex::build(&cloud, &model.config().blocking);
     assert!(real_index.is_blocked(&broken, &[5]).unwrap());
+    // ... and no move clears its way.
+    let mut in_the_way = vec![7];
+    assert!(
+        !real_index
+            .blocking_patches(&broken, &[5], &mut in_the_way)
+            .unwrap()
+    );
+    assert!(in_the_way.is_empty());
     assert_eq!(model.grasp_quality(&broken, &with_nans), 0.0);
 }
 

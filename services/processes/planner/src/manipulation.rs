@@ -205,8 +205,9 @@ pub struct ProblemGrasp {
     /// is `quality * logistic(logit + occlusion_slope * (occlusion now - occlusion at first))`
     /// (the fitted model of `jumble_grasp`, evaluated as planned moves uncover it).
     pub logit: Vec<f32>,
-    /// Per hypothesis: the hypotheses in the fingers' way, all of which must have moved before
-    /// the grasp can act on it (0: the way is clear).
+    /// Per hypothesis: the hypotheses that hold the patches in the fingers' way (0: the way is
+    /// clear). In a state the grasp can act on it only once every one of them that is in the
+    /// state's particle has moved (a patch is in exactly one hypothesis of a particle).
     pub blockers: Vec<u64>,
 }
 
@@ -495,7 +496,8 @@ impl ManipulationPomdp {
     fn success(&self, state: &ManipulationState, g: usize, h: usize) -> f64 {
         let grasp = &self.grasps[g];
         let quality = f64::from(grasp.quality[h]);
-        if quality <= 0.0 || grasp.blockers[h] & !state.moved != 0 {
+        let in_particle = self.particle_hypotheses[state.particle as usize];
+        if quality <= 0.0 || grasp.blockers[h] & in_particle & !state.moved != 0 {
             return 0.0;
         }
         let view = &self.hypotheses[h];

@@ -489,16 +489,17 @@ impl Prepared {
     fn manipulation_problem(
         &self,
         view: &BeliefView<'_>,
-        model: &GraspModel,
+        (history, model): (&[HistoryEntry], &GraspModel),
         config: &PlannerConfig,
         moves_left: u16,
         hallucinate: bool,
     ) -> ManipulationProblem {
         let views = self.hypothesis_views(view);
+        let unblocking = Unblocking::new(view, &self.hyps, history, config);
         let grasps = self
             .actions
             .iter()
-            .map(|&a| self.problem_grasp(a, model))
+            .map(|&a| self.problem_grasp(a, model, unblocking.as_ref()))
             .collect();
         let particles = self
             .per_particle
@@ -528,17 +529,36 @@ impl Prepared {
     /// The POMDP's view of the grasp synthesised for hypothesis `a`: per hypothesis its quality
     /// and the grasp model's logit at the current occlusion, recovered from the success matrix
     /// (`success = quality * logistic(logit)`), so the POMDP can re-evaluate the success as
-    /// planned moves uncover the hypothesis.
-    fn problem_grasp(&self, a: usize, model: &GraspModel) -> ProblemGrasp {
+    /// planned moves uncover the hypothesis; and for a hypothesis the grasp reaches but the way
+    /// is blocked, the hypotheses whose move would clear it (with the success it would then
+    /// have).
+    fn problem_grasp(
+        &self,
+        a: usize,
+        model: &GraspModel,
+        unblocking: Option<&Unblocking>,
+    ) -> ProblemGrasp {
         let n = self.hyps.len();
         let (mut quality, mut logit) = (vec![0.0f32; n], vec![0.0f32; n]);
+        let mut blockers = vec![0u64; n];
+        let mut in_the_way = Vec::new();
         if let Ok(grasp) = &self.eval.grasps[a] {
+            let c = &grasp.candidate;
             for h in 0..n {
-                let p = self.eval.success.get(a, h);
                 let Ok(target) = &self.eval.grasps[h] else {
                     continue;
                 };
-                let q = model.grasp_quality(&grasp.candidate, target);
+                let q = model.grasp_quality(c, target);
+                let mut p = self.eval.success.get(a, h);
+                if p <= 0.0
+                    && q > 0.0
+                    && let Some(u) = unblocking
+                    && let Some(mask) =
+                        u.blockers(c, &self.hyps[h], self.occlusions[a], &mut in_the_way)
+                {
+                    p = model.success_of(q, self.occlusions[h], c.width);
+                    blockers[h] = mask;
+                }
                 if p > 0.0 && q > 0.0 {
                     let r = f64::from(p / q).clamp(1e-6, 1.0 - 1e-6);
                     quality[h] = q;
@@ -550,7 +570,7 @@ impl Prepared {
             hypothesis: a,
             quality,
             logit,
-            blockers: vec![0; n],
+            blockers,
         }
     }
 
@@ -688,6 +708,75 @@ impl Prepared {
     }
 }
 
+/// What the planner needs to know which moves would clear a blocked grasp's way: the scene's
+/// obstacle index, the kept hypotheses holding each patch, and the grasp history.
+struct Unblocking<'a> {
+    index: jumble_grasp::ObstacleIndex,
+    holders: Vec<u64>,
+    history: GraspHistory,
+    config: &'a PlannerConfig,
+}
+
+impl<'a> Unblocking<'a> {
+    fn new(
+        view: &BeliefView<'_>,
+        hyps: &[Vec<u32>],
+        history: &[HistoryEntry],
+        config: &'a PlannerConfig,
+    ) -> Option<Unblocking<'a>> {
+        let scene = Scene::of(view);
+        let cloud = PatchCloud::new(&scene.points, &scene.ranges).ok()?;
+        let mut holders = vec![0u64; view.patches.len()];
+        for (h, members) in hyps.iter().enumerate().take(manipulation::MAX_HYPOTHESES) {
+            for &p in members {
+                holders[p as usize] |= 1 << h;
+            }
+        }
+        Some(Unblocking {
+            index: jumble_grasp::ObstacleIndex::build(&cloud, &config.grasp.blocking),
+            holders,
+            history: grasp_history(history, &config.grasp),
+            config,
+        })
+    }
+
+    /// The kept hypotheses whose move would clear the way of `grasp` (synthesised for a
+    /// hypothesis of occlusion `own_occlusion`) to the hypothesis of `members`, if the grasp is
+    /// blocked only: not if the gripper cannot make it, the history rules it out, or a patch in
+    /// the way belongs to no kept hypothesis.
+    fn blockers(
+        &self,
+        grasp: &jumble_grasp::GraspCandidate,
+        members: &[u32],
+        own_occlusion: f32,
+        scratch: &mut Vec<u32>,
+    ) -> Option<u64> {
+        let grasp_config = &self.config.grasp;
+        let feasible = grasp.width.is_finite()
+            && grasp.width <= grasp_config.synthesis.max_opening
+            && grasp_config.width.graspable(grasp.width);
+        if !feasible
+            || self
+                .history
+                .rules_out(grasp, own_occlusion, &grasp_config.history)
+        {
+            return None;
+        }
+        if !self.index.blocking_patches(grasp, members, scratch).ok()? || scratch.is_empty() {
+            return None;
+        }
+        let mut mask = 0u64;
+        for &p in scratch.iter() {
+            let holders = *self.holders.get(p as usize)?;
+            if holders == 0 {
+                return None;
+            }
+            mask |= holders;
+        }
+        Some(mask)
+    }
+}
+
 /// The hidden objects the sampler placed behind the hypotheses of particle `k` that were kept
 /// (`ids`: the particle's (label, kept index) pairs), for the model.
 fn hidden_objects(view: &BeliefView<'_>, k: usize, ids: &[(u16, usize)]) -> Vec<HiddenObject> {
@@ -744,7 +833,8 @@ pub fn plan_pomdp(
     let Some(moves_left) = moves_left(history, config.max_moves) else {
         return Decision::stop("the episode's moves are spent");
     };
-    let problem = prepared.manipulation_problem(view, model, config, moves_left, hallucinate);
+    let problem =
+        prepared.manipulation_problem(view, (history, model), config, moves_left, hallucinate);
     let pomdp = match ManipulationPomdp::new(problem, config.pomdp.model) {
         Ok(m) => m,
         Err(e) => return Decision::stop(format!("manipulation POMDP: {e}")),
