@@ -268,6 +268,16 @@ impl<P: IceoryxSend + Debug + ?Sized + 'static, H: Debug + ZeroCopySend> Output<
         })
     }
 
+    /// Connect subscribers that appeared since the last send and give them the history (the
+    /// last sample): a publisher that sends rarely calls this while idle, or a consumer that
+    /// starts after its only send never sees it.
+    pub fn deliver_history(&self) -> Result<(), IpcError> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        self.publisher
+            .update_connections()
+            .ctx(|| format!("connect the subscribers of {}", self.what))
+    }
+
     /// Wake the consumers after a send.
     pub fn notify(&self) -> Result<(), IpcError> {
         self.notifier
@@ -496,6 +506,22 @@ mod ipc_tests {
         // Nothing pending: no sample, nothing counted.
         assert_eq!(newest_frame(&mut consumer), None);
         assert_eq!(consumer.drops.total(), 1);
+    }
+
+    /// A consumer that subscribes after the producer's only send gets that sample once the
+    /// producer delivers its history (as the hardware does while idle), and not before.
+    #[test]
+    fn a_late_subscriber_gets_the_last_sample_once_the_history_is_delivered() {
+        let d = deployment("late");
+        let producer = Process::open(&d, "producer").unwrap();
+        let out = producer.publish(&open::ACTION).unwrap();
+        out.publisher.send_copy(action(5, WIRE_VERSION)).unwrap();
+        let consumer = Process::open(&d, "consumer").unwrap();
+        let input = consumer.subscribe(&open::ACTION).unwrap();
+        assert!(input.take_newest().unwrap().is_none(), "not connected yet");
+        out.deliver_history().unwrap();
+        let newest = input.take_newest().unwrap().expect("the history arrived");
+        assert_eq!(newest.payload().frame_id, 5);
     }
 
     #[test]

@@ -358,6 +358,9 @@ pub fn run(args: HardwareArgs) -> anyhow::Result<()> {
     publish_world(&world, &arm)?;
 
     while process.wait(&inbox, Duration::from_millis(100)) {
+        // A sensor that subscribed after the last world was sent gets it now (else an episode
+        // whose world went out before the sensor was up would never be seen).
+        world.deliver_history()?;
         while let Some(request) = episodes
             .receive()
             .ctx(|| "receive episode request".into())?
