@@ -556,8 +556,9 @@ impl Prepared {
                     && let Some(mask) =
                         u.blockers(c, &self.hyps[h], self.occlusions[a], &mut in_the_way)
                 {
+                    // Zero where the gripper cannot make the grasp at all.
                     p = model.success_of(q, self.occlusions[h], c.width);
-                    blockers[h] = mask;
+                    blockers[h] = if p > 0.0 { mask } else { 0 };
                 }
                 if p > 0.0 && q > 0.0 {
                     let r = f64::from(p / q).clamp(1e-6, 1.0 - 1e-6);
@@ -579,12 +580,7 @@ impl Prepared {
     /// (a patch's occluder is charged to every kept hypothesis that contains it: in one
     /// particle at most one of them exists).
     fn hypothesis_views(&self, view: &BeliefView<'_>) -> Vec<HypothesisView> {
-        let mut holders: Vec<Vec<usize>> = vec![Vec::new(); view.patches.len()];
-        for (h, members) in self.hyps.iter().enumerate() {
-            for &p in members {
-                holders[p as usize].push(h);
-            }
-        }
+        let holders = patch_holders(view.patches.len(), &self.hyps);
         self.hyps
             .iter()
             .enumerate()
@@ -602,7 +598,10 @@ impl Prepared {
                         if members.binary_search(&u32::from(o.patch)).is_ok() {
                             continue;
                         }
-                        for &j in &holders[o.patch as usize] {
+                        let mut held_by = holders[o.patch as usize];
+                        while held_by != 0 {
+                            let j = held_by.trailing_zeros() as usize;
+                            held_by &= held_by - 1;
                             *by.entry(j).or_default() += u32::from(o.pixels);
                         }
                     }
@@ -708,6 +707,20 @@ impl Prepared {
     }
 }
 
+/// Per patch, the kept hypotheses (at most [`manipulation::MAX_HYPOTHESES`]) that contain it,
+/// as a mask.
+fn patch_holders(patches: usize, hyps: &[Vec<u32>]) -> Vec<u64> {
+    let mut holders = vec![0u64; patches];
+    for (h, members) in hyps.iter().enumerate().take(manipulation::MAX_HYPOTHESES) {
+        for &p in members {
+            if let Some(mask) = holders.get_mut(p as usize) {
+                *mask |= 1 << h;
+            }
+        }
+    }
+    holders
+}
+
 /// What the planner needs to know which moves would clear a blocked grasp's way: the scene's
 /// obstacle index, the kept hypotheses holding each patch, and the grasp history.
 struct Unblocking<'a> {
@@ -726,24 +739,18 @@ impl<'a> Unblocking<'a> {
     ) -> Option<Unblocking<'a>> {
         let scene = Scene::of(view);
         let cloud = PatchCloud::new(&scene.points, &scene.ranges).ok()?;
-        let mut holders = vec![0u64; view.patches.len()];
-        for (h, members) in hyps.iter().enumerate().take(manipulation::MAX_HYPOTHESES) {
-            for &p in members {
-                holders[p as usize] |= 1 << h;
-            }
-        }
         Some(Unblocking {
             index: jumble_grasp::ObstacleIndex::build(&cloud, &config.grasp.blocking),
-            holders,
+            holders: patch_holders(view.patches.len(), hyps),
             history: grasp_history(history, &config.grasp),
             config,
         })
     }
 
     /// The kept hypotheses whose move would clear the way of `grasp` (synthesised for a
-    /// hypothesis of occlusion `own_occlusion`) to the hypothesis of `members`, if the grasp is
-    /// blocked only: not if the gripper cannot make it, the history rules it out, or a patch in
-    /// the way belongs to no kept hypothesis.
+    /// hypothesis of occlusion `own_occlusion`) to the hypothesis of `members`, if the way is
+    /// blocked: not if the history rules the grasp out, or a patch in the way belongs to no
+    /// kept hypothesis.
     fn blockers(
         &self,
         grasp: &jumble_grasp::GraspCandidate,
@@ -751,14 +758,9 @@ impl<'a> Unblocking<'a> {
         own_occlusion: f32,
         scratch: &mut Vec<u32>,
     ) -> Option<u64> {
-        let grasp_config = &self.config.grasp;
-        let feasible = grasp.width.is_finite()
-            && grasp.width <= grasp_config.synthesis.max_opening
-            && grasp_config.width.graspable(grasp.width);
-        if !feasible
-            || self
-                .history
-                .rules_out(grasp, own_occlusion, &grasp_config.history)
+        if self
+            .history
+            .rules_out(grasp, own_occlusion, &self.config.grasp.history)
         {
             return None;
         }
