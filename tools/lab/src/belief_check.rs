@@ -16,7 +16,9 @@
 use jumble_composition::{
     HiddenObjectConfig, OcclusionModel, Workspace, hidden_object_probability,
 };
+use jumble_grasp::hypothesis_occlusion;
 use jumble_planner::colour::ColourModel;
+use jumble_planner::policy::hypothesis_redness;
 use jumble_sampler::{LearnedRequest, SamplerConfig, encode_belief, learned_belief_of};
 use jumble_sim::{Catalogue, Redness, SimConfig};
 use jumble_stats::{Calibration, CalibrationBuilder};
@@ -427,9 +429,9 @@ impl SceneTruth {
         let labels = view.labels_of(best);
         let n_h = view.particles[best].n_hypotheses as usize;
         let mut pixel_hypothesis = vec![usize::MAX; self.frame.points.len()];
-        let mut members = vec![Vec::new(); n_h];
+        let mut members: Vec<Vec<u32>> = vec![Vec::new(); n_h];
         for (patch, &l) in labels.iter().enumerate() {
-            members[l as usize].push(patch);
+            members[l as usize].push(patch as u32);
             for p in view.patch_points(patch) {
                 if let Some(slot) = pixel_hypothesis.get_mut(p.pixel as usize) {
                     *slot = l as usize;
@@ -443,6 +445,7 @@ impl SceneTruth {
             }
         }
         let volumes = self.volumes(view, options);
+        let borders = jumble_grasp::wire::patch_borders(view.patches);
         let mut p_hidden = vec![0.0f64; n_h];
         for r in view.hidden_of(best) {
             if let Some(p) = p_hidden.get_mut(r.behind_hypothesis as usize) {
@@ -453,15 +456,9 @@ impl SceneTruth {
             if patches.is_empty() {
                 continue;
             }
-            let (mut red, mut points, mut border, mut occluded) = (0.0, 0.0, 0u64, 0u64);
             let mut votes = std::collections::HashMap::<u16, u32>::new();
             for &patch in patches {
-                let rec = &view.patches[patch];
-                red += f64::from(rec.redness) * f64::from(rec.point_count);
-                points += f64::from(rec.point_count);
-                border += u64::from(rec.border_total);
-                occluded += u64::from(rec.border_occluded.min(rec.border_total));
-                for p in view.patch_points(patch) {
+                for p in view.patch_points(patch as usize) {
                     let label = self
                         .frame
                         .labels
@@ -477,16 +474,13 @@ impl SceneTruth {
                 .map_or(0, |(label, _)| label as usize);
             out.push(HypothesisSample {
                 scene: self.seed,
-                looks_red: points > 0.0 && red / points >= f64::from(options.red_fraction),
-                occlusion: if border == 0 {
-                    0.0
-                } else {
-                    occluded as f64 / border as f64
-                },
+                // What the planner sees of it: the same redness and occlusion.
+                looks_red: hypothesis_redness(view, patches) >= options.red_fraction,
+                occlusion: f64::from(hypothesis_occlusion(patches, &borders, &[]).unwrap_or(1.0)),
                 fully_red: self.fully_red.get(owner).copied().unwrap_or(false),
                 p_hidden: p_hidden[h],
                 hidden: hidden_behind[h],
-                hidden_volume: patches.iter().map(|&p| volumes.patch[p]).sum(),
+                hidden_volume: patches.iter().map(|&p| volumes.patch[p as usize]).sum(),
                 mean_patch_height: volumes.mean_patch_height,
                 scene_hidden_volume: volumes.hidden,
                 mean_objects: volumes.mean_objects,

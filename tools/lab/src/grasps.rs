@@ -16,8 +16,7 @@ use std::ops::Range;
 use std::time::{Duration, Instant};
 
 use jumble_grasp::{
-    GraspModel, GraspModelConfig, HypothesisGrasp, ObstacleIndex, PatchBorder, PatchCloud,
-    hypothesis_occlusion,
+    GraspModel, GraspModelConfig, HypothesisGrasp, ObstacleIndex, PatchCloud, hypothesis_occlusion,
 };
 use jumble_sampler::{Belief, LearnedRequest, SamplerConfig, learned_belief_of};
 use jumble_sim::{Catalogue, GraspEffect, GraspRequest, SimConfig, World};
@@ -211,14 +210,7 @@ impl GraspCollector {
         let set = &belief.set;
         let points: Vec<[f32; 3]> = set.points.iter().map(|p| p.xyz).collect();
         let ranges: Vec<Range<u32>> = set.patches.iter().map(|p| p.point_range()).collect();
-        let borders: Vec<PatchBorder> = set
-            .patches
-            .iter()
-            .map(|p| PatchBorder {
-                occluded: p.border_occluded,
-                total: p.border_total,
-            })
-            .collect();
+        let borders = jumble_grasp::wire::patch_borders(&set.patches);
         let cloud = PatchCloud::new(&points, &ranges).map_err(grasp_error)?;
         let distinct = Distinct::of(belief, best, self.opts.max_hypotheses);
         let occlusions: Vec<f32> = distinct

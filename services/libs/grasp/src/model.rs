@@ -228,7 +228,11 @@ impl GraspModel {
                 success.set(a, i, p);
             }
         }
-        Ok(GraspEvaluation { grasps, success })
+        Ok(GraspEvaluation {
+            grasps,
+            success,
+            obstacles: index,
+        })
     }
 }
 
@@ -301,6 +305,9 @@ impl SuccessMatrix {
 pub struct GraspEvaluation {
     pub grasps: Vec<Result<HypothesisGrasp, GraspError>>,
     pub success: SuccessMatrix,
+    /// The scene's obstacle index the blocked-way checks used (the planner asks it which
+    /// moves would clear a blocked way).
+    pub obstacles: ObstacleIndex,
 }
 
 /// One executed grasp and its outcome.

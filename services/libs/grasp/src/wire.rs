@@ -2,20 +2,39 @@
 
 use crate::config::HistoryConfig;
 use crate::model::{GraspHistory, GraspRecord};
+use crate::occlusion::PatchBorder;
 use crate::synthesis::GraspCandidate;
 use jumble_types::GraspStatus;
+use jumble_types::belief::PatchRecord;
 use jumble_types::messages::HistoryEntry;
+
+/// Whether the arm executed the grasp of `entry` (it succeeded or failed); a refused or
+/// timed-out command moved nothing.
+pub fn is_executed(entry: &HistoryEntry) -> bool {
+    matches!(
+        GraspStatus::from_code(entry.status),
+        Ok(GraspStatus::Success | GraspStatus::Failure)
+    )
+}
+
+/// The border counts of the belief's patches, for [`crate::hypothesis_occlusion`].
+pub fn patch_borders(patches: &[PatchRecord]) -> Vec<PatchBorder> {
+    patches
+        .iter()
+        .map(|p| PatchBorder {
+            occluded: p.border_occluded,
+            total: p.border_total,
+        })
+        .collect()
+}
 
 /// The executed grasps (successes and failures; refused or timed-out commands moved nothing
 /// and say nothing about a hypothesis) as the grasp model's history. The contacts are rebuilt
 /// from the centre, yaw and width that were executed.
 pub fn history_from_entries(entries: &[HistoryEntry], tolerance: &HistoryConfig) -> GraspHistory {
     let mut history = GraspHistory::new();
-    for e in entries {
-        let status = GraspStatus::from_code(e.status).unwrap_or(GraspStatus::Fault);
-        if !matches!(status, GraspStatus::Success | GraspStatus::Failure) {
-            continue;
-        }
+    for e in entries.iter().filter(|e| is_executed(e)) {
+        let succeeded = e.status == GraspStatus::Success as u8;
         let g = e.grasp;
         let (c, s) = (g.yaw.cos(), g.yaw.sin());
         let h = g.width / 2.0;
@@ -34,7 +53,7 @@ pub fn history_from_entries(entries: &[HistoryEntry], tolerance: &HistoryConfig)
             GraspRecord {
                 grasp: candidate,
                 target_occlusion: e.target_occlusion,
-                succeeded: status == GraspStatus::Success,
+                succeeded,
             },
             tolerance,
         );

@@ -174,13 +174,22 @@ impl HypothesisView {
         if self.border == 0 {
             return 0.0;
         }
-        let uncovered: u32 = self
+        f64::from(self.occluded) / f64::from(self.border) - self.uncovered(moved)
+    }
+
+    /// Share of its border that the hypotheses in `moved` uncovered: how far its occlusion
+    /// dropped.
+    fn uncovered(&self, moved: u64) -> f64 {
+        if self.border == 0 {
+            return 0.0;
+        }
+        let pixels: u32 = self
             .occluders
             .iter()
             .filter(|(j, _)| moved & (1 << j) != 0)
             .map(|&(_, px)| px)
             .sum();
-        f64::from(self.occluded.saturating_sub(uncovered)) / f64::from(self.border)
+        f64::from(pixels.min(self.occluded)) / f64::from(self.border)
     }
 
     /// Pixels of its border that hypothesis `j` occludes.
@@ -500,9 +509,8 @@ impl ManipulationPomdp {
         if quality <= 0.0 || grasp.blockers[h] & in_particle & !state.moved != 0 {
             return 0.0;
         }
-        let view = &self.hypotheses[h];
-        let uncovered = view.occlusion(state.moved) - view.occlusion(0);
-        let z = f64::from(grasp.logit[h]) + self.occlusion_slope * uncovered;
+        let uncovered = self.hypotheses[h].uncovered(state.moved);
+        let z = f64::from(grasp.logit[h]) - self.occlusion_slope * uncovered;
         quality / (1.0 + (-z).exp())
     }
 
@@ -1123,21 +1131,31 @@ mod tests {
         }
     }
 
-    /// Hypothesis 1 is half occluded by hypothesis 0: with the grasp model's occlusion factor
-    /// its grasp succeeds less often until hypothesis 0 has moved; and a grasp blocked by
-    /// hypothesis 0 succeeds only after it moved.
-    #[test]
-    fn moving_an_occluder_raises_the_success_of_what_it_covered() {
-        let mut p = problem(
+    /// Clearing: three hypotheses of one particle, each with its own sure grasp; hypothesis 0
+    /// occludes `pixels` of hypothesis 1's 100 border pixels.
+    fn three_hypotheses(pixels: u32) -> ManipulationProblem {
+        problem(
             Task::Clearing,
-            vec![seen(false, &[]), seen(false, &[(0, 50)]), seen(false, &[])],
+            vec![
+                seen(false, &[]),
+                seen(false, &[(0, pixels)]),
+                seen(false, &[]),
+            ],
             vec![
                 grasp(0, &[1.0, 0.0, 0.0]),
                 grasp(1, &[0.0, 1.0, 0.0]),
                 grasp(2, &[0.0, 0.0, 1.0]),
             ],
             vec![particle(1.0, &[0, 1, 2])],
-        );
+        )
+    }
+
+    /// Hypothesis 1 is half occluded by hypothesis 0: with the grasp model's occlusion factor
+    /// its grasp succeeds less often until hypothesis 0 has moved; and a grasp blocked by
+    /// hypothesis 0 succeeds only after it moved.
+    #[test]
+    fn moving_an_occluder_raises_the_success_of_what_it_covered() {
+        let mut p = three_hypotheses(50);
         // The grasp model: logit 2.2 - 2.6 * occlusion.
         p.occlusion_slope = -2.6;
         for g in &mut p.grasps {
@@ -1166,16 +1184,7 @@ mod tests {
     /// moves; a move elsewhere does not clear it.
     #[test]
     fn a_failure_is_cleared_only_by_a_move_that_changes_its_hypothesis() {
-        let p = problem(
-            Task::Clearing,
-            vec![seen(false, &[]), seen(false, &[(0, 30)]), seen(false, &[])],
-            vec![
-                grasp(0, &[1.0, 0.0, 0.0]),
-                grasp(1, &[0.0, 1.0, 0.0]),
-                grasp(2, &[0.0, 0.0, 1.0]),
-            ],
-            vec![particle(1.0, &[0, 1, 2])],
-        );
+        let p = three_hypotheses(30);
         let model = ManipulationPomdp::new(p, ManipulationConfig::default()).expect("ok");
         let mut state = model.sample_initial_state(&mut SimRng::seed_from_u64(2));
         state.failed = 0b110;

@@ -15,7 +15,7 @@ use jumble_pomdp::{
 };
 use jumble_types::belief::BeliefView;
 use jumble_types::messages::{ACTION_GRASP, ACTION_STOP, Grasp, HistoryEntry, PolicyKind};
-use jumble_types::{Destination, GraspStatus, Task, reward};
+use jumble_types::{Destination, Task, reward};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
@@ -180,7 +180,8 @@ pub fn hypotheses_of(view: &BeliefView<'_>, k: usize) -> Vec<Vec<u32>> {
     out
 }
 
-fn hypothesis_redness(view: &BeliefView<'_>, members: &[u32]) -> f32 {
+/// The share of a hypothesis' points that are red (its patches' redness, weighted by points).
+pub fn hypothesis_redness(view: &BeliefView<'_>, members: &[u32]) -> f32 {
     let (mut red, mut all) = (0.0f64, 0.0f64);
     for &m in members {
         let p = &view.patches[m as usize];
@@ -224,14 +225,7 @@ impl Scene {
                 .iter()
                 .map(|p| p.point_start..p.point_start + p.point_count)
                 .collect(),
-            borders: view
-                .patches
-                .iter()
-                .map(|p| PatchBorder {
-                    occluded: p.border_occluded,
-                    total: p.border_total,
-                })
-                .collect(),
+            borders: jumble_grasp::wire::patch_borders(view.patches),
             table_z: if h.table_z.is_finite() {
                 h.table_z
             } else {
@@ -495,11 +489,16 @@ impl Prepared {
         hallucinate: bool,
     ) -> ManipulationProblem {
         let views = self.hypothesis_views(view);
-        let unblocking = Unblocking::new(view, &self.hyps, history, config);
+        let unblocking = Unblocking {
+            index: &self.eval.obstacles,
+            holders: patch_holders(view.patches.len(), &self.hyps),
+            history: grasp_history(history, &config.grasp),
+            config,
+        };
         let grasps = self
             .actions
             .iter()
-            .map(|&a| self.problem_grasp(a, model, unblocking.as_ref()))
+            .map(|&a| self.problem_grasp(a, model, &unblocking))
             .collect();
         let particles = self
             .per_particle
@@ -532,12 +531,7 @@ impl Prepared {
     /// planned moves uncover the hypothesis; and for a hypothesis the grasp reaches but the way
     /// is blocked, the hypotheses whose move would clear it (with the success it would then
     /// have).
-    fn problem_grasp(
-        &self,
-        a: usize,
-        model: &GraspModel,
-        unblocking: Option<&Unblocking>,
-    ) -> ProblemGrasp {
+    fn problem_grasp(&self, a: usize, model: &GraspModel, unblocking: &Unblocking) -> ProblemGrasp {
         let n = self.hyps.len();
         let (mut quality, mut logit) = (vec![0.0f32; n], vec![0.0f32; n]);
         let mut blockers = vec![0u64; n];
@@ -552,9 +546,8 @@ impl Prepared {
                 let mut p = self.eval.success.get(a, h);
                 if p <= 0.0
                     && q > 0.0
-                    && let Some(u) = unblocking
                     && let Some(mask) =
-                        u.blockers(c, &self.hyps[h], self.occlusions[a], &mut in_the_way)
+                        unblocking.blockers(c, &self.hyps[h], self.occlusions[a], &mut in_the_way)
                 {
                     // Zero where the gripper cannot make the grasp at all.
                     p = model.success_of(q, self.occlusions[h], c.width);
@@ -721,32 +714,17 @@ fn patch_holders(patches: usize, hyps: &[Vec<u32>]) -> Vec<u64> {
     holders
 }
 
-/// What the planner needs to know which moves would clear a blocked grasp's way: the scene's
-/// obstacle index, the kept hypotheses holding each patch, and the grasp history.
+/// What the planner needs to know which moves would clear a blocked grasp's way: the obstacle
+/// index the grasp evaluation built, the kept hypotheses holding each patch, and the grasp
+/// history.
 struct Unblocking<'a> {
-    index: jumble_grasp::ObstacleIndex,
+    index: &'a jumble_grasp::ObstacleIndex,
     holders: Vec<u64>,
     history: GraspHistory,
     config: &'a PlannerConfig,
 }
 
-impl<'a> Unblocking<'a> {
-    fn new(
-        view: &BeliefView<'_>,
-        hyps: &[Vec<u32>],
-        history: &[HistoryEntry],
-        config: &'a PlannerConfig,
-    ) -> Option<Unblocking<'a>> {
-        let scene = Scene::of(view);
-        let cloud = PatchCloud::new(&scene.points, &scene.ranges).ok()?;
-        Some(Unblocking {
-            index: jumble_grasp::ObstacleIndex::build(&cloud, &config.grasp.blocking),
-            holders: patch_holders(view.patches.len(), hyps),
-            history: grasp_history(history, &config.grasp),
-            config,
-        })
-    }
-
+impl Unblocking<'_> {
     /// The kept hypotheses whose move would clear the way of `grasp` (synthesised for a
     /// hypothesis of occlusion `own_occlusion`) to the hypothesis of `members`, if the way is
     /// blocked: not if the history rules the grasp out, or a patch in the way belongs to no
@@ -867,12 +845,7 @@ pub fn plan_pomdp(
 fn moves_left(history: &[HistoryEntry], max_moves: u32) -> Option<u16> {
     let spent = history
         .iter()
-        .filter(|e| {
-            matches!(
-                GraspStatus::from_code(e.status),
-                Ok(GraspStatus::Success | GraspStatus::Failure)
-            )
-        })
+        .filter(|e| jumble_grasp::wire::is_executed(e))
         .count();
     let left = (max_moves as usize)
         .saturating_sub(spent)

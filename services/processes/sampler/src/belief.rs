@@ -8,7 +8,7 @@ use jumble_composition::{
     Composition, CompositionProblem, CompositionSampler, HiddenObjectConfig, HypothesisLikelihood,
     OcclusionModel, SamplerConfig as McmcConfig, Workspace, condition, merge_duplicates,
 };
-use jumble_grasp::{GraspModel, GraspModelConfig, HistoryLikelihood, PatchBorder, PatchCloud};
+use jumble_grasp::{GraspModel, GraspModelConfig, HistoryLikelihood, PatchCloud};
 use jumble_types::CameraFrame;
 use jumble_types::belief::{HiddenRecord, PatchRecord, pair_index};
 use jumble_types::messages::HistoryEntry;
@@ -195,15 +195,7 @@ fn condition_on_history(
     if failed.is_empty() {
         return Ok(());
     }
-    let borders: Vec<PatchBorder> = request
-        .set
-        .patches
-        .iter()
-        .map(|p| PatchBorder {
-            occluded: p.border_occluded,
-            total: p.border_total,
-        })
-        .collect();
+    let borders = jumble_grasp::wire::patch_borders(&request.set.patches);
     let patch_cloud = PatchCloud::new(&cloud.points, &cloud.ranges)?;
     let model = GraspModel::new(grasp.clone())?;
     let grasp_history = jumble_grasp::wire::history_from_entries(&failed, &grasp.history);
