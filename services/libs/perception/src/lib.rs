@@ -23,6 +23,7 @@ pub mod graph;
 pub mod metrics;
 pub mod model;
 pub mod normals;
+pub mod patches;
 pub mod preprocess;
 pub mod segment;
 pub mod train;
@@ -266,7 +267,7 @@ pub struct PerceptionOutput {
     pub height: usize,
     /// Patch id per pixel (dense 0..n), [`NO_PATCH`] where there is none. Every patch has at
     /// least `min_patch_pixels` pixels, all inside the workspace, so feeding this map to the
-    /// sampler's `build_patches` with `min_points <= min_patch_pixels` keeps the same ids.
+    /// `patches::build_patches` with `min_points <= min_patch_pixels` keeps the same ids.
     pub patch_of_pixel: Vec<u16>,
     pub patches: Vec<PatchInfo>,
     /// Pairs that touch in the image (with their border statistics), sorted by (a, b).

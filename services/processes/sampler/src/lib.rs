@@ -6,10 +6,10 @@
 //! oversegmentation and the MCMC over compositions plug in behind the same message.
 
 pub mod belief;
-pub mod patches;
 pub mod publish;
 
 use jumble_ipc::{self as ipc, Budget, LatestHistory, Process};
+pub use jumble_perception::patches;
 use jumble_types::CameraFrame;
 use jumble_types::belief::{HiddenRecord, PerceptionMode, pair_index};
 use jumble_types::messages::{CameraHeader, HistoryEntry};

@@ -1,10 +1,10 @@
 //! From a per-pixel patch map to the patch records of the belief message: world-frame points,
 //! centroid, normal, colour, redness, 2D adjacency and border occlusion.
 //!
-//! The patch map comes from ground truth in `oracle` mode and from the oversegmentation in
-//! `learned` mode; everything downstream is the same.
+//! The patch map comes from ground truth (the sampler's `oracle` mode, the model world's arm)
+//! or from the oversegmentation (`learned` mode); everything downstream is the same.
 
-pub use jumble_perception::NO_PATCH;
+pub use crate::NO_PATCH;
 use jumble_types::belief::{
     EdgeRecord, MAX_PATCHES, OccluderRecord, PATCH_OCCLUDERS, PatchPoint, PatchRecord,
 };
@@ -289,7 +289,7 @@ fn plane_normal(points: &[PatchPoint], c: [f32; 3]) -> [f32; 3] {
     if points.len() < 3 {
         return UP;
     }
-    jumble_perception::preprocess::upward_normal(cov).unwrap_or(UP)
+    crate::preprocess::upward_normal(cov).unwrap_or(UP)
 }
 
 #[cfg(test)]
