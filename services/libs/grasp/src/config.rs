@@ -44,6 +44,10 @@ pub struct SynthesisConfig {
     pub table_clearance: f32,
     /// Maximum opening of the parallel-jaw gripper (the paper's 4 cm); wider grasps are infeasible.
     pub max_opening: f32,
+    /// How much wider than the grasp the fingers open (control's `opening_margin`; `jumble run`
+    /// copies it). A grasp made for one hypothesis lifts another only if that one fits between
+    /// the open fingers ([`crate::GraspModel::fits`]).
+    pub opening_margin: f32,
 }
 
 impl Default for SynthesisConfig {
@@ -57,6 +61,7 @@ impl Default for SynthesisConfig {
             grasp_depth: 0.007,
             table_clearance: 0.003,
             max_opening: 0.04,
+            opening_margin: 0.006,
         }
     }
 }
@@ -384,6 +389,7 @@ impl GraspModelConfig {
         non_negative("synthesis.grasp_depth", f64::from(s.grasp_depth))?;
         non_negative("synthesis.table_clearance", f64::from(s.table_clearance))?;
         positive("synthesis.max_opening", f64::from(s.max_opening))?;
+        non_negative("synthesis.opening_margin", f64::from(s.opening_margin))?;
         let b = &self.blocking;
         positive("blocking.cell_size", f64::from(b.cell_size))?;
         non_negative("blocking.finger_radius", f64::from(b.finger_radius))?;

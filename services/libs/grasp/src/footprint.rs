@@ -83,6 +83,28 @@ impl Footprint {
         ]
     }
 
+    /// The footprint's extent along the unit direction `dir`: the distance between the centres
+    /// of its two occupied cells farthest apart along it (0 when it has at most one cell). From
+    /// cell centres, so it errs short by up to one cell, never long.
+    pub fn extent_along(&self, dir: [f64; 2]) -> f64 {
+        let c = self.cell_size;
+        let width = self.dims[0] as usize;
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for (w, &word) in self.occupied.iter().enumerate() {
+            let mut bits = word;
+            while bits != 0 {
+                let bit = w * 64 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let x = (self.origin[0] + (bit % width) as i64) as f64 + 0.5;
+                let y = (self.origin[1] + (bit / width) as i64) as f64 + 0.5;
+                let along = (x * dir[0] + y * dir[1]) * c;
+                lo = lo.min(along);
+                hi = hi.max(along);
+            }
+        }
+        if hi >= lo { hi - lo } else { 0.0 }
+    }
+
     /// Whether the global cell is occupied.
     pub fn contains_cell(&self, cell_x: i64, cell_y: i64) -> bool {
         let local_x = cell_x - self.origin[0];
@@ -251,6 +273,23 @@ mod tests {
         assert!(!f.intersects_segment([0.2, 0.0], [0.3, 0.04]));
         // A diagonal that only clips the corner region outside the rectangle.
         assert!(!f.intersects_segment([0.11, 0.0], [0.13, 0.04]));
+    }
+
+    #[test]
+    fn extent_is_measured_between_cell_centres_along_any_direction() {
+        let f = rectangle();
+        assert!((f.extent_along([1.0, 0.0]) - 0.09).abs() < 1e-9);
+        assert!((f.extent_along([0.0, -1.0]) - 0.03).abs() < 1e-9);
+        let s = std::f64::consts::FRAC_1_SQRT_2;
+        assert!((f.extent_along([s, s]) - 0.12 * s).abs() < 1e-9);
+        let mut one = Footprint::empty(0.01, [-3, 5], [4, 4]);
+        assert_eq!(one.extent_along([1.0, 0.0]), 0.0, "empty");
+        one.mark_local(2, 1);
+        assert_eq!(one.extent_along([1.0, 0.0]), 0.0, "one cell");
+        // Two cells of a bitmap at a negative origin.
+        one.mark_local(0, 3);
+        assert!((one.extent_along([1.0, 0.0]) - 0.02).abs() < 1e-9);
+        assert!((one.extent_along([0.0, 1.0]) - 0.02).abs() < 1e-9);
     }
 
     #[test]

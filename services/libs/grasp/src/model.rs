@@ -55,6 +55,17 @@ impl GraspModel {
         self.fits_gripper(grasp) && self.config.width.graspable(grasp.width)
     }
 
+    /// Whether hypothesis `x` fits between the fingers opened for `grasp` (its width plus the
+    /// opening margin, at most the gripper's maximum): `x`'s footprint is no wider along the
+    /// closing direction. A grasp made for part of a wider object closes on nothing it can lift:
+    /// the fingers come down on the object.
+    pub fn fits(&self, grasp: &GraspCandidate, x: &HypothesisGrasp) -> bool {
+        let s = &self.config.synthesis;
+        let opening = (grasp.width + s.opening_margin).min(s.max_opening);
+        let dir = [f64::from(grasp.yaw.cos()), f64::from(grasp.yaw.sin())];
+        x.footprint.extent_along(dir) <= f64::from(opening)
+    }
+
     /// Occlusion-specific grasp success probability at the width model's reference width
     /// (see [`crate::OcclusionModel`]).
     pub fn occlusion_probability(&self, occlusion: f32) -> f32 {
@@ -124,7 +135,8 @@ impl GraspModel {
 
     /// Success probability of the grasp optimised for Y applied to X: with q the grasp's
     /// quality on X, `q x logistic(X's occlusion, the grasp's width, q)` (see
-    /// [`crate::OcclusionModel`]) x feasibility (gripper range, blocked way, history).
+    /// [`crate::OcclusionModel`]) x feasibility (gripper range, blocked way, history, X fits
+    /// between the open fingers).
     pub fn success_probability(
         &self,
         grasp_for_y: &GraspCandidate,
@@ -132,7 +144,10 @@ impl GraspModel {
         x_occlusion: f32,
         constraints: GraspConstraints,
     ) -> f32 {
-        if constraints.blocked || constraints.ruled_out_by_history || !self.is_feasible(grasp_for_y)
+        if constraints.blocked
+            || constraints.ruled_out_by_history
+            || !self.is_feasible(grasp_for_y)
+            || !self.fits(grasp_for_y, x)
         {
             return 0.0;
         }
@@ -183,8 +198,9 @@ impl GraspModel {
     /// `S[a][i]` = success of the grasp of hypothesis `a` applied to hypothesis `i`, with the
     /// blocked-way check against every patch outside hypothesis `i` and the history rule
     /// (grasp `a` ruled out if it already failed at hypothesis `a`'s current occlusion).
-    /// Hypotheses without a grasp (too few points, too large) give a zero row and column, and
-    /// an infeasible grasp ([`Self::is_feasible`]) a zero row.
+    /// Hypotheses without a grasp (too few points, too large) give a zero row and column, an
+    /// infeasible grasp ([`Self::is_feasible`]) a zero row, and a hypothesis that does not fit
+    /// between the fingers opened for a grasp ([`Self::fits`]) a zero there.
     pub fn evaluate<H: AsRef<[u32]>>(
         &self,
         cloud: &PatchCloud<'_>,
@@ -221,7 +237,10 @@ impl GraspModel {
             for (i, target) in grasps.iter().enumerate() {
                 let Ok(target) = target else { continue };
                 let quality = self.grasp_quality(candidate, target);
-                if quality <= 0.0 || index.is_blocked(candidate, hypotheses[i].as_ref())? {
+                if quality <= 0.0
+                    || !self.fits(candidate, target)
+                    || index.is_blocked(candidate, hypotheses[i].as_ref())?
+                {
                     continue;
                 }
                 let p = self.probability_with_quality(quality, occlusions[i], candidate.width);

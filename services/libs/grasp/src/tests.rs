@@ -344,6 +344,58 @@ fn grasp_of_a_part_applies_to_the_whole() {
     assert!(q > 0.3 && q < 1.0, "{q}");
 }
 
+/// A grasp made for part of an object wider than the open fingers does not lift the object:
+/// the fingers come down on it. Its quality on the whole is positive (Fig. 8 looks at the
+/// centroids only); `fits` is what makes its success 0.
+#[test]
+fn a_grasp_for_a_part_does_not_lift_a_whole_too_wide_for_the_fingers() {
+    let b = SyntheticBox {
+        centre: [0.0, 0.0],
+        bottom_z: TABLE_Z,
+        yaw: 0.0,
+        size: [0.06, 0.03, 0.0192],
+    };
+    let points = b.sample(0.0015);
+    // The left part is 24 mm wide along x and 30 mm along y: its grasp closes along x.
+    let (left, right): (Vec<_>, Vec<_>) = points.iter().partition(|p| p[0] < -0.006);
+    let (points, ranges) = scene(&[left, right]);
+    let cloud = PatchCloud::new(&points, &ranges).unwrap();
+    let model = model();
+    let mut synthesizer = model.synthesizer();
+    let whole = synthesizer.synthesize(&cloud, &[0, 1], TABLE_Z).unwrap();
+    let part = synthesizer.synthesize(&cloud, &[0], TABLE_Z).unwrap();
+    assert!(
+        part.candidate.yaw.abs() < 0.2,
+        "closes along x: {:?}",
+        part.candidate
+    );
+    assert!(model.fits(&part.candidate, &part));
+    assert!(
+        model.fits(&whole.candidate, &whole),
+        "{:?}",
+        whole.candidate
+    );
+    assert!(!model.fits(&part.candidate, &whole));
+    assert!(model.grasp_quality(&part.candidate, &whole) > 0.0);
+    let p = model.success_probability(&part.candidate, &whole, 0.0, GraspConstraints::default());
+    assert_eq!(p, 0.0);
+    let evaluation = model
+        .evaluate(
+            &cloud,
+            &[vec![0], vec![0, 1]],
+            &[0.0, 0.0],
+            TABLE_Z,
+            &GraspHistory::new(),
+        )
+        .unwrap();
+    assert_eq!(
+        evaluation.success.get(0, 1),
+        0.0,
+        "the part's grasp on the whole"
+    );
+    assert!(evaluation.success.get(1, 1) > 0.5, "the whole's own grasp");
+}
+
 #[test]
 fn history_rule_needs_a_change_of_occlusion() {
     let config = HistoryConfig::default();

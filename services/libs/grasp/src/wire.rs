@@ -6,7 +6,7 @@ use crate::occlusion::PatchBorder;
 use crate::synthesis::GraspCandidate;
 use jumble_types::GraspStatus;
 use jumble_types::belief::PatchRecord;
-use jumble_types::messages::HistoryEntry;
+use jumble_types::messages::{Grasp, HistoryEntry};
 
 /// Whether the arm executed the grasp of `entry` (it succeeded or failed); a refused or
 /// timed-out command moved nothing.
@@ -28,27 +28,32 @@ pub fn patch_borders(patches: &[PatchRecord]) -> Vec<PatchBorder> {
         .collect()
 }
 
+/// A grasp as it was commanded, as the grasp model's candidate: the contacts are rebuilt from
+/// the centre, yaw and width, at the finger-tip height.
+pub fn candidate_of(g: &Grasp) -> GraspCandidate {
+    let (c, s) = (g.yaw.cos(), g.yaw.sin());
+    let h = g.width / 2.0;
+    GraspCandidate {
+        centre: g.centre,
+        yaw: g.yaw,
+        width: g.width,
+        contacts: [
+            [g.centre[0] - c * h, g.centre[1] - s * h, g.grasp_z],
+            [g.centre[0] + c * h, g.centre[1] + s * h, g.grasp_z],
+        ],
+        grasp_height: g.grasp_z,
+        hypothesis_top_z: g.centre[2].max(g.grasp_z),
+    }
+}
+
 /// The executed grasps (successes and failures; refused or timed-out commands moved nothing
-/// and say nothing about a hypothesis) as the grasp model's history. The contacts are rebuilt
-/// from the centre, yaw and width that were executed.
+/// and say nothing about a hypothesis) as the grasp model's history ([`candidate_of`] the
+/// executed grasps).
 pub fn history_from_entries(entries: &[HistoryEntry], tolerance: &HistoryConfig) -> GraspHistory {
     let mut history = GraspHistory::new();
     for e in entries.iter().filter(|e| is_executed(e)) {
         let succeeded = e.status == GraspStatus::Success as u8;
-        let g = e.grasp;
-        let (c, s) = (g.yaw.cos(), g.yaw.sin());
-        let h = g.width / 2.0;
-        let candidate = GraspCandidate {
-            centre: g.centre,
-            yaw: g.yaw,
-            width: g.width,
-            contacts: [
-                [g.centre[0] - c * h, g.centre[1] - s * h, g.grasp_z],
-                [g.centre[0] + c * h, g.centre[1] + s * h, g.grasp_z],
-            ],
-            grasp_height: g.grasp_z,
-            hypothesis_top_z: g.centre[2].max(g.grasp_z),
-        };
+        let candidate = candidate_of(&e.grasp);
         history.record(
             GraspRecord {
                 grasp: candidate,
