@@ -140,6 +140,7 @@ pub fn hardware(args: StatefulArgs) -> CliResult {
             deployment,
             sim: config.sim,
             catalogue,
+            grasp: config.planner.grasp,
             run_dir: args.run_dir,
         })
     })

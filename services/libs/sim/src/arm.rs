@@ -83,6 +83,9 @@ pub enum GraspFailure {
     TooThin { object: InstanceLabel },
     /// Clamped, but the object slipped (the success draw failed).
     Slipped { object: InstanceLabel },
+    /// The object is wider along the closing direction than the fingers opened (the model
+    /// world's arm; the physics arm finds this as a finger landing on the object).
+    DoesNotFit { object: InstanceLabel },
 }
 
 /// What the simulated arm did with a grasp: lifted the object, tried and failed (why), or
@@ -123,7 +126,12 @@ pub struct GraspResult {
 }
 
 impl GraspResult {
-    fn unmoved(effect: GraspEffect, closing_width: f32, success_probability: f32) -> GraspResult {
+    /// A result that moved nothing.
+    pub fn unmoved(
+        effect: GraspEffect,
+        closing_width: f32,
+        success_probability: f32,
+    ) -> GraspResult {
         GraspResult {
             effect,
             moved_object: None,
@@ -681,7 +689,9 @@ impl World {
         held.is_ok_and(|(object, _)| object == target)
     }
 
-    fn check_grasp(&self, request: &GraspRequest) -> Result<(), GraspRejection> {
+    /// The arm's own check of a request before anything moves: finite, inside the workspace,
+    /// an opening the gripper can make.
+    pub fn check_grasp(&self, request: &GraspRequest) -> Result<(), GraspRejection> {
         let finite = request.centre.iter().all(|v| v.is_finite())
             && request.yaw.is_finite()
             && request.opening.is_finite()

@@ -16,6 +16,11 @@ pub struct SimConfig {
     /// the choice existed read (and hash) the same.
     #[serde(skip_serializing_if = "CatalogueChoice::is_bricks")]
     pub catalogue: CatalogueChoice,
+    /// What decides a grasp's outcome: the physics arm (the default) or the planner's own grasp
+    /// model on the ground-truth composition ([`WorldKind::Model`]). Left out of a written
+    /// config when it is physics, as the catalogue is.
+    #[serde(skip_serializing_if = "WorldKind::is_physics")]
+    pub world: WorldKind,
     pub camera: CameraConfig,
     pub noise: NoiseConfig,
     /// The region the arm may act in and where scenes must end up (world frame, metres, z up,
@@ -27,6 +32,34 @@ pub struct SimConfig {
     pub arm: ArmConfig,
     pub success: SuccessModel,
     pub episode: EpisodeConfig,
+}
+
+/// The world grasps act on (`[sim] world`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WorldKind {
+    /// The physics arm: fingers descend, push light neighbours aside and clamp; a held object
+    /// slips with the simulator's own success model; the pile settles after every grasp.
+    #[default]
+    Physics,
+    /// The paper's simulated search (Fig. 15: "simulated dynamics and observation
+    /// probabilities"): the planner's grasp model decides every grasp, evaluated on the
+    /// ground-truth composition of the frame the arm sees, and nothing moves but the lifted
+    /// object. Planning quality and the model's mismatch with physics can then be told apart.
+    Model,
+}
+
+impl WorldKind {
+    pub fn is_physics(&self) -> bool {
+        *self == WorldKind::Physics
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            WorldKind::Physics => "physics",
+            WorldKind::Model => "model",
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

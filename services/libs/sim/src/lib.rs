@@ -38,11 +38,11 @@ pub use camera::{Camera, Frame, ObjectVisibility, RenderStats};
 pub use catalogue::{Catalogue, CatalogueChoice, Colour, ObjectKind, Part, Redness};
 pub use config::{
     ArmConfig, CameraConfig, EpisodeConfig, NoiseConfig, PhysicsConfig, SceneConfig, SimConfig,
-    SuccessModel, TableConfig, WorkspaceConfig,
+    SuccessModel, TableConfig, WorkspaceConfig, WorldKind,
 };
 pub use snapshot::{ObjectPose, ObjectState, SnapshotObject, WorldSnapshot};
 pub use task::{Episode, reward};
-pub use world::{Scene, SceneReport, SettleOutcome, World};
+pub use world::{REVEAL_MIN_GAIN, Scene, SceneReport, SettleOutcome, World};
 
 /// Errors of the simulated world; each names what is wrong and where.
 #[derive(Debug, thiserror::Error)]

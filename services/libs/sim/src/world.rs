@@ -35,6 +35,9 @@ const SPAWN_TRIES: usize = 64;
 /// Objects are spawned in waves of this many, with the pile falling between waves, so that no
 /// two objects ever start interpenetrating.
 const WAVE_SIZE: usize = 4;
+/// How much less of a red object a move must leave hidden (a share of its image) to count as
+/// revealing it ([`World::red_objects_revealed`]).
+pub const REVEAL_MIN_GAIN: f32 = 0.10;
 /// Visibility classes reported for a scene.
 const FULLY_OCCLUDED: f32 = 0.99;
 const PARTLY_OCCLUDED: f32 = 0.1;
@@ -772,13 +775,50 @@ impl World {
     pub fn red_objects_on_table(&self) -> usize {
         self.objects
             .iter()
-            .filter(|o| o.location == Location::OnTable)
-            .filter(|o| {
-                self.catalogue
-                    .get(o.kind as usize)
-                    .is_some_and(|k| k.redness() == Redness::FullyRed)
+            .filter(|o| o.location == Location::OnTable && self.is_fully_red(o.kind))
+            .count()
+    }
+
+    fn is_fully_red(&self, kind: u32) -> bool {
+        self.catalogue
+            .get(kind as usize)
+            .is_some_and(|k| k.redness() == Redness::FullyRed)
+    }
+
+    /// Whether object `id` is fully red (`false` for an unknown id).
+    pub fn object_is_fully_red(&self, id: InstanceLabel) -> bool {
+        self.objects
+            .iter()
+            .any(|o| o.id == id && self.is_fully_red(o.kind))
+    }
+
+    /// The fully red objects on the table that are at least [`REVEAL_MIN_GAIN`] less occluded
+    /// now than in `before` (the `visibility` of an earlier [`SceneReport`]): what a move since
+    /// then revealed. An object that was not in `before` counts as fully occluded then.
+    pub fn red_objects_revealed(&self, before: &[ObjectVisibility]) -> usize {
+        self.report
+            .visibility
+            .iter()
+            .filter(|now| self.object_is_fully_red(now.id))
+            .filter(|now| {
+                let was = before
+                    .iter()
+                    .find(|v| v.id == now.id)
+                    .map_or(1.0, ObjectVisibility::occlusion);
+                was - now.occlusion() >= REVEAL_MIN_GAIN
             })
             .count()
+    }
+
+    /// Lift object `id` off the table to `location` and let nothing else move: the model
+    /// world's success, where the model has no pile dynamics (what rested on the object stays
+    /// where it was). `false` when the object is not on the table.
+    pub fn lift_without_dynamics(&mut self, id: InstanceLabel, location: Location) -> bool {
+        let on_table = self
+            .objects
+            .iter()
+            .any(|o| o.id == id && o.location == Location::OnTable);
+        on_table && self.move_off_table(id, location, 0).is_some()
     }
 }
 
@@ -919,5 +959,39 @@ mod tests {
         assert!(outcome.asleep && outcome.steps > 0, "{outcome:?}");
         let z = world.object_states()[0].pose.position[2];
         assert!((z - 0.0096).abs() < 1e-3, "resting height {z}");
+    }
+
+    #[test]
+    fn lifting_an_occluder_reveals_the_red_brick_under_it() {
+        let config = SimConfig::default();
+        let cat = Catalogue::embedded().unwrap();
+        let brick = |id: u16, name: &str, z: f32| {
+            let kind = cat.find(name).unwrap();
+            let hz = cat.get(kind).unwrap().half_extents()[2];
+            ObjectState {
+                id,
+                kind: kind as u32,
+                pose: ObjectPose {
+                    position: [0.0, 0.0, z + hz],
+                    rotation: [0.0, 0.0, 0.0, 1.0],
+                },
+                location: Location::OnTable,
+            }
+        };
+        let red = brick(1, "duplo_2x4/red", 0.0);
+        let top = 2.0 * cat.get(red.kind as usize).unwrap().half_extents()[2];
+        let blue = brick(2, "duplo_2x4/blue", top);
+        let mut world = World::from_states(&config, &cat, Task::Search, &[red, blue]).unwrap();
+        let before = world.scene_report().visibility.clone();
+        assert!(world.object_is_fully_red(1) && !world.object_is_fully_red(2));
+        assert_eq!(world.red_objects_revealed(&before), 0, "nothing moved yet");
+        assert!(world.lift_without_dynamics(2, Location::Away));
+        assert_eq!(world.red_objects_revealed(&before), 1);
+        assert!(
+            !world.lift_without_dynamics(2, Location::Away),
+            "already off the table"
+        );
+        // Nothing else moved: the red brick is where it was.
+        assert_eq!(world.object_states()[0], red);
     }
 }

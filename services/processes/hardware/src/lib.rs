@@ -9,11 +9,16 @@
 //! with the same pile, and a command id it already executed is answered from its record instead
 //! of being executed twice.
 
+mod model_arm;
+
+pub use model_arm::ModelArm;
+
 use anyhow::Context;
+use jumble_grasp::GraspModelConfig;
 use jumble_ipc::{self as ipc, IpcContext, Output, Process};
 use jumble_sim::{
     Catalogue, GraspEffect, GraspFailure, GraspRejection, GraspRequest, ObjectState, Scene,
-    SimConfig, World,
+    SimConfig, World, WorldKind,
 };
 use jumble_types::messages::{
     EpisodeReply, EpisodeRequest, GraspCommand, GraspOutcome, WIRE_VERSION, WorldHeader,
@@ -33,6 +38,9 @@ pub struct HardwareArgs {
     pub deployment: Deployment,
     pub sim: SimConfig,
     pub catalogue: Catalogue,
+    /// The planner's grasp model: the model world's arm (`[sim] world = "model"`) decides
+    /// grasps with it.
+    pub grasp: GraspModelConfig,
     pub run_dir: PathBuf,
 }
 
@@ -55,6 +63,11 @@ struct PersistedOutcome {
     closing_width: f32,
     moved_object: u32,
     reward: f32,
+    /// Fully red objects this grasp revealed (ground truth, [`World::red_objects_revealed`]):
+    /// a non-red object was lifted and a red one became visible. Absent in state files written
+    /// before it was recorded.
+    #[serde(default)]
+    revealed_red: u32,
 }
 
 /// The arm's own re-check of a command, independent of what control checked: finite numbers,
@@ -98,6 +111,9 @@ fn describe_failure(f: &GraspFailure) -> String {
         }
         GraspFailure::TooThin { object } => format!("object {object} too thin to hold"),
         GraspFailure::Slipped { object } => format!("object {object} slipped"),
+        GraspFailure::DoesNotFit { object } => {
+            format!("object {object} is wider than the opening")
+        }
     }
 }
 
@@ -117,6 +133,8 @@ fn describe_rejection(r: &GraspRejection) -> String {
 
 struct SimArm {
     sim: SimConfig,
+    /// `Some` in the model world: grasps are decided by the grasp model, not by physics.
+    model_arm: Option<ModelArm>,
     catalogue: Catalogue,
     state_path: PathBuf,
     world: Option<World>,
@@ -124,10 +142,22 @@ struct SimArm {
 }
 
 impl SimArm {
-    fn load(sim: SimConfig, catalogue: Catalogue, run_dir: &Path) -> anyhow::Result<Self> {
+    fn load(
+        sim: SimConfig,
+        catalogue: Catalogue,
+        grasp: GraspModelConfig,
+        run_dir: &Path,
+    ) -> anyhow::Result<Self> {
         let state_path = run_dir.join("world_state.json");
+        let model_arm = match sim.world {
+            WorldKind::Physics => None,
+            WorldKind::Model => {
+                Some(ModelArm::new(grasp).context("the model world's grasp model")?)
+            }
+        };
         let mut arm = SimArm {
             sim,
+            model_arm,
             catalogue,
             state_path,
             world: None,
@@ -248,7 +278,15 @@ impl SimArm {
             p.seed,
             u64::from(p.step),
         ]));
-        let result = world.execute_grasp(&request, &mut rng);
+        let before = world.scene_report().visibility.clone();
+        let result = match &self.model_arm {
+            Some(model) => model.execute(world, &command.grasp, &request, &mut rng),
+            None => world.execute_grasp(&request, &mut rng),
+        };
+        let revealed_red = match result.moved_object {
+            Some(id) if !world.object_is_fully_red(id) => world.red_objects_revealed(&before),
+            _ => 0,
+        } as u32;
         outcome.closing_width = result.closing_width;
         outcome.status = result.effect.status() as u8;
         match result.effect {
@@ -283,6 +321,7 @@ impl SimArm {
                 closing_width: outcome.closing_width,
                 moved_object: outcome.moved_object,
                 reward: outcome.reward,
+                revealed_red,
             },
         );
         self.persist()?;
@@ -337,11 +376,12 @@ pub fn run(args: HardwareArgs) -> anyhow::Result<()> {
         deployment: d,
         sim,
         catalogue,
+        grasp,
         run_dir,
     } = args;
     std::fs::create_dir_all(&run_dir)
         .with_context(|| format!("create run dir {}", run_dir.display()))?;
-    let mut arm = SimArm::load(sim, catalogue, &run_dir)?;
+    let mut arm = SimArm::load(sim, catalogue, grasp, &run_dir)?;
     let mut process = Process::open(&d, "hardware")?;
     let node = &process.node;
     let grasps = ipc::grasp(node, &d)?
@@ -487,7 +527,13 @@ mod tests {
     fn a_command_outside_the_workspace_never_moves_the_world() {
         let dir = tempfile::tempdir().expect("tempdir");
         let catalogue = Catalogue::embedded().expect("catalogue");
-        let mut arm = SimArm::load(SimConfig::default(), catalogue, dir.path()).expect("arm");
+        let mut arm = SimArm::load(
+            SimConfig::default(),
+            catalogue,
+            GraspModelConfig::default(),
+            dir.path(),
+        )
+        .expect("arm");
         start_episode(&mut arm);
         let before = arm.world.as_ref().expect("world").object_states();
         let out = arm
@@ -501,8 +547,13 @@ mod tests {
     fn the_world_survives_a_restart_and_commands_are_not_executed_twice() {
         let dir = tempfile::tempdir().expect("tempdir");
         let catalogue = Catalogue::embedded().expect("catalogue");
-        let mut arm =
-            SimArm::load(SimConfig::default(), catalogue.clone(), dir.path()).expect("arm");
+        let mut arm = SimArm::load(
+            SimConfig::default(),
+            catalogue.clone(),
+            GraspModelConfig::default(),
+            dir.path(),
+        )
+        .expect("arm");
         start_episode(&mut arm);
         let target = arm.world.as_ref().expect("world").object_states()[0]
             .pose
@@ -511,8 +562,13 @@ mod tests {
             .execute(&command([target[0], target[1], 0.01], 0.04))
             .expect("execute");
         let states = arm.world.as_ref().expect("world").object_states();
-        let mut restarted =
-            SimArm::load(SimConfig::default(), catalogue, dir.path()).expect("restart");
+        let mut restarted = SimArm::load(
+            SimConfig::default(),
+            catalogue,
+            GraspModelConfig::default(),
+            dir.path(),
+        )
+        .expect("restart");
         assert_eq!(
             restarted
                 .world
