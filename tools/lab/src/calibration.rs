@@ -5,10 +5,11 @@
 //! `tasks[i % tasks.len()]`; the last `holdout_fraction` of the scenes are held out. The fit
 //! ([`crate::logistic`]) is the grasp model's own form: success = quality x
 //! logistic(intercept + slope * occlusion + width terms + quality term), over grasps the planner's
-//! blocked-way check lets through and the gripper can make (wider than the minimum width);
-//! the report scores each model's `GraspModel::success_of` on the held-out grasps that are
-//! not blocked (the ones the planner chooses among; a grasp narrower than the minimum is in
-//! them and gets 0 from the fitted model).
+//! model does not refuse (blocked-way check, a target that fits between the open fingers) and
+//! the gripper can make (wider than the minimum width); the report scores each model's
+//! `GraspModel::success_of` on the held-out grasps it does not refuse (the ones the planner
+//! chooses among; a grasp narrower than the minimum is in them and gets 0 from the fitted
+//! model).
 
 use std::collections::BTreeMap;
 use std::ops::Range;
@@ -192,6 +193,10 @@ pub struct DatasetCounts {
     /// of them the arm lifted anyway.
     pub blocked: usize,
     pub blocked_lifted: usize,
+    /// Grasps not blocked whose target does not fit between the open fingers (every model
+    /// predicts 0), and how many of them the arm lifted anyway.
+    pub unfit: usize,
+    pub unfit_lifted: usize,
     /// Grasps narrower than the minimum width, and how many the arm lifted.
     pub narrow: usize,
     pub narrow_lifted: usize,
@@ -255,7 +260,7 @@ pub fn fit_and_score(
         samples.iter().partition(|s| s.scene_seed < holdout_start);
     let examples: Vec<Example> = train
         .iter()
-        .filter(|s| !s.blocked && s.width >= opts.min_width)
+        .filter(|s| !s.refused_by_the_model() && s.width >= opts.min_width)
         .map(|s| Example {
             x: opts.features(s),
             q: f64::from(s.quality.clamp(1e-3, 1.0)),
@@ -308,6 +313,9 @@ pub fn fit_and_score(
         if s.blocked {
             counts.blocked += 1;
             counts.blocked_lifted += usize::from(s.succeeded);
+        } else if !s.fits {
+            counts.unfit += 1;
+            counts.unfit_lifted += usize::from(s.succeeded);
         }
         if s.width < opts.min_width {
             counts.narrow += 1;
@@ -326,7 +334,8 @@ pub fn fit_and_score(
     })
 }
 
-/// One model's predictions on the grasps that are not blocked, scored.
+/// One model's predictions on the grasps it does not refuse (blocked, or a target that does not
+/// fit), scored.
 fn score(
     name: &str,
     config: GraspModelConfig,
@@ -340,7 +349,7 @@ fn score(
     let part = |samples: &[&GraspSample]| {
         let (p, y): (Vec<f64>, Vec<bool>) = samples
             .iter()
-            .filter(|s| !s.blocked)
+            .filter(|s| !s.refused_by_the_model())
             .map(|s| {
                 let p = model.success_of(s.quality, s.occlusion, s.width);
                 (f64::from(p), s.succeeded)
@@ -433,6 +442,7 @@ mod tests {
             grasp_height: 0.01,
             hypothesis_probability: 1.0,
             blocked: false,
+            fits: true,
             outcome: if succeeded { "lifted" } else { "slipped" }.into(),
             succeeded,
             arm_probability: 0.0,

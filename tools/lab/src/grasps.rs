@@ -91,11 +91,27 @@ pub struct GraspSample {
     pub hypothesis_probability: f64,
     /// The planner's blocked-way check says another hypothesis is in the fingers' way.
     pub blocked: bool,
+    /// The target fits between the fingers opened for the grasp (`GraspModel::fits`); absent,
+    /// true, in datasets collected before the model checked it.
+    #[serde(default = "fits_by_default")]
+    pub fits: bool,
     /// What the arm did: "lifted" or the failure's name.
     pub outcome: String,
     pub succeeded: bool,
     /// The arm's slip-draw probability (0 when the grasp failed before the draw).
     pub arm_probability: f32,
+}
+
+fn fits_by_default() -> bool {
+    true
+}
+
+impl GraspSample {
+    /// Whether the planner's model gives the grasp success 0 before its probability: its way
+    /// is blocked, or its target does not fit between the fingers.
+    pub fn refused_by_the_model(&self) -> bool {
+        self.blocked || !self.fits
+    }
 }
 
 /// The arm's outcome by name: "lifted", "refused", or the failure's serde name (so a failure
@@ -264,6 +280,7 @@ impl GraspCollector {
                     grasp_height: candidate.grasp_height - table_z,
                     hypothesis_probability: distinct.prob[a],
                     blocked,
+                    fits: self.model.fits(candidate, target),
                     outcome: String::new(),
                     succeeded: false,
                     arm_probability: 0.0,

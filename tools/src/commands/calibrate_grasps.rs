@@ -178,7 +178,7 @@ fn write_outputs(dir: &Path, samples: &[GraspSample], report: &CalibrationReport
 fn print_text(report: &CalibrationReport, out: &Path) {
     let c = &report.counts;
     println!(
-        "{} scenes from seed {} ({} held out): {} grasps ({} fit, {} held out); {} blocked ({} lifted), {} narrower than the minimum ({} lifted)",
+        "{} scenes from seed {} ({} held out): {} grasps ({} fit, {} held out); {} blocked ({} lifted), {} with a target wider than the open fingers ({} lifted), {} narrower than the minimum ({} lifted)",
         report.scenes,
         report.seed,
         report.held_out_scenes,
@@ -187,6 +187,8 @@ fn print_text(report: &CalibrationReport, out: &Path) {
         c.held_out,
         c.blocked,
         c.blocked_lifted,
+        c.unfit,
+        c.unfit_lifted,
         c.narrow,
         c.narrow_lifted
     );
@@ -216,7 +218,7 @@ fn print_text(report: &CalibrationReport, out: &Path) {
         );
     }
     println!(
-        "(held-out grasps that are not blocked; files in {})",
+        "(held-out grasps the model does not refuse; files in {})",
         out.display()
     );
 }
@@ -352,6 +354,7 @@ mod tests {
                 grasp_height: 0.01,
                 hypothesis_probability: 1.0,
                 blocked: false,
+                fits: true,
                 outcome: String::new(),
                 succeeded: i % 3 != 0 && i % 17 > 3,
                 arm_probability: 0.0,

@@ -1285,6 +1285,51 @@ mod tests {
         }
     }
 
+    /// Fig. 19: a red patch beside a large blue part. In half the belief the red patch is a
+    /// red brick of its own; in the other half it is part of the blue object, which does not
+    /// look red. Boxing the red patch now risks the penalty; the POMDP policies first move the
+    /// blue part (or the object it belongs to) aside, which is free and tells which holds.
+    #[test]
+    fn the_pomdp_policies_move_the_blue_part_aside_when_the_red_patch_may_belong_to_it() {
+        let red_patch = SyntheticBox {
+            centre: [-0.016, 0.0],
+            bottom_z: 0.0,
+            yaw: 0.0,
+            size: [0.032, 0.028, 0.0192],
+        };
+        let blue_part = SyntheticBox {
+            centre: [0.032, 0.0],
+            bottom_z: 0.0,
+            yaw: 0.0,
+            size: [0.064, 0.032, 0.0192],
+        };
+        let particles = [(0.5, vec![0, 1]), (0.5, vec![0, 0])];
+        let go = |policy| {
+            decide(
+                policy,
+                Task::Search,
+                &[red_patch, blue_part],
+                &[true, false],
+                &particles,
+            )
+        };
+        // Greedy on the belief, the red patch is worth boxing now (0.5 of +1 against 0.5 of a
+        // half-quality grasp of a non-red object).
+        let mu = go(PolicyKind::MaximumUtility);
+        assert_eq!(mu.destination, Destination::RedBox, "{}", mu.reason);
+        assert!(mu.grasp.centre[0] < 0.0, "{}", mu.reason);
+        for policy in POMDP_POLICIES {
+            let d = go(policy);
+            assert_eq!(d.kind, ACTION_GRASP, "{policy:?}: {}", d.reason);
+            assert_eq!(d.destination, Destination::Away, "{policy:?}: {}", d.reason);
+            assert!(
+                d.grasp.centre[0] > 0.0,
+                "{policy:?} moved the red patch, not the blue part: {}",
+                d.reason
+            );
+        }
+    }
+
     #[test]
     fn without_time_for_the_solver_the_pomdp_policy_answers_greedily() {
         let boxes = [brick(-0.05), brick(0.05)];

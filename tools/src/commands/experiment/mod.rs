@@ -15,7 +15,7 @@ mod plots;
 mod report;
 mod results;
 
-use crate::commands::run::{PerceptionArg, PolicyArg, refuse_training_scenes};
+use crate::commands::run::{PerceptionArg, PolicyArg, WorldArg, refuse_training_scenes};
 use crate::config::{JumbleConfig, TaskArg};
 use crate::error::{BadInput, CliError, CliResult};
 use jumble_types::messages::PolicyKind;
@@ -59,6 +59,9 @@ pub struct PlayArgs {
     pub out: Option<PathBuf>,
     #[arg(long, value_enum, default_value = "learned")]
     pub perception: PerceptionArg,
+    /// What decides a grasp's outcome (`[sim] world`; the configuration's when absent).
+    #[arg(long, value_enum)]
+    pub world: Option<WorldArg>,
     /// Configuration file (TOML); the built-in defaults when absent.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -114,6 +117,9 @@ impl Experiment {
         base.experiment.episodes = scenes;
         base.experiment.frames = false;
         base.sampler.perception = args.perception.into();
+        if let Some(world) = args.world {
+            base.sim.world = world.into();
+        }
         // The method's settings are set per system; pin them here so that the hash of the
         // configuration does not depend on what the file said of them.
         base.planner.policy = PolicyKind::BestSegmentation;
@@ -155,6 +161,7 @@ impl Experiment {
             command: std::env::args().collect(),
             task: self.base.experiment.task.name().into(),
             perception: self.base.sampler.perception.name().into(),
+            world: self.base.sim.world.name().into(),
             methods: self.methods.iter().map(|m| m.name().to_string()).collect(),
             scenes: self.scenes,
             seed: self.seed,

@@ -92,6 +92,10 @@ pub struct Manifest {
     pub command: Vec<String>,
     pub task: String,
     pub perception: String,
+    /// What decided the grasps: `physics` or `model` (`[sim] world`); absent, physics, in
+    /// manifests written before the model world existed.
+    #[serde(default = "physics_world")]
+    pub world: String,
     pub methods: Vec<String>,
     pub scenes: u32,
     pub seed: u64,
@@ -103,6 +107,10 @@ pub struct Manifest {
     pub models: BTreeMap<String, Pinned>,
     /// The commit the binary was built from.
     pub git_revision: String,
+}
+
+fn physics_world() -> String {
+    jumble_sim::WorldKind::Physics.name().into()
 }
 
 pub const MANIFEST_FORMAT: &str = "jumble-experiment";
@@ -127,6 +135,9 @@ impl Manifest {
         }
         if self.perception != other.perception {
             return differs("the perception", &self.perception, &other.perception);
+        }
+        if self.world != other.world {
+            return differs("the world", &self.world, &other.world);
         }
         if self.seed != other.seed {
             return differs("the seed", &self.seed, &other.seed);
@@ -218,6 +229,7 @@ mod tests {
             command: vec!["jumble".into(), "experiment".into()],
             task: "clearing".into(),
             perception: "learned".into(),
+            world: "physics".into(),
             methods: vec!["pomdp".into()],
             scenes: 10,
             seed: 3,

@@ -138,6 +138,9 @@ struct MethodFacts {
     success_rate: Option<f64>,
     moved_aside: f64,
     wrong_boxed: f64,
+    /// Over the episodes where it was measured: grasps that lifted a non-red object and
+    /// revealed a fully red one (the paper's "occluders removed to reveal a red object").
+    revealed_red: Option<u32>,
     stop_reasons: BTreeMap<String, usize>,
     /// Of the episodes whose end was measured, the share the planner stopped while the arm
     /// could still lift an object, and how many were measured.
@@ -219,6 +222,10 @@ fn method_facts(merged: &Merged, method: &str) -> MethodFacts {
         success_rate: (grasps > 0).then(|| f64::from(succeeded) / f64::from(grasps)),
         moved_aside: mean(lines.iter().map(|l| f64::from(l.moved_aside))),
         wrong_boxed: mean(lines.iter().map(|l| f64::from(l.wrong_boxed))),
+        revealed_red: lines
+            .iter()
+            .filter_map(|l| l.revealed_red)
+            .reduce(|a, b| a + b),
         stop_reasons,
         stopped_early,
         restarts: lines.iter().map(|l| l.restarts).sum(),
@@ -285,10 +292,14 @@ impl Report {
 
     fn title(merged: &Merged) -> String {
         let m = &merged.manifests[0];
-        format!("{}, {} perception", m.task, m.perception)
+        let world = match m.world.as_str() {
+            "physics" => String::new(),
+            other => format!(", {other} world"),
+        };
+        format!("{}, {} perception{world}", m.task, m.perception)
     }
 
-    /// The plots, titled with `title` (the task and perception).
+    /// The plots, titled with `title` (the task, perception and world).
     pub fn draw(&self, out: &Path, title: &str) -> anyhow::Result<()> {
         let bars: Vec<Bar> = self
             .facts
@@ -329,6 +340,7 @@ impl Report {
                     "grasp_success_rate": f.success_rate,
                     "moved_aside": f.moved_aside,
                     "wrong_boxed": f.wrong_boxed,
+                    "revealed_red": f.revealed_red,
                     "stop_reasons": f.stop_reasons,
                     "stopped_early": f.stopped_early.map(|(share, measured)| json!({"share": share, "measured": measured})),
                     "restarts": f.restarts,
@@ -344,6 +356,7 @@ impl Report {
             "experiment": {
                 "task": merged.manifests[0].task,
                 "perception": merged.manifests[0].perception,
+                "world": merged.manifests[0].world,
                 "seed": merged.manifests[0].seed,
                 "git_revision": merged.manifests[0].git_revision,
                 "config_sha256": merged.manifests[0].config.sha256,
@@ -419,14 +432,14 @@ impl Report {
         let _ = writeln!(md, "## Reward per method\n");
         let _ = writeln!(
             md,
-            "| method | n | mean | 95 % CI | median | grasp success | moves | moved aside | wrong box | stopped early | wall (s) |"
+            "| method | n | mean | 95 % CI | median | grasp success | moves | moved aside | wrong box | revealed red | stopped early | wall (s) |"
         );
-        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|");
         for f in &self.facts {
             let s = &f.summary;
             let _ = writeln!(
                 md,
-                "| {} | {} | {:.3} | [{:.3}, {:.3}] | {} | {} | {:.2} | {:.2} | {:.2} | {} | {:.0} |",
+                "| {} | {} | {:.3} | [{:.3}, {:.3}] | {} | {} | {:.2} | {:.2} | {:.2} | {} | {} | {:.0} |",
                 f.method,
                 s.n,
                 s.mean,
@@ -438,6 +451,7 @@ impl Report {
                 f.moves,
                 f.moved_aside,
                 f.wrong_boxed,
+                f.revealed_red.map_or("-".into(), |n| n.to_string()),
                 f.stopped_early
                     .map_or("-".into(), |(share, _)| format!("{:.0} %", share * 100.0)),
                 f.wall_s
@@ -448,7 +462,11 @@ impl Report {
             "\n*Stopped early*: the planner stopped while the simulated arm could still have \
              lifted an object from the table (ground truth: some top-down grasp of the arm on \
              it, tried on the world as it was at the stop), as a share of the episodes where \
-             that was measured."
+             that was measured. *Revealed red*: over all episodes, the grasps that lifted a \
+             non-red object and left a fully red one at least {:.0} % of its image less hidden \
+             (ground truth; the paper's \"occluders removed to reveal a red object\"). *Moved \
+             aside* and *wrong box* are per episode.",
+            jumble_sim::REVEAL_MIN_GAIN * 100.0
         );
         let _ = writeln!(
             md,

@@ -52,6 +52,11 @@ pub struct ResultLine {
     /// world's state could not be read.
     #[serde(default)]
     pub liftable_at_stop: Option<u32>,
+    /// Grasps that lifted a non-red object and so revealed a fully red one (ground truth: the
+    /// red object is at least `jumble_sim::REVEAL_MIN_GAIN` of its image less hidden); absent
+    /// in results written before it was measured.
+    #[serde(default)]
+    pub revealed_red: Option<u32>,
     /// Each stage's p50/p99 over the episode's steps.
     pub latency_ms: BTreeMap<String, Quantiles>,
     pub grasp_to_grasp_ms: Option<Quantiles>,
@@ -94,7 +99,8 @@ impl ResultLine {
             moved_aside: 0,
             wrong_boxed: 0,
             stop_reason: facts.stop_reason,
-            liftable_at_stop: episode.liftable_at_end,
+            liftable_at_stop: episode.truth_at_end.map(|t| t.liftable),
+            revealed_red: episode.truth_at_end.map(|t| t.revealed_red),
             latency_ms: summary
                 .stages
                 .iter()
@@ -270,6 +276,7 @@ pub(crate) mod tests {
             wrong_boxed: 0,
             stop_reason: "move limit".into(),
             liftable_at_stop: None,
+            revealed_red: None,
             latency_ms: BTreeMap::new(),
             grasp_to_grasp_ms: None,
             stage_sum_ms: None,
@@ -291,7 +298,10 @@ pub(crate) mod tests {
             reward: 0.0,
             steps: 5,
             end: "done".into(),
-            liftable_at_end: Some(2),
+            truth_at_end: Some(crate::commands::run::episode::TruthAtEnd {
+                liftable: 2,
+                revealed_red: 1,
+            }),
             lines: vec![
                 step("success", "red_box", 1.0),
                 step("success", "red_box", -1.0),
@@ -314,6 +324,10 @@ pub(crate) mod tests {
         assert_eq!(line.method, "pomdp");
         assert_eq!((line.moves, line.grasps, line.grasps_succeeded), (5, 4, 3));
         assert_eq!((line.moved_aside, line.wrong_boxed), (1, 1));
+        assert_eq!(
+            (line.liftable_at_stop, line.revealed_red),
+            (Some(2), Some(1))
+        );
         assert_eq!(line.steps.len(), 5);
         assert_eq!(line.latency_ms["planner.total"].p50, 5.0);
     }

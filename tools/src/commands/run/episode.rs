@@ -29,10 +29,9 @@ pub struct EpisodeResult {
     pub steps: u32,
     /// `done`, `timeout` or `interrupted`.
     pub end: String,
-    /// At the end, the objects on the table that some top-down grasp of the simulated arm
-    /// could lift (the ground truth of [`jumble_sim::World::liftable_objects`]); `None` when
-    /// the simulated world's state could not be read.
-    pub liftable_at_end: Option<u32>,
+    /// The simulator's ground truth at the end; `None` when the simulated world's state could
+    /// not be read.
+    pub truth_at_end: Option<TruthAtEnd>,
     /// The episode's lines of steps.jsonl.
     pub lines: Vec<serde_json::Value>,
 }
@@ -77,18 +76,35 @@ fn progress_bar(episodes: u32) -> indicatif::ProgressBar {
     progress
 }
 
-/// The objects some top-down grasp of the simulated arm could lift in the world state file at
-/// `path` (the hardware process's `world_state.json`), which must be of episode `e`.
-pub fn liftable_in(
+/// The simulator's ground truth at the end of an episode.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TruthAtEnd {
+    /// Objects on the table that some top-down grasp of the simulated arm could lift.
+    pub liftable: u32,
+    /// Grasps that lifted a non-red object and so revealed a fully red one
+    /// ([`jumble_sim::World::red_objects_revealed`]).
+    pub revealed_red: u32,
+}
+
+/// The ground truth at the end of episode `e` from the world state file at `path` (the
+/// hardware process's `world_state.json`), which must be of that episode.
+pub fn truth_in(
     path: &std::path::Path,
     e: u32,
     sim: &jumble_sim::SimConfig,
-) -> anyhow::Result<u32> {
+) -> anyhow::Result<TruthAtEnd> {
     #[derive(serde::Deserialize)]
     struct Persisted {
         episode: u32,
         task: jumble_types::Task,
         states: Vec<jumble_sim::ObjectState>,
+        #[serde(default)]
+        executed: BTreeMap<u64, Executed>,
+    }
+    #[derive(serde::Deserialize)]
+    struct Executed {
+        #[serde(default)]
+        revealed_red: u32,
     }
     let text = std::fs::read_to_string(path)?;
     let persisted: Persisted = serde_json::from_str(&text)?;
@@ -99,7 +115,10 @@ pub fn liftable_in(
     );
     let catalogue = sim.catalogue.load()?;
     let world = jumble_sim::World::from_states(sim, &catalogue, persisted.task, &persisted.states)?;
-    Ok(world.liftable_objects().len() as u32)
+    Ok(TruthAtEnd {
+        liftable: world.liftable_objects().len() as u32,
+        revealed_red: persisted.executed.values().map(|x| x.revealed_red).sum(),
+    })
 }
 
 /// The services the driver talks to.
@@ -337,20 +356,19 @@ impl<'a> Driver<'a> {
             reward: tally.reward,
             steps: tally.written as u32,
             end: end.into(),
-            liftable_at_end: self.liftable_at_end(e),
+            truth_at_end: self.truth_at_end(e),
             lines: tally.lines,
         })
     }
 
-    /// How many objects the simulated arm could still lift in episode `e`'s world as the
-    /// hardware process last persisted it (after every step, before the episode's end is
-    /// announced); `None`, with a warning, when that state is missing, of another episode or
-    /// unreadable.
-    fn liftable_at_end(&self, e: u32) -> Option<u32> {
+    /// The ground truth of episode `e`'s world as the hardware process last persisted it
+    /// (after every step, before the episode's end is announced); `None`, with a warning, when
+    /// that state is missing, of another episode or unreadable.
+    fn truth_at_end(&self, e: u32) -> Option<TruthAtEnd> {
         let path = self.run_dir.path().join("world_state.json");
-        let counted = liftable_in(&path, e, &self.config.sim);
+        let counted = truth_in(&path, e, &self.config.sim);
         if let Err(why) = &counted {
-            tracing::warn!(episode = e, path = %path.display(), "no liftable count: {why:#}");
+            tracing::warn!(episode = e, path = %path.display(), "no ground truth at the end: {why:#}");
         }
         counted.ok()
     }

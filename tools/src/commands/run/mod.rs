@@ -38,6 +38,24 @@ impl From<PerceptionArg> for jumble_sampler::Perception {
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum WorldArg {
+    /// The physics arm on the rapier pile (the default).
+    Physics,
+    /// The planner's grasp model on the ground-truth composition decides every grasp, and
+    /// nothing moves but the lifted object (the paper's simulated search).
+    Model,
+}
+
+impl From<WorldArg> for jumble_sim::WorldKind {
+    fn from(world: WorldArg) -> Self {
+        match world {
+            WorldArg::Physics => jumble_sim::WorldKind::Physics,
+            WorldArg::Model => jumble_sim::WorldKind::Model,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum PolicyArg {
     /// Greedy on the most likely composition.
     BestSegmentation,
@@ -75,6 +93,9 @@ pub struct Args {
     pub perception: Option<PerceptionArg>,
     #[arg(long, value_enum)]
     pub policy: Option<PolicyArg>,
+    /// What decides a grasp's outcome (`[sim] world`).
+    #[arg(long, value_enum)]
+    pub world: Option<WorldArg>,
     /// The run directory (created; must not already hold a run).
     #[arg(long, default_value = "runs/latest")]
     pub out: PathBuf,
@@ -142,6 +163,9 @@ fn effective_config(args: &Args) -> Result<JumbleConfig, CliError> {
     if let Some(policy) = args.policy {
         config.planner.policy = policy.into();
     }
+    if let Some(world) = args.world {
+        config.sim.world = world.into();
+    }
     if config.planner.policy == PolicyKind::PomdpHallucination {
         config.sampler.belief.hallucinate = true;
     }
@@ -168,6 +192,8 @@ pub(crate) fn settle(config: &mut JumbleConfig, suffix: &str) -> Result<(), CliE
         Task::Search => config.sim.episode.search_max_moves,
     };
     config.planner.max_moves = config.control.max_moves;
+    // The planner's model of which hypotheses fit between the fingers opens them as control does.
+    config.planner.grasp.synthesis.opening_margin = config.control.opening_margin;
     let keep = 31usize.saturating_sub(suffix.len()).min(20);
     let base: String = config.deployment.name.chars().take(keep).collect();
     config.deployment = Deployment::new(format!("{base}-{suffix}"))
