@@ -205,27 +205,12 @@ pub fn world_agreement(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use jumble_sim::{Catalogue, ObjectPose, ObjectState};
-    use jumble_types::Location;
+    use jumble_sim::{Catalogue, ObjectState};
 
     /// A brick lying at `position`, its long side along y.
     fn lying(cat: &Catalogue, id: u16, name: &str, position: [f32; 2]) -> ObjectState {
-        let kind = cat.find(name).expect("kind");
-        let hz = cat.get(kind).expect("kind").half_extents()[2];
-        ObjectState {
-            id,
-            kind: kind as u32,
-            pose: ObjectPose {
-                position: [position[0], position[1], hz],
-                rotation: [
-                    0.0,
-                    0.0,
-                    std::f32::consts::FRAC_1_SQRT_2,
-                    std::f32::consts::FRAC_1_SQRT_2,
-                ],
-            },
-            location: Location::OnTable,
-        }
+        let yaw = std::f32::consts::FRAC_PI_2;
+        ObjectState::lying(cat, id, name, position, 0.0, yaw).expect("kind")
     }
 
     /// Two Duplo 2x4 side by side, long in y (across the camera's view), each grasped across its 32 mm (fingers' inner

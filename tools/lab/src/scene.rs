@@ -43,18 +43,12 @@ pub fn render_scene(
 /// `frame` as the perception sees it: the `workspace` box, and the table at the workspace
 /// floor unless `unknown_table` (NaN, so the RANSAC plane is used as for real frames).
 pub fn camera_view(frame: &Frame, workspace: Aabb, unknown_table: bool) -> CameraFrame<'_> {
-    CameraFrame {
-        points: &frame.points,
-        width: frame.width as usize,
-        height: frame.height as usize,
-        world_from_camera: frame.world_from_camera,
-        workspace,
-        table_z: if unknown_table {
-            f32::NAN
-        } else {
-            workspace.min[2]
-        },
-    }
+    let table_z = if unknown_table {
+        f32::NAN
+    } else {
+        workspace.min[2]
+    };
+    frame.view(workspace, table_z)
 }
 
 /// The scenes of one simulator configuration, with the catalogue it chooses.

@@ -723,7 +723,7 @@ mod tests {
     use super::*;
     use crate::catalogue::Catalogue;
     use crate::config::SimConfig;
-    use crate::snapshot::{ObjectPose, ObjectState};
+    use crate::snapshot::ObjectState;
     use jumble_types::Task;
     use rand::SeedableRng;
     use rand_xoshiro::Xoshiro256PlusPlus;
@@ -768,17 +768,7 @@ mod tests {
     }
 
     fn lying(cat: &Catalogue, id: u16, name: &str, position: [f32; 2], yaw: f32) -> ObjectState {
-        let kind = cat.find(name).unwrap();
-        let hz = cat.get(kind).unwrap().half_extents()[2];
-        ObjectState {
-            id,
-            kind: kind as u32,
-            pose: ObjectPose {
-                position: [position[0], position[1], hz],
-                rotation: Rotation::from_rotation_z(yaw).to_array(),
-            },
-            location: Location::OnTable,
-        }
+        ObjectState::lying(cat, id, name, position, 0.0, yaw).unwrap()
     }
 
     fn request(centre: [f32; 2], yaw: f32, opening: f32, grasp_z: f32) -> GraspRequest {

@@ -8,7 +8,9 @@
 //! Dropped returns keep their colour (the colour camera still sees the surface) and their ground
 //! truth label; pixels that miss the table get the background colour, NaN and label 0.
 
-use jumble_types::{InstanceLabel, Intrinsics, LABEL_BACKGROUND, PointXYZRGB, Pose};
+use jumble_types::{
+    Aabb, CameraFrame, InstanceLabel, Intrinsics, LABEL_BACKGROUND, PointXYZRGB, Pose,
+};
 use parry3d::query::{Ray, RayCast};
 use parry3d::shape::Cuboid;
 use rand::{Rng, SeedableRng};
@@ -89,6 +91,19 @@ pub struct Frame {
 }
 
 impl Frame {
+    /// The frame as perception takes it: its points and calibration, the `workspace` box, and
+    /// the table at `table_z` (NaN: unknown, perception finds the plane).
+    pub fn view(&self, workspace: Aabb, table_z: f32) -> CameraFrame<'_> {
+        CameraFrame {
+            points: &self.points,
+            width: self.width as usize,
+            height: self.height as usize,
+            world_from_camera: self.world_from_camera,
+            workspace,
+            table_z,
+        }
+    }
+
     /// The colour image as packed RGBA8, row-major (e.g. for writing a PNG).
     pub fn rgba8(&self) -> Vec<u8> {
         self.points.iter().flat_map(|p| p.rgba).collect()

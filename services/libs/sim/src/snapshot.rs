@@ -62,6 +62,32 @@ pub struct ObjectState {
     pub location: Location,
 }
 
+impl ObjectState {
+    /// The catalogue's object `name` on the table, lying flat with its bottom at height
+    /// `bottom_z` and its footprint centred on `xy`, turned `yaw` radians about the vertical; a
+    /// hand-made scene's building block. `None` when the catalogue has no such object.
+    pub fn lying(
+        catalogue: &Catalogue,
+        id: InstanceLabel,
+        name: &str,
+        xy: [f32; 2],
+        bottom_z: f32,
+        yaw: f32,
+    ) -> Option<ObjectState> {
+        let kind = catalogue.find(name)?;
+        let half_height = catalogue.get(kind)?.half_extents()[2];
+        Some(ObjectState {
+            id,
+            kind: kind as u32,
+            pose: ObjectPose {
+                position: [xy[0], xy[1], bottom_z + half_height],
+                rotation: Rotation::from_rotation_z(yaw).to_array(),
+            },
+            location: Location::OnTable,
+        })
+    }
+}
+
 /// A cuboid part placed in the world.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) struct PlacedPart {

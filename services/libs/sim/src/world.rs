@@ -965,22 +965,9 @@ mod tests {
     fn lifting_an_occluder_reveals_the_red_brick_under_it() {
         let config = SimConfig::default();
         let cat = Catalogue::embedded().unwrap();
-        let brick = |id: u16, name: &str, z: f32| {
-            let kind = cat.find(name).unwrap();
-            let hz = cat.get(kind).unwrap().half_extents()[2];
-            ObjectState {
-                id,
-                kind: kind as u32,
-                pose: ObjectPose {
-                    position: [0.0, 0.0, z + hz],
-                    rotation: [0.0, 0.0, 0.0, 1.0],
-                },
-                location: Location::OnTable,
-            }
-        };
-        let red = brick(1, "duplo_2x4/red", 0.0);
+        let red = ObjectState::lying(&cat, 1, "duplo_2x4/red", [0.0, 0.0], 0.0, 0.0).unwrap();
         let top = 2.0 * cat.get(red.kind as usize).unwrap().half_extents()[2];
-        let blue = brick(2, "duplo_2x4/blue", top);
+        let blue = ObjectState::lying(&cat, 2, "duplo_2x4/blue", [0.0, 0.0], top, 0.0).unwrap();
         let mut world = World::from_states(&config, &cat, Task::Search, &[red, blue]).unwrap();
         let before = world.scene_report().visibility.clone();
         assert!(world.object_is_fully_red(1) && !world.object_is_fully_red(2));

@@ -29,7 +29,7 @@ use jumble_perception::NO_PATCH;
 use jumble_perception::patches::{PatchSet, build_patches};
 use jumble_sim::{GraspEffect, GraspFailure, GraspRequest, GraspResult, World};
 use jumble_types::messages::Grasp;
-use jumble_types::{CameraFrame, InstanceLabel, Location};
+use jumble_types::{InstanceLabel, Location};
 use rand::Rng;
 use std::ops::Range;
 
@@ -148,14 +148,7 @@ impl Truth {
     fn seen<R: Rng + ?Sized>(world: &World, rng: &mut R) -> Truth {
         let frame = world.camera().render_frame(&world.snapshot(), rng);
         let workspace = world.config().workspace.aabb();
-        let view = CameraFrame {
-            points: &frame.points,
-            width: frame.width as usize,
-            height: frame.height as usize,
-            world_from_camera: frame.world_from_camera,
-            workspace,
-            table_z: workspace.min[2],
-        };
+        let view = frame.view(workspace, workspace.min[2]);
         // Label 0 is the table; object `o` is patch id `o - 1` (as the oracle perception has it).
         let patch_of_pixel: Vec<u16> = frame
             .labels
@@ -198,7 +191,7 @@ impl Truth {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use jumble_sim::{Catalogue, ObjectPose, ObjectState, SimConfig};
+    use jumble_sim::{Catalogue, ObjectState, SimConfig};
     use jumble_types::{Destination, Task};
     use rand::SeedableRng;
     use rand_xoshiro::Xoshiro256PlusPlus;
@@ -206,19 +199,7 @@ mod tests {
 
     /// A duplo 2x4 brick lying flat at `xy`, its long (64 mm) side along x.
     fn brick(cat: &Catalogue, id: u16, xy: [f32; 2]) -> ObjectState {
-        let kind = cat
-            .find("duplo_2x4/red")
-            .expect("the catalogue has the brick");
-        let hz = cat.get(kind).expect("kind").half_extents()[2];
-        ObjectState {
-            id,
-            kind: kind as u32,
-            pose: ObjectPose {
-                position: [xy[0], xy[1], hz],
-                rotation: [0.0, 0.0, 0.0, 1.0],
-            },
-            location: Location::OnTable,
-        }
+        ObjectState::lying(cat, id, "duplo_2x4/red", xy, 0.0, 0.0).expect("the catalogue has it")
     }
 
     /// A grasp at `xy` closing along `yaw` on a `width` grasp, 7 mm below the brick's top, and
