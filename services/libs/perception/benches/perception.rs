@@ -5,7 +5,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use jumble_perception::Perception;
 use jumble_sim::{Catalogue, Frame, Scene, SimConfig};
-use jumble_types::{CameraFrame, Task};
+use jumble_types::Task;
 use rand::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
 
@@ -41,14 +41,7 @@ fn bench(c: &mut Criterion) {
     for (k, (frame, task)) in recorded.iter().enumerate() {
         for (label, table_z) in [("known_table", 0.0f32), ("ransac_table", f32::NAN)] {
             let name = format!("{task:?}_{k}_{label}");
-            let view = CameraFrame {
-                points: &frame.points,
-                width: frame.width as usize,
-                height: frame.height as usize,
-                world_from_camera: frame.world_from_camera,
-                workspace,
-                table_z,
-            };
+            let view = frame.view(workspace, table_z);
             group.bench_function(name, |b| {
                 b.iter(|| {
                     perception
