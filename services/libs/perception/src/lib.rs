@@ -25,6 +25,7 @@ pub mod model;
 pub mod normals;
 pub mod preprocess;
 pub mod segment;
+pub mod support;
 pub mod train;
 pub mod truth;
 
@@ -38,6 +39,9 @@ pub use eval::{EvalMetrics, Evaluation};
 pub use graph::{PatchAdjacency, PatchGraph, PatchSummary};
 pub use model::{ModelError, PairModel, PairModelChoice};
 pub use preprocess::{Plane, PlaneSource};
+pub use support::{
+    SupportCalibration, SupportPlane, SupportPlaneConfig, calibrate_from_plane, find_support_plane,
+};
 pub use train::{HeldOutScores, PairExamples, PairFit, Split};
 
 /// No patch at this pixel (the same sentinel as the sampler's patch map).

@@ -38,7 +38,9 @@
 //!
 //! A non-identity `VIEWPOINT` means (PCL convention) that the points are expressed in a frame in
 //! which the sensor sits at that pose; such points are re-expressed in the camera frame on read,
-//! so [`ReplayedFrame::points`] is always camera-frame.
+//! so [`ReplayedFrame::points`] is always camera-frame. The one exception is the viewpoint
+//! PCL's OpenNI grabbers write on every cloud, `0 0 0 0 1 0 0` (a half turn about x), whose
+//! points are camera-frame already: it is read as the identity.
 //!
 //! An unorganized cloud (`HEIGHT 1`) is read, but it has no image structure: callers that
 //! segment the organized image call [`ReplayedFrame::require_organized`] (or
@@ -54,6 +56,7 @@
 //! The code is split the same way: `writer`, `reader` (the file: header checks, data section,
 //! viewpoint) and `records` (the field layout and one point record), `sidecar`, `replay`.
 
+mod compressed;
 mod error;
 mod reader;
 mod records;
@@ -68,7 +71,7 @@ pub use error::{PcdError, PcdProblem};
 pub use reader::{MAX_PCD_FILE_BYTES, read_frame};
 pub use replay::{ReplayDirectory, ReplayFrames};
 pub use sidecar::{SIDECAR_FORMAT, sidecar_path};
-pub use writer::write_frame;
+pub use writer::{PcdData, write_frame, write_frame_as};
 
 use jumble_types::messages::{CameraHeader, MAX_CLOUD_POINTS, MAX_HEIGHT, MAX_WIDTH, WIRE_VERSION};
 use jumble_types::{Aabb, CameraFrame, InstanceLabel, Intrinsics, PointXYZRGB, Pose};

@@ -2,9 +2,10 @@
 //! straight from the bytes, ascii through pcd-rs), the viewpoint, then the sidecar or the
 //! defaults for the header.
 
+use super::compressed::decompress_records;
 use super::records::{
-    FieldLayout, RawPoint, field_offsets, layout_fields, raw_from_binary, raw_from_dyn,
-    record_bytes,
+    FieldLayout, RawPoint, field_bytes, field_offsets, layout_fields, raw_from_binary,
+    raw_from_dyn, record_bytes,
 };
 use super::sidecar::read_sidecar;
 use super::{MetaSource, PcdError, PcdProblem, ReplayDefaults, ReplayedFrame, check_dimensions};
@@ -68,18 +69,33 @@ struct DecodedCloud {
 /// The cloud in a PCD file's bytes. The header is checked in full (format, dimensions, fields,
 /// record size, enough binary data, viewpoint) before any point is decoded.
 fn decode_pcd(bytes: &[u8]) -> Result<DecodedCloud, PcdProblem> {
-    let (data_offset, data_kind) = find_data_section(bytes)?;
-    if data_kind == "binary_compressed" {
-        return Err(PcdProblem::Header(
-            "DATA binary_compressed is not supported (re-save the cloud as binary or ascii)"
-                .to_string(),
-        ));
+    let section = find_data_section(bytes)?;
+    let compressed = section.kind == "binary_compressed";
+    // pcd-rs does not know `binary_compressed`: its header is parsed as `DATA binary` (pcd-rs
+    // reads records lazily, so the header alone suffices) and the data is decompressed here.
+    let header_only;
+    let reader = if compressed {
+        header_only = [&bytes[..section.line_start], b"DATA binary\n"].concat();
+        DynReader::from_bytes(&header_only)
+    } else {
+        DynReader::from_bytes(bytes)
     }
-    let reader = DynReader::from_bytes(bytes).map_err(|e| PcdProblem::Header(e.to_string()))?;
+    .map_err(|e| PcdProblem::Header(e.to_string()))?;
     let meta = reader.meta().clone();
     let layout = check_header(&meta)?;
     let record_bytes = record_bytes(&meta.field_defs)?;
-    let data = &bytes[data_offset..];
+    let decompressed;
+    let data = if compressed {
+        let points = meta.num_points as usize;
+        decompressed = decompress_records(
+            &bytes[section.data_offset..],
+            points,
+            &field_bytes(&meta.field_defs),
+        )?;
+        &decompressed[..]
+    } else {
+        &bytes[section.data_offset..]
+    };
     if meta.data == DataKind::Binary {
         let found = data.len() as u64 / record_bytes;
         if found < meta.num_points {
@@ -236,8 +252,17 @@ impl CloudBuilder {
     }
 }
 
-/// Byte offset of the data section (just after the `DATA` line) and the `DATA` keyword.
-fn find_data_section(bytes: &[u8]) -> Result<(usize, String), PcdProblem> {
+/// Where the data section starts, and how it is stored.
+struct DataSection {
+    /// Byte offset of the `DATA` line.
+    line_start: usize,
+    /// Byte offset just after the `DATA` line.
+    data_offset: usize,
+    /// The `DATA` keyword: `ascii`, `binary` or `binary_compressed`.
+    kind: String,
+}
+
+fn find_data_section(bytes: &[u8]) -> Result<DataSection, PcdProblem> {
     let mut start = 0usize;
     while start < bytes.len() && start < MAX_HEADER_BYTES {
         let end = bytes[start..]
@@ -248,7 +273,11 @@ fn find_data_section(bytes: &[u8]) -> Result<(usize, String), PcdProblem> {
         let content = line.split('#').next().unwrap_or("");
         let mut tokens = content.split_ascii_whitespace();
         if tokens.next() == Some("DATA") {
-            return Ok((end, tokens.next().unwrap_or("").to_string()));
+            return Ok(DataSection {
+                line_start: start,
+                data_offset: end,
+                kind: tokens.next().unwrap_or("").to_string(),
+            });
         }
         start = end;
     }
@@ -275,10 +304,13 @@ fn camera_from_viewpoint(vp: &pcd_rs::ViewPoint) -> Result<Option<Pose>, PcdProb
         )));
     }
     let (w, x, y, z) = (vp.qw / norm, vp.qx / norm, vp.qy / norm, vp.qz / norm);
-    let identity = [vp.tx, vp.ty, vp.tz, x, y, z]
-        .iter()
-        .all(|v| v.abs() < 1e-9);
-    if identity {
+    let at_origin = [vp.tx, vp.ty, vp.tz].iter().all(|v| v.abs() < 1e-9);
+    let identity = at_origin && [x, y, z].iter().all(|v| v.abs() < 1e-9);
+    // PCL's OpenNI grabbers stamp every cloud with the orientation (w 0, x 1, y 0, z 0), a half
+    // turn about x, while their points are in the camera's optical frame (z forward, y down):
+    // re-expressing them would put the whole scene behind the camera.
+    let openni_grabber = at_origin && (x.abs() - 1.0).abs() < 1e-9;
+    if identity || openni_grabber {
         return Ok(None);
     }
     let r = [
@@ -449,7 +481,10 @@ mod tests {
         let compressed = ascii_pcd("x y z rgb", "4 4 4 4", "F F F F", (1, 1), 1, &[])
             .replace("DATA ascii", "DATA binary_compressed");
         let e = rejection(&path, compressed);
-        assert!(e.contains("binary_compressed is not supported"), "{e}");
+        assert!(
+            e.contains("bad header: DATA binary_compressed: 0 data bytes, fewer than the 8"),
+            "{e}"
+        );
 
         let e = error_text(read_frame(dir.path().join("missing.pcd"), &defaults));
         assert!(e.contains("missing.pcd: i/o error"), "{e}");
@@ -548,6 +583,17 @@ mod tests {
         .replace("COUNT 1 1 1 1 1", "COUNT 1 1 1 1 4611686018427387904");
         let e = rejection(&path, huge_skipped);
         assert!(e.contains("a point record would exceed 4096 bytes"), "{e}");
+    }
+
+    #[test]
+    fn the_openni_grabber_viewpoint_keeps_the_points_as_they_are() {
+        let (_dir, path) = temp_file("openni.pcd");
+        let text = ascii_pcd("x y z rgb", "4 4 4 4", "F F F U", (1, 2), 2, &["1 2 4 0", "0 -1 3 0"])
+            .replace("VIEWPOINT 0 0 0 1 0 0 0", "VIEWPOINT 0 0 0 0 1 0 0");
+        std::fs::write(&path, text).unwrap();
+        let frame = read_frame(&path, &ReplayDefaults::default()).unwrap();
+        assert_eq!(frame.points[0].xyz(), [1.0, 2.0, 4.0]);
+        assert_eq!(frame.points[1].xyz(), [0.0, -1.0, 3.0]);
     }
 
     #[test]

@@ -226,6 +226,16 @@ pub(super) fn record_bytes(schema: &pcd_rs::Schema) -> Result<u64, PcdProblem> {
         })
 }
 
+/// Bytes of each field in a binary record (`SIZE * COUNT`); call after [`record_bytes`]
+/// accepted the schema.
+pub(super) fn field_bytes(schema: &pcd_rs::Schema) -> Vec<usize> {
+    // Cannot overflow: the sum is bounded by MAX_RECORD_BYTES (record_bytes).
+    schema
+        .iter()
+        .map(|f| (f.count * value_size(f.kind)) as usize)
+        .collect()
+}
+
 /// Byte offset of each field in a binary record; call after [`record_bytes`] accepted the
 /// schema.
 pub(super) fn field_offsets(schema: &pcd_rs::Schema) -> Vec<usize> {

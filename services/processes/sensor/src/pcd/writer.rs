@@ -1,5 +1,6 @@
 //! Writing a frame: the binary organized PCD (pcd-rs encodes it) and its sidecar.
 
+use super::compressed::compress_records;
 use super::sidecar::{encode_sidecar, sidecar_path};
 use super::{PcdError, PcdProblem, check_calibration, check_dimensions, pack_rgb};
 use jumble_types::fs::write_atomically;
@@ -26,6 +27,16 @@ struct UnlabelledRecord {
     rgb: f32,
 }
 
+/// How a written PCD stores its points.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PcdData {
+    /// `DATA binary`: fastest to read and write.
+    Binary,
+    /// `DATA binary_compressed` (LZF, column-major), as PCL's grabbers save: about a third of
+    /// the size of a Kinect frame's binary file.
+    BinaryCompressed,
+}
+
 /// Record one frame as `path` (binary organized PCD) plus its sidecar `path.json`.
 ///
 /// `points` (and `labels`, when given) must hold `header.width * header.height` entries,
@@ -37,6 +48,17 @@ pub fn write_frame(
     points: &[PointXYZRGB],
     labels: Option<&[InstanceLabel]>,
 ) -> Result<(), PcdError> {
+    write_frame_as(path, header, points, labels, PcdData::Binary)
+}
+
+/// [`write_frame`] with the data section stored as `data` says.
+pub fn write_frame_as(
+    path: impl AsRef<Path>,
+    header: &CameraHeader,
+    points: &[PointXYZRGB],
+    labels: Option<&[InstanceLabel]>,
+    data: PcdData,
+) -> Result<(), PcdError> {
     let path = path.as_ref();
     let invalid = |reason: String| PcdError::new(path, PcdProblem::InvalidFrame(reason));
     check_dimensions(header.width.into(), header.height.into())
@@ -44,8 +66,11 @@ pub fn write_frame(
     check_lengths(header, points, labels).map_err(invalid)?;
     check_calibration(header).map_err(invalid)?;
 
-    let encoded = encode_points(header, points, labels)
+    let mut encoded = encode_points(header, points, labels)
         .map_err(|e| invalid(format!("PCD encoding failed: {e}")))?;
+    if data == PcdData::BinaryCompressed {
+        encoded = compress_pcd(&encoded, points.len(), labels.is_some()).map_err(invalid)?;
+    }
     let json = encode_sidecar(header, labels.is_some())
         .map_err(|e| invalid(format!("sidecar encoding failed: {e}")))?;
     let write = |path: &Path, bytes: &[u8]| {
@@ -109,6 +134,25 @@ fn encode_points(
     }
 }
 
+/// A `DATA binary` file of [`encode_points`] re-encoded as `DATA binary_compressed`.
+fn compress_pcd(binary: &[u8], points: usize, labelled: bool) -> Result<Vec<u8>, String> {
+    const DATA_LINE: &[u8] = b"DATA binary\n";
+    let at = binary
+        .windows(DATA_LINE.len())
+        .position(|w| w == DATA_LINE)
+        .ok_or("the encoded PCD has no `DATA binary` line")?;
+    let field_bytes: &[usize] = if labelled {
+        &[4, 4, 4, 4, 2]
+    } else {
+        &[4, 4, 4, 4]
+    };
+    let data = compress_records(&binary[at + DATA_LINE.len()..], points, field_bytes)?;
+    let mut out = binary[..at].to_vec();
+    out.extend_from_slice(b"DATA binary_compressed\n");
+    out.extend(data);
+    Ok(out)
+}
+
 /// Encode a whole PCD file in memory: an in-memory writer cannot fail half-way, so
 /// `pcd_rs::Writer` (which panics when dropped unfinished) is always finished.
 fn encode_pcd<R: PcdSerialize>(
@@ -170,6 +214,30 @@ mod tests {
             .collect();
         names.sort();
         assert_eq!(names, ["000000.pcd", "000000.pcd.json"]);
+    }
+
+    #[test]
+    fn compressed_round_trip_is_bit_exact_and_smaller() {
+        let (dir, path) = temp_file("c.pcd");
+        let m = meta(64, 48);
+        let pts = points(64 * 48);
+        let labels: Vec<u16> = (0..64 * 48).map(|i| (i / 100) as u16).collect();
+        for labels in [Some(&labels[..]), None] {
+            write_frame_as(&path, &m, &pts, labels, PcdData::BinaryCompressed).unwrap();
+            let bytes = std::fs::read(&path).unwrap();
+            assert!(
+                String::from_utf8_lossy(&bytes[..300]).contains("DATA binary_compressed\n"),
+                "{:?}",
+                String::from_utf8_lossy(&bytes[..300])
+            );
+            let frame = read_frame(&path, &ReplayDefaults::default()).unwrap();
+            assert_header_bit_equal(&frame.header, &m);
+            assert_points_bit_equal(&frame.points, &pts);
+            assert_eq!(frame.labels.as_deref(), labels);
+            let plain = dir.path().join("plain.pcd");
+            write_frame(&plain, &m, &pts, labels).unwrap();
+            assert!(bytes.len() < std::fs::metadata(&plain).unwrap().len() as usize);
+        }
     }
 
     #[test]
