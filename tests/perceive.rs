@@ -175,7 +175,7 @@ fn perceive_shows_the_belief_of_recorded_frames() {
 }
 
 #[test]
-fn a_frame_without_its_sidecar_uses_the_replay_defaults_and_says_so() {
+fn a_frame_without_its_sidecar_gets_the_world_of_its_table_and_says_so() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let bare = tmp.path().join("bare.pcd");
     std::fs::copy(&recorded_frames()[0], &bare).expect("copy");
@@ -183,11 +183,11 @@ fn a_frame_without_its_sidecar_uses_the_replay_defaults_and_says_so() {
     assert!(out.status.success(), "{}", stderr(&out));
     let err = stderr(&out);
     assert!(
-        err.contains("bare.pcd") && err.contains("replay defaults"),
+        err.contains("bare.pcd") && err.contains("support plane found by RANSAC"),
         "{err}"
     );
     let summary: Value = serde_json::from_slice(&out.stdout).expect("JSON");
-    assert_eq!(summary["frames"][0]["calibration"], "defaults");
+    assert_eq!(summary["frames"][0]["calibration"], "support_plane");
 }
 
 #[test]

@@ -69,6 +69,9 @@ enum Command {
     /// The belief's "fully red" and hidden-object probabilities against the simulator's
     /// ground truth; fits the colour model.
     CalibrateBelief(commands::calibrate_belief::Args),
+    /// The world of a recording without calibration (its support plane, by RANSAC), written as
+    /// the frame's sidecar to check and edit.
+    Calibrate(commands::calibrate::Args),
 }
 
 pub fn main() -> ExitCode {
@@ -91,6 +94,7 @@ pub fn main() -> ExitCode {
         Command::CalibrateGrasps(args) => commands::calibrate_grasps::run(args),
         Command::Stats(args) => commands::stats::run(args),
         Command::Perceive(args) => commands::perceive::run(args),
+        Command::Calibrate(args) => commands::calibrate::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

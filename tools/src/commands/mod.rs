@@ -1,5 +1,6 @@
 //! One module per subcommand; `scene_inputs` holds what the simulated-scene commands share.
 pub mod bench_ipc;
+pub mod calibrate;
 pub mod calibrate_belief;
 pub mod calibrate_grasps;
 pub mod eval_perception;

@@ -23,6 +23,9 @@ use crate::preprocess::{cross, dot, norm, scale, sub, upward_normal};
 
 /// RANSAC scores its hypotheses on at most this many evenly spaced valid points.
 const SCORE_SAMPLE: usize = 4000;
+/// A support plane holds at least this many points: fewer on one plane is a chance alignment
+/// (any three points are coplanar), not a surface.
+pub const MIN_INLIERS: usize = 100;
 /// Least-squares refinements after RANSAC (each re-selects the inliers of the refined plane).
 const REFINEMENTS: usize = 2;
 
@@ -67,7 +70,9 @@ impl SupportPlaneConfig {
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{name} must be a positive number of metres, got {v}"));
+                return Err(format!(
+                    "{name} must be a positive number of metres, got {v}"
+                ));
             }
         }
         if !(self.depth_noise.is_finite() && self.depth_noise >= 0.0) {
@@ -131,8 +136,11 @@ pub struct SupportCalibration {
 }
 
 /// The dominant support plane of `points` (camera frame; invalid returns skipped), or `None`
-/// when no plane holds `min_inlier_fraction` of the valid points.
-pub fn find_support_plane(points: &[PointXYZRGB], cfg: &SupportPlaneConfig) -> Option<SupportPlane> {
+/// when no plane holds `min_inlier_fraction` of the valid points and [`MIN_INLIERS`].
+pub fn find_support_plane(
+    points: &[PointXYZRGB],
+    cfg: &SupportPlaneConfig,
+) -> Option<SupportPlane> {
     let valid: Vec<[f32; 3]> = points
         .iter()
         .filter(|p| p.is_valid())
@@ -152,7 +160,7 @@ pub fn find_support_plane(points: &[PointXYZRGB], cfg: &SupportPlaneConfig) -> O
         }
     }
     let inliers = valid.iter().filter(|&&p| cfg.inlier(plane, p)).count();
-    if (inliers as f32) < cfg.min_inlier_fraction * valid.len() as f32 {
+    if inliers < MIN_INLIERS || (inliers as f32) < cfg.min_inlier_fraction * valid.len() as f32 {
         return None;
     }
     Some(SupportPlane {
@@ -308,7 +316,11 @@ mod tests {
                     pts.push(PointXYZRGB::INVALID);
                     continue;
                 };
-                let hit = [eye[0] + t * ray[0], eye[1] + t * ray[1], eye[2] + t * ray[2]];
+                let hit = [
+                    eye[0] + t * ray[0],
+                    eye[1] + t * ray[1],
+                    eye[2] + t * ray[2],
+                ];
                 let mut p = camera_from_world.transform_point(hit);
                 p[2] += noise.random_range(-0.002..0.002);
                 if p[2] > 4.0 {
@@ -345,9 +357,15 @@ mod tests {
             let plane = find_support_plane(&pts, &cfg).expect("a floor");
             // The floor's normal in the camera frame is world +z seen from the camera.
             let up = truth.inverse().transform_vector([0.0, 0.0, 1.0]);
-            assert!(dot(plane.normal, up) > 0.9995, "{tilt}: {plane:?} vs {up:?}");
+            assert!(
+                dot(plane.normal, up) > 0.9995,
+                "{tilt}: {plane:?} vs {up:?}"
+            );
             assert!((plane.offset - 1.2).abs() < 0.01, "{tilt}: {plane:?}");
-            assert!((plane.camera_tilt_deg() - tilt).abs() < 1.0, "{tilt}: {plane:?}");
+            assert!(
+                (plane.camera_tilt_deg() - tilt).abs() < 1.0,
+                "{tilt}: {plane:?}"
+            );
             // The box's faces are not on the floor.
             assert!(plane.inlier_fraction() < 0.99, "{plane:?}");
             assert!(plane.inlier_fraction() > 0.6, "{plane:?}");
@@ -370,12 +388,20 @@ mod tests {
             .collect();
         let top = heights.iter().copied().fold(f32::MIN, f32::max);
         assert!((top - 0.3).abs() < 0.02, "box top at {top}");
-        assert!(heights.iter().all(|&z| z > -0.02), "nothing under the floor");
+        assert!(
+            heights.iter().all(|&z| z > -0.02),
+            "nothing under the floor"
+        );
         assert_eq!(cal.table_z, 0.0);
         assert_eq!((cal.workspace.min[2], cal.workspace.max[2]), (0.0, 0.30));
         // The box stands inside the workspace's footprint; world x is image right.
-        let centre = cal.world_from_camera.transform_point(pts[60 * 160 + 80].xyz());
-        assert!(cal.workspace.contains([centre[0], centre[1], 0.1]), "{cal:?}");
+        let centre = cal
+            .world_from_camera
+            .transform_point(pts[60 * 160 + 80].xyz());
+        assert!(
+            cal.workspace.contains([centre[0], centre[1], 0.1]),
+            "{cal:?}"
+        );
         let right = cal.world_from_camera.transform_vector([1.0, 0.0, 0.0]);
         assert!(right[0] > 0.999, "{right:?}");
     }

@@ -47,34 +47,83 @@ fn truncated_or_corrupted_compressed_frames_are_errors_naming_the_file() {
         assert!(e.starts_with(&path.display().to_string()), "{e}");
         e
     };
+    let refused = |contents: &[u8], what: &str| match read(contents) {
+        Ok(_) => panic!("{what} must be refused"),
+        Err(e) => named(&e),
+    };
+    // PCL pads the file after the stream (3901 bytes here): cut in the stream itself.
+    let compressed = u32::from_le_bytes(bytes[data..data + 4].try_into().unwrap()) as usize;
+    let stream_end = data + 8 + compressed;
+    assert!(stream_end <= bytes.len());
     // Cut in the header, in the sizes, in the stream, one byte short.
-    for cut in [data - 5, data + 3, data + 8, data + 1000, bytes.len() / 2, bytes.len() - 1] {
-        let e = read(&bytes[..cut]).expect_err("a truncated file must be refused");
-        named(&e);
+    for cut in [
+        data - 5,
+        data + 3,
+        data + 8,
+        data + 1000,
+        stream_end / 2,
+        stream_end - 1,
+    ] {
+        refused(&bytes[..cut], &format!("a file cut at byte {cut}"));
     }
     // The sizes in front of the stream: a compressed size beyond the file, a wrong uncompressed
     // size.
     for at in [data + 3, data + 6] {
         let mut damaged = bytes.clone();
         damaged[at] ^= 0x40;
-        let e = read(&damaged).expect_err("a wrong size must be refused");
-        assert!(named(&e).contains("DATA binary_compressed"), "{e}");
+        let e = refused(&damaged, &format!("a size with byte {at} flipped"));
+        assert!(e.contains("DATA binary_compressed"), "{e}");
     }
     // Flipped bytes inside the LZF stream: either a stream error or (a literal byte changed)
     // a frame of the right size; never a panic.
-    let mut refused = 0;
+    let mut stream_errors = 0;
     for k in 1..40 {
         let mut damaged = bytes.clone();
-        let at = data + 8 + k * (bytes.len() - data - 8) / 41;
+        let at = data + 8 + k * compressed / 41;
         damaged[at] ^= 0xa5;
         match read(&damaged) {
             Ok(frame) => assert_eq!(frame.points.len(), 640 * 480),
             Err(e) => {
                 named(&e);
-                refused += 1;
+                stream_errors += 1;
             }
         }
     }
     // A changed control byte or back-reference derails the rest of the stream.
-    assert!(refused > 0);
+    assert!(stream_errors > 0);
+}
+
+#[test]
+fn without_a_sidecar_the_real_frame_gets_the_world_of_its_floor() {
+    let frame = read_frame(real_frame(), &ReplayDefaults::default()).unwrap();
+    assert_eq!(frame.meta_source, MetaSource::SupportPlane);
+    let support = frame.support.expect("the floor");
+    let plane = support.plane;
+    eprintln!(
+        "floor: normal {:?} offset {:.3} m, inliers {} of {} ({:.1} %), camera tilt {:.1} deg",
+        plane.normal,
+        plane.offset,
+        plane.inliers,
+        plane.valid_points,
+        100.0 * plane.inlier_fraction(),
+        plane.camera_tilt_deg()
+    );
+    // The carpet fills most of the view; a Kinect looking down at a floor from about a metre.
+    assert!(plane.inlier_fraction() > 0.5, "{plane:?}");
+    assert!((20.0..80.0).contains(&plane.camera_tilt_deg()), "{plane:?}");
+    assert!((0.5..1.5).contains(&plane.offset), "{plane:?}");
+    // The header is the plane's world, and a valid camera/points header.
+    assert_eq!(frame.header.world_from_camera, support.world_from_camera);
+    assert_eq!(frame.header.table_z, 0.0);
+    frame.camera_header(1).validate(frame.points.len()).unwrap();
+    // The laptop and the box stand above the floor, inside the workspace.
+    let camera = frame.camera_frame().unwrap();
+    let above = frame
+        .points
+        .iter()
+        .filter(|p| p.is_valid())
+        .map(|p| camera.world_from_camera.transform_point(p.xyz()))
+        .filter(|w| camera.workspace.contains(*w) && w[2] > 0.05)
+        .count();
+    assert!(above > 5000, "{above} points above the floor");
 }

@@ -12,7 +12,8 @@
 //! oracle reads ground truth, it does not perceive), and the grasp history is empty.
 //!
 //! A frame without a calibration sidecar (`NAME.pcd.json`) is read as `jumble sensor --replay`
-//! reads it: with [`ReplayDefaults`], which is said on stderr. Bad input -- a missing file, not
+//! reads it: with [`ReplayDefaults`] (the world of its support plane, or the fixed defaults
+//! when it has none), which is said on stderr. Bad input -- a missing file, not
 //! a PCD, an unorganized cloud, a cloud beyond the wire caps, a 640 x 480-less cloud without a
 //! sidecar (the default intrinsics are a 640 x 480 Kinect's) -- exits 2 naming the file.
 
@@ -191,6 +192,7 @@ impl FrameJob<'_> {
             "frame_id": frame.header.frame_id,
             "calibration": match frame.meta_source {
                 MetaSource::Sidecar => "sidecar",
+                MetaSource::SupportPlane => "support_plane",
                 MetaSource::Defaults => "defaults",
             },
             "counts": {
@@ -228,7 +230,7 @@ fn check_calibration(frame: &ReplayedFrame) -> Result<(), CliError> {
     if frame.meta_source == MetaSource::Sidecar || !frame.is_organized() {
         return Ok(());
     }
-    let d = ReplayDefaults::default();
+    let d = ReplayDefaults::fixed();
     let (w, h) = (frame.header.width, frame.header.height);
     let sidecar = sidecar_path(&frame.path);
     if (w, h) != (640, 480) {
@@ -240,8 +242,25 @@ fn check_calibration(frame: &ReplayedFrame) -> Result<(), CliError> {
             jumble_sensor::pcd::SIDECAR_FORMAT,
         )));
     }
+    if let Some(support) = &frame.support {
+        let plane = &support.plane;
+        eprintln!(
+            "jumble: {}: no calibration sidecar {}; Kinect v1 intrinsics and the world of the \
+             support plane found by RANSAC (camera-frame normal {:.3?}, {:.3} m below the \
+             camera, {:.1} % of the valid points, camera tilt {:.1} deg); `jumble calibrate` \
+             writes it as the sidecar to check and edit",
+            frame.path.display(),
+            sidecar.display(),
+            plane.normal,
+            plane.offset,
+            100.0 * plane.inlier_fraction(),
+            plane.camera_tilt_deg(),
+        );
+        return Ok(());
+    }
     eprintln!(
-        "jumble: {}: no calibration sidecar {}; using the replay defaults: Kinect v1 intrinsics \
+        "jumble: {}: no calibration sidecar {}; no support plane found; using the fixed replay \
+         defaults: Kinect v1 intrinsics \
          (fx {} fy {} cx {} cy {}), the camera frame as the world frame (z forward, y down), \
          the workspace box {:?}..{:?} m, the table height unknown (a RANSAC plane, horizontal \
          in that world: a table seen at an angle is not, and few or no patches are found); \

@@ -25,10 +25,12 @@ pub(super) fn decompress_records(
     let want = points * record_bytes;
     let (compressed, uncompressed) = match (read_u32(data, 0), read_u32(data, 4)) {
         (Some(c), Some(u)) => (c as usize, u as usize),
-        _ => return Err(compressed_problem(format!(
-            "{} data bytes, fewer than the {SIZES_BYTES} of the two sizes",
-            data.len()
-        ))),
+        _ => {
+            return Err(compressed_problem(format!(
+                "{} data bytes, fewer than the {SIZES_BYTES} of the two sizes",
+                data.len()
+            )));
+        }
     };
     let stream = &data[SIZES_BYTES..];
     if compressed > stream.len() {

@@ -18,7 +18,10 @@
 //! * `NAME.pcd.json`: a small JSON sidecar ([`SIDECAR_FORMAT`]) with what PCD cannot hold: the
 //!   rest of the frame's [`CameraHeader`] (intrinsics, `world_from_camera`, workspace box,
 //!   table height, frame id, capture time and the episode/step counters). Real recordings
-//!   usually have no sidecar; the caller's [`ReplayDefaults`] fill in the header then.
+//!   usually have no sidecar; the caller's [`ReplayDefaults`] fill in the header then: by
+//!   default the world of the frame's dominant support plane (z up along its normal, the
+//!   table at z = 0, the workspace above the plane in view), see
+//!   [`jumble_perception::support`].
 //!
 //! Both files are written atomically ([`jumble_types::fs::write_atomically`]), sidecar first, so
 //! a crash never leaves half a file under a final name. A crash between the two renames leaves
@@ -70,14 +73,20 @@ mod test_support;
 pub use error::{PcdError, PcdProblem};
 pub use reader::{MAX_PCD_FILE_BYTES, read_frame};
 pub use replay::{ReplayDirectory, ReplayFrames};
-pub use sidecar::{SIDECAR_FORMAT, sidecar_path};
+pub use sidecar::{SIDECAR_FORMAT, sidecar_path, write_sidecar};
 pub use writer::{PcdData, write_frame, write_frame_as};
 
+use jumble_perception::{SupportCalibration, SupportPlaneConfig, calibrate_from_plane};
 use jumble_types::messages::{CameraHeader, MAX_CLOUD_POINTS, MAX_HEIGHT, MAX_WIDTH, WIRE_VERSION};
 use jumble_types::{Aabb, CameraFrame, InstanceLabel, Intrinsics, PointXYZRGB, Pose};
 use std::path::{Path, PathBuf};
 
 /// Metadata for frames that have no sidecar (real recordings).
+///
+/// The intrinsics always come from here. The world (`world_from_camera`, workspace, table
+/// height) comes from the frame's dominant support plane when [`Self::support_plane`] is set
+/// and a plane is found ([`MetaSource::SupportPlane`]), from the fixed fields otherwise
+/// ([`MetaSource::Defaults`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ReplayDefaults {
     pub intrinsics: Intrinsics,
@@ -85,27 +94,40 @@ pub struct ReplayDefaults {
     pub workspace: Aabb,
     /// NaN = unknown (the consumer estimates the table plane).
     pub table_z: f32,
+    /// How to find the support plane of a frame without a sidecar; `None` = always the fixed
+    /// fields.
+    pub support_plane: Option<SupportPlaneConfig>,
 }
 
 impl Default for ReplayDefaults {
-    /// Kinect v1 intrinsics, the camera frame as the world frame, and a workspace box of
-    /// 1.2 m x 1.0 m x 1.2 m in front of the camera starting 0.4 m away (so the default
-    /// "world" is camera-aligned: z forward, y down; a replay that needs a z-up world must
-    /// pass its calibrated `world_from_camera`).
+    /// Kinect v1 intrinsics and the world of the frame's support plane
+    /// ([`SupportPlaneConfig::default`]: a workspace 0.30 m high), or, when a frame has no
+    /// plane, the fixed world of [`Self::fixed`].
     fn default() -> Self {
         ReplayDefaults {
-            intrinsics: Intrinsics::KINECT_V1,
-            world_from_camera: Pose::IDENTITY,
-            workspace: Aabb::new([-0.6, -0.5, 0.4], [0.6, 0.5, 1.6]),
-            table_z: f32::NAN,
+            support_plane: Some(SupportPlaneConfig::default()),
+            ..Self::fixed()
         }
     }
 }
 
 impl ReplayDefaults {
+    /// Kinect v1 intrinsics, the camera frame as the world frame, and a workspace box of
+    /// 1.2 m x 1.0 m x 1.2 m in front of the camera starting 0.4 m away (so this "world" is
+    /// camera-aligned: z forward, y down), whatever the frame shows.
+    pub fn fixed() -> Self {
+        ReplayDefaults {
+            intrinsics: Intrinsics::KINECT_V1,
+            world_from_camera: Pose::IDENTITY,
+            workspace: Aabb::new([-0.6, -0.5, 0.4], [0.6, 0.5, 1.6]),
+            table_z: f32::NAN,
+            support_plane: None,
+        }
+    }
+
     /// The header of a `width x height` frame without a sidecar: frame id, capture time and
     /// counters 0, no labels.
-    fn header(&self, width: u32, height: u32) -> CameraHeader {
+    pub fn header(&self, width: u32, height: u32) -> CameraHeader {
         CameraHeader {
             version: WIRE_VERSION,
             width,
@@ -122,6 +144,29 @@ impl ReplayDefaults {
             _pad: 0,
         }
     }
+
+    /// The header of a frame without a sidecar, with the world of its support plane when one
+    /// is looked for and found.
+    fn header_of(
+        &self,
+        points: &[PointXYZRGB],
+        width: u32,
+        height: u32,
+    ) -> (CameraHeader, MetaSource, Option<SupportCalibration>) {
+        let mut header = self.header(width, height);
+        let calibration = self
+            .support_plane
+            .and_then(|cfg| calibrate_from_plane(points, &cfg));
+        match calibration {
+            Some(c) => {
+                header.world_from_camera = c.world_from_camera;
+                header.workspace = c.workspace;
+                header.table_z = c.table_z;
+                (header, MetaSource::SupportPlane, Some(c))
+            }
+            None => (header, MetaSource::Defaults, None),
+        }
+    }
 }
 
 /// Where a replayed frame's header came from.
@@ -129,8 +174,13 @@ impl ReplayDefaults {
 pub enum MetaSource {
     /// The `NAME.pcd.json` sidecar.
     Sidecar,
-    /// The caller's [`ReplayDefaults`] (no sidecar); `frame_id` is then the file's index in its
-    /// [`ReplayDirectory`] (0 from [`read_frame`]), `capture_ns`, `episode`, `step` are 0.
+    /// No sidecar: the world from the frame's support plane, the intrinsics from the caller's
+    /// [`ReplayDefaults`]; `frame_id`, `capture_ns`, `episode`, `step` as for
+    /// [`Self::Defaults`].
+    SupportPlane,
+    /// The caller's fixed [`ReplayDefaults`] (no sidecar, no support plane); `frame_id` is then
+    /// the file's index in its [`ReplayDirectory`] (0 from [`read_frame`]), `capture_ns`,
+    /// `episode`, `step` are 0.
     Defaults,
 }
 
@@ -148,6 +198,8 @@ pub struct ReplayedFrame {
     pub points: Vec<PointXYZRGB>,
     /// Per-point instance labels when the file has a `label` field.
     pub labels: Option<Vec<InstanceLabel>>,
+    /// The support plane and the world built on it ([`MetaSource::SupportPlane`] only).
+    pub support: Option<SupportCalibration>,
 }
 
 impl ReplayedFrame {

@@ -30,13 +30,10 @@ pub fn read_frame(
     let error = |problem| PcdError::new(path, problem);
     let bytes = read_limited(path, MAX_PCD_FILE_BYTES).map_err(error)?;
     let cloud = decode_pcd(&bytes).map_err(error)?;
-    let (mut header, meta_source) =
+    let (mut header, meta_source, support) =
         match read_sidecar(path, cloud.width, cloud.height).map_err(error)? {
-            Some(header) => (header, MetaSource::Sidecar),
-            None => (
-                defaults.header(cloud.width, cloud.height),
-                MetaSource::Defaults,
-            ),
+            Some(header) => (header, MetaSource::Sidecar, None),
+            None => defaults.header_of(&cloud.points, cloud.width, cloud.height),
         };
     // The PCD, not the sidecar, says whether there are labels.
     header.has_labels = u32::from(cloud.labels.is_some());
@@ -46,6 +43,7 @@ pub fn read_frame(
         meta_source,
         points: cloud.points,
         labels: cloud.labels,
+        support,
     })
 }
 
@@ -588,8 +586,15 @@ mod tests {
     #[test]
     fn the_openni_grabber_viewpoint_keeps_the_points_as_they_are() {
         let (_dir, path) = temp_file("openni.pcd");
-        let text = ascii_pcd("x y z rgb", "4 4 4 4", "F F F U", (1, 2), 2, &["1 2 4 0", "0 -1 3 0"])
-            .replace("VIEWPOINT 0 0 0 1 0 0 0", "VIEWPOINT 0 0 0 0 1 0 0");
+        let text = ascii_pcd(
+            "x y z rgb",
+            "4 4 4 4",
+            "F F F U",
+            (1, 2),
+            2,
+            &["1 2 4 0", "0 -1 3 0"],
+        )
+        .replace("VIEWPOINT 0 0 0 1 0 0 0", "VIEWPOINT 0 0 0 0 1 0 0");
         std::fs::write(&path, text).unwrap();
         let frame = read_frame(&path, &ReplayDefaults::default()).unwrap();
         assert_eq!(frame.points[0].xyz(), [1.0, 2.0, 4.0]);

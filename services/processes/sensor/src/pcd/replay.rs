@@ -80,7 +80,7 @@ impl Iterator for ReplayFrames<'_> {
     fn next(&mut self) -> Option<Self::Item> {
         let (index, path) = self.files.next()?;
         Some(read_frame(path, self.defaults).map(|mut frame| {
-            if frame.meta_source == MetaSource::Defaults {
+            if frame.meta_source != MetaSource::Sidecar {
                 frame.header.frame_id = index as u64;
             }
             frame

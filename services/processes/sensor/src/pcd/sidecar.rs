@@ -2,7 +2,8 @@
 //! hold (calibration, workspace, table, frame id, capture time, counters).
 
 use super::reader::read_limited;
-use super::{PcdProblem, check_calibration};
+use super::{PcdError, PcdProblem, check_calibration};
+use jumble_types::fs::write_atomically;
 use jumble_types::messages::{CameraHeader, WIRE_VERSION};
 use jumble_types::{Aabb, Intrinsics, Pose};
 use serde::{Deserialize, Serialize};
@@ -84,6 +85,16 @@ pub(super) fn encode_sidecar(
     has_labels: bool,
 ) -> serde_json::Result<Vec<u8>> {
     serde_json::to_vec_pretty(&Sidecar::of_header(header, has_labels))
+}
+
+/// Write `header` as the sidecar JSON `path` (atomically), for a PCD with or without a `label`
+/// field; the calibration is checked first, as [`read_frame`](super::read_frame) checks it.
+pub fn write_sidecar(path: &Path, header: &CameraHeader, has_labels: bool) -> Result<(), PcdError> {
+    let invalid = |reason: String| PcdError::new(path, PcdProblem::InvalidFrame(reason));
+    check_calibration(header).map_err(invalid)?;
+    let json = encode_sidecar(header, has_labels)
+        .map_err(|e| invalid(format!("sidecar encoding failed: {e}")))?;
+    write_atomically(path, &json).map_err(|e| PcdError::new(path, PcdProblem::Io(e)))
 }
 
 /// The header recorded in the sidecar of `pcd_path` (a `width x height` cloud), or `None` when
