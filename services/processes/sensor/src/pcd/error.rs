@@ -74,6 +74,6 @@ pub enum PcdProblem {
     Wire(WireError),
     #[error("cannot write this frame: {0}")]
     InvalidFrame(String),
-    #[error("no *.pcd files in this directory")]
+    #[error("no *.pcd or *.ply files in this directory")]
     NoFrames,
 }

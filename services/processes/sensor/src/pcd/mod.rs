@@ -1,10 +1,11 @@
-//! PCD recording and replay of organized camera frames.
+//! PCD recording and replay of organized camera frames (and PLY replay).
 //!
 //! # File layout
 //!
 //! A recorded frame is two files next to each other:
 //!
-//! * `NAME.pcd`: a PCD v0.7 file, `DATA binary`, organized (`WIDTH x HEIGHT` = the image), with
+//! * `NAME.pcd`: a PCD v0.7 file, `DATA binary` (or `binary_compressed`, see [`PcdData`]),
+//!   organized (`WIDTH x HEIGHT` = the image), with
 //!   fields `x y z rgb` and, for labelled (simulated) frames only, `label`:
 //!   * `x y z`: `F 4`, metres in the camera frame (z forward, x right, y down); NaN = no return,
 //!     exactly as PCL writes invalid points of an organized cloud.
@@ -25,19 +26,24 @@
 //!
 //! Both files are written atomically ([`jumble_types::fs::write_atomically`]), sidecar first, so
 //! a crash never leaves half a file under a final name. A crash between the two renames leaves
-//! a sidecar without its PCD, which replay ignores (it lists `*.pcd`).
+//! a sidecar without its PCD, which replay ignores (it lists `*.pcd` and `*.ply`).
 //!
 //! # Reading untrusted files
 //!
 //! pcd-rs parses the header and the `ascii` data and writes the files; `binary` data is decoded
-//! here straight from the bytes (pcd-rs' dynamic records allocate per field and point).
+//! here straight from the bytes (pcd-rs' dynamic records allocate per field and point), and
+//! `binary_compressed` data (PCL's LZF, column-major) is decompressed by lzf-rust into that
+//! layout first, its two sizes checked against the file and the header before allocating.
 //!
-//! [`read_frame`] accepts `ascii` and `binary` PCD (not `binary_compressed`), organized or not,
+//! [`read_frame`] accepts `ascii`, `binary` and `binary_compressed` PCD, organized or not,
 //! with `x y z` as `F 4` or `F 8`, colour as `rgb` (`F 4` or `U 4`, `0x00RRGGBB`) or `rgba`
 //! (`U 4`, `0xAARRGGBB`), an optional integer `label` in `0..=65535`, and any other fields
 //! (normals, curvature, `_` padding, ...) which are skipped. Every problem -- truncation, a bad
 //! header, wrong field types, absurd dimensions, a broken sidecar -- is a [`PcdError`] whose
 //! `Display` starts with the file path. A frame whose points are all NaN is valid data.
+//!
+//! A `.ply` file is read as a PLY point cloud (Open3D's and RealSense's export, through
+//! ply-rs-bw): unorganized unless its header says the image size, see the `ply` module.
 //!
 //! A non-identity `VIEWPOINT` means (PCL convention) that the points are expressed in a frame in
 //! which the sensor sits at that pose; such points are re-expressed in the camera frame on read,
@@ -51,16 +57,20 @@
 //!
 //! # Public API
 //!
-//! * [`write_frame`] records one frame (its `camera/points` header, points, optional labels).
+//! * [`write_frame`] records one frame (its `camera/points` header, points, optional labels);
+//!   [`write_frame_as`] with a chosen [`PcdData`]; [`write_sidecar`] writes a sidecar alone
+//!   (`jumble calibrate`).
 //! * [`read_frame`] reads one back as a [`ReplayedFrame`]; [`ReplayDirectory`] lists and reads
 //!   the frames of a recording in name order ([`frame_path`] names them).
 //! * [`PcdError`] / [`PcdProblem`]: what went wrong, and with which file.
 //!
 //! The code is split the same way: `writer`, `reader` (the file: header checks, data section,
-//! viewpoint) and `records` (the field layout and one point record), `sidecar`, `replay`.
+//! viewpoint), `records` (the field layout and one point record), `compressed` (the LZF data
+//! section), `ply`, `sidecar`, `replay`.
 
 mod compressed;
 mod error;
+mod ply;
 mod reader;
 mod records;
 mod replay;

@@ -3,6 +3,7 @@
 //! defaults for the header.
 
 use super::compressed::decompress_records;
+use super::ply::decode_ply;
 use super::records::{
     FieldLayout, RawPoint, field_bytes, field_offsets, layout_fields, raw_from_binary,
     raw_from_dyn, record_bytes,
@@ -20,7 +21,8 @@ pub const MAX_PCD_FILE_BYTES: u64 = 256 << 20;
 /// The header must end (its `DATA` line) within this many bytes.
 const MAX_HEADER_BYTES: usize = 64 << 10;
 
-/// Read one frame (see the module docs for what is accepted). The header comes from the
+/// Read one frame, PCD or (by its `.ply` extension) PLY; see the module docs for what is
+/// accepted. The header comes from the
 /// sidecar `path.json` when present, else from `defaults` (frame id 0).
 pub fn read_frame(
     path: impl AsRef<Path>,
@@ -29,7 +31,15 @@ pub fn read_frame(
     let path = path.as_ref();
     let error = |problem| PcdError::new(path, problem);
     let bytes = read_limited(path, MAX_PCD_FILE_BYTES).map_err(error)?;
-    let cloud = decode_pcd(&bytes).map_err(error)?;
+    let is_ply = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("ply"));
+    let cloud = if is_ply {
+        decode_ply(&bytes)
+    } else {
+        decode_pcd(&bytes)
+    }
+    .map_err(error)?;
     let (mut header, meta_source, support) =
         match read_sidecar(path, cloud.width, cloud.height).map_err(error)? {
             Some(header) => (header, MetaSource::Sidecar, None),
@@ -57,11 +67,11 @@ pub(super) fn read_limited(path: &Path, max: u64) -> Result<Vec<u8>, PcdProblem>
 }
 
 /// The points of a file, camera-frame; [`read_frame`] adds the header (sidecar or defaults).
-struct DecodedCloud {
-    width: u32,
-    height: u32,
-    points: Vec<PointXYZRGB>,
-    labels: Option<Vec<InstanceLabel>>,
+pub(super) struct DecodedCloud {
+    pub(super) width: u32,
+    pub(super) height: u32,
+    pub(super) points: Vec<PointXYZRGB>,
+    pub(super) labels: Option<Vec<InstanceLabel>>,
 }
 
 /// The cloud in a PCD file's bytes. The header is checked in full (format, dimensions, fields,

@@ -1,9 +1,9 @@
-//! Replaying a recording: the `*.pcd` files of a directory, read in name order.
+//! Replaying a recording: the `*.pcd` and `*.ply` files of a directory, read in name order.
 
 use super::{MetaSource, PcdError, PcdProblem, ReplayDefaults, ReplayedFrame, read_frame};
 use std::path::{Path, PathBuf};
 
-/// The `*.pcd` files of a directory, in name order (zero-pad names, see [`frame_path`](super::frame_path)).
+/// The `*.pcd` and `*.ply` files of a directory, in name order (zero-pad names, see [`frame_path`](super::frame_path)).
 #[derive(Clone, Debug)]
 pub struct ReplayDirectory {
     dir: PathBuf,
@@ -11,8 +11,8 @@ pub struct ReplayDirectory {
 }
 
 impl ReplayDirectory {
-    /// List `dir/*.pcd` (extension case-insensitive; hidden files and directories skipped).
-    /// Errors when the directory cannot be read or holds no PCD file.
+    /// List `dir/*.pcd` and `dir/*.ply` (extensions case-insensitive; hidden files and
+    /// directories skipped). Errors when the directory cannot be read or holds no such file.
     pub fn open(dir: impl AsRef<Path>) -> Result<Self, PcdError> {
         let dir = dir.as_ref();
         let io_err = |e| PcdError::new(dir, PcdProblem::Io(e));
@@ -22,11 +22,11 @@ impl ReplayDirectory {
             let path = entry.path();
             let name = entry.file_name();
             let name = name.to_string_lossy();
-            let is_pcd = path
+            let is_frame = path
                 .extension()
-                .is_some_and(|e| e.eq_ignore_ascii_case("pcd"));
+                .is_some_and(|e| e.eq_ignore_ascii_case("pcd") || e.eq_ignore_ascii_case("ply"));
             // Follows symlinks: a recording may link frames from elsewhere.
-            if is_pcd && !name.starts_with('.') && path.is_file() {
+            if is_frame && !name.starts_with('.') && path.is_file() {
                 files.push(path);
             }
         }
@@ -44,7 +44,7 @@ impl ReplayDirectory {
         &self.dir
     }
 
-    /// The PCD files in replay order.
+    /// The frame files in replay order.
     pub fn files(&self) -> &[PathBuf] {
         &self.files
     }
@@ -106,7 +106,10 @@ mod tests {
         let e = ReplayDirectory::open(dir.path()).unwrap_err().to_string();
         assert_eq!(
             e,
-            format!("{}: no *.pcd files in this directory", dir.path().display())
+            format!(
+                "{}: no *.pcd or *.ply files in this directory",
+                dir.path().display()
+            )
         );
         std::fs::write(dir.path().join("notes.txt"), "x").unwrap();
         assert!(ReplayDirectory::open(dir.path()).is_err());
@@ -141,5 +144,22 @@ mod tests {
         );
         let e = frames[3].as_ref().unwrap_err().to_string();
         assert!(e.contains("000003.pcd: bad header"), "{e}");
+    }
+
+    #[test]
+    fn ply_frames_are_listed_with_the_pcd_ones() {
+        let dir = tempfile::tempdir().unwrap();
+        write_frame(frame_path(dir.path(), 0), &meta(4, 3), &points(12), None).unwrap();
+        let ply = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n\
+                   property float z\nproperty uchar red\nproperty uchar green\n\
+                   property uchar blue\nend_header\n0 0 1 1 2 3\n";
+        std::fs::write(dir.path().join("000001.PLY"), ply).unwrap();
+        std::fs::write(dir.path().join("000002.plyx"), ply).unwrap();
+        let replay = ReplayDirectory::open(dir.path()).unwrap();
+        assert_eq!(replay.len(), 2);
+        let defaults = ReplayDefaults::default();
+        let frames: Vec<_> = replay.frames(&defaults).map(Result::unwrap).collect();
+        assert_eq!(frames[1].points[0].rgba, [1, 2, 3, 255]);
+        assert_eq!(frames[1].header.frame_id, 1);
     }
 }
