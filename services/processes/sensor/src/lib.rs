@@ -304,6 +304,17 @@ fn run_replay(
                     let frame = frame?;
                     // The oversegmentation works on the image grid: an unorganized cloud is useless.
                     frame.require_organized()?;
+                    if let Some(support) = &frame.support {
+                        let plane = &support.plane;
+                        tracing::info!(
+                            "{}: no sidecar; the world of its support plane ({:.1} % of the \
+                             points, camera {:.3} m above it, tilted {:.1} deg)",
+                            frame.path.display(),
+                            100.0 * plane.inlier_fraction(),
+                            plane.offset,
+                            plane.camera_tilt_deg()
+                        );
+                    }
                     Some(frame)
                 }
                 None => {

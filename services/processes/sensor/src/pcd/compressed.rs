@@ -12,6 +12,14 @@ use super::PcdProblem;
 /// The two `u32` sizes in front of the LZF stream.
 const SIZES_BYTES: usize = 8;
 
+/// Largest decompressed data section: a 1280 x 1024 cloud with a 400-byte record (xyz, colour,
+/// normals, a 33-bin descriptor and more) stays below it.
+const MAX_DATA_BYTES: usize = 512 << 20;
+
+/// An LZF token of 3 bytes copies at most 264 bytes, so a stream of `n` bytes decodes to at
+/// most 88 n: a larger uncompressed size is a lie, refused before allocating for it.
+const MAX_LZF_RATIO: usize = 88;
+
 /// The data section of a `binary_compressed` file, decompressed and re-laid row-major (one
 /// `record_bytes` record per point, as `DATA binary` holds it). `field_bytes` are the bytes of
 /// each field in one record, in header order.
@@ -43,6 +51,17 @@ pub(super) fn decompress_records(
         return Err(compressed_problem(format!(
             "header says {uncompressed} uncompressed bytes, but {points} points of \
              {record_bytes} bytes need {want}"
+        )));
+    }
+    if want > MAX_DATA_BYTES {
+        return Err(compressed_problem(format!(
+            "{want} uncompressed bytes, more than the {MAX_DATA_BYTES}-byte limit"
+        )));
+    }
+    if want > compressed.saturating_mul(MAX_LZF_RATIO) {
+        return Err(compressed_problem(format!(
+            "{compressed} compressed bytes cannot hold the {want} uncompressed bytes of \
+             {points} points"
         )));
     }
     let mut columns = vec![0u8; want];
@@ -150,5 +169,20 @@ mod tests {
         huge[4..8].copy_from_slice(&u32::MAX.to_le_bytes());
         let e = text(&huge, 100).to_string();
         assert!(e.contains("says 4294967295 uncompressed bytes"), "{e}");
+        // Sizes that agree with a header of many points but not with the stream's length.
+        let mut short = data[..SIZES_BYTES].to_vec();
+        short.extend([0u8; 10]);
+        short[..4].copy_from_slice(&10u32.to_le_bytes());
+        short[4..8].copy_from_slice(&4000u32.to_le_bytes());
+        let e = text(&short, 1000).to_string();
+        assert!(
+            e.contains("10 compressed bytes cannot hold the 4000 uncompressed bytes"),
+            "{e}"
+        );
+        short[4..8].copy_from_slice(&(1u32 << 30).to_le_bytes());
+        let e = decompress_records(&short, 1 << 20, &[1024])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("more than the 536870912-byte limit"), "{e}");
     }
 }
