@@ -81,6 +81,30 @@ fn the_floor_of_a_real_frame_becomes_its_sidecar() {
     );
     let replayed = read_frame(&frame, &ReplayDefaults::default()).expect("frame with sidecar");
     assert_eq!(replayed.header.workspace.max[2], 0.5);
+
+    // A broken sidecar is refused, and replaced with --force.
+    let sidecar = tmp.path().join("kinect.pcd.json");
+    std::fs::write(&sidecar, "{ not json").unwrap();
+    let broken = calibrate(&[
+        frame.as_os_str(),
+        "--out".as_ref(),
+        tmp.path().join("x.json").as_os_str(),
+    ]);
+    assert_eq!(broken.status.code(), Some(2), "{}", stderr(&broken));
+    assert!(
+        stderr(&broken).contains("kinect.pcd.json: bad JSON"),
+        "{}",
+        stderr(&broken)
+    );
+    let replaced = calibrate(&[frame.as_os_str(), "--force".as_ref()]);
+    assert!(replaced.status.success(), "{}", stderr(&replaced));
+    assert!(
+        stderr(&replaced).contains("ignored (--force)"),
+        "{}",
+        stderr(&replaced)
+    );
+    let replayed = read_frame(&frame, &ReplayDefaults::default()).expect("frame with sidecar");
+    assert_eq!(replayed.meta_source, MetaSource::Sidecar);
 }
 
 #[test]

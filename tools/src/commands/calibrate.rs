@@ -11,12 +11,14 @@
 //! It prints the plane (normal and offset in the camera frame), its inliers (count and share of
 //! the valid points), and the camera's tilt below the plane's horizon and height above it; with
 //! `--json` the same as one JSON object. A file that cannot be read, has no support plane, or
-//! whose sidecar exists (without `--force`) exits 2 naming the file.
+//! whose sidecar exists (without `--force`) exits 2 naming the file; with `--force` a broken
+//! sidecar is said and replaced.
 
 use crate::error::{BadInput, CliError, CliResult};
 use jumble_perception::{SupportCalibration, SupportPlaneConfig, calibrate_from_plane};
 use jumble_sensor::pcd::{
-    MetaSource, ReplayDefaults, ReplayedFrame, read_frame, sidecar_path, write_sidecar,
+    MetaSource, PcdProblem, ReplayDefaults, ReplayedFrame, read_frame, read_frame_without_sidecar,
+    sidecar_path, write_sidecar,
 };
 use jumble_types::messages::CameraHeader;
 use serde_json::{Value, json};
@@ -57,7 +59,15 @@ pub fn run(args: Args) -> CliResult {
     }
     // The points are camera-frame whatever the header says; an existing sidecar only lends its
     // intrinsics.
-    let frame = read_frame(&args.file, &ReplayDefaults::fixed()).bad_input()?;
+    let fixed = ReplayDefaults::fixed();
+    let frame = match read_frame(&args.file, &fixed) {
+        Err(e) if args.force && matches!(e.problem, PcdProblem::Sidecar { .. }) => {
+            eprintln!("jumble: {e}; ignored (--force): the Kinect v1 intrinsics are used");
+            read_frame_without_sidecar(&args.file, &fixed)
+        }
+        read => read,
+    }
+    .bad_input()?;
     let calibration = calibrate_from_plane(&frame.points, &cfg).ok_or_else(|| {
         let valid = frame.points.iter().filter(|p| p.is_valid()).count();
         CliError::bad_input(anyhow::anyhow!(

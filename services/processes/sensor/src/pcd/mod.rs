@@ -81,7 +81,7 @@ mod writer;
 mod test_support;
 
 pub use error::{PcdError, PcdProblem};
-pub use reader::{MAX_PCD_FILE_BYTES, read_frame};
+pub use reader::{MAX_PCD_FILE_BYTES, read_frame, read_frame_without_sidecar};
 pub use replay::{ReplayDirectory, ReplayFrames};
 pub use sidecar::{SIDECAR_FORMAT, sidecar_path, write_sidecar};
 pub use writer::{PcdData, write_frame, write_frame_as};

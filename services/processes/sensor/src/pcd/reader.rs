@@ -22,13 +22,25 @@ pub const MAX_PCD_FILE_BYTES: u64 = 256 << 20;
 const MAX_HEADER_BYTES: usize = 64 << 10;
 
 /// Read one frame, PCD or (by its `.ply` extension) PLY; see the module docs for what is
-/// accepted. The header comes from the
-/// sidecar `path.json` when present, else from `defaults` (frame id 0).
+/// accepted. The header comes from the sidecar `path.json` when present, else from `defaults`
+/// (frame id 0).
 pub fn read_frame(
     path: impl AsRef<Path>,
     defaults: &ReplayDefaults,
 ) -> Result<ReplayedFrame, PcdError> {
-    let path = path.as_ref();
+    read(path.as_ref(), defaults, true)
+}
+
+/// [`read_frame`] that does not look at the sidecar: the header always comes from `defaults`
+/// (for a tool that replaces a sidecar, a broken one included).
+pub fn read_frame_without_sidecar(
+    path: impl AsRef<Path>,
+    defaults: &ReplayDefaults,
+) -> Result<ReplayedFrame, PcdError> {
+    read(path.as_ref(), defaults, false)
+}
+
+fn read(path: &Path, defaults: &ReplayDefaults, sidecar: bool) -> Result<ReplayedFrame, PcdError> {
     let error = |problem| PcdError::new(path, problem);
     let bytes = read_limited(path, MAX_PCD_FILE_BYTES).map_err(error)?;
     let is_ply = path
@@ -40,11 +52,15 @@ pub fn read_frame(
         decode_pcd(&bytes)
     }
     .map_err(error)?;
-    let (mut header, meta_source, support) =
-        match read_sidecar(path, cloud.width, cloud.height).map_err(error)? {
-            Some(header) => (header, MetaSource::Sidecar, None),
-            None => defaults.header_of(&cloud.points, cloud.width, cloud.height),
-        };
+    let recorded = if sidecar {
+        read_sidecar(path, cloud.width, cloud.height).map_err(error)?
+    } else {
+        None
+    };
+    let (mut header, meta_source, support) = match recorded {
+        Some(header) => (header, MetaSource::Sidecar, None),
+        None => defaults.header_of(&cloud.points, cloud.width, cloud.height),
+    };
     // The PCD, not the sidecar, says whether there are labels.
     header.has_labels = u32::from(cloud.labels.is_some());
     Ok(ReplayedFrame {
