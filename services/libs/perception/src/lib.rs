@@ -26,6 +26,7 @@ pub mod normals;
 pub mod patches;
 pub mod preprocess;
 pub mod segment;
+pub mod support;
 pub mod train;
 pub mod truth;
 
@@ -39,6 +40,9 @@ pub use eval::{EvalMetrics, Evaluation};
 pub use graph::{PatchAdjacency, PatchGraph, PatchSummary};
 pub use model::{ModelError, PairModel, PairModelChoice};
 pub use preprocess::{Plane, PlaneSource};
+pub use support::{
+    SupportCalibration, SupportPlane, SupportPlaneConfig, calibrate_from_plane, find_support_plane,
+};
 pub use train::{HeldOutScores, PairExamples, PairFit, Split};
 
 /// No patch at this pixel (the same sentinel as the sampler's patch map).
