@@ -4,12 +4,12 @@
 //! The dataset is [`crate::grasps`]'s. Scene i uses seed `seed + i` and task
 //! `tasks[i % tasks.len()]`; the last `holdout_fraction` of the scenes are held out. The fit
 //! ([`crate::logistic`]) is the grasp model's own form: success = quality x
-//! logistic(intercept + slope * occlusion + width terms + quality term), over grasps the planner's
-//! model does not refuse (blocked-way check, a target that fits between the open fingers) and
-//! the gripper can make (wider than the minimum width); the report scores each model's
-//! `GraspModel::success_of` on the held-out grasps it does not refuse (the ones the planner
-//! chooses among; a grasp narrower than the minimum is in them and gets 0 from the fitted
-//! model).
+//! logistic(intercept + slope * occlusion + width terms + quality terms, one of which is whether
+//! the target fits between the open fingers), over grasps the planner's blocked-way check lets
+//! through and the gripper can make (wider than the minimum width); the report scores each
+//! model's `GraspModel::success_of` on the held-out grasps that are not blocked (the ones the
+//! planner chooses among; a grasp narrower than the minimum is in them and gets 0 from the
+//! fitted model).
 
 use std::collections::BTreeMap;
 use std::ops::Range;
@@ -35,12 +35,13 @@ pub const RESERVED_SEEDS: Range<u64> = 2_000_000..4_000_000;
 pub const BINS: usize = 10;
 
 /// Names of the fitted weights, in order.
-pub const FEATURES: [&str; 5] = [
+pub const FEATURES: [&str; 6] = [
     "intercept",
     "occlusion",
     "width_per_cm",
     "narrow_per_cm",
     "quality_loss",
+    "unfit",
 ];
 
 #[derive(Clone, Debug)]
@@ -143,7 +144,10 @@ impl CalibrateOptions {
                 slope: weights[1],
             },
             width: self.width(weights[2], weights[3]),
-            quality: QualityModel { slope: weights[4] },
+            quality: QualityModel {
+                slope: weights[4],
+                unfit: weights[5],
+            },
             ..self.collect.grasp.clone()
         }
     }
@@ -157,6 +161,7 @@ impl CalibrateOptions {
             cm(s.width) - cm(self.reference_width),
             (cm(self.narrow_below) - cm(s.width)).max(0.0),
             1.0 - f64::from(s.quality.clamp(0.0, 1.0)),
+            if s.fits { 0.0 } else { 1.0 },
         ]
     }
 }
@@ -193,8 +198,8 @@ pub struct DatasetCounts {
     /// of them the arm lifted anyway.
     pub blocked: usize,
     pub blocked_lifted: usize,
-    /// Grasps not blocked whose target does not fit between the open fingers (every model
-    /// predicts 0), and how many of them the arm lifted anyway.
+    /// Grasps not blocked whose target does not fit between the open fingers, and how many of
+    /// them the arm lifted.
     pub unfit: usize,
     pub unfit_lifted: usize,
     /// Grasps narrower than the minimum width, and how many the arm lifted.
@@ -260,7 +265,7 @@ pub fn fit_and_score(
         samples.iter().partition(|s| s.scene_seed < holdout_start);
     let examples: Vec<Example> = train
         .iter()
-        .filter(|s| !s.refused_by_the_model() && s.width >= opts.min_width)
+        .filter(|s| !s.blocked && s.width >= opts.min_width)
         .map(|s| Example {
             x: opts.features(s),
             q: f64::from(s.quality.clamp(1e-3, 1.0)),
@@ -334,8 +339,7 @@ pub fn fit_and_score(
     })
 }
 
-/// One model's predictions on the grasps it does not refuse (blocked, or a target that does not
-/// fit), scored.
+/// One model's predictions on the grasps that are not blocked, scored.
 fn score(
     name: &str,
     config: GraspModelConfig,
@@ -349,9 +353,9 @@ fn score(
     let part = |samples: &[&GraspSample]| {
         let (p, y): (Vec<f64>, Vec<bool>) = samples
             .iter()
-            .filter(|s| !s.refused_by_the_model())
+            .filter(|s| !s.blocked)
             .map(|s| {
-                let p = model.success_of(s.quality, s.occlusion, s.width);
+                let p = model.success_of(s.quality, s.occlusion, s.width, s.fits);
                 (f64::from(p), s.succeeded)
             })
             .unzip();

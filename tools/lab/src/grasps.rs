@@ -106,14 +106,6 @@ fn fits_by_default() -> bool {
     true
 }
 
-impl GraspSample {
-    /// Whether the planner's model gives the grasp success 0 before its probability: its way
-    /// is blocked, or its target does not fit between the fingers.
-    pub fn refused_by_the_model(&self) -> bool {
-        self.blocked || !self.fits
-    }
-}
-
 /// The arm's outcome by name: "lifted", "refused", or the failure's serde name (so a failure
 /// the arm learns later is named without a change here).
 fn outcome_name(effect: GraspEffect) -> String {

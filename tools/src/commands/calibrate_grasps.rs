@@ -201,7 +201,7 @@ fn print_text(report: &CalibrationReport, out: &Path) {
     for m in &report.models {
         let h = &m.held_out;
         println!(
-            "{:<8} {:>8.4} {:>8.4} {:>8.4} {:>9.3} {:>9.3}   intercept {:.3}, occlusion {:.3}, width {:.3}/cm, narrow {:.3}/cm below {:.1} mm, min {:.1} mm, quality loss {:.3}",
+            "{:<8} {:>8.4} {:>8.4} {:>8.4} {:>9.3} {:>9.3}   intercept {:.3}, occlusion {:.3}, width {:.3}/cm, narrow {:.3}/cm below {:.1} mm, min {:.1} mm, quality loss {:.3}, unfit {:.3}",
             m.name,
             h.ece,
             h.brier,
@@ -214,11 +214,12 @@ fn print_text(report: &CalibrationReport, out: &Path) {
             m.width.narrow_per_cm,
             m.width.narrow_below * 1e3,
             m.width.min_width * 1e3,
-            m.quality.slope
+            m.quality.slope,
+            m.quality.unfit
         );
     }
     println!(
-        "(held-out grasps the model does not refuse; files in {})",
+        "(held-out grasps that are not blocked; files in {})",
         out.display()
     );
 }

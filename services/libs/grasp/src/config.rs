@@ -146,8 +146,8 @@ impl Default for OcclusionModel {
 
 /// Fitted by `jumble calibrate-grasps` (see [`OcclusionModel`]).
 const FITTED: OcclusionModel = OcclusionModel {
-    intercept: 1.136_604_273,
-    slope: -5.171_360_944,
+    intercept: 1.195_942_214,
+    slope: -4.775_590_916,
 };
 
 impl OcclusionModel {
@@ -186,38 +186,48 @@ pub fn logistic(z: f64) -> f64 {
     }
 }
 
-/// The quality part of the grasp success logit, `slope * (1 - q)`: a grasp optimised for another
-/// hypothesis (quality `q` < 1, Fig. 8) fails more often than the factor `q` alone says (its
-/// fingers land off the target's centre, often on a neighbour). 0 for `q = 1`.
+/// The quality part of the grasp success logit, `slope * (1 - q)`, plus `unfit` when the target
+/// does not fit between the fingers opened for the grasp ([`crate::GraspModel::fits`]). A grasp
+/// optimised for another hypothesis (quality `q` < 1, Fig. 8) fails more often than the factor
+/// `q` alone says (its fingers land off the target's centre, often on a neighbour); one made for
+/// part of a wider object usually comes down on it, though the bevelled fingers push a light one
+/// aside now and then, and a hypothesis is not always the object. 0 for `q = 1` on a target that
+/// fits.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct QualityModel {
     pub slope: f64,
+    pub unfit: f64,
 }
 
 impl Default for QualityModel {
     fn default() -> Self {
-        Self {
-            slope: FITTED_QUALITY_SLOPE,
-        }
+        FITTED_QUALITY
     }
 }
 
 /// Fitted by `jumble calibrate-grasps` (see [`OcclusionModel`]).
-const FITTED_QUALITY_SLOPE: f64 = -2.301_806_232;
+const FITTED_QUALITY: QualityModel = QualityModel {
+    slope: -0.980_687_463,
+    unfit: -0.815_440_916,
+};
 
 impl QualityModel {
     /// The paper's model: success is proportional to quality, nothing more.
-    pub const NONE: QualityModel = QualityModel { slope: 0.0 };
+    pub const NONE: QualityModel = QualityModel {
+        slope: 0.0,
+        unfit: 0.0,
+    };
 
     /// The quality part of the logit; quality is clamped to [0, 1] (non-finite: 0).
-    pub fn logit(&self, quality: f32) -> f64 {
+    pub fn logit(&self, quality: f32, fits: bool) -> f64 {
         let q = if quality.is_finite() {
             f64::from(quality.clamp(0.0, 1.0))
         } else {
             0.0
         };
-        self.slope * (1.0 - q)
+        let unfit = if fits { 0.0 } else { self.unfit };
+        self.slope * (1.0 - q) + unfit
     }
 }
 
@@ -251,8 +261,8 @@ impl Default for WidthModel {
 
 /// Fitted by `jumble calibrate-grasps` (see [`OcclusionModel`]).
 const FITTED_WIDTH: WidthModel = WidthModel {
-    per_cm: 0.062_059_892,
-    narrow_per_cm: -1.737_127_968,
+    per_cm: 0.199_114_101,
+    narrow_per_cm: -1.463_919_323,
     reference_width: 0.02,
     narrow_below: 0.012,
     min_width: 0.007,
@@ -426,6 +436,8 @@ impl GraspModelConfig {
         for (field, value) in [
             ("width.per_cm", w.per_cm),
             ("width.narrow_per_cm", w.narrow_per_cm),
+            ("quality.slope", self.quality.slope),
+            ("quality.unfit", self.quality.unfit),
         ] {
             if !value.is_finite() {
                 return Err(ConfigError {
@@ -503,9 +515,15 @@ mod tests {
         assert!(!w.graspable(w.min_width * 0.5) && !w.graspable(f32::NAN));
         assert!(w.graspable(w.min_width));
         assert_eq!(WidthModel::NONE.logit(0.001), 0.0);
-        let q = QualityModel { slope: -4.0 };
-        assert_eq!(q.logit(1.0), 0.0);
-        assert!((q.logit(0.75) + 1.0).abs() < 1e-9 && (q.logit(f32::NAN) + 4.0).abs() < 1e-9);
+        let q = QualityModel {
+            slope: -4.0,
+            unfit: -1.5,
+        };
+        assert_eq!(q.logit(1.0, true), 0.0);
+        assert_eq!(q.logit(1.0, false), -1.5);
+        assert!((q.logit(0.75, true) + 1.0).abs() < 1e-9);
+        assert!((q.logit(f32::NAN, true) + 4.0).abs() < 1e-9);
+        assert!((q.logit(0.75, false) + 2.5).abs() < 1e-9);
         assert!((logistic(0.0) - 0.5).abs() < 1e-12 && logistic(-800.0) >= 0.0);
     }
 

@@ -57,8 +57,8 @@ impl GraspModel {
 
     /// Whether hypothesis `x` fits between the fingers opened for `grasp` (its width plus the
     /// opening margin, at most the gripper's maximum): `x`'s footprint is no wider along the
-    /// closing direction. A grasp made for part of a wider object closes on nothing it can lift:
-    /// the fingers come down on the object.
+    /// closing direction. A grasp made for part of a wider object usually comes down on the
+    /// object (the quality model's `unfit` term).
     pub fn fits(&self, grasp: &GraspCandidate, x: &HypothesisGrasp) -> bool {
         let s = &self.config.synthesis;
         let opening = (grasp.width + s.opening_margin).min(s.max_opening);
@@ -76,13 +76,20 @@ impl GraspModel {
     /// (quality 1) with border occlusion `occlusion`: the logistic of the occlusion and width
     /// terms. Feasibility (gripper range, blocked way, history) is not checked here.
     pub fn base_probability(&self, occlusion: f32, width: f32) -> f32 {
-        self.probability_with_quality(1.0, occlusion, width)
+        self.probability_with_quality(1.0, occlusion, width, true)
     }
 
     /// `quality x logistic(occlusion, width and quality terms)`, feasibility not checked.
-    fn probability_with_quality(&self, quality: f32, occlusion: f32, width: f32) -> f32 {
+    fn probability_with_quality(
+        &self,
+        quality: f32,
+        occlusion: f32,
+        width: f32,
+        fits: bool,
+    ) -> f32 {
         let c = &self.config;
-        let z = c.occlusion.logit(occlusion) + c.width.logit(width) + c.quality.logit(quality);
+        let z =
+            c.occlusion.logit(occlusion) + c.width.logit(width) + c.quality.logit(quality, fits);
         let q = if quality.is_finite() {
             quality.clamp(0.0, 1.0)
         } else {
@@ -135,8 +142,8 @@ impl GraspModel {
 
     /// Success probability of the grasp optimised for Y applied to X: with q the grasp's
     /// quality on X, `q x logistic(X's occlusion, the grasp's width, q)` (see
-    /// [`crate::OcclusionModel`]) x feasibility (gripper range, blocked way, history, X fits
-    /// between the open fingers).
+    /// [`crate::OcclusionModel`]; the quality terms count whether X fits between the open
+    /// fingers) x feasibility (gripper range, blocked way, history).
     pub fn success_probability(
         &self,
         grasp_for_y: &GraspCandidate,
@@ -144,29 +151,28 @@ impl GraspModel {
         x_occlusion: f32,
         constraints: GraspConstraints,
     ) -> f32 {
-        if constraints.blocked
-            || constraints.ruled_out_by_history
-            || !self.is_feasible(grasp_for_y)
-            || !self.fits(grasp_for_y, x)
+        if constraints.blocked || constraints.ruled_out_by_history || !self.is_feasible(grasp_for_y)
         {
             return 0.0;
         }
         let quality = self.grasp_quality(grasp_for_y, x);
-        self.probability_with_quality(quality, x_occlusion, grasp_for_y.width)
+        let fits = self.fits(grasp_for_y, x);
+        self.probability_with_quality(quality, x_occlusion, grasp_for_y.width, fits)
     }
 
     /// [`Self::success_probability`] from its features, for a grasp that is not blocked nor
-    /// ruled out: `quality x logistic(occlusion, width and quality terms)`, or 0 when the gripper cannot
-    /// make a grasp of `width` (too wide, too narrow, not finite). The calibration scores the
-    /// model through this.
-    pub fn success_of(&self, quality: f32, occlusion: f32, width: f32) -> f32 {
+    /// ruled out: `quality x logistic(occlusion, width and quality terms)` (`fits`: the target
+    /// fits between the open fingers, [`Self::fits`]), or 0 when the gripper cannot make a grasp
+    /// of `width` (too wide, too narrow, not finite). The calibration scores the model through
+    /// this.
+    pub fn success_of(&self, quality: f32, occlusion: f32, width: f32, fits: bool) -> f32 {
         let feasible = width.is_finite()
             && width <= self.config.synthesis.max_opening
             && self.config.width.graspable(width);
         if !feasible {
             return 0.0;
         }
-        self.probability_with_quality(quality, occlusion, width)
+        self.probability_with_quality(quality, occlusion, width, fits)
     }
 
     /// `log P(history | X) = sum_k log P(grasp_k fails | X) = sum_k log(1 - P_success(grasp_k on X))`
@@ -199,8 +205,9 @@ impl GraspModel {
     /// blocked-way check against every patch outside hypothesis `i` and the history rule
     /// (grasp `a` ruled out if it already failed at hypothesis `a`'s current occlusion).
     /// Hypotheses without a grasp (too few points, too large) give a zero row and column, an
-    /// infeasible grasp ([`Self::is_feasible`]) a zero row, and a hypothesis that does not fit
-    /// between the fingers opened for a grasp ([`Self::fits`]) a zero there.
+    /// infeasible grasp ([`Self::is_feasible`]) a zero row; a hypothesis that does not fit
+    /// between the fingers opened for a grasp ([`Self::fits`]) gets the quality model's `unfit`
+    /// term there.
     pub fn evaluate<H: AsRef<[u32]>>(
         &self,
         cloud: &PatchCloud<'_>,
@@ -237,13 +244,12 @@ impl GraspModel {
             for (i, target) in grasps.iter().enumerate() {
                 let Ok(target) = target else { continue };
                 let quality = self.grasp_quality(candidate, target);
-                if quality <= 0.0
-                    || !self.fits(candidate, target)
-                    || index.is_blocked(candidate, hypotheses[i].as_ref())?
-                {
+                if quality <= 0.0 || index.is_blocked(candidate, hypotheses[i].as_ref())? {
                     continue;
                 }
-                let p = self.probability_with_quality(quality, occlusions[i], candidate.width);
+                let fits = self.fits(candidate, target);
+                let p =
+                    self.probability_with_quality(quality, occlusions[i], candidate.width, fits);
                 success.set(a, i, p);
             }
         }
@@ -547,14 +553,14 @@ mod tests {
     fn a_grasp_narrower_than_the_gripper_can_hold_gets_near_zero_success() {
         let model = GraspModel::new(config_with_width_terms()).unwrap();
         let min = model.config().width.min_width;
-        assert_eq!(model.success_of(1.0, 0.0, 0.5 * min), 0.0);
+        assert_eq!(model.success_of(1.0, 0.0, 0.5 * min, true), 0.0);
         // Just above the minimum the hinge keeps it low; a brick-wide grasp is likely.
-        let narrow = model.success_of(1.0, 0.0, min + 0.0005);
-        let wide = model.success_of(1.0, 0.0, 0.016);
+        let narrow = model.success_of(1.0, 0.0, min + 0.0005, true);
+        let wide = model.success_of(1.0, 0.0, 0.016, true);
         assert!(narrow < 0.5 * wide && wide > 0.8, "{narrow} {wide}");
-        assert_eq!(model.success_of(1.0, 0.0, f32::NAN), 0.0);
+        assert_eq!(model.success_of(1.0, 0.0, f32::NAN, true), 0.0);
         assert_eq!(
-            model.success_of(1.0, 0.0, 0.05),
+            model.success_of(1.0, 0.0, 0.05, true),
             0.0,
             "wider than the opening"
         );

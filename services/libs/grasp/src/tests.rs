@@ -315,7 +315,10 @@ fn grasp_quality_same_shifted_and_disjoint() {
     assert_eq!(model.grasp_quality(&x.candidate, &far), 0.0);
     // Success probability multiplies in the occlusion model.
     let p = model.success_probability(&y.candidate, &x, 0.5, GraspConstraints::default());
-    assert!((p - model.success_of(q, 0.5, y.candidate.width)).abs() < 1e-6);
+    assert!(
+        (p - model.success_of(q, 0.5, y.candidate.width, model.fits(&y.candidate, &x))).abs()
+            < 1e-6
+    );
     let blocked = GraspConstraints {
         blocked: true,
         ..Default::default()
@@ -344,11 +347,11 @@ fn grasp_of_a_part_applies_to_the_whole() {
     assert!(q > 0.3 && q < 1.0, "{q}");
 }
 
-/// A grasp made for part of an object wider than the open fingers does not lift the object:
-/// the fingers come down on it. Its quality on the whole is positive (Fig. 8 looks at the
-/// centroids only); `fits` is what makes its success 0.
+/// A grasp made for part of an object wider than the open fingers seldom lifts the object: the
+/// fingers come down on it. Its quality on the whole is positive (Fig. 8 looks at the centroids
+/// only); `fits` is what brings in the quality model's `unfit` term.
 #[test]
-fn a_grasp_for_a_part_does_not_lift_a_whole_too_wide_for_the_fingers() {
+fn a_grasp_for_a_part_seldom_lifts_a_whole_too_wide_for_the_fingers() {
     let b = SyntheticBox {
         centre: [0.0, 0.0],
         bottom_z: TABLE_Z,
@@ -360,7 +363,14 @@ fn a_grasp_for_a_part_does_not_lift_a_whole_too_wide_for_the_fingers() {
     let (left, right): (Vec<_>, Vec<_>) = points.iter().partition(|p| p[0] < -0.006);
     let (points, ranges) = scene(&[left, right]);
     let cloud = PatchCloud::new(&points, &ranges).unwrap();
-    let model = model();
+    let model = GraspModel::new(GraspModelConfig {
+        quality: QualityModel {
+            unfit: -3.0,
+            ..QualityModel::NONE
+        },
+        ..GraspModelConfig::default()
+    })
+    .unwrap();
     let mut synthesizer = model.synthesizer();
     let whole = synthesizer.synthesize(&cloud, &[0, 1], TABLE_Z).unwrap();
     let part = synthesizer.synthesize(&cloud, &[0], TABLE_Z).unwrap();
@@ -376,9 +386,14 @@ fn a_grasp_for_a_part_does_not_lift_a_whole_too_wide_for_the_fingers() {
         whole.candidate
     );
     assert!(!model.fits(&part.candidate, &whole));
-    assert!(model.grasp_quality(&part.candidate, &whole) > 0.0);
+    let q = model.grasp_quality(&part.candidate, &whole);
+    assert!(q > 0.0);
     let p = model.success_probability(&part.candidate, &whole, 0.0, GraspConstraints::default());
-    assert_eq!(p, 0.0);
+    let (w, occ) = (part.candidate.width, 0.0);
+    assert!((p - model.success_of(q, occ, w, false)).abs() < 1e-6);
+    // logistic(z - 3) / logistic(z) for the fitted z of an unoccluded 2.4 cm grasp.
+    let ratio = p / model.success_of(q, occ, w, true);
+    assert!(ratio > 0.05 && ratio < 0.3, "{ratio}");
     let evaluation = model
         .evaluate(
             &cloud,
@@ -388,9 +403,8 @@ fn a_grasp_for_a_part_does_not_lift_a_whole_too_wide_for_the_fingers() {
             &GraspHistory::new(),
         )
         .unwrap();
-    assert_eq!(
-        evaluation.success.get(0, 1),
-        0.0,
+    assert!(
+        (evaluation.success.get(0, 1) - p).abs() < 1e-6,
         "the part's grasp on the whole"
     );
     assert!(evaluation.success.get(1, 1) > 0.5, "the whole's own grasp");

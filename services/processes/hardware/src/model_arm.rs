@@ -13,11 +13,10 @@
 //! nothing), and, as the planner's model has it:
 //!
 //! 1. it is blocked when another object is in the fingers' way (the model's blocked-way test);
-//! 2. the object must fit between the open fingers: its visible extent along the closing
-//!    direction at most the opening. This is the one physical check the model does not make
-//!    itself, since it knows a hypothesis only by the grasp made for it;
-//! 3. success is drawn with the model's probability: quality x logistic(the object's border
-//!    occlusion, the grasp's width, quality), 0 for a width the gripper cannot hold.
+//! 2. otherwise success is drawn with the model's probability: quality x logistic(the object's
+//!    border occlusion, the grasp's width, quality, whether the object fits between the fingers
+//!    opened for the grasp), 0 for a width the gripper cannot hold. A failed draw on an object
+//!    that does not fit is reported as such, any other as a slip.
 //!
 //! On success the object leaves the table and nothing else moves (the model has no pile
 //! dynamics); on failure nothing moves at all.
@@ -99,10 +98,10 @@ impl ModelArm {
             .filter_map(|k| {
                 let own = synthesizer.synthesize(&cloud, &[k], table_z).ok()?;
                 let quality = self.model.grasp_quality(&candidate, &own);
-                (quality > 0.0).then_some((k, quality))
+                (quality > 0.0).then_some((k, quality, own))
             })
             .max_by(|a, b| a.1.total_cmp(&b.1));
-        let Some((k, quality)) = target else {
+        let Some((k, quality, own)) = target else {
             return unmoved(empty, 0.0, 0.0);
         };
         let object = truth.objects[k as usize];
@@ -119,17 +118,20 @@ impl ModelArm {
             let blocker = truth.objects[b as usize];
             return unclosed(GraspFailure::Blocked { object: blocker });
         }
-        let extent = truth.extent_along(k, grasp.yaw);
-        if extent > request.opening {
-            return unclosed(GraspFailure::DoesNotFit { object });
-        }
         let borders = jumble_grasp::wire::patch_borders(&truth.set.patches);
         let occlusion = hypothesis_occlusion(&[k], &borders, &[]).unwrap_or(1.0);
-        let probability = self.model.success_of(quality, occlusion, grasp.width);
+        let fits = self.model.fits(&candidate, &own);
+        let probability = self.model.success_of(quality, occlusion, grasp.width, fits);
+        let extent = truth.extent_along(k, grasp.yaw).min(request.opening);
         // `random::<f32>()` is in [0, 1): probability 1 always succeeds, 0 never does.
         if rng.random::<f32>() >= probability {
-            let slipped = GraspEffect::Failed(GraspFailure::Slipped { object });
-            return unmoved(slipped, extent, probability);
+            let failure = if fits {
+                GraspFailure::Slipped { object }
+            } else {
+                GraspFailure::DoesNotFit { object }
+            };
+            let closing = if fits { extent } else { request.opening };
+            return unmoved(GraspEffect::Failed(failure), closing, probability);
         }
         let destination = Location::from(request.destination);
         if !world.lift_without_dynamics(object, destination) {
@@ -280,18 +282,27 @@ mod tests {
     }
 
     #[test]
-    fn an_object_wider_than_the_opening_does_not_fit() {
+    fn an_object_wider_than_the_open_fingers_fails_as_the_model_says() {
         let cat = Catalogue::embedded().expect("catalogue");
         let mut world = world(&[brick(&cat, 1, [0.0, 0.0])]);
-        // Closing along the brick's 64 mm side with the fingers 38 mm apart.
+        // Closing along the brick's 64 mm side on a 32 mm grasp: the fingers open 38 mm.
         let (g, request) = grasp([0.0, 0.0], 0.0, 0.032, 0.038);
+        let mut config = GraspModelConfig::default();
+        config.occlusion.intercept = 40.0;
+        config.quality.unfit = -80.0;
+        let arm = ModelArm::new(config).expect("model");
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
-        let result = certain_model().execute(&mut world, &g, &request, &mut rng);
+        let result = arm.execute(&mut world, &g, &request, &mut rng);
         assert_eq!(
             result.effect,
             GraspEffect::Failed(GraspFailure::DoesNotFit { object: 1 })
         );
+        assert!(result.success_probability < 1e-6, "{result:?}");
         assert_eq!(world.object_states()[0].location, Location::OnTable);
+        // The same grasp across the brick's 32 mm side fits and lifts it.
+        let (g, request) = grasp([0.0, 0.0], FRAC_PI_2, 0.032, 0.038);
+        let result = arm.execute(&mut world, &g, &request, &mut rng);
+        assert_eq!(result.effect, GraspEffect::Lifted, "{result:?}");
     }
 
     #[test]

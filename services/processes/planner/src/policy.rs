@@ -550,7 +550,8 @@ impl Prepared {
                         unblocking.blockers(c, &self.hyps[h], self.occlusions[a], &mut in_the_way)
                 {
                     // Zero where the gripper cannot make the grasp at all.
-                    p = model.success_of(q, self.occlusions[h], c.width);
+                    let fits = model.fits(c, target);
+                    p = model.success_of(q, self.occlusions[h], c.width, fits);
                     blockers[h] = if p > 0.0 { mask } else { 0 };
                 }
                 if p > 0.0 && q > 0.0 {
