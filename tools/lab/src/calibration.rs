@@ -434,25 +434,6 @@ mod tests {
         assert_eq!(option(opts(|o| o.min_width = 0.05)), "min_width");
     }
 
-    fn sample(seed: u64, occlusion: f32, width: f32, succeeded: bool) -> GraspSample {
-        GraspSample {
-            scene_seed: seed,
-            task: "clearing".into(),
-            occlusion,
-            width,
-            quality: 1.0,
-            target_points: 100,
-            target_patches: 1,
-            grasp_height: 0.01,
-            hypothesis_probability: 1.0,
-            blocked: false,
-            fits: true,
-            outcome: if succeeded { "lifted" } else { "slipped" }.into(),
-            succeeded,
-            arm_probability: 0.0,
-        }
-    }
-
     /// Outcomes drawn from a known model of occlusion and width: the fit is better calibrated
     /// than the prior, and narrow grasps get low success.
     #[test]
@@ -471,7 +452,7 @@ mod tests {
                 let z =
                     1.0 - 2.0 * f64::from(occ) - 4.0 * (1.0 - f64::from(width) * 100.0).max(0.0);
                 let y = rng.random::<f64>() < jumble_grasp::logistic(z);
-                sample(opts.seed + i / 40, occ, width, y)
+                GraspSample::synthetic(opts.seed + i / 40, occ, width, y)
             })
             .collect();
         let report = fit_and_score(&opts, &samples).expect("fit");

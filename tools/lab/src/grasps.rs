@@ -106,6 +106,29 @@ fn fits_by_default() -> bool {
     true
 }
 
+impl GraspSample {
+    /// A grasp of quality 1 on a lone, unblocked target of 100 points that fits between the
+    /// fingers, lifted or slipped: the building block of synthetic datasets (tests, examples).
+    pub fn synthetic(scene_seed: u64, occlusion: f32, width: f32, succeeded: bool) -> GraspSample {
+        GraspSample {
+            scene_seed,
+            task: "clearing".into(),
+            occlusion,
+            width,
+            quality: 1.0,
+            target_points: 100,
+            target_patches: 1,
+            grasp_height: 0.01,
+            hypothesis_probability: 1.0,
+            blocked: false,
+            fits: true,
+            outcome: if succeeded { "lifted" } else { "slipped" }.into(),
+            succeeded,
+            arm_probability: 0.0,
+        }
+    }
+}
+
 /// The arm's outcome by name: "lifted", "refused", or the failure's serde name (so a failure
 /// the arm learns later is named without a change here).
 fn outcome_name(effect: GraspEffect) -> String {

@@ -344,21 +344,13 @@ mod tests {
             ..Default::default()
         };
         let samples: Vec<GraspSample> = (0..200)
-            .map(|i| GraspSample {
-                scene_seed: opts.seed + i / 50,
-                task: "clearing".into(),
-                occlusion: (i % 10) as f32 / 10.0,
-                width: 0.002 + (i % 17) as f32 * 0.002,
-                quality: 1.0,
-                target_points: 100,
-                target_patches: 1,
-                grasp_height: 0.01,
-                hypothesis_probability: 1.0,
-                blocked: false,
-                fits: true,
-                outcome: String::new(),
-                succeeded: i % 3 != 0 && i % 17 > 3,
-                arm_probability: 0.0,
+            .map(|i| {
+                GraspSample::synthetic(
+                    opts.seed + i / 50,
+                    (i % 10) as f32 / 10.0,
+                    0.002 + (i % 17) as f32 * 0.002,
+                    i % 3 != 0 && i % 17 > 3,
+                )
             })
             .collect();
         let report = fit_and_score(&opts, &samples).expect("fit");
