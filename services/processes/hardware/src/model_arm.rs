@@ -22,10 +22,11 @@
 //! dynamics); on failure nothing moves at all.
 
 use jumble_grasp::{
-    ConfigError, GraspModel, GraspModelConfig, ObstacleIndex, PatchCloud, hypothesis_occlusion,
+    ConfigError, GraspModel, GraspModelConfig, ObstacleIndex, PatchBorder, PatchCloud,
+    hypothesis_occlusion,
 };
 use jumble_perception::NO_PATCH;
-use jumble_perception::patches::{PatchSet, build_patches};
+use jumble_perception::patches::build_patches;
 use jumble_sim::{GraspEffect, GraspFailure, GraspRequest, GraspResult, World};
 use jumble_types::messages::Grasp;
 use jumble_types::{InstanceLabel, Location};
@@ -43,7 +44,8 @@ pub struct ModelArm {
 
 /// The true composition of one frame: one patch per visible object.
 struct Truth {
-    set: PatchSet,
+    /// Each patch's border counts, for its occlusion.
+    borders: Vec<PatchBorder>,
     /// The object of each patch.
     objects: Vec<InstanceLabel>,
     points: Vec<[f32; 3]>,
@@ -118,8 +120,7 @@ impl ModelArm {
             let blocker = truth.objects[b as usize];
             return unclosed(GraspFailure::Blocked { object: blocker });
         }
-        let borders = jumble_grasp::wire::patch_borders(&truth.set.patches);
-        let occlusion = hypothesis_occlusion(&[k], &borders, &[]).unwrap_or(1.0);
+        let occlusion = hypothesis_occlusion(&[k], &truth.borders, &[]).unwrap_or(1.0);
         let fits = self.model.fits(&candidate, &own);
         let probability = self.model.success_of(quality, occlusion, grasp.width, fits);
         let extent = truth.extent_along(k, grasp.yaw).min(request.opening);
@@ -169,7 +170,7 @@ impl Truth {
         let points = set.points.iter().map(|p| p.xyz).collect();
         let ranges = set.patches.iter().map(|p| p.point_range()).collect();
         Truth {
-            set,
+            borders: jumble_grasp::wire::patch_borders(&set.patches),
             objects,
             points,
             ranges,
