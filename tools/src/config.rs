@@ -124,6 +124,11 @@ impl JumbleConfig {
         );
         jumble_grasp::GraspModel::new(self.planner.grasp.clone())
             .map_err(|e| anyhow::anyhow!("config [planner.grasp]: {e}"))?;
+        anyhow::ensure!(
+            self.planner.pomdp.max_iterations != Some(0),
+            "config [planner.pomdp] max_iterations must be at least 1 (leave it out to plan \
+             until the budget ends)"
+        );
         self.planner
             .colour
             .validate()
@@ -158,5 +163,10 @@ mod tests {
         let mut c = JumbleConfig::default();
         c.control.max_opening = 0.2;
         assert!(c.validate().is_err());
+        let mut c = JumbleConfig::default();
+        c.planner.pomdp.max_iterations = Some(0);
+        assert!(c.validate().is_err());
+        c.planner.pomdp.max_iterations = Some(1);
+        c.validate().expect("a cap of one iteration is valid");
     }
 }

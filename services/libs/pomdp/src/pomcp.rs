@@ -40,6 +40,9 @@ pub struct PomcpConfig {
     pub frees_per_simulation: usize,
     /// Time kept in reserve before the deadline for returning the answer.
     pub safety_margin: Duration,
+    /// Stop after this many simulations even if time is left (`None`: until the deadline).
+    /// With a cap the answer no longer depends on the machine's speed, only on the seed.
+    pub max_simulations: Option<u64>,
     /// Seed of the search's random stream.
     pub seed: u64,
 }
@@ -53,6 +56,7 @@ impl Default for PomcpConfig {
             max_nodes: 4_000_000,
             frees_per_simulation: 4,
             safety_margin: Duration::from_micros(150),
+            max_simulations: None,
             seed: 0,
         }
     }
@@ -420,7 +424,8 @@ impl<M: PomdpModel> OnlineSolver<M> for Pomcp<'_, M> {
         // an unusually long simulation rarely crosses the deadline.
         let mut average_simulation = Duration::ZERO;
         let mut last = started;
-        loop {
+        let cap = self.config.max_simulations.unwrap_or(u64::MAX);
+        while simulations < cap {
             let now = Instant::now();
             if simulations > 0 {
                 let took = now.saturating_duration_since(last);
@@ -531,6 +536,27 @@ mod tests {
             );
         }
         belief
+    }
+
+    #[test]
+    fn a_simulation_cap_stops_the_search_where_counted_simulations_would() {
+        let model = RockSample::new(7, 8, 0).expect("valid");
+        let mut rng = SimRng::seed_from_u64(12);
+        let belief = ParticleBelief::from_initial(&model, 500, &mut rng);
+        let mut capped = Pomcp::new(
+            &model,
+            PomcpConfig {
+                max_simulations: Some(3_000),
+                seed: 4,
+                ..Default::default()
+            },
+        );
+        let far = Instant::now() + Duration::from_secs(30);
+        let (action, stats) = capped.plan(&belief, far).expect("plans");
+        assert_eq!(stats.iterations, 3_000);
+        let (counted, counted_action) = after_simulations(&model, &belief, 4, 3_000);
+        assert_eq!(action, counted_action);
+        assert_eq!(stats.tree_size, counted.live_nodes);
     }
 
     #[test]

@@ -61,6 +61,9 @@ pub struct PpgiConfig {
     pub acceptance_z: f64,
     /// Time kept in reserve before the deadline for returning the answer.
     pub safety_margin: Duration,
+    /// Stop after this many complete passes even if time is left (`None`: until the deadline).
+    /// With a cap the answer no longer depends on the machine's speed, only on the seed.
+    pub max_passes: Option<u64>,
     /// Seed of the solver's random stream.
     pub seed: u64,
 }
@@ -77,6 +80,7 @@ impl Default for PpgiConfig {
             leaf_rollout_steps: 0,
             acceptance_z: 1.0,
             safety_margin: Duration::from_micros(150),
+            max_passes: None,
             seed: 0,
         }
     }
@@ -803,7 +807,8 @@ impl<M: PomdpModel> OnlineSolver<M> for Ppgi<'_, M> {
         let started = Instant::now();
         self.ensure_graph(belief)?;
         let mut passes = 0u64;
-        while Instant::now() + self.config.safety_margin < deadline {
+        let cap = self.config.max_passes.unwrap_or(u64::MAX);
+        while passes < cap && Instant::now() + self.config.safety_margin < deadline {
             if self.improve(belief, deadline)?.complete {
                 passes += 1;
             }
@@ -969,6 +974,33 @@ mod tests {
             previous > optimum - 0.6,
             "stuck far from the optimum: {previous} vs {optimum}"
         );
+    }
+
+    #[test]
+    fn a_pass_cap_makes_the_answer_a_function_of_the_seed_alone() {
+        let model = RockSample::new(7, 8, 0).expect("valid");
+        let mut rng = SimRng::seed_from_u64(9);
+        let belief = ParticleBelief::from_initial(&model, 500, &mut rng);
+        let config = PpgiConfig {
+            width: 4,
+            depth: 8,
+            max_passes: Some(7),
+            seed: 3,
+            ..Default::default()
+        };
+        let plan = || {
+            Ppgi::new(&model, config.clone())
+                .plan(&belief, far())
+                .expect("plans")
+        };
+        let (first, stats) = plan();
+        assert_eq!(stats.iterations, 7);
+        assert!(stats.elapsed < Duration::from_secs(10), "{stats:?}");
+        for _ in 0..3 {
+            let (again, again_stats) = plan();
+            assert_eq!(again, first);
+            assert_eq!(again_stats.iterations, 7);
+        }
     }
 
     #[test]

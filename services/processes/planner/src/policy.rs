@@ -77,6 +77,12 @@ pub struct PomdpPolicyConfig {
     pub leaf_rollout_steps: usize,
     /// Time kept back from the planner's budget for building the answer (ms).
     pub reserve_ms: f64,
+    /// Stop the solver after this many iterations (PPGI passes, POMCP simulations) even if
+    /// budget is left; absent: plan until the budget ends. With a cap the choice depends only
+    /// on the belief and the seed, not on the machine's load (replays, tests); the budget still
+    /// bounds the time.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_iterations: Option<u64>,
     /// Seed of the solver's random stream (mixed with the frame id).
     pub seed: u64,
 }
@@ -92,6 +98,7 @@ impl Default for PomdpPolicyConfig {
             samples_per_node: 16,
             leaf_rollout_steps: 3,
             reserve_ms: 2.0,
+            max_iterations: None,
             seed: 0,
         }
     }
@@ -874,6 +881,7 @@ fn solve(
                 samples_per_node: settings.samples_per_node,
                 root_samples: settings.samples_per_node.max(64),
                 leaf_rollout_steps: settings.leaf_rollout_steps,
+                max_passes: settings.max_iterations,
                 seed,
                 ..PpgiConfig::default()
             },
@@ -882,6 +890,7 @@ fn solve(
         SolverChoice::Pomcp => Pomcp::new(
             pomdp,
             PomcpConfig {
+                max_simulations: settings.max_iterations,
                 seed,
                 ..PomcpConfig::default()
             },
@@ -1145,21 +1154,35 @@ mod tests {
             false_red_unoccluded: 0.0,
             hidden_part_slope: 1.0,
         };
+        // The solver's effort is fixed, not its time, so the choice does not depend on how
+        // busy the test machine is; the deadline only guards against a hang.
         let config = PlannerConfig {
             policy,
             task,
             colour,
+            pomdp: PomdpPolicyConfig {
+                max_iterations: Some(SOLVER_ITERATIONS),
+                ..PomdpPolicyConfig::default()
+            },
             ..PlannerConfig::default()
         };
         let model = GraspModel::new(config.grasp.clone()).expect("model");
-        plan(
+        let d = plan(
             &view,
             &[],
             &model,
             &config,
-            Instant::now() + Duration::from_millis(150),
-        )
+            Instant::now() + Duration::from_secs(60),
+        );
+        if d.iterations > 0 {
+            assert_eq!(d.iterations, SOLVER_ITERATIONS, "{}", d.reason);
+        }
+        d
     }
+
+    /// PPGI passes per decision in these tests, the same on a slow or busy machine (a CI run
+    /// on a loaded machine got 86 passes in 150 ms, and one decision went the other way).
+    const SOLVER_ITERATIONS: u64 = 200;
 
     #[test]
     fn best_segmentation_grasps_a_lone_brick_across_its_narrow_side() {
