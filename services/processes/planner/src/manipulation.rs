@@ -939,22 +939,31 @@ mod tests {
     fn plan_with<S: OnlineSolver<ManipulationPomdp>>(
         model: &ManipulationPomdp,
         solver: &mut S,
-        budget_ms: u64,
     ) -> ManipulationAction {
         let mut rng = SimRng::seed_from_u64(3);
         let belief = ParticleBelief::from_initial(model, 400, &mut rng);
-        let deadline = Instant::now() + Duration::from_millis(budget_ms);
+        // The solvers stop at their iteration caps; the deadline only guards against a hang.
+        let deadline = Instant::now() + Duration::from_secs(60);
         solver.plan(&belief, deadline).expect("plans").0
     }
 
-    /// Both solvers' choice on `model`.
+    /// Both solvers' choice on `model`, after a fixed effort (the same on a busy machine).
     fn both_plan(model: &ManipulationPomdp, ppgi: PpgiConfig) -> [ManipulationAction; 2] {
-        let mut ppgi = Ppgi::new(model, ppgi);
-        let mut pomcp = Pomcp::new(model, PomcpConfig::default());
-        [
-            plan_with(model, &mut ppgi, 150),
-            plan_with(model, &mut pomcp, 150),
-        ]
+        let mut ppgi = Ppgi::new(
+            model,
+            PpgiConfig {
+                max_passes: Some(200),
+                ..ppgi
+            },
+        );
+        let mut pomcp = Pomcp::new(
+            model,
+            PomcpConfig {
+                max_simulations: Some(20_000),
+                ..PomcpConfig::default()
+            },
+        );
+        [plan_with(model, &mut ppgi), plan_with(model, &mut pomcp)]
     }
 
     const AWAY_0: ManipulationAction = ManipulationAction::Grasp {
