@@ -72,6 +72,9 @@ enum Command {
     /// The world of a recording without calibration (its support plane, by RANSAC), written as
     /// the frame's sidecar to check and edit.
     Calibrate(commands::calibrate::Args),
+    /// The depth noise of recorded frames and of the simulated camera, measured on their
+    /// support plane (quantization, noise scale, missing returns).
+    DepthNoise(commands::depth_noise::Args),
 }
 
 pub fn main() -> ExitCode {
@@ -95,6 +98,7 @@ pub fn main() -> ExitCode {
         Command::Stats(args) => commands::stats::run(args),
         Command::Perceive(args) => commands::perceive::run(args),
         Command::Calibrate(args) => commands::calibrate::run(args),
+        Command::DepthNoise(args) => commands::depth_noise::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

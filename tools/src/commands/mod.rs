@@ -3,6 +3,7 @@ pub mod bench_ipc;
 pub mod calibrate;
 pub mod calibrate_belief;
 pub mod calibrate_grasps;
+pub mod depth_noise;
 pub mod eval_perception;
 pub mod experiment;
 pub mod latency;

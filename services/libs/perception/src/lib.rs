@@ -22,6 +22,7 @@ pub mod features;
 pub mod graph;
 pub mod metrics;
 pub mod model;
+pub mod noise;
 pub mod normals;
 pub mod patches;
 pub mod preprocess;

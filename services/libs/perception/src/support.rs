@@ -93,6 +93,11 @@ impl SupportPlaneConfig {
         Ok(())
     }
 
+    /// Whether camera-frame point `p` is on `plane` within the inlier distance at its depth.
+    pub fn is_inlier(&self, plane: &SupportPlane, p: [f32; 3]) -> bool {
+        self.inlier((plane.normal, plane.offset), p)
+    }
+
     fn inlier(&self, plane: ([f32; 3], f32), p: [f32; 3]) -> bool {
         (dot(plane.0, p) + plane.1).abs() <= self.inlier_distance + self.depth_noise * p[2] * p[2]
     }

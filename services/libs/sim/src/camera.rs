@@ -1,9 +1,11 @@
 //! A Kinect v1-like RGB-D camera rendered by parry3d ray casting.
 //!
 //! Noise model: axial (camera z) Gaussian noise sigma(z) = a + b (z - z0)^2 (the point moves
-//! along its ray), Gaussian colour noise per channel on top of ambient + Lambertian shading,
-//! returns dropped with a probability ramping up at grazing angles between the ray and the surface
-//! normal, and no return outside [min_range, max_range] or past the table edge.
+//! along its ray), optionally a structured-light camera's disparity noise and 1/8-pixel
+//! quantization and the driver's millimetre unit (`NoiseConfig::measured_depth`), Gaussian
+//! colour noise per channel on top of ambient + Lambertian shading, returns dropped with a
+//! probability ramping up at grazing angles between the ray and the surface normal, and no
+//! return outside [min_range, max_range] or past the table edge.
 //!
 //! Dropped returns keep their colour (the colour camera still sees the surface) and their ground
 //! truth label; pixels that miss the table get the background colour, NaN and label 0.
@@ -384,13 +386,7 @@ impl Camera {
                 stats.dropped_grazing += 1;
                 continue;
             }
-            let sigma = noise.depth_sigma(depth);
-            let z = if sigma > 0.0 {
-                let n: f32 = rng.sample(StandardNormal);
-                (depth + sigma * n).max(1e-3)
-            } else {
-                depth
-            };
+            let z = noise.measured_depth(depth, rng);
             *point = PointXYZRGB {
                 x: dir.x * z,
                 y: dir.y * z,

@@ -2,6 +2,8 @@
 //! unknown fields are rejected so that a typo in a config file is an error, not a silent default.
 
 use jumble_types::{Aabb, Intrinsics};
+use rand::Rng;
+use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 use crate::SimError;
@@ -134,6 +136,17 @@ pub struct NoiseConfig {
     pub depth_sigma_a: f32,
     pub depth_sigma_b: f32,
     pub depth_sigma_z0: f32,
+    /// Structured-light depth (Kinect v1 and its kin) is triangulated from a disparity that the
+    /// sensor measures with some noise and reports in fixed steps (1/8 pixel): inverse depth
+    /// 1 / z gets Gaussian noise of `disparity_sigma` and is then rounded to a multiple of
+    /// `disparity_quantum` (both 1 / m; the Kinect v1's step is 1 / (8 f b) = 0.0029 / m for
+    /// f = 580 px and a 7.5 cm baseline, so depth comes in steps of 0.0029 z^2). 0 turns
+    /// either off. Applied after the axial noise above (set it to 0 for a pure disparity model).
+    pub disparity_sigma: f32,
+    pub disparity_quantum: f32,
+    /// Depth reported in whole units of this size (m; OpenNI reports millimetres: 0.001).
+    /// 0: unrounded.
+    pub depth_unit: f32,
     /// Gaussian noise per colour channel (fraction of full scale, e.g. 6/255).
     pub colour_sigma: f32,
     /// Dropout probability ramps linearly from 0 at this angle between the ray and the surface
@@ -153,6 +166,9 @@ impl Default for NoiseConfig {
             depth_sigma_a: 0.0012,
             depth_sigma_b: 0.0019,
             depth_sigma_z0: 0.4,
+            disparity_sigma: 0.0,
+            disparity_quantum: 0.0,
+            depth_unit: 0.0,
             colour_sigma: 6.0 / 255.0,
             dropout_start_deg: 70.0,
             dropout_full_deg: 85.0,
@@ -161,6 +177,9 @@ impl Default for NoiseConfig {
         }
     }
 }
+
+/// No reported depth is nearer than this (m): noise cannot move a point behind the camera.
+const MIN_DEPTH: f32 = 1e-3;
 
 impl NoiseConfig {
     /// No depth or colour noise and no dropouts (shading stays): for ground-truth renders.
@@ -179,6 +198,31 @@ impl NoiseConfig {
     pub fn depth_sigma(&self, z: f32) -> f32 {
         let d = z - self.depth_sigma_z0;
         self.depth_sigma_a + self.depth_sigma_b * d * d
+    }
+
+    /// The depth the camera reports for a surface at camera depth `depth`: axial noise, then
+    /// disparity noise and quantization, then rounding to the depth unit. Draws from `rng` only
+    /// for the noise terms that are on.
+    pub fn measured_depth<R: Rng + ?Sized>(&self, depth: f32, rng: &mut R) -> f32 {
+        let mut z = depth;
+        let sigma = self.depth_sigma(depth);
+        if sigma > 0.0 {
+            z += sigma * rng.sample::<f32, _>(StandardNormal);
+        }
+        if self.disparity_sigma > 0.0 || self.disparity_quantum > 0.0 {
+            let mut w = 1.0 / z.max(MIN_DEPTH);
+            if self.disparity_sigma > 0.0 {
+                w += self.disparity_sigma * rng.sample::<f32, _>(StandardNormal);
+            }
+            if self.disparity_quantum > 0.0 {
+                w = (w / self.disparity_quantum).round().max(1.0) * self.disparity_quantum;
+            }
+            z = 1.0 / w.max(f32::MIN_POSITIVE);
+        }
+        if self.depth_unit > 0.0 {
+            z = (z / self.depth_unit).round() * self.depth_unit;
+        }
+        z.max(MIN_DEPTH)
     }
 
     /// Probability that a return at `angle_deg` between ray and normal is dropped.
@@ -525,6 +569,12 @@ impl NoiseConfig {
         check_all(&[
             ("noise.depth_sigma_a", NonNegative(self.depth_sigma_a)),
             ("noise.depth_sigma_b", NonNegative(self.depth_sigma_b)),
+            ("noise.disparity_sigma", NonNegative(self.disparity_sigma)),
+            (
+                "noise.disparity_quantum",
+                NonNegative(self.disparity_quantum),
+            ),
+            ("noise.depth_unit", NonNegative(self.depth_unit)),
             ("noise.colour_sigma", NonNegative(self.colour_sigma)),
             ("noise.depth_sigma_z0", Finite(&[self.depth_sigma_z0])),
             (
@@ -745,6 +795,7 @@ impl SuccessModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::SeedableRng;
 
     #[test]
     fn default_is_valid_and_round_trips() {
@@ -801,6 +852,43 @@ mod tests {
         assert!(err.contains("scene.clearing_objects"), "{err}");
     }
 
+    /// The Kinect v1's disparity steps: inverse depth on a grid of 0.0029 / m, reported in
+    /// millimetres. Depth then comes in steps of about 0.0029 z^2 (2.9 mm at 1 m), a surface
+    /// moved by less than a step reports the same depth, and every depth is whole millimetres.
+    #[test]
+    fn quantized_disparity_reports_depth_in_steps_growing_with_its_square() {
+        let n = NoiseConfig {
+            depth_sigma_a: 0.0,
+            depth_sigma_b: 0.0,
+            disparity_quantum: 0.0029,
+            depth_unit: 0.001,
+            ..NoiseConfig::default()
+        };
+        let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(1);
+        let mut reported: Vec<f32> = (0..2000)
+            .map(|k| n.measured_depth(0.95 + 0.1 * k as f32 / 2000.0, &mut rng))
+            .collect();
+        for z in &reported {
+            let mm = z * 1e3;
+            assert!((mm - mm.round()).abs() < 1e-3, "{z} is not whole mm");
+        }
+        reported.dedup();
+        // 10 cm at about 1 m in steps of 2.9 mm: about 35 distinct depths.
+        assert!((30..=40).contains(&reported.len()), "{}", reported.len());
+        // One disparity step each, rounded to the millimetre: 2 to 4 mm, 2.9 mm on average.
+        let steps: Vec<f32> = reported.windows(2).map(|w| w[1] - w[0]).collect();
+        for s in &steps {
+            assert!((0.0015..=0.0045).contains(s), "step {s}");
+        }
+        let mean = steps.iter().sum::<f32>() / steps.len() as f32;
+        assert!((mean - 0.0029).abs() < 0.0003, "mean step {mean}");
+        let bad = NoiseConfig {
+            disparity_quantum: -1.0,
+            ..NoiseConfig::default()
+        };
+        assert!(bad.validate().is_err());
+    }
+
     #[test]
     fn noise_model_matches_the_kinect_formula() {
         let n = NoiseConfig::default();
@@ -809,6 +897,12 @@ mod tests {
         assert_eq!(n.dropout_probability(60.0), 0.0);
         assert!((n.dropout_probability(77.5) - 0.5).abs() < 1e-6);
         assert_eq!(n.dropout_probability(89.0), 1.0);
+        // Off by default: the axial model alone, untouched by the disparity and unit terms.
+        let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(3);
+        let mut again = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(3);
+        let z = n.measured_depth(1.0, &mut rng);
+        let axial: f32 = again.sample(StandardNormal);
+        assert_eq!(z, 1.0 + n.depth_sigma(1.0) * axial);
         let m = SuccessModel::default();
         assert!((m.probability(0.0) - 0.95).abs() < 1e-6);
         assert!((m.probability(1.0) - 0.5).abs() < 1e-6);
