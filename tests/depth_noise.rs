@@ -1,0 +1,109 @@
+//! `jumble depth-noise` as a user runs it: a real Kinect frame shows its quantized depth, the
+//! default simulated camera does not, the Kinect model of the simulated camera does; bad input is
+//! refused with exit code 2.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn jumble() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_jumble"))
+}
+
+/// The real frame the sensor's tests keep (PCL test data, see its README).
+fn real_frame() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("services/processes/sensor/tests/data/real/frame_20121214T142255.814212.pcd")
+}
+
+fn depth_noise(args: &[&std::ffi::OsStr]) -> Output {
+    jumble()
+        .arg("depth-noise")
+        .args(args)
+        .output()
+        .expect("jumble depth-noise")
+}
+
+/// The `noise` object of each JSON line.
+fn measured(out: &Output) -> Vec<Value> {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<Value>(l).expect("one JSON object per line")["noise"].clone()
+        })
+        .collect()
+}
+
+fn share(noise: &Value, key: &str) -> f64 {
+    noise[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} in {noise}"))
+}
+
+#[test]
+fn the_real_kinect_quantizes_depth_and_the_default_simulated_camera_does_not() {
+    let real = real_frame();
+    let out = depth_noise(&[
+        real.as_os_str(),
+        "--simulated".as_ref(),
+        "1".as_ref(),
+        "--json".as_ref(),
+    ]);
+    let rows = measured(&out);
+    assert_eq!(rows.len(), 2);
+    let (real, sim) = (&rows[0], &rows[1]);
+    assert!(
+        real["plane_pairs"].as_u64().unwrap_or(0) > 100_000,
+        "{real}"
+    );
+    assert!(share(real, "equal_depth_share") > 0.5, "{real}");
+    assert!(share(real, "whole_mm_share") > 0.99, "{real}");
+    assert!(share(sim, "equal_depth_share") < 0.05, "{sim}");
+    assert!(share(sim, "whole_mm_share") < 0.05, "{sim}");
+    let bins = real["step_histogram"].as_array().expect("histogram");
+    let total: f64 = bins.iter().filter_map(Value::as_f64).sum();
+    assert!((total - 1.0).abs() < 1e-9, "{bins:?}");
+}
+
+#[test]
+fn the_kinect_model_gives_the_simulated_camera_equal_depths_in_whole_millimetres() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cfg = dir.path().join("kinect.toml");
+    std::fs::write(
+        &cfg,
+        "[sim.noise]\ndepth_sigma_a = 0.0\ndepth_sigma_b = 0.0\ndisparity_quantum = 0.00287\n\
+         disparity_sigma = 0.0011\ndepth_unit = 0.001\n",
+    )
+    .expect("config");
+    let out = depth_noise(&[
+        "--simulated".as_ref(),
+        "1".as_ref(),
+        "--config".as_ref(),
+        cfg.as_os_str(),
+        "--json".as_ref(),
+    ]);
+    let rows = measured(&out);
+    assert_eq!(rows.len(), 1);
+    assert!(share(&rows[0], "equal_depth_share") > 0.3, "{}", rows[0]);
+    assert!(share(&rows[0], "whole_mm_share") > 0.99, "{}", rows[0]);
+}
+
+#[test]
+fn nothing_to_measure_or_a_missing_file_is_a_clear_error() {
+    let out = depth_noise(&[]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("nothing to measure"));
+    let missing = Path::new("/nonexistent/frame.pcd");
+    let out = depth_noise(&[missing.as_os_str()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("/nonexistent/frame.pcd"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
