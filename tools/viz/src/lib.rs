@@ -117,8 +117,20 @@ pub fn palette(i: usize) -> Rgb<u8> {
     Rgb([(r * v) as u8, (g * v) as u8, (b * v) as u8])
 }
 
-/// An organized cloud (`width * height` points, row-major) as an image.
+/// An organized cloud (`width * height` points, row-major) as an image, [`NO_RETURN`] grey
+/// where the sensor saw nothing (the background of every panel).
 pub fn camera_image(width: u32, height: u32, points: &[PointXYZRGB]) -> Result<RgbImage, VizError> {
+    camera_image_on(width, height, points, NO_RETURN)
+}
+
+/// [`camera_image`] with `no_return` where the sensor saw nothing (black for the plain camera
+/// image a person compares with the sensor's own viewer).
+pub fn camera_image_on(
+    width: u32,
+    height: u32,
+    points: &[PointXYZRGB],
+    no_return: Rgb<u8>,
+) -> Result<RgbImage, VizError> {
     let want = width as usize * height as usize;
     if points.len() != want {
         return Err(VizError::PointCount {
@@ -133,7 +145,7 @@ pub fn camera_image(width: u32, height: u32, points: &[PointXYZRGB]) -> Result<R
         *pixel = if p.is_valid() {
             Rgb([p.rgba[0], p.rgba[1], p.rgba[2]])
         } else {
-            NO_RETURN
+            no_return
         };
     }
     Ok(img)
@@ -649,6 +661,9 @@ mod tests {
         assert_eq!(img.dimensions(), (3, 2));
         assert_eq!(*img.get_pixel(1, 1), Rgb([200, 10, 20]));
         assert_eq!(*img.get_pixel(0, 0), NO_RETURN);
+        let black = camera_image_on(3, 2, &points, Rgb([0, 0, 0])).unwrap();
+        assert_eq!(*black.get_pixel(1, 1), Rgb([200, 10, 20]));
+        assert_eq!(*black.get_pixel(2, 0), Rgb([0, 0, 0]));
         let e = camera_image(4, 2, &points).unwrap_err().to_string();
         assert_eq!(e, "6 points for a 4 x 2 image (want 8)");
     }

@@ -1,5 +1,6 @@
-//! The pictures of one perceived frame, cropped to the workspace and enlarged as the step
-//! pictures of `jumble run` are (around the pile): `patches.png`, `connections.png`,
+//! The pictures of one perceived frame: `camera.png`, the camera image as the sensor gave it
+//! (full size, black where there is no return), and, cropped to the workspace and enlarged as
+//! the step pictures of `jumble run` are (around the pile), `patches.png`, `connections.png`,
 //! `compositions.png`.
 
 use super::compositions::Composition;
@@ -12,9 +13,13 @@ use std::path::Path;
 /// How much the camera image is darkened under the connections, so that the lines stand out.
 const DIM: f32 = 0.45;
 
-/// A frame's pictures: the native camera image and the crop every panel shows.
+/// Where the plain camera image has no return.
+const NO_RETURN: Rgb<u8> = Rgb([0, 0, 0]);
+
+/// A frame's pictures: the plain camera image, its crop that every panel shows, and the zoom.
 pub struct Pictures<'a> {
     pub view: &'a BeliefView<'a>,
+    pub plain: RgbImage,
     pub camera: RgbImage,
     pub zoom: Zoom,
 }
@@ -26,16 +31,20 @@ impl<'a> Pictures<'a> {
         points: &[jumble_types::PointXYZRGB],
     ) -> anyhow::Result<Pictures<'a>> {
         let zoom = zoom_of(header, Some(view));
-        let camera = zoom.image(&jumble_viz::camera_image(
-            header.width,
-            header.height,
-            points,
-        )?);
-        Ok(Pictures { view, camera, zoom })
+        let (w, h) = (header.width, header.height);
+        let plain = jumble_viz::camera_image_on(w, h, points, NO_RETURN)?;
+        let camera = zoom.image(&jumble_viz::camera_image(w, h, points)?);
+        Ok(Pictures {
+            view,
+            plain,
+            camera,
+            zoom,
+        })
     }
 
-    /// All three pictures into `dir`.
+    /// All four pictures into `dir`.
     pub fn write(&self, dir: &Path, top: &[Composition]) -> anyhow::Result<()> {
+        jumble_viz::save_png(&self.plain, dir.join("camera.png"))?;
         jumble_viz::save_png(&self.patches()?, dir.join("patches.png"))?;
         jumble_viz::save_png(&self.connections()?, dir.join("connections.png"))?;
         jumble_viz::save_png(&self.compositions(top)?, dir.join("compositions.png"))?;
