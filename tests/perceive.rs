@@ -82,96 +82,212 @@ fn is_png(path: &Path) -> bool {
     std::fs::read(path).is_ok_and(|b| b.starts_with(b"\x89PNG\r\n\x1a\n"))
 }
 
-/// One frame's summary: counts consistent, compositions sorted probabilities summing to at
-/// most 1 whose objects partition exactly the frame's patches, every stage timed.
-fn check_frame(frame: &Value) {
-    let counts = &frame["counts"];
-    let patches = counts["patches"].as_u64().expect("patches");
-    assert!(patches > 0, "no patch on a recorded pile: {frame}");
-    assert!(counts["patch_points"].as_u64() <= counts["points"].as_u64());
-    assert!(counts["patch_points"].as_u64().unwrap() >= patches);
-    let edges = frame["edges"].as_array().expect("edges");
-    assert_eq!(edges.len() as u64, counts["edges"].as_u64().unwrap());
+/// The shared real Kinect frame (PCL's test data: a laptop and a box on a carpet).
+fn real_frame() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("services/processes/sensor/tests/data/real/frame_20121214T142255.814212.pcd")
+}
+
+/// stdout of `--json`: one JSON object per line, nothing else.
+fn json_lines(out: &Output) -> Vec<Value> {
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not a JSON line {l:?}: {e}")))
+        .collect()
+}
+
+fn count(v: &Value, key: &str) -> u64 {
+    v[key]
+        .as_u64()
+        .unwrap_or_else(|| panic!("{key} is not a count: {v}"))
+}
+
+/// One frame's `--json` line: exactly the keys, each of its type; the plane a unit
+/// normal with its inliers among the points, or null; the compositions sorted, probabilities in
+/// (0, 1] summing to at most 1, each a partition of the frame's valid patch ids; every stage
+/// timed. Returns the number of patches.
+fn check_line(line: &Value, file: &Path) -> u64 {
+    let keys: Vec<&str> = line
+        .as_object()
+        .expect("a JSON object")
+        .keys()
+        .map(String::as_str)
+        .collect();
+    let mut want = [
+        "file",
+        "points",
+        "patches",
+        "connections",
+        "truncated",
+        "plane",
+        "compositions",
+        "ms",
+    ];
+    want.sort_unstable();
+    let mut got = keys.clone();
+    got.sort_unstable();
+    assert_eq!(got, want, "keys of {line}");
+    assert_eq!(line["file"].as_str(), file.to_str(), "{line}");
+    let points = count(line, "points");
+    let patches = count(line, "patches");
+    count(line, "connections");
+    assert!(line["truncated"].is_boolean(), "{line}");
+    assert!(points > 0 && patches <= points, "{line}");
+    let plane = &line["plane"];
+    if !plane.is_null() {
+        let mut keys: Vec<&String> = plane.as_object().expect("plane").keys().collect();
+        keys.sort_unstable();
+        assert_eq!(keys, ["inliers", "normal", "offset"], "{plane}");
+        let normal: Vec<f64> = plane["normal"]
+            .as_array()
+            .expect("normal")
+            .iter()
+            .map(|x| x.as_f64().expect("normal component"))
+            .collect();
+        assert_eq!(normal.len(), 3, "{plane}");
+        let norm = normal.iter().map(|x| x * x).sum::<f64>().sqrt();
+        assert!((norm - 1.0).abs() < 1e-4, "not a unit normal: {plane}");
+        assert!(
+            plane["offset"].as_f64().is_some_and(f64::is_finite),
+            "{plane}"
+        );
+        assert!(count(plane, "inliers") <= points, "{plane}");
+    }
+    let compositions = line["compositions"].as_array().expect("compositions");
+    assert!(
+        (1..=5).contains(&compositions.len()) || (patches == 0 && compositions.len() <= 1),
+        "{line}"
+    );
+    let probabilities: Vec<f64> = compositions
+        .iter()
+        .map(|c| c["probability"].as_f64().expect("probability"))
+        .collect();
+    assert!(
+        probabilities.windows(2).all(|w| w[0] >= w[1]),
+        "{probabilities:?}"
+    );
+    assert!(
+        probabilities.iter().all(|p| *p > 0.0 && *p <= 1.0),
+        "{probabilities:?}"
+    );
+    assert!(probabilities.iter().sum::<f64>() <= 1.0 + 1e-9);
+    for c in compositions {
+        let mut keys: Vec<&String> = c.as_object().expect("composition").keys().collect();
+        keys.sort_unstable();
+        assert_eq!(keys, ["hypotheses", "probability"], "{c}");
+        let mut ids: Vec<u64> = c["hypotheses"]
+            .as_array()
+            .expect("hypotheses")
+            .iter()
+            .flat_map(|h| h.as_array().expect("a hypothesis").iter())
+            .map(|id| id.as_u64().expect("a patch id"))
+            .collect();
+        ids.sort_unstable();
+        assert_eq!(
+            ids,
+            (0..patches).collect::<Vec<_>>(),
+            "not a partition of the patch ids: {c}"
+        );
+    }
+    let ms = line["ms"].as_object().expect("ms");
+    for stage in [
+        "reading",
+        "preprocessing",
+        "normals",
+        "segmentation",
+        "patch_graph",
+        "pair_probabilities",
+        "belief",
+        "total",
+    ] {
+        let t = ms.get(stage).and_then(Value::as_f64).expect(stage);
+        assert!(t >= 0.0 && t.is_finite(), "{stage}: {t}");
+    }
+    assert_eq!(ms.len(), 8, "{line}");
+    patches
+}
+
+/// The frame's output directory: the four pictures, and `perceive.json` holding its line (every
+/// key with the same value) and the rest (calibration source, MCMC report, connections).
+fn check_written(dir: &Path, line: &Value) -> Value {
+    for picture in [
+        "camera.png",
+        "patches.png",
+        "connections.png",
+        "compositions.png",
+    ] {
+        assert!(is_png(&dir.join(picture)), "{picture} in {}", dir.display());
+    }
+    let written: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("perceive.json")).unwrap())
+            .expect("perceive.json");
+    for (key, value) in line.as_object().unwrap() {
+        if key != "ms" {
+            assert_eq!(&written[key], value, "{key} in perceive.json");
+        }
+    }
+    assert!(written["mcmc"]["samples_drawn"].as_u64().is_some());
+    let edges = written["edges"].as_array().expect("edges");
+    let patches = count(line, "patches");
+    assert_eq!(edges.len() as u64, count(line, "connections"));
     for e in edges {
         let (a, b) = (e["a"].as_u64().unwrap(), e["b"].as_u64().unwrap());
         assert!(a < b && b < patches, "edge {e} for {patches} patches");
         let p = e["p"].as_f64().expect("edge probability");
         assert!((0.0..=1.0).contains(&p));
     }
-    let compositions = frame["compositions"].as_array().expect("compositions");
-    assert!((1..=5).contains(&compositions.len()));
-    let probabilities: Vec<f64> = compositions
-        .iter()
-        .map(|c| c["probability"].as_f64().unwrap())
-        .collect();
-    assert!(
-        probabilities.windows(2).all(|w| w[0] >= w[1]),
-        "{probabilities:?}"
-    );
-    assert!(probabilities.iter().all(|p| (0.0..=1.0).contains(p)));
-    assert!(probabilities.iter().sum::<f64>() <= 1.0 + 1e-9);
-    for c in compositions {
-        let mut ids: Vec<u64> = c["objects"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .flat_map(|o| o.as_array().unwrap().iter().map(|id| id.as_u64().unwrap()))
-            .collect();
-        ids.sort_unstable();
-        assert_eq!(
-            ids,
-            (0..patches).collect::<Vec<_>>(),
-            "not a partition: {c}"
-        );
-    }
-    for stage in [
-        "reading",
-        "preprocessing",
-        "segmentation",
-        "pair_probabilities",
-        "belief",
-    ] {
-        let ms = frame["stage_ms"][stage].as_f64().expect(stage);
-        assert!(ms >= 0.0 && ms.is_finite());
-    }
-    let dir = Path::new(frame["out"].as_str().unwrap());
-    for picture in ["patches.png", "connections.png", "compositions.png"] {
-        assert!(is_png(&dir.join(picture)), "{picture} in {}", dir.display());
-    }
-    let written: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("perceive.json")).unwrap())
-            .expect("perceive.json");
-    assert_eq!(written["compositions"], frame["compositions"]);
-    assert_eq!(written["counts"], frame["counts"]);
+    written
 }
 
 #[test]
-fn perceive_shows_the_belief_of_recorded_frames() {
+fn perceive_prints_one_json_line_per_recorded_frame() {
     let files = recorded_frames();
     let tmp = tempfile::tempdir().expect("tempdir");
-    let out = perceive(files, &tmp.path().join("p"), &["--json"]);
+    let out_dir = tmp.path().join("p");
+    let out = perceive(files, &out_dir, &["--json"]);
     assert!(out.status.success(), "perceive failed: {}", stderr(&out));
-    let summary: Value = serde_json::from_slice(&out.stdout).expect("--json prints JSON");
-    let frames = summary["frames"].as_array().expect("frames");
-    assert_eq!(frames.len(), files.len());
-    for (frame, file) in frames.iter().zip(files) {
-        assert_eq!(frame["calibration"], "sidecar");
+    let lines = json_lines(&out);
+    assert_eq!(lines.len(), files.len(), "one line per frame");
+    for (line, file) in lines.iter().zip(files) {
+        let patches = check_line(line, file);
+        assert!(patches > 0, "no patch on a recorded pile: {line}");
+        // The simulated table is known, so it is the plane removed.
+        assert!(!line["plane"].is_null(), "{line}");
         let stem = file.file_stem().unwrap();
-        assert!(
-            frame["out"]
-                .as_str()
-                .unwrap()
-                .ends_with(&*stem.to_string_lossy())
-        );
-        check_frame(frame);
+        let written = check_written(&out_dir.join(stem), line);
+        assert_eq!(written["calibration"], "sidecar");
+        assert_eq!(written["plane_source"], "known");
     }
-    assert!(summary["median_ms"]["belief"].as_f64().is_some());
 
     // The readable table: a line per frame and the median line.
     let out = perceive(&files[..1], &tmp.path().join("t"), &[]);
     assert!(out.status.success(), "{}", stderr(&out));
     let table = String::from_utf8_lossy(&out.stdout);
     assert!(table.lines().any(|l| l.starts_with("median")), "{table}");
+    assert!(serde_json::from_str::<Value>(&table).is_err(), "{table}");
+}
+
+#[test]
+fn the_real_kinect_frame_has_its_floor_removed_and_patches_above_it() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let frame = real_frame();
+    let out_dir = tmp.path().join("p");
+    let out = perceive(std::slice::from_ref(&frame), &out_dir, &["--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let lines = json_lines(&out);
+    assert_eq!(lines.len(), 1, "{lines:?}");
+    let line = &lines[0];
+    let patches = check_line(line, &frame);
+    assert!(patches > 0, "{line}");
+    let plane = &line["plane"];
+    assert!(!plane.is_null(), "the floor was not found: {line}");
+    // The floor is most of what the camera sees.
+    assert!(
+        count(plane, "inliers") * 2 > count(line, "points"),
+        "{line}"
+    );
+    let written = check_written(&out_dir.join(frame.file_stem().unwrap()), line);
+    assert_eq!(written["calibration"], "support_plane");
 }
 
 #[test]
@@ -179,15 +295,18 @@ fn a_frame_without_its_sidecar_gets_the_world_of_its_table_and_says_so() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let bare = tmp.path().join("bare.pcd");
     std::fs::copy(&recorded_frames()[0], &bare).expect("copy");
-    let out = perceive(&[bare], &tmp.path().join("p"), &["--json"]);
+    let out_dir = tmp.path().join("p");
+    let out = perceive(std::slice::from_ref(&bare), &out_dir, &["--json"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let err = stderr(&out);
     assert!(
         err.contains("bare.pcd") && err.contains("support plane found by RANSAC"),
         "{err}"
     );
-    let summary: Value = serde_json::from_slice(&out.stdout).expect("JSON");
-    assert_eq!(summary["frames"][0]["calibration"], "support_plane");
+    let lines = json_lines(&out);
+    check_line(&lines[0], &bare);
+    let written = check_written(&out_dir.join("bare"), &lines[0]);
+    assert_eq!(written["calibration"], "support_plane");
 }
 
 #[test]

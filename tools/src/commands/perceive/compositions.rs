@@ -4,20 +4,20 @@
 use serde::Serialize;
 use std::collections::BTreeMap;
 
-/// One composition: its objects (each the sorted list of its patch ids; objects in the order of
-/// their smallest patch id) and its probability under the belief.
+/// One composition: its object hypotheses (each the sorted list of its patch ids; hypotheses in
+/// the order of their smallest patch id) and its probability under the belief.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Composition {
     pub probability: f64,
-    pub objects: Vec<Vec<u16>>,
+    pub hypotheses: Vec<Vec<u16>>,
 }
 
 impl Composition {
     /// The hypothesis of every patch of an `n`-patch frame: the index of its object.
     pub fn labels(&self, n: usize) -> Vec<u16> {
         let mut labels = vec![0u16; n];
-        for (k, object) in self.objects.iter().enumerate() {
-            for &patch in object {
+        for (k, hypothesis) in self.hypotheses.iter().enumerate() {
+            for &patch in hypothesis {
                 if let Some(slot) = labels.get_mut(usize::from(patch)) {
                     *slot = k as u16;
                 }
@@ -63,13 +63,13 @@ pub fn top_compositions<'a>(
     let count: usize = weights.values().map(|(_, n)| n).sum();
     let mut out: Vec<Composition> = weights
         .into_iter()
-        .map(|(objects, (w, n))| Composition {
+        .map(|(hypotheses, (w, n))| Composition {
             probability: if total > 0.0 {
                 w / total
             } else {
                 n as f64 / count as f64
             },
-            objects,
+            hypotheses,
         })
         .collect();
     // Stable: equal probabilities keep the canonical (map) order.
@@ -96,9 +96,9 @@ mod tests {
         ];
         let t = top(&particles, 5);
         assert_eq!(t.len(), 2);
-        assert_eq!(t[0].objects, vec![vec![0, 1], vec![2]]);
+        assert_eq!(t[0].hypotheses, vec![vec![0, 1], vec![2]]);
         assert!((t[0].probability - 0.7).abs() < 1e-12);
-        assert_eq!(t[1].objects, vec![vec![0], vec![1], vec![2]]);
+        assert_eq!(t[1].hypotheses, vec![vec![0], vec![1], vec![2]]);
         assert!((t[1].probability - 0.3).abs() < 1e-12);
         assert_eq!(t[0].labels(3), vec![0, 0, 1]);
     }
@@ -115,9 +115,9 @@ mod tests {
         assert_eq!(t.len(), 3);
         let p: Vec<f64> = t.iter().map(|c| c.probability).collect();
         assert_eq!(p, [3.0 / 7.0, 2.0 / 7.0, 1.0 / 7.0]);
-        assert_eq!(t[0].objects, vec![vec![0, 1, 2]]);
+        assert_eq!(t[0].hypotheses, vec![vec![0, 1, 2]]);
         // [0][1][2] and [0 1][2] tie; [0][1][2] sorts first ([0] < [0 1]) and is kept.
-        assert_eq!(t[2].objects, vec![vec![0], vec![1], vec![2]]);
+        assert_eq!(t[2].hypotheses, vec![vec![0], vec![1], vec![2]]);
     }
 
     #[test]
@@ -125,7 +125,7 @@ mod tests {
         let particles: [(f64, &[u16]); 3] = [(f64::NAN, &[0, 1]), (-1.0, &[0, 0]), (0.0, &[1, 0])];
         let t = top(&particles, 5);
         // No positive weight: every particle counts the same, and [0][1] is two of three.
-        assert_eq!(t[0].objects, vec![vec![0], vec![1]]);
+        assert_eq!(t[0].hypotheses, vec![vec![0], vec![1]]);
         assert!((t[0].probability - 2.0 / 3.0).abs() < 1e-12);
         let sum: f64 = t.iter().map(|c| c.probability).sum();
         assert!((sum - 1.0).abs() < 1e-12);
@@ -137,7 +137,7 @@ mod tests {
         // Labels of a patch id beyond the frame are ignored, never a panic.
         let c = Composition {
             probability: 1.0,
-            objects: vec![vec![0, 7]],
+            hypotheses: vec![vec![0, 7]],
         };
         assert_eq!(c.labels(2), vec![0, 0]);
     }

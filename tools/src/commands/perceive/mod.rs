@@ -5,17 +5,33 @@
 //! Each frame goes through the sampler's own code (`jumble_sampler::learned_perception` and
 //! `learned_belief_of`, under the config's `[sampler]` budget and pair model): the
 //! oversegmentation into patches, the patch graph with the pair model's P(same object), and the
-//! MCMC over compositions. `DIR/<file stem>/` then holds `patches.png`, `connections.png`,
-//! `compositions.png` (the five most likely compositions, particles that are the same
-//! composition aggregated) and `perceive.json` (counts, compositions, stage times in ms).
-//! The perception is always the learned one (`[sampler] perception = "oracle"` is ignored: the
-//! oracle reads ground truth, it does not perceive), and the grasp history is empty.
+//! MCMC over compositions. `DIR/<file stem>/` then holds `camera.png` (the camera image, black
+//! where there is no return), `patches.png`, `connections.png`, `compositions.png` (the five
+//! most likely compositions, particles that are the same composition aggregated) and
+//! `perceive.json` (the frame's `--json` line and more: calibration source, counts, MCMC report,
+//! the connections with their pair probabilities). The perception is always the learned one
+//! (`[sampler] perception = "oracle"` is ignored: the oracle reads ground truth, it does not
+//! perceive), and the grasp history is empty.
+//!
+//! stdout is a table, a line per frame and the medians; with `--json` it is JSON Lines instead:
+//! one compact object per frame, in the order of the files, written as each frame is done
+//! (`jumble perceive *.pcd --out DIR --json | jq .patches`), with exactly the keys of
+//! [`FrameLine`]:
+//!
+//! ```text
+//! {"file", "points", "patches", "connections", "truncated",
+//!  "plane": {"normal", "offset", "inliers"} or null,
+//!  "compositions": [{"probability", "hypotheses": [[patch id, ...], ...]}, ...],
+//!  "ms": {"reading", "preprocessing", "normals", "segmentation", "patch_graph",
+//!         "pair_probabilities", "belief", "total"}}
+//! ```
 //!
 //! A frame without a calibration sidecar (`NAME.pcd.json`) is read as `jumble sensor --replay`
 //! reads it: with [`ReplayDefaults`] (the world of its support plane, or the fixed defaults
 //! when it has none), which is said on stderr. Bad input -- a missing file, not
 //! a PCD, an unorganized cloud, a cloud beyond the wire caps, a 640 x 480-less cloud without a
-//! sidecar (the default intrinsics are a 640 x 480 Kinect's) -- exits 2 naming the file.
+//! sidecar (the default intrinsics are a 640 x 480 Kinect's) -- exits 2 naming the file; the
+//! lines of the frames before it are printed.
 
 mod compositions;
 mod pictures;
@@ -26,9 +42,11 @@ use crate::config::JumbleConfig;
 use crate::error::{BadInput, CliError, CliResult};
 use anyhow::Context;
 use jumble_ipc::Budget;
+use jumble_perception::Plane;
 use jumble_sampler::{LearnedRequest, encode_belief, learned_belief_of, learned_perception};
 use jumble_sensor::pcd::{MetaSource, ReplayDefaults, ReplayedFrame, read_frame, sidecar_path};
 use jumble_types::belief::{BeliefView, pair_index};
+use serde::Serialize;
 use serde_json::{Value, json};
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -45,7 +63,12 @@ pub struct Args {
     /// Output directory: one subdirectory per file (its stem).
     #[arg(long)]
     pub out: PathBuf,
-    /// Print a JSON summary of all frames on stdout instead of the table.
+    /// Print JSON Lines on stdout instead of the table: one compact object per frame, in the
+    /// order of the files, `{"file", "points", "patches", "connections", "truncated", "plane":
+    /// {"normal", "offset", "inliers"} or null, "compositions": [{"probability",
+    /// "hypotheses"}], "ms": {stage: ms, "total"}}` (the plane in the world frame, normal · p +
+    /// offset = height above it; hypotheses as lists of patch ids; the five most likely
+    /// compositions).
     #[arg(long)]
     pub json: bool,
     /// Configuration file (TOML): its `[sampler]` section (budget, segmentation, pair model,
@@ -56,17 +79,6 @@ pub struct Args {
     #[arg(long)]
     pub seed: Option<u64>,
 }
-
-/// The stages timed per frame (ms), in pipeline order, as named in `perceive.json`.
-const STAGES: [&str; 7] = [
-    "reading",
-    "preprocessing",
-    "normals",
-    "segmentation",
-    "patch_graph",
-    "pair_probabilities",
-    "belief",
-];
 
 pub fn run(args: Args) -> CliResult {
     let config = JumbleConfig::load(args.config.as_deref())?;
@@ -83,7 +95,7 @@ pub fn run(args: Args) -> CliResult {
             seed: args.seed,
             config: &config,
         };
-        let summary = work.run(&mut perception).map_err(|mut e| {
+        let line = work.run(&mut perception).map_err(|mut e| {
             if args.files.len() > 1 {
                 e.error = e
                     .error
@@ -91,15 +103,15 @@ pub fn run(args: Args) -> CliResult {
             }
             e
         })?;
-        frames.push(summary);
+        // One line per frame as soon as it is done, so that a pipe sees the frames stream in.
+        if args.json {
+            super::print_stdout(&(serde_json::to_string(&line)? + "\n"))?;
+        }
+        frames.push((stem.as_str(), line));
     }
-    let text = if args.json {
-        let medians = medians(&frames);
-        serde_json::to_string_pretty(&json!({"frames": frames, "median_ms": medians}))? + "\n"
-    } else {
-        table(&frames)
-    };
-    super::print_stdout(&text)?;
+    if !args.json {
+        super::print_stdout(&table(&frames))?;
+    }
     Ok(())
 }
 
@@ -127,6 +139,76 @@ fn output_names(files: &[PathBuf]) -> Result<Vec<String>, CliError> {
     Ok(names)
 }
 
+/// One frame as `--json` prints it (one line of JSON Lines) and as its `perceive.json` begins.
+#[derive(Clone, Debug, Serialize)]
+pub struct FrameLine {
+    /// The file as given on the command line.
+    pub file: String,
+    /// Valid points (a return) of the frame.
+    pub points: usize,
+    /// Patches and possible direct connections in the belief.
+    pub patches: usize,
+    pub connections: usize,
+    /// Whether patches or connections were dropped to fit the belief message's caps.
+    pub truncated: bool,
+    /// The support plane the perception removed; `None` (null) when it found none.
+    pub plane: Option<RemovedPlane>,
+    /// The [`TOP_COMPOSITIONS`] most likely compositions, most likely first.
+    pub compositions: Vec<Composition>,
+    pub ms: StageMs,
+}
+
+/// The support plane removed from a frame, in the world frame: `normal` is a unit vector up,
+/// and `normal · p + offset` is the height of a point `p` above the plane.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct RemovedPlane {
+    pub normal: [f32; 3],
+    pub offset: f32,
+    /// Points of the frame on the plane.
+    pub inliers: u32,
+}
+
+impl From<&Plane> for RemovedPlane {
+    fn from(p: &Plane) -> Self {
+        RemovedPlane {
+            normal: p.normal,
+            // + 0.0: a table at height 0 is offset 0, not the -0 of its negation.
+            offset: p.offset + 0.0,
+            inliers: p.inliers,
+        }
+    }
+}
+
+/// The time of each stage of one frame (ms), in pipeline order, and `total`: the perception and
+/// the belief, the sampler's budgeted work (reading the file is outside it).
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct StageMs {
+    pub reading: f64,
+    pub preprocessing: f64,
+    pub normals: f64,
+    pub segmentation: f64,
+    pub patch_graph: f64,
+    pub pair_probabilities: f64,
+    pub belief: f64,
+    pub total: f64,
+}
+
+impl StageMs {
+    /// `(name, ms)` of every stage in pipeline order, `total` last (the names of the JSON).
+    fn entries(&self) -> [(&'static str, f64); 8] {
+        [
+            ("reading", self.reading),
+            ("preprocessing", self.preprocessing),
+            ("normals", self.normals),
+            ("segmentation", self.segmentation),
+            ("patch_graph", self.patch_graph),
+            ("pair_probabilities", self.pair_probabilities),
+            ("belief", self.belief),
+            ("total", self.total),
+        ]
+    }
+}
+
 /// One frame to perceive.
 struct FrameJob<'a> {
     path: &'a Path,
@@ -136,8 +218,8 @@ struct FrameJob<'a> {
 }
 
 impl FrameJob<'_> {
-    /// Read, perceive, draw and write one frame; its `perceive.json` is the summary returned.
-    fn run(&self, perception: &mut jumble_perception::Perception) -> Result<Value, CliError> {
+    /// Read, perceive, draw and write one frame: its line, which `perceive.json` extends.
+    fn run(&self, perception: &mut jumble_perception::Perception) -> Result<FrameLine, CliError> {
         let t = Instant::now();
         let frame = read_frame(self.path, &ReplayDefaults::default()).bad_input()?;
         let reading_ms = ms_since(t);
@@ -149,7 +231,8 @@ impl FrameJob<'_> {
             .process(&camera)
             .with_context(|| format!("{}: perception", self.path.display()))
             .bad_input()?;
-        let timings = out.timings;
+        let (timings, plane) = (out.timings, out.plane);
+        let (truncated, dropped_connections) = (out.truncated, out.dropped_connections);
         let request = LearnedRequest {
             history: &[],
             seed: self.seed.unwrap_or(frame.header.frame_id),
@@ -166,42 +249,53 @@ impl FrameJob<'_> {
             .bad_input()?;
         let view = BeliefView::parse(&encoded.header, encoded.bytes())
             .context("the encoded belief does not parse")?;
-        let top = top_compositions(
-            view.particles
-                .iter()
-                .enumerate()
-                .map(|(k, p)| (f64::from(p.weight), particle_labels(&view, k))),
-            TOP_COMPOSITIONS,
-        );
-        let stage_ms = [
-            reading_ms,
-            timings.preprocess_ms,
-            timings.normals_ms,
-            timings.segment_ms,
-            timings.graph_ms,
-            timings.pairs_ms,
-            belief_timings.mcmc_ms + belief_timings.condition_ms + belief_timings.hallucinate_ms,
-        ];
+        let line = FrameLine {
+            file: self.path.to_string_lossy().into_owned(),
+            points: frame.points.iter().filter(|p| p.is_valid()).count(),
+            patches: view.patches.len(),
+            connections: view.edges.len(),
+            truncated,
+            plane: plane.as_ref().map(RemovedPlane::from),
+            compositions: top_compositions(
+                view.particles
+                    .iter()
+                    .enumerate()
+                    .map(|(k, p)| (f64::from(p.weight), particle_labels(&view, k))),
+                TOP_COMPOSITIONS,
+            ),
+            ms: StageMs {
+                reading: reading_ms,
+                preprocessing: timings.preprocess_ms,
+                normals: timings.normals_ms,
+                segmentation: timings.segment_ms,
+                patch_graph: timings.graph_ms,
+                pair_probabilities: timings.pairs_ms,
+                belief: belief_timings.mcmc_ms
+                    + belief_timings.condition_ms
+                    + belief_timings.hallucinate_ms,
+                total: elapsed_ms,
+            },
+        };
         std::fs::create_dir_all(self.dir)
             .with_context(|| format!("create {}", self.dir.display()))?;
         let t = Instant::now();
-        pictures::Pictures::new(&frame.header, &view, &frame.points)?.write(self.dir, &top)?;
-        let mut summary = json!({
-            "file": self.path,
-            "out": self.dir,
+        pictures::Pictures::new(&frame.header, &view, &frame.points)?
+            .write(self.dir, &line.compositions)?;
+        let mut summary = serde_json::to_value(&line)?;
+        let details = json!({
+            "out": self.dir.to_string_lossy(),
             "frame_id": frame.header.frame_id,
             "calibration": match frame.meta_source {
                 MetaSource::Sidecar => "sidecar",
                 MetaSource::SupportPlane => "support_plane",
                 MetaSource::Defaults => "defaults",
             },
+            "plane_source": plane.map(|p| p.source),
             "counts": {
-                "points": frame.points.iter().filter(|p| p.is_valid()).count(),
                 "patch_points": view.points.len(),
-                "patches": view.patches.len(),
-                "edges": view.edges.len(),
                 "particles": view.particles.len(),
                 "dropped_patches": belief.set.dropped,
+                "dropped_connections": dropped_connections,
             },
             "mcmc": {
                 "samples_drawn": belief.report.samples_drawn,
@@ -210,17 +304,16 @@ impl FrameJob<'_> {
                 "deadline_missed": elapsed_ms > sampler.budget_ms,
                 "budget_ms": sampler.budget_ms,
             },
-            "compositions": top,
             "edges": edges_json(&view),
-            "stage_ms": STAGES.iter().zip(stage_ms).map(|(s, ms)| (s.to_string(), json!(ms)))
-                .collect::<serde_json::Map<_, _>>(),
-            "perception_and_belief_ms": elapsed_ms,
+            "pictures_ms": ms_since(t),
         });
-        summary["pictures_ms"] = json!(ms_since(t));
+        if let (Value::Object(s), Value::Object(d)) = (&mut summary, details) {
+            s.extend(d);
+        }
         let path = self.dir.join("perceive.json");
         std::fs::write(&path, serde_json::to_string_pretty(&summary)? + "\n")
             .with_context(|| format!("write {}", path.display()))?;
-        Ok(summary)
+        Ok(line)
     }
 }
 
@@ -311,23 +404,12 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
-/// Per stage (and for the whole perception and belief), the median over the frames.
-fn medians(frames: &[Value]) -> Value {
-    let of = |f: &dyn Fn(&Value) -> Option<f64>| median(frames.iter().filter_map(f).collect());
-    let mut out = serde_json::Map::new();
-    for stage in STAGES {
-        out.insert(stage.into(), json!(of(&|v| v["stage_ms"][stage].as_f64())));
-    }
-    out.insert(
-        "perception_and_belief".into(),
-        json!(of(&|v| v["perception_and_belief_ms"].as_f64())),
-    );
-    Value::Object(out)
-}
-
-/// One line per frame (counts, stage times, the most likely composition) and a median line.
-fn table(frames: &[Value]) -> String {
-    let heads = ["read", "prep", "normal", "segm", "graph", "pairs", "belief"];
+/// One line per frame (its output directory, counts, stage times, the most likely composition)
+/// and the medians over the frames.
+fn table(frames: &[(&str, FrameLine)]) -> String {
+    let heads = [
+        "read", "prep", "normal", "segm", "graph", "pairs", "belief", "total",
+    ];
     let mut s = format!(
         "{:<24} {:>7} {:>7} {:>5}",
         "frame", "points", "patches", "edges"
@@ -335,42 +417,29 @@ fn table(frames: &[Value]) -> String {
     for h in heads {
         s += &format!(" {h:>7}");
     }
-    s += &format!(" {:>7}  {}\n", "total", "top composition");
-    for f in frames {
-        let name = f["out"]
-            .as_str()
-            .and_then(|o| Path::new(o).file_name()?.to_str())
-            .unwrap_or("?");
+    s += "  top composition\n";
+    for (name, f) in frames {
         s += &format!(
-            "{:<24} {:>7} {:>7} {:>5}",
-            name,
-            f["counts"]["points"].as_u64().unwrap_or(0),
-            f["counts"]["patches"].as_u64().unwrap_or(0),
-            f["counts"]["edges"].as_u64().unwrap_or(0)
+            "{name:<24} {:>7} {:>7} {:>5}",
+            f.points, f.patches, f.connections
         );
-        for stage in STAGES {
-            s += &format!(
-                " {:>7.1}",
-                f["stage_ms"][stage].as_f64().unwrap_or(f64::NAN)
-            );
+        for (_, ms) in f.ms.entries() {
+            s += &format!(" {ms:>7.1}");
         }
-        let top = &f["compositions"][0];
-        s += &format!(
-            " {:>7.1}  p {:.3}, {} objects\n",
-            f["perception_and_belief_ms"].as_f64().unwrap_or(f64::NAN),
-            top["probability"].as_f64().unwrap_or(0.0),
-            top["objects"].as_array().map_or(0, Vec::len)
-        );
+        s += &match f.compositions.first() {
+            Some(top) => format!(
+                "  p {:.3}, {} objects\n",
+                top.probability,
+                top.hypotheses.len()
+            ),
+            None => "  none (no patch)\n".to_string(),
+        };
     }
-    let m = medians(frames);
     s += &format!("{:<24} {:>7} {:>7} {:>5}", "median", "", "", "");
-    for stage in STAGES {
-        s += &format!(" {:>7.1}", m[stage].as_f64().unwrap_or(f64::NAN));
+    for k in 0..heads.len() {
+        let m = median(frames.iter().map(|(_, f)| f.ms.entries()[k].1).collect());
+        s += &format!(" {m:>7.1}");
     }
-    s += &format!(
-        " {:>7.1}\n",
-        m["perception_and_belief"].as_f64().unwrap_or(f64::NAN)
-    );
-    s += "times in ms; total = perception and belief (the sampler's budgeted work)\n";
+    s += "\ntimes in ms; total = perception and belief (the sampler's budgeted work)\n";
     s
 }

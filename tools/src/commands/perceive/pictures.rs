@@ -101,11 +101,11 @@ impl<'a> Pictures<'a> {
                 "{}) P {:.3}, {} OBJECTS",
                 k + 1,
                 c.probability,
-                c.objects.len()
+                c.hypotheses.len()
             );
             panels.push(titled(panel, &title));
             let objects: Vec<String> = c
-                .objects
+                .hypotheses
                 .iter()
                 .map(|o| {
                     let ids: Vec<String> = o.iter().map(u16::to_string).collect();
