@@ -131,6 +131,9 @@ fn describe_rejection(r: &GraspRejection) -> String {
     }
 }
 
+/// Why a command is rejected when no episode has given the simulated arm a scene.
+const NO_SCENE: &str = "no simulated scene: no episode started (a replay has none)";
+
 struct SimArm {
     sim: SimConfig,
     /// `Some` in the model world: grasps are decided by the grasp model, not by physics.
@@ -241,16 +244,22 @@ impl SimArm {
             settled_ns: 0,
             reason: [0; jumble_types::messages::REASON_LEN],
         };
+        // Without a scene there is nothing to grasp in (the command came from a replayed
+        // recording, or before any episode): refused before anything moves, not a fault of the
+        // arm, and checking it against the simulated workspace would blame the wrong thing.
+        let (Some(world), Some(p)) = (self.world.as_mut(), self.persisted.as_mut()) else {
+            tracing::warn!(
+                command = command.command_id,
+                "rejected a grasp command: no simulated scene"
+            );
+            outcome.reason = encode_reason(NO_SCENE);
+            return Ok(outcome);
+        };
         if let Err(why) = check_command(command, &self.sim) {
             tracing::warn!(command = command.command_id, why = %why, "rejected a grasp command");
             outcome.reason = encode_reason(&why);
             return Ok(outcome);
         }
-        let (Some(world), Some(p)) = (self.world.as_mut(), self.persisted.as_mut()) else {
-            outcome.status = GraspStatus::Fault as u8;
-            outcome.reason = encode_reason("no scene loaded");
-            return Ok(outcome);
-        };
         if let Some(done) = p.executed.get(&command.command_id) {
             tracing::warn!(
                 command = command.command_id,
@@ -541,6 +550,31 @@ mod tests {
             .expect("execute");
         assert_eq!(out.status(), GraspStatus::Rejected);
         assert_eq!(arm.world.as_ref().expect("world").object_states(), before);
+    }
+
+    #[test]
+    fn without_a_scene_every_command_is_rejected_saying_so_and_nothing_is_persisted() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let catalogue = Catalogue::embedded().expect("catalogue");
+        let mut arm = SimArm::load(
+            SimConfig::default(),
+            catalogue,
+            GraspModelConfig::default(),
+            dir.path(),
+        )
+        .expect("arm");
+        // Inside the simulated workspace, and outside it (as a replayed real frame's may be):
+        // the missing scene is the reason either way.
+        for centre in [[0.0, 0.0, 0.01], [0.65, 0.19, 0.10]] {
+            let out = arm.execute(&command(centre, 0.03)).expect("execute");
+            assert_eq!(out.status(), GraspStatus::Rejected, "{centre:?}");
+            assert_eq!(
+                jumble_types::messages::decode_reason(&out.reason),
+                NO_SCENE,
+                "{centre:?}"
+            );
+        }
+        assert!(!dir.path().join("world_state.json").exists());
     }
 
     #[test]
