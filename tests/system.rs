@@ -521,6 +521,166 @@ fn a_replayed_recording_without_labels_drives_the_learned_pipeline() {
     }
 }
 
+/// The processes of one deployment started one by one, as on a robot PC; each one's stderr goes
+/// to `<dir>/<process>.log`. Dropping it terminates them all (SIGTERM, then wait).
+struct Services {
+    dir: PathBuf,
+    config: PathBuf,
+    deployment: String,
+    children: Vec<(String, Child)>,
+}
+
+impl Services {
+    fn spawn(&mut self, process: &str, args: &[&std::ffi::OsStr], log_level: &str) {
+        let log = std::fs::File::create(self.log(process)).expect("log file");
+        let child = jumble()
+            .arg(process)
+            .args(args)
+            .arg("--config")
+            .arg(&self.config)
+            .args(["--deployment", &self.deployment])
+            .env("JUMBLE_LOG", log_level)
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .expect("spawn service");
+        self.children.push((process.to_string(), child));
+    }
+
+    fn log(&self, process: &str) -> PathBuf {
+        self.dir.join(format!("{process}.log"))
+    }
+
+    /// The last lines of every process's log, for a failure message.
+    fn logs(&self) -> String {
+        let mut s = String::new();
+        for (name, _) in &self.children {
+            let text = std::fs::read_to_string(self.log(name)).unwrap_or_default();
+            let lines: Vec<&str> = text.lines().collect();
+            let tail = &lines[lines.len().saturating_sub(15)..];
+            s += &format!("--- {name}\n{}\n", tail.join("\n"));
+        }
+        s
+    }
+}
+
+impl Drop for Services {
+    fn drop(&mut self) {
+        for (_, child) in &mut self.children {
+            // SAFETY: SIGTERM to a process this test started.
+            unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+        }
+        for (_, child) in &mut self.children {
+            let _ = child.wait();
+        }
+        for f in shm_debris(&self.deployment) {
+            let _ = std::fs::remove_file(Path::new("/dev/shm").join(f));
+        }
+    }
+}
+
+/// A real recording drives the whole loop: PCL's Kinect frame (no labels, no calibration
+/// sidecar) replayed by the sensor gets the world of its floor, the learned perception and the
+/// MCMC make its belief, the planner chooses a grasp, control sends it, and the simulated arm
+/// answers it (it has no scene of a real recording, so it rejects the command, saying why).
+#[test]
+fn a_replayed_real_kinect_frame_drives_the_pipeline_to_a_grasp_the_arm_answers() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let rec = tmp.path().join("rec");
+    std::fs::create_dir_all(&rec).expect("mkdir");
+    let real = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("services/processes/sensor/tests/data/real/frame_20121214T142255.814212.pcd");
+    let file = jumble_sensor::pcd::frame_path(&rec, 0);
+    std::fs::copy(&real, &file).expect("copy the real frame");
+    // The world the replay gives the frame: its support plane's.
+    let frame =
+        jumble_sensor::pcd::read_frame(&file, &jumble_sensor::pcd::ReplayDefaults::default())
+            .expect("the real frame reads");
+    assert_eq!(
+        frame.meta_source,
+        jumble_sensor::pcd::MetaSource::SupportPlane
+    );
+    assert!(frame.labels.is_none());
+    let workspace = frame.header.workspace;
+    let cfg = tmp.path().join("real.toml");
+    std::fs::write(
+        &cfg,
+        "[control]\narm_timeout_ms = 30000\naction_max_age_ms = 60000\nmax_moves = 1\n",
+    )
+    .expect("config");
+    let mut services = Services {
+        dir: tmp.path().to_path_buf(),
+        config: cfg,
+        deployment: format!("rr{}", std::process::id()),
+        children: Vec::new(),
+    };
+    let os = std::ffi::OsStr::new;
+    let control_dir = tmp.path().join("control");
+    let hardware_dir = tmp.path().join("hardware");
+    services.spawn(
+        "hardware",
+        &[os("--run-dir"), hardware_dir.as_os_str()],
+        "info",
+    );
+    services.spawn("sampler", &[], "info");
+    services.spawn("planner", &[], "debug");
+    services.spawn(
+        "control",
+        &[os("--run-dir"), control_dir.as_os_str()],
+        "info",
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    services.spawn("sensor", &[os("--replay"), rec.as_os_str()], "info");
+
+    let history = control_dir.join("history.jsonl");
+    let records = || -> Vec<Value> {
+        std::fs::read_to_string(&history)
+            .unwrap_or_default()
+            .lines()
+            .filter_map(|l| serde_json::from_str(l).ok())
+            .collect()
+    };
+    let t = Instant::now();
+    while !records().iter().any(|r| r["type"] == "grasp")
+        && !records().iter().any(|r| r["type"] == "episode_end")
+        && t.elapsed() < Duration::from_secs(240)
+    {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let records = records();
+    let grasp = records
+        .iter()
+        .find(|r| r["type"] == "grasp")
+        .unwrap_or_else(|| {
+            panic!(
+                "no grasp command on the real frame; history {records:?}\n{}",
+                services.logs()
+            )
+        });
+    // Answered by the arm, not a timeout, and not control's own refusal of an unsafe action
+    // (which never reaches the arm): the simulated arm's reason for a scene it does not have.
+    assert_eq!(grasp["status"], "rejected", "{grasp}\n{}", services.logs());
+    let reason = grasp["reason"].as_str().expect("reason");
+    assert!(reason.contains("no simulated scene"), "{grasp}");
+    let centre: Vec<f32> = grasp["centre"]
+        .as_array()
+        .expect("centre")
+        .iter()
+        .map(|x| x.as_f64().expect("a number") as f32)
+        .collect();
+    let grasp_z = grasp["grasp_z"].as_f64().expect("grasp_z") as f32;
+    let yaw = grasp["yaw"].as_f64().expect("yaw");
+    assert!(
+        centre.iter().all(|x| x.is_finite()) && grasp_z.is_finite() && yaw.is_finite(),
+        "{grasp}"
+    );
+    assert!(
+        workspace.contains([centre[0], centre[1], centre[2]])
+            && (workspace.min[2]..=workspace.max[2]).contains(&grasp_z),
+        "grasp outside the frame's workspace {workspace:?}: {grasp}"
+    );
+}
+
 /// A step plans on the first frame of the world after the previous grasp, not on a later
 /// republication of it (the sensor re-renders an unchanged world after `republish_ms`): the
 /// step's frame is the first frame recorded after the previous grasp settled.
