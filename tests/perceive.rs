@@ -82,6 +82,14 @@ fn is_png(path: &Path) -> bool {
     std::fs::read(path).is_ok_and(|b| b.starts_with(b"\x89PNG\r\n\x1a\n"))
 }
 
+/// Width and height of a PNG (its IHDR chunk, right after the signature).
+fn png_size(path: &Path) -> (u32, u32) {
+    let b = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let be = |k: usize| u32::from_be_bytes([b[k], b[k + 1], b[k + 2], b[k + 3]]);
+    assert!(b.len() >= 24 && &b[12..16] == b"IHDR", "{}", path.display());
+    (be(16), be(20))
+}
+
 /// The shared real Kinect frame (PCL's test data: a laptop and a box on a carpet).
 fn real_frame() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -286,8 +294,18 @@ fn the_real_kinect_frame_has_its_floor_removed_and_patches_above_it() {
         count(plane, "inliers") * 2 > count(line, "points"),
         "{line}"
     );
-    let written = check_written(&out_dir.join(frame.file_stem().unwrap()), line);
+    let dir = out_dir.join(frame.file_stem().unwrap());
+    let written = check_written(&dir, line);
     assert_eq!(written["calibration"], "support_plane");
+    // The plain camera image is the sensor's; the compositions' caption (a hundred objects
+    // here) wraps to the three panels instead of widening the picture.
+    assert_eq!(png_size(&dir.join("camera.png")), (640, 480));
+    let (two_panels, _) = png_size(&dir.join("patches.png"));
+    let (compositions, _) = png_size(&dir.join("compositions.png"));
+    assert!(
+        2 * compositions <= 3 * two_panels + 16,
+        "{compositions} px wide"
+    );
 }
 
 #[test]

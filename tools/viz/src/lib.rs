@@ -28,7 +28,7 @@ pub mod zoom;
 
 /// The picture type of every drawing (re-exported so that callers need not depend on `image`).
 pub use image::{Rgb, RgbImage};
-pub use text::{draw_number, draw_text, with_caption};
+pub use text::{draw_number, draw_text, with_caption, wrap_items};
 pub use zoom::Zoom;
 
 use jumble_types::belief::BeliefView;

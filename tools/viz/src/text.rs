@@ -159,6 +159,37 @@ pub fn with_caption(img: &RgbImage, lines: &[String], scale: u32) -> RgbImage {
     out
 }
 
+/// `items` set into lines of at most `width` pixels at `scale`, one space apart, at most
+/// `max_lines` (at least one) of them: when they do not all fit, the last line ends with
+/// "+N MORE", N the items not shown. An item wider than `width` gets a line of its own.
+pub fn wrap_items(items: &[String], width: u32, scale: u32, max_lines: usize) -> Vec<String> {
+    let fits = |words: &[String]| text_size(&words.join(" "), scale).0 <= width;
+    let mut lines: Vec<Vec<String>> = Vec::new();
+    for item in items {
+        match lines.last_mut() {
+            Some(line) if fits(&[line.join(" "), item.clone()]) => line.push(item.clone()),
+            _ => lines.push(vec![item.clone()]),
+        }
+    }
+    let max_lines = max_lines.max(1);
+    if lines.len() > max_lines {
+        lines.truncate(max_lines);
+        loop {
+            let shown: usize = lines.iter().map(Vec::len).sum();
+            let more = format!("+{} MORE", items.len() - shown);
+            let Some(last) = lines.last_mut() else { break };
+            let mut with_more = last.clone();
+            with_more.push(more);
+            if last.is_empty() || fits(&with_more) {
+                *last = with_more;
+                break;
+            }
+            last.pop();
+        }
+    }
+    lines.into_iter().map(|l| l.join(" ")).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -193,6 +224,28 @@ mod tests {
         assert_eq!(*img.get_pixel(9, 1), GREY);
         assert_eq!(glyph('\u{e9}'), glyph('?'));
         assert_eq!(glyph('q'), glyph('Q'));
+    }
+
+    #[test]
+    fn items_wrap_to_the_width_and_the_rest_is_counted() {
+        let items: Vec<String> = ["[0]", "[1 2]", "[3]", "[4 5 6]", "[7]", "[8]"]
+            .map(String::from)
+            .to_vec();
+        let lines = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        // Scale 1: a line of n characters is 4 n + 1 pixels, so 41 px hold 10 characters.
+        assert_eq!(
+            wrap_items(&items, 41, 1, 9),
+            lines(&["[0] [1 2]", "[3]", "[4 5 6]", "[7] [8]"])
+        );
+        // Two lines: "[3] +3 MORE" is too wide, so [3] goes too.
+        assert_eq!(
+            wrap_items(&items, 41, 1, 2),
+            lines(&["[0] [1 2]", "+4 MORE"])
+        );
+        assert_eq!(wrap_items(&items, 41, 1, 0), lines(&["+6 MORE"]));
+        // An item wider than the width is a line of its own, never split.
+        assert_eq!(wrap_items(&items[3..4], 21, 1, 3), lines(&["[4 5 6]"]));
+        assert!(wrap_items(&[], 41, 1, 3).is_empty());
     }
 
     #[test]

@@ -13,6 +13,9 @@ use std::path::Path;
 /// How much the camera image is darkened under the connections, so that the lines stand out.
 const DIM: f32 = 0.45;
 
+/// Caption lines per composition in `compositions.png`: a real frame's may have 100 objects.
+const CAPTION_LINES: usize = 3;
+
 /// Where the plain camera image has no return.
 const NO_RETURN: Rgb<u8> = Rgb([0, 0, 0]);
 
@@ -88,11 +91,12 @@ impl<'a> Pictures<'a> {
     }
 
     /// The camera image and the (up to) five most likely compositions, three to a row, each
-    /// with its probability; the caption lists their objects by patch id.
+    /// with its probability; the caption lists their objects by patch id, wrapped to the
+    /// picture's width (at most [`CAPTION_LINES`] lines each; `perceive.json` has them all).
     fn compositions(&self, top: &[Composition]) -> anyhow::Result<RgbImage> {
         let n = self.view.patches.len();
         let mut panels = vec![titled(self.camera.clone(), "CAMERA")];
-        let mut caption = Vec::new();
+        let mut captions = Vec::new();
         for (k, c) in top.iter().enumerate() {
             let mut panel = self.camera.clone();
             jumble_viz::draw_composition(&mut panel, self.view, &c.labels(n), &self.zoom)?;
@@ -104,28 +108,26 @@ impl<'a> Pictures<'a> {
                 c.hypotheses.len()
             );
             panels.push(titled(panel, &title));
-            let objects: Vec<String> = c
-                .hypotheses
-                .iter()
-                .map(|o| {
-                    let ids: Vec<String> = o.iter().map(u16::to_string).collect();
-                    format!("[{}]", ids.join(" "))
-                })
-                .collect();
-            caption.push(format!(
-                "{}) P {:.3}: {}",
-                k + 1,
-                c.probability,
-                objects.join(" ")
-            ));
-        }
-        if top.is_empty() {
-            caption.push("NO COMPOSITION: THE FRAME HAS NO PATCH".to_string());
+            let mut items = vec![format!("{}) P {:.3}:", k + 1, c.probability)];
+            items.extend(c.hypotheses.iter().map(|o| {
+                let ids: Vec<String> = o.iter().map(u16::to_string).collect();
+                format!("[{}]", ids.join(" "))
+            }));
+            captions.push(items);
         }
         let rows: Vec<RgbImage> = panels.chunks(3).map(row).collect();
         let mut img = rows[0].clone();
         for r in &rows[1..] {
             img = jumble_viz::vstack(&img, r);
+        }
+        let mut caption: Vec<String> = captions
+            .iter()
+            .flat_map(|items| {
+                jumble_viz::wrap_items(items, img.width(), CAPTION_SCALE, CAPTION_LINES)
+            })
+            .collect();
+        if top.is_empty() {
+            caption.push("NO COMPOSITION: THE FRAME HAS NO PATCH".to_string());
         }
         Ok(jumble_viz::with_caption(&img, &caption, CAPTION_SCALE))
     }
