@@ -410,8 +410,12 @@ fn table(frames: &[(&str, FrameLine)]) -> String {
     let heads = [
         "read", "prep", "normal", "segm", "graph", "pairs", "belief", "total",
     ];
+    let w = frames
+        .iter()
+        .map(|(name, _)| name.len())
+        .fold(24, usize::max);
     let mut s = format!(
-        "{:<24} {:>7} {:>7} {:>5}",
+        "{:<w$} {:>7} {:>7} {:>5}",
         "frame", "points", "patches", "edges"
     );
     for h in heads {
@@ -420,7 +424,7 @@ fn table(frames: &[(&str, FrameLine)]) -> String {
     s += "  top composition\n";
     for (name, f) in frames {
         s += &format!(
-            "{name:<24} {:>7} {:>7} {:>5}",
+            "{name:<w$} {:>7} {:>7} {:>5}",
             f.points, f.patches, f.connections
         );
         for (_, ms) in f.ms.entries() {
@@ -435,7 +439,7 @@ fn table(frames: &[(&str, FrameLine)]) -> String {
             None => "  none (no patch)\n".to_string(),
         };
     }
-    s += &format!("{:<24} {:>7} {:>7} {:>5}", "median", "", "", "");
+    s += &format!("{:<w$} {:>7} {:>7} {:>5}", "median", "", "", "");
     for k in 0..heads.len() {
         let m = median(frames.iter().map(|(_, f)| f.ms.entries()[k].1).collect());
         s += &format!(" {m:>7.1}");
