@@ -2,8 +2,10 @@
 //!
 //! The embedded default is the simulated arm acting on the physics world of `jumble-sim`; it
 //! also serves `sim/episode` (new scenes for the experiment runner) and publishes `sim/world`
-//! after every settled step. A real arm driver replaces this process behind the same
-//! request/response contract: it must re-check every command exactly as [`check_command`] does.
+//! after every settled step. Without a scene (no episode was requested, as when the sensor
+//! replays a recording) it rejects every command with that reason. A real arm driver replaces
+//! this process behind the same request/response contract: it must re-check every command
+//! exactly as [`check_command`] does.
 //!
 //! The world state is persisted after every step (atomically), so a restarted process carries on
 //! with the same pile, and a command id it already executed is answered from its record instead
