@@ -1,5 +1,6 @@
-//! The pictures of one perceived frame, cropped to the workspace and enlarged as the step
-//! pictures of `jumble run` are (around the pile): `patches.png`, `connections.png`,
+//! The pictures of one perceived frame: `camera.png`, the camera image as the sensor gave it
+//! (full size, black where there is no return), and, cropped to the workspace and enlarged as
+//! the step pictures of `jumble run` are (around the pile), `patches.png`, `connections.png`,
 //! `compositions.png`.
 
 use super::compositions::Composition;
@@ -12,9 +13,16 @@ use std::path::Path;
 /// How much the camera image is darkened under the connections, so that the lines stand out.
 const DIM: f32 = 0.45;
 
-/// A frame's pictures: the native camera image and the crop every panel shows.
+/// Caption lines per composition in `compositions.png`: a real frame's may have 100 objects.
+const CAPTION_LINES: usize = 3;
+
+/// Where the plain camera image has no return.
+const NO_RETURN: Rgb<u8> = Rgb([0, 0, 0]);
+
+/// A frame's pictures: the plain camera image, its crop that every panel shows, and the zoom.
 pub struct Pictures<'a> {
     pub view: &'a BeliefView<'a>,
+    pub plain: RgbImage,
     pub camera: RgbImage,
     pub zoom: Zoom,
 }
@@ -26,16 +34,20 @@ impl<'a> Pictures<'a> {
         points: &[jumble_types::PointXYZRGB],
     ) -> anyhow::Result<Pictures<'a>> {
         let zoom = zoom_of(header, Some(view));
-        let camera = zoom.image(&jumble_viz::camera_image(
-            header.width,
-            header.height,
-            points,
-        )?);
-        Ok(Pictures { view, camera, zoom })
+        let (w, h) = (header.width, header.height);
+        let plain = jumble_viz::camera_image_on(w, h, points, NO_RETURN)?;
+        let camera = zoom.image(&jumble_viz::camera_image(w, h, points)?);
+        Ok(Pictures {
+            view,
+            plain,
+            camera,
+            zoom,
+        })
     }
 
-    /// All three pictures into `dir`.
+    /// All four pictures into `dir`.
     pub fn write(&self, dir: &Path, top: &[Composition]) -> anyhow::Result<()> {
+        jumble_viz::save_png(&self.plain, dir.join("camera.png"))?;
         jumble_viz::save_png(&self.patches()?, dir.join("patches.png"))?;
         jumble_viz::save_png(&self.connections()?, dir.join("connections.png"))?;
         jumble_viz::save_png(&self.compositions(top)?, dir.join("compositions.png"))?;
@@ -79,11 +91,12 @@ impl<'a> Pictures<'a> {
     }
 
     /// The camera image and the (up to) five most likely compositions, three to a row, each
-    /// with its probability; the caption lists their objects by patch id.
+    /// with its probability; the caption lists their objects by patch id, wrapped to the
+    /// picture's width (at most [`CAPTION_LINES`] lines each; `perceive.json` has them all).
     fn compositions(&self, top: &[Composition]) -> anyhow::Result<RgbImage> {
         let n = self.view.patches.len();
         let mut panels = vec![titled(self.camera.clone(), "CAMERA")];
-        let mut caption = Vec::new();
+        let mut captions = Vec::new();
         for (k, c) in top.iter().enumerate() {
             let mut panel = self.camera.clone();
             jumble_viz::draw_composition(&mut panel, self.view, &c.labels(n), &self.zoom)?;
@@ -92,31 +105,29 @@ impl<'a> Pictures<'a> {
                 "{}) P {:.3}, {} OBJECTS",
                 k + 1,
                 c.probability,
-                c.objects.len()
+                c.hypotheses.len()
             );
             panels.push(titled(panel, &title));
-            let objects: Vec<String> = c
-                .objects
-                .iter()
-                .map(|o| {
-                    let ids: Vec<String> = o.iter().map(u16::to_string).collect();
-                    format!("[{}]", ids.join(" "))
-                })
-                .collect();
-            caption.push(format!(
-                "{}) P {:.3}: {}",
-                k + 1,
-                c.probability,
-                objects.join(" ")
-            ));
-        }
-        if top.is_empty() {
-            caption.push("NO COMPOSITION: THE FRAME HAS NO PATCH".to_string());
+            let mut items = vec![format!("{}) P {:.3}:", k + 1, c.probability)];
+            items.extend(c.hypotheses.iter().map(|o| {
+                let ids: Vec<String> = o.iter().map(u16::to_string).collect();
+                format!("[{}]", ids.join(" "))
+            }));
+            captions.push(items);
         }
         let rows: Vec<RgbImage> = panels.chunks(3).map(row).collect();
         let mut img = rows[0].clone();
         for r in &rows[1..] {
             img = jumble_viz::vstack(&img, r);
+        }
+        let mut caption: Vec<String> = captions
+            .iter()
+            .flat_map(|items| {
+                jumble_viz::wrap_items(items, img.width(), CAPTION_SCALE, CAPTION_LINES)
+            })
+            .collect();
+        if top.is_empty() {
+            caption.push("NO COMPOSITION: THE FRAME HAS NO PATCH".to_string());
         }
         Ok(jumble_viz::with_caption(&img, &caption, CAPTION_SCALE))
     }
