@@ -95,6 +95,9 @@ pub struct PerceptionConfig {
     /// A patch occludes another when at least this many of their border pixel pairs have it in
     /// front.
     pub min_occluding_pixels: u32,
+    /// The pair model does not extrapolate: each standardised feature is clamped to this many
+    /// standard deviations of its training data before the score (0: no clamp).
+    pub pair_feature_limit_sd: f32,
 }
 
 impl Default for PerceptionConfig {
@@ -119,6 +122,7 @@ impl Default for PerceptionConfig {
             occlusion_step: 0.005,
             neighbour_step: 0.01,
             min_occluding_pixels: 3,
+            pair_feature_limit_sd: 0.0,
         }
     }
 }
@@ -155,6 +159,12 @@ impl PerceptionConfig {
                     reason: "must be an angle in (0, 90] degrees",
                 });
             }
+        }
+        if !(self.pair_feature_limit_sd.is_finite() && self.pair_feature_limit_sd >= 0.0) {
+            return Err(PerceptionError::Config {
+                field: "pair_feature_limit_sd",
+                reason: "must be finite and >= 0 (0: no clamp)",
+            });
         }
         if !(self.depth_step_pixels.is_finite() && self.depth_step_pixels >= 0.0) {
             return Err(PerceptionError::Config {
@@ -430,12 +440,18 @@ impl Perception {
         probabilities.resize(n * n.saturating_sub(1) / 2, 0.0);
         let nf = features::N_FEATURES;
         self.features.resize(nf, 0.0);
+        let limit = match self.config.pair_feature_limit_sd {
+            0.0 => f32::INFINITY,
+            sd => sd,
+        };
         for a in 0..n {
             for b in a + 1..n {
                 let k = pair_index(n, a, b);
                 let connected = self.graph.is_connection(a, b);
                 features::pair_features(&self.graph, a, b, &mut self.features[..nf]);
-                probabilities[k] = self.model.probability(&self.features[..nf], connected);
+                probabilities[k] =
+                    self.model
+                        .probability_within(&self.features[..nf], connected, limit);
             }
         }
     }

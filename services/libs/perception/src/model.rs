@@ -93,16 +93,31 @@ impl LogisticModel {
     /// The uncalibrated score (log-odds).
     #[inline]
     pub fn score(&self, x: &[f32]) -> f32 {
+        self.score_within(x, f32::INFINITY)
+    }
+
+    /// The score with every standardised feature clamped to `[-limit, limit]` training
+    /// standard deviations: a pair unlike any the model was trained on (a 30 cm laptop lid
+    /// against 3 cm bricks) gets the score of the most extreme pairs it saw, not a linear
+    /// extrapolation of it.
+    #[inline]
+    pub fn score_within(&self, x: &[f32], limit: f32) -> f32 {
         let mut s = self.bias;
         for (k, &xk) in x.iter().enumerate().take(self.weights.len()) {
-            s += self.weights[k] * (xk - self.mean[k]) / self.scale[k];
+            s += self.weights[k] * ((xk - self.mean[k]) / self.scale[k]).clamp(-limit, limit);
         }
         s
     }
 
     #[inline]
     pub fn probability(&self, x: &[f32]) -> f32 {
-        let z = self.platt_a * self.score(x) + self.platt_b;
+        self.probability_within(x, f32::INFINITY)
+    }
+
+    /// [`LogisticModel::probability`] on features clamped as [`LogisticModel::score_within`].
+    #[inline]
+    pub fn probability_within(&self, x: &[f32], limit: f32) -> f32 {
+        let z = self.platt_a * self.score_within(x, limit) + self.platt_b;
         let p = 1.0 / (1.0 + (-z).exp());
         if p.is_finite() {
             p.clamp(P_MIN, 1.0 - P_MIN)
@@ -443,13 +458,20 @@ impl PairModel {
     /// P(same object) from the base features of a pair.
     #[inline]
     pub fn probability(&self, features: &[f32], connected: bool) -> f32 {
+        self.probability_within(features, connected, f32::INFINITY)
+    }
+
+    /// P(same object) with every standardised feature and interaction clamped to `limit`
+    /// training standard deviations ([`LogisticModel::score_within`]; infinite: no clamp).
+    #[inline]
+    pub fn probability_within(&self, features: &[f32], connected: bool, limit: f32) -> f32 {
         let mut buf = [0.0f32; N_FEATURES + MAX_INTERACTIONS];
         let dim = self.dim();
         self.expand(features, &mut buf);
         if connected {
-            self.connected.probability(&buf[..dim])
+            self.connected.probability_within(&buf[..dim], limit)
         } else {
-            self.other.probability(&buf[..dim])
+            self.other.probability_within(&buf[..dim], limit)
         }
     }
 }
@@ -779,6 +801,26 @@ mod tests {
             .collect();
         let (a, _b) = fit_platt(&scores, &y, &w);
         assert!(a > 0.0);
+    }
+
+    #[test]
+    fn a_clamped_score_stops_at_the_limit_and_leaves_typical_pairs_alone() {
+        let m = LogisticModel {
+            mean: vec![1.0, 0.0],
+            scale: vec![2.0, 1.0],
+            weights: vec![1.0, -0.5],
+            bias: 0.25,
+            platt_a: 1.0,
+            platt_b: 0.0,
+        };
+        // Within three standard deviations nothing changes.
+        let typical = [3.0, -1.0];
+        assert_eq!(m.score_within(&typical, 3.0), m.score(&typical));
+        // Feature 0 at (41 - 1) / 2 = 20 sd counts as 3; feature 1 at -10 sd as -3.
+        let far = [41.0, -10.0];
+        assert!((m.score(&far) - (0.25 + 20.0 + 5.0)).abs() < 1e-5);
+        assert!((m.score_within(&far, 3.0) - (0.25 + 3.0 + 1.5)).abs() < 1e-5);
+        assert!(m.probability_within(&far, 3.0) < m.probability(&far));
     }
 
     #[test]
