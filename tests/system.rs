@@ -129,20 +129,19 @@ fn check_run_dir(dir: &Path, episodes: usize) -> Value {
     for e in eps {
         assert!(e["reward"].is_number() && e["steps"].as_u64().is_some());
     }
-    // Stage latencies exist when something was executed (a planner may rightly stop at once).
-    let stepped = eps.iter().any(|e| e["steps"].as_u64().unwrap_or(0) > 0);
-    let stages: &[&str] = if stepped {
-        &[
-            "sensor.render",
-            "sampler.total",
-            "planner.total",
-            "control.total",
-            "hardware.execute",
-        ]
-    } else {
-        &[]
-    };
-    for &stage in stages {
+    // Every run checked here has scenes the planner acts on, so every stage of the loop ran and
+    // has its latencies (a run that stopped at once would check nothing, so it fails).
+    assert!(
+        eps.iter().any(|e| e["steps"].as_u64().unwrap_or(0) > 0),
+        "no episode took a step: {summary}"
+    );
+    for stage in [
+        "sensor.render",
+        "sampler.total",
+        "planner.total",
+        "control.total",
+        "hardware.execute",
+    ] {
         let s = &summary["latency_ms"][stage];
         assert!(
             s["p50"].as_f64().is_some_and(|v| v > 0.0),
@@ -248,13 +247,17 @@ fn a_search_run_with_pomdp_hallucination_completes() {
         "{config}"
     );
     assert!(config.contains("hallucinate = true"), "{config}");
-    if summary["episodes"][0]["steps"].as_u64().unwrap_or(0) > 0 {
-        let solver = &summary["latency_ms"]["planner.solver"];
-        assert!(
-            solver["p50"].as_f64().is_some_and(|v| v > 0.0),
-            "no solver stage: {summary}"
-        );
-    }
+    // Scene 5 has red objects in view: the planner grasps (10 moves when this was written), so
+    // the solver ran and its stage must be there.
+    assert!(
+        summary["episodes"][0]["steps"].as_u64().unwrap_or(0) > 0,
+        "the POMDP stopped at once on a scene with red objects in view: {summary}"
+    );
+    let solver = &summary["latency_ms"]["planner.solver"];
+    assert!(
+        solver["p50"].as_f64().is_some_and(|v| v > 0.0),
+        "no solver stage: {summary}"
+    );
 }
 
 #[test]
