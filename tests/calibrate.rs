@@ -2,9 +2,11 @@
 //! plane reported and written as the frame's sidecar, which replay then reads; bad input refused
 //! with exit code 2.
 
+mod common;
+
+use common::real_frame;
 use jumble_sensor::pcd::{MetaSource, ReplayDefaults, read_frame};
 use serde_json::Value;
-use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn jumble() -> Command {
@@ -13,12 +15,6 @@ fn jumble() -> Command {
 
 fn stderr(out: &Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
-}
-
-/// The real frame the sensor's tests keep (PCL test data, see its README).
-fn real_frame() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("services/processes/sensor/tests/data/real/frame_20121214T142255.814212.pcd")
 }
 
 fn calibrate(args: &[&std::ffi::OsStr]) -> Output {

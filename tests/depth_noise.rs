@@ -2,18 +2,15 @@
 //! default simulated camera does not, the Kinect model of the simulated camera does; bad input is
 //! refused with exit code 2.
 
+mod common;
+
+use common::real_frame;
 use serde_json::Value;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 fn jumble() -> Command {
     Command::new(env!("CARGO_BIN_EXE_jumble"))
-}
-
-/// The real frame the sensor's tests keep (PCL test data, see its README).
-fn real_frame() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("services/processes/sensor/tests/data/real/frame_20121214T142255.814212.pcd")
 }
 
 fn depth_noise(args: &[&std::ffi::OsStr]) -> Output {

@@ -1,6 +1,9 @@
 //! `jumble perceive` as a user runs it: frames recorded by a real `jumble run --record`, then the
 //! perception and belief on those files, and bad input refused with exit code 2.
 
+mod common;
+
+use common::real_frame;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -88,12 +91,6 @@ fn png_size(path: &Path) -> (u32, u32) {
     let be = |k: usize| u32::from_be_bytes([b[k], b[k + 1], b[k + 2], b[k + 3]]);
     assert!(b.len() >= 24 && &b[12..16] == b"IHDR", "{}", path.display());
     (be(16), be(20))
-}
-
-/// The shared real Kinect frame (PCL's test data: a laptop and a box on a carpet).
-fn real_frame() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("services/processes/sensor/tests/data/real/frame_20121214T142255.814212.pcd")
 }
 
 /// stdout of `--json`: one JSON object per line, nothing else.

@@ -2,6 +2,8 @@
 //! iceoryx2 shared memory. Every test uses its own run directory, and `jumble run` picks a
 //! deployment name of its own (pid-based), so tests running in parallel never share services.
 
+mod common;
+
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -591,8 +593,7 @@ fn a_replayed_real_kinect_frame_drives_the_pipeline_to_a_grasp_the_arm_answers()
     let tmp = tempfile::tempdir().expect("tempdir");
     let rec = tmp.path().join("rec");
     std::fs::create_dir_all(&rec).expect("mkdir");
-    let real = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("services/processes/sensor/tests/data/real/frame_20121214T142255.814212.pcd");
+    let real = common::real_frame();
     let file = jumble_sensor::pcd::frame_path(&rec, 0);
     std::fs::copy(&real, &file).expect("copy the real frame");
     // The world the replay gives the frame: its support plane's.
