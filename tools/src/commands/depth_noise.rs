@@ -124,8 +124,12 @@ fn table(measured: &[Measured]) -> String {
             .iter()
             .map(|s| format!("{:.0}", 100.0 * s))
             .collect();
-        let name = if m.name.len() > 44 {
-            format!("...{}", &m.name[m.name.len() - 41..])
+        // The end of a long name (its file), counted in characters: a byte index could fall
+        // inside a non-ASCII character of the path.
+        let chars = m.name.chars().count();
+        let name = if chars > 44 {
+            let tail: String = m.name.chars().skip(chars - 41).collect();
+            format!("...{tail}")
         } else {
             m.name.clone()
         };

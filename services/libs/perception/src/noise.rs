@@ -107,26 +107,22 @@ pub fn measure_depth_noise(
     if pairs == 0 {
         return None;
     }
-    let plane_points: Vec<f32> = points
-        .iter()
-        .zip(&on_plane)
-        .filter(|(_, on)| **on)
-        .map(|(p, _)| p.z)
-        .collect();
-    let whole_mm = plane_points
-        .iter()
-        .filter(|z| {
-            let mm = f64::from(**z) * 1e3;
-            (mm - mm.round()).abs() < 1e-3
-        })
-        .count();
+    let whole_mm = |z: f32| {
+        let mm = f64::from(z) * 1e3;
+        (mm - mm.round()).abs() < 1e-3
+    };
+    let (mut plane_points, mut whole_mm_points) = (0usize, 0usize);
+    for (p, _) in points.iter().zip(&on_plane).filter(|(_, on)| **on) {
+        plane_points += 1;
+        whole_mm_points += usize::from(whole_mm(p.z));
+    }
     let missing = points.iter().filter(|p| !p.is_valid()).count();
     Some(DepthNoise {
         pixels: points.len(),
         missing_share: missing as f64 / points.len() as f64,
         plane_pairs: pairs,
         equal_depth_share: equal as f64 / pairs as f64,
-        whole_mm_share: whole_mm as f64 / plane_points.len().max(1) as f64,
+        whole_mm_share: whole_mm_points as f64 / plane_points.max(1) as f64,
         // A step residual is the difference of two points' noise: sqrt(2) sigma.
         sigma_per_z2: f64::from(robust_sigma(&mut residuals)) / std::f64::consts::SQRT_2,
         mean_depth: depth_sum / pairs as f64,
