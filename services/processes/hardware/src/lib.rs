@@ -522,6 +522,19 @@ mod tests {
         assert!(check_command(&bad, &sim).is_err());
     }
 
+    /// The simulated arm of the default config and the embedded catalogue, persisting in `dir`
+    /// (a second load from the same `dir` is a restart).
+    fn default_arm(dir: &std::path::Path) -> SimArm {
+        let catalogue = Catalogue::embedded().expect("catalogue");
+        SimArm::load(
+            SimConfig::default(),
+            catalogue,
+            GraspModelConfig::default(),
+            dir,
+        )
+        .expect("arm")
+    }
+
     /// Episode 0 of seed 3, table clearing.
     fn start_episode(arm: &mut SimArm) {
         arm.new_episode(&EpisodeRequest {
@@ -537,14 +550,7 @@ mod tests {
     #[test]
     fn a_command_outside_the_workspace_never_moves_the_world() {
         let dir = tempfile::tempdir().expect("tempdir");
-        let catalogue = Catalogue::embedded().expect("catalogue");
-        let mut arm = SimArm::load(
-            SimConfig::default(),
-            catalogue,
-            GraspModelConfig::default(),
-            dir.path(),
-        )
-        .expect("arm");
+        let mut arm = default_arm(dir.path());
         start_episode(&mut arm);
         let before = arm.world.as_ref().expect("world").object_states();
         let out = arm
@@ -557,14 +563,7 @@ mod tests {
     #[test]
     fn without_a_scene_every_command_is_rejected_saying_so_and_nothing_is_persisted() {
         let dir = tempfile::tempdir().expect("tempdir");
-        let catalogue = Catalogue::embedded().expect("catalogue");
-        let mut arm = SimArm::load(
-            SimConfig::default(),
-            catalogue,
-            GraspModelConfig::default(),
-            dir.path(),
-        )
-        .expect("arm");
+        let mut arm = default_arm(dir.path());
         // Inside the simulated workspace, and outside it (as a replayed real frame's may be):
         // the missing scene is the reason either way.
         for centre in [[0.0, 0.0, 0.01], [0.65, 0.19, 0.10]] {
@@ -582,14 +581,7 @@ mod tests {
     #[test]
     fn the_world_survives_a_restart_and_commands_are_not_executed_twice() {
         let dir = tempfile::tempdir().expect("tempdir");
-        let catalogue = Catalogue::embedded().expect("catalogue");
-        let mut arm = SimArm::load(
-            SimConfig::default(),
-            catalogue.clone(),
-            GraspModelConfig::default(),
-            dir.path(),
-        )
-        .expect("arm");
+        let mut arm = default_arm(dir.path());
         start_episode(&mut arm);
         let target = arm.world.as_ref().expect("world").object_states()[0]
             .pose
@@ -598,13 +590,7 @@ mod tests {
             .execute(&command([target[0], target[1], 0.01], 0.04))
             .expect("execute");
         let states = arm.world.as_ref().expect("world").object_states();
-        let mut restarted = SimArm::load(
-            SimConfig::default(),
-            catalogue,
-            GraspModelConfig::default(),
-            dir.path(),
-        )
-        .expect("restart");
+        let mut restarted = default_arm(dir.path());
         assert_eq!(
             restarted
                 .world
