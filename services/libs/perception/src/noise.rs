@@ -15,7 +15,7 @@
 //!   plane's own step along the two rays), robustly (median absolute deviation);
 //! * the share of pixels without a return.
 //!
-//! The pairs are restricted to points within `SupportPlaneConfig::inlier` of the plane, so the
+//! The pairs are restricted to points on the plane (`SupportPlaneConfig::is_inlier`), so the
 //! objects standing on it do not count.
 
 use jumble_types::PointXYZRGB;
