@@ -3,7 +3,8 @@
 //! Noise model: axial (camera z) Gaussian noise sigma(z) = a + b (z - z0)^2 (the point moves
 //! along its ray), optionally a structured-light camera's disparity noise and 1/8-pixel
 //! quantization and the driver's millimetre unit (`NoiseConfig::measured_depth`), Gaussian
-//! colour noise per channel on top of ambient + Lambertian shading, returns dropped with a
+//! colour noise per channel on top of ambient + Lambertian shading and optional radial
+//! vignetting (`NoiseConfig::vignetting_factor`), returns dropped with a
 //! probability ramping up at grazing angles between the ray and the surface normal, and no
 //! return outside [min_range, max_range] or past the table edge.
 //!
@@ -357,7 +358,13 @@ impl Camera {
             // The normal from the cast faces the ray origin for a hit from outside; abs guards
             // against a flipped face.
             let cos_angle = facing.abs().min(1.0);
-            let shade = noise.ambient + (1.0 - noise.ambient) * normal.dot(light).max(0.0);
+            let shade = (noise.ambient + (1.0 - noise.ambient) * normal.dot(light).max(0.0))
+                * noise.vignetting_factor(
+                    u as f32,
+                    v as f32,
+                    &self.config.intrinsics,
+                    [self.config.width, self.config.height],
+                );
             let mut rgb = [0.0f32; 3];
             for (c, out) in rgb.iter_mut().enumerate() {
                 let n: f32 = if noise.colour_sigma > 0.0 {
@@ -716,6 +723,49 @@ mod tests {
             (std / sigma - 1.0).abs() < 0.1,
             "measured std {std} vs sigma(z) {sigma}"
         );
+    }
+
+    #[test]
+    fn vignetting_darkens_the_table_towards_the_corners_as_configured() {
+        let config = SimConfig::default();
+        let plain = NoiseConfig {
+            colour_sigma: 0.0,
+            ..config.noise
+        };
+        let vignetted = NoiseConfig {
+            vignetting: 0.6,
+            ..plain
+        };
+        let render = |noise: &NoiseConfig| {
+            Camera::new(&config.camera, noise)
+                .unwrap()
+                .render_frame(&snapshot_of(&[]), &mut Xoshiro256PlusPlus::seed_from_u64(7))
+        };
+        let (a, b) = (render(&plain), render(&vignetted));
+        let mut checked = 0;
+        for (i, (p, q)) in a.points.iter().zip(&b.points).enumerate() {
+            if !p.is_valid() || a.labels[i] != 0 {
+                continue;
+            }
+            let (u, v) = ((i % 640) as f32, (i / 640) as f32);
+            let factor = vignetted.vignetting_factor(u, v, &config.camera.intrinsics, [640, 480]);
+            assert!((0.4..=1.0).contains(&factor));
+            for c in 0..3 {
+                let expected = f32::from(p.rgba[c]) * factor;
+                assert!(
+                    (f32::from(q.rgba[c]) - expected).abs() <= 1.0,
+                    "pixel ({u}, {v}) channel {c}: {} against {expected}",
+                    q.rgba[c]
+                );
+            }
+            checked += 1;
+        }
+        assert!(checked > 100_000, "only {checked} table pixels");
+        // At the principal point nothing changes; half way to a corner, 1 - 0.6 / 4.
+        let k = &config.camera.intrinsics;
+        assert_eq!(vignetted.vignetting_factor(k.cx, k.cy, k, [640, 480]), 1.0);
+        let half = vignetted.vignetting_factor(k.cx + 160.0, k.cy + 120.0, k, [640, 480]);
+        assert!((half - 0.85).abs() < 1e-5, "{half}");
     }
 
     #[test]

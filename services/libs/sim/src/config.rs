@@ -149,6 +149,10 @@ pub struct NoiseConfig {
     pub depth_unit: f32,
     /// Gaussian noise per colour channel (fraction of full scale, e.g. 6/255).
     pub colour_sigma: f32,
+    /// Brightness falls off towards the image corners as 1 - vignetting * r^2, r the distance
+    /// from the principal point over half the image diagonal (lens vignetting and an uneven
+    /// light: a large flat face is not one colour). 0: uniform; must be below 1.
+    pub vignetting: f32,
     /// Dropout probability ramps linearly from 0 at this angle between the ray and the surface
     /// normal ...
     pub dropout_start_deg: f32,
@@ -170,6 +174,7 @@ impl Default for NoiseConfig {
             disparity_quantum: 0.0,
             depth_unit: 0.0,
             colour_sigma: 6.0 / 255.0,
+            vignetting: 0.0,
             dropout_start_deg: 70.0,
             dropout_full_deg: 85.0,
             ambient: 0.45,
@@ -223,6 +228,23 @@ impl NoiseConfig {
             z = (z / self.depth_unit).round() * self.depth_unit;
         }
         z.max(MIN_DEPTH)
+    }
+
+    /// Brightness factor at pixel (u, v) of a camera with these intrinsics and size.
+    pub fn vignetting_factor(
+        &self,
+        u: f32,
+        v: f32,
+        intrinsics: &Intrinsics,
+        size: [u32; 2],
+    ) -> f32 {
+        if self.vignetting == 0.0 {
+            return 1.0;
+        }
+        let half_diagonal2 = 0.25 * ((size[0] * size[0] + size[1] * size[1]) as f32);
+        let (du, dv) = (u - intrinsics.cx, v - intrinsics.cy);
+        let r2 = ((du * du + dv * dv) / half_diagonal2).min(1.0);
+        1.0 - self.vignetting * r2
     }
 
     /// Probability that a return at `angle_deg` between ray and normal is dropped.
@@ -576,6 +598,13 @@ impl NoiseConfig {
             ),
             ("noise.depth_unit", NonNegative(self.depth_unit)),
             ("noise.colour_sigma", NonNegative(self.colour_sigma)),
+            (
+                "noise.vignetting",
+                Holds(
+                    self.vignetting.is_finite() && (0.0..1.0).contains(&self.vignetting),
+                    "must be in [0, 1)",
+                ),
+            ),
             ("noise.depth_sigma_z0", Finite(&[self.depth_sigma_z0])),
             (
                 "noise.dropout_start_deg/dropout_full_deg",
