@@ -84,6 +84,12 @@ pub struct PerceptionConfig {
     pub colour_distance: f32,
     /// Patches smaller than this are merged into a compatible neighbour or dropped (pixels).
     pub min_patch_pixels: u32,
+    /// Patches thinner than this are fragments too (pixels; 0: off): merged into the
+    /// colour-compatible neighbour with the longest border, kept when there is none. The width
+    /// of a patch is 2 pixels / border pixels (a strip w pixels wide has width w). Real
+    /// structured-light depth smears the edges of objects into slivers a few pixels wide along
+    /// them, whatever the distance; the simulated camera does not, so its default is off.
+    pub thin_patch_width: f32,
     /// Runs of up to this many invalid pixels are bridged when looking for a neighbour across a
     /// border (grazing-angle dropouts at brick edges).
     pub gap_pixels: u32,
@@ -118,6 +124,7 @@ impl Default for PerceptionConfig {
             region_normal_angle_deg: 18.0,
             colour_distance: 0.12,
             min_patch_pixels: 30,
+            thin_patch_width: 0.0,
             gap_pixels: 3,
             occlusion_step: 0.005,
             neighbour_step: 0.01,
@@ -194,6 +201,12 @@ impl PerceptionConfig {
             return Err(PerceptionError::Config {
                 field: "min_patch_pixels",
                 reason: "must be >= 1",
+            });
+        }
+        if !(self.thin_patch_width.is_finite() && (0.0..=64.0).contains(&self.thin_patch_width)) {
+            return Err(PerceptionError::Config {
+                field: "thin_patch_width",
+                reason: "must be in [0, 64] pixels (0: off)",
             });
         }
         if self.gap_pixels > 16 {
@@ -698,6 +711,53 @@ mod tests {
         assert_eq!(out.patches.len(), 1);
         assert!(out.pair_probabilities.is_empty() && out.connections.is_empty());
         assert_eq!(out.patches[0].border_total, 4 * 40 - 4);
+    }
+
+    #[test]
+    fn thin_fragments_merge_into_their_compatible_neighbour_only_when_asked() {
+        // A red box top with a 3-pixel strip of darker red along its lower edge (a smeared
+        // edge), a compact darker-red square inside it, and a blue strip along its upper edge.
+        const DARK_RED: [u8; 3] = [160, 20, 20];
+        let pts = frame(|u, v| {
+            Some(if inside(u, v, 100, 200, 197, 200) {
+                (0.46, BLUE)
+            } else if inside(u, v, 100, 200, 300, 303) || inside(u, v, 140, 160, 240, 260) {
+                (0.46, DARK_RED)
+            } else if inside(u, v, 100, 200, 200, 300) {
+                (0.46, RED)
+            } else {
+                (0.5, TABLE)
+            })
+        });
+        // (patches, pixels of the box's patch, the red strip is in it, pixels of the square)
+        let segment = |thin_patch_width: f32| {
+            let config = PerceptionConfig {
+                thin_patch_width,
+                ..PerceptionConfig::default()
+            };
+            let mut p = Perception::new(config, PairModel::embedded().unwrap()).unwrap();
+            let out = p.process(&view(&pts, 0.0)).expect("valid frame");
+            check_invariants(&out);
+            let id = |u: usize, v: usize| out.patch_of_pixel[v * W + u];
+            let pixels = |u: usize, v: usize| out.patches[id(u, v) as usize].pixel_count;
+            let joined = id(120, 250) == id(150, 301);
+            (
+                out.patches.len(),
+                pixels(120, 250),
+                joined,
+                pixels(150, 250),
+            )
+        };
+        // Off (the default): box, red strip, square and blue strip are four patches.
+        assert_eq!(segment(0.0), (4, 100 * 100 - 400, false, 400));
+        // On: the red strip (width about 3) joins the box; the square (width about 10) stays,
+        // and so does the blue strip, whose colour is not compatible.
+        assert_eq!(segment(6.0), (3, 100 * 100 - 400 + 300, true, 400));
+        let negative = PerceptionConfig {
+            thin_patch_width: -1.0,
+            ..PerceptionConfig::default()
+        };
+        assert!(negative.validate().is_err());
     }
 
     #[test]

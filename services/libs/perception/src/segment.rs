@@ -30,6 +30,10 @@ pub struct SegmentScratch {
     colour_sum: Vec<[f32; 3]>,
     parent: Vec<u32>,
     links: Vec<(u32, u32)>,
+    /// Per region: border pixels (thin-fragment test), and whether it is a thin fragment in
+    /// this merging round.
+    border: Vec<u32>,
+    thin: Vec<bool>,
     dense: Vec<u16>,
 }
 
@@ -286,12 +290,14 @@ fn attach_pixels_without_normal(g: &Growth, pre: &Preprocessed, s: &mut SegmentS
     }
 }
 
-/// Merge small fragments into the colour-compatible neighbour with the longest border, in up
-/// to three rounds (a merged fragment can still be small).
+/// Merge small (and, when `thin_patch_width` is on, thin) fragments into the colour-compatible
+/// neighbour with the longest border, in up to three rounds (a merged fragment can still be
+/// small).
 fn merge_fragments(g: &Growth, s: &mut SegmentScratch) {
     s.parent.clear();
     s.parent.extend(0..s.count.len() as u32);
     for _round in 0..3 {
+        mark_thin_regions(g, s);
         collect_small_borders(g, s);
         if s.links.is_empty() || !merge_small_regions(g, s) {
             break;
@@ -299,10 +305,48 @@ fn merge_fragments(g: &Growth, s: &mut SegmentScratch) {
     }
 }
 
-/// `s.links`, sorted: one (small region, other region) entry per border pixel pair between a
-/// region below `min_patch_pixels` and any other region on the same surface.
+/// `s.thin[r]` for every region root thinner than `thin_patch_width` (all false when off): its
+/// width 2 pixels / border pixels, a border pixel being one with a 4-neighbour outside the
+/// region (or outside the rectangle).
+fn mark_thin_regions(g: &Growth, s: &mut SegmentScratch) {
+    let n = s.count.len();
+    s.thin.clear();
+    s.thin.resize(n, false);
+    let width = g.cfg.thin_patch_width;
+    if width <= 0.0 {
+        return;
+    }
+    s.border.clear();
+    s.border.resize(n, 0);
+    for i in 0..s.label.len() {
+        let a = s.label[i];
+        if a == UNSET {
+            continue;
+        }
+        let ra = find(&mut s.parent, a);
+        let on_border = g.grid.neighbours(i).into_iter().any(|j| match j {
+            None => true,
+            Some(j) => s.label[j] == UNSET || find(&mut s.parent, s.label[j]) != ra,
+        });
+        if on_border {
+            s.border[ra as usize] += 1;
+        }
+    }
+    for r in 0..n {
+        let border = s.border[r];
+        s.thin[r] = border > 0 && (2.0 * s.count[r] as f32 / border as f32) < width;
+    }
+}
+
+/// Whether region root `r` is a fragment to merge: below `min_patch_pixels`, or thin.
+#[inline]
+fn is_fragment(g: &Growth, s: &SegmentScratch, r: u32) -> bool {
+    s.count[r as usize] < g.cfg.min_patch_pixels || s.thin[r as usize]
+}
+
+/// `s.links`, sorted: one (fragment, other region) entry per border pixel pair between a
+/// fragment ([`is_fragment`]) and any other region on the same surface.
 fn collect_small_borders(g: &Growth, s: &mut SegmentScratch) {
-    let min = g.cfg.min_patch_pixels;
     s.links.clear();
     for i in 0..s.label.len() {
         let a = s.label[i];
@@ -318,10 +362,10 @@ fn collect_small_borders(g: &Growth, s: &mut SegmentScratch) {
             if ra == rb || !g.same_surface(i, j) {
                 continue;
             }
-            if s.count[ra as usize] < min {
+            if is_fragment(g, s, ra) {
                 s.links.push((ra, rb));
             }
-            if s.count[rb as usize] < min {
+            if is_fragment(g, s, rb) {
                 s.links.push((rb, ra));
             }
         }
@@ -331,7 +375,6 @@ fn collect_small_borders(g: &Growth, s: &mut SegmentScratch) {
 
 /// One merging round over `s.links`; whether anything was merged.
 fn merge_small_regions(g: &Growth, s: &mut SegmentScratch) -> bool {
-    let min = g.cfg.min_patch_pixels;
     let mut merged_any = false;
     let mut k = 0;
     while k < s.links.len() {
@@ -341,7 +384,7 @@ fn merge_small_regions(g: &Growth, s: &mut SegmentScratch) -> bool {
         k = end;
         let Some(other) = best else { continue };
         let (rs, ro) = (find(&mut s.parent, small), find(&mut s.parent, other));
-        if rs == ro || s.count[rs as usize] >= min {
+        if rs == ro || !is_fragment(g, s, rs) {
             continue;
         }
         // Union into the larger root so that its statistics stay the representative ones.
@@ -352,6 +395,8 @@ fn merge_small_regions(g: &Growth, s: &mut SegmentScratch) -> bool {
         };
         s.parent[gone as usize] = keep;
         s.count[keep as usize] += s.count[gone as usize];
+        // A merged thin fragment is measured again next round, not merged twice in this one.
+        s.thin[keep as usize] = false;
         for c in 0..3 {
             let add = s.colour_sum[gone as usize][c];
             s.colour_sum[keep as usize][c] += add;
