@@ -306,6 +306,36 @@ fn the_real_kinect_frame_has_its_floor_removed_and_patches_above_it() {
 }
 
 #[test]
+fn the_kinect_config_joins_the_real_frames_slivers_and_a_model_of_another_segmentation_is_warned() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let frame = real_frame();
+    let kinect = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/kinect-v1.toml");
+    let run = |name: &str, extra: &[&str]| {
+        let mut args = vec!["--json"];
+        args.extend_from_slice(extra);
+        let out = perceive(std::slice::from_ref(&frame), &tmp.path().join(name), &args);
+        assert!(out.status.success(), "{}", stderr(&out));
+        let lines = json_lines(&out);
+        (count(&lines[0], "patches"), stderr(&out))
+    };
+    let (default, _) = run("default", &[]);
+    let (joined, err) = run("kinect", &["--config", kinect]);
+    assert!(
+        joined > 0 && 2 * joined < default,
+        "{joined} patches with the kinect config, {default} without"
+    );
+    assert!(!err.contains("warning"), "{err}");
+    // The kinect model with the default segmentation: the difference is named.
+    let mismatched = tmp.path().join("mismatched.toml");
+    std::fs::write(&mismatched, "[sampler]\npair_model = \"kinect\"\n").expect("write");
+    let (_, err) = run("mismatched", &["--config", mismatched.to_str().unwrap()]);
+    assert!(
+        err.contains("warning") && err.contains("thin_patch_width = 0.0 (trained with 6.0)"),
+        "{err}"
+    );
+}
+
+#[test]
 fn a_frame_without_its_sidecar_gets_the_world_of_its_table_and_says_so() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let bare = tmp.path().join("bare.pcd");

@@ -124,6 +124,7 @@ pub fn train(
         other_pairs: op,
         other_positives: opos,
         l2: opts.l2,
+        segmentation: Some(opts.perception.clone()),
     };
     let fit = examples.fit(opts.l2, training)?;
     Ok((

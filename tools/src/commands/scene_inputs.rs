@@ -14,7 +14,7 @@ use jumble_types::Task;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-use crate::config::TaskArg;
+use crate::config::{JumbleConfig, TaskArg};
 use crate::{BadInput, CliError, CliResult};
 
 /// A failed run over scenes: a bad option is a bad input naming its flag, anything else a
@@ -37,12 +37,16 @@ pub fn lab_failure(error: LabError, doing: &str) -> CliError {
 pub struct SceneArgs {
     /// Simulator config (TOML, the fields of the deployment config's `[sim]` section; missing
     /// fields take defaults), e.g. denser scenes: `[scene]` `clearing_objects = [16, 20]`.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "deployment")]
     sim_config: Option<PathBuf>,
     /// Perception config (TOML, the fields of the deployment config's `[sampler.segmentation]`
     /// section; missing fields take defaults).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "deployment")]
     config: Option<PathBuf>,
+    /// A deployment config (what `jumble run --config` takes): its `[sim]` and
+    /// `[sampler.segmentation]` sections, e.g. `configs/kinect-v1.toml`.
+    #[arg(long)]
+    deployment: Option<PathBuf>,
     /// Tasks of the scenes, comma-separated (training cycles through them).
     #[arg(long, value_enum, value_delimiter = ',', default_values_t = [TaskArg::Clearing, TaskArg::Search])]
     task: Vec<TaskArg>,
@@ -58,6 +62,14 @@ pub struct SceneInputs {
 impl SceneArgs {
     /// Read the config files; a bad input naming the file and what is wrong with it.
     pub fn load(&self) -> Result<SceneInputs, CliError> {
+        if let Some(path) = &self.deployment {
+            let config = JumbleConfig::load(Some(path))?;
+            return Ok(SceneInputs {
+                perception: config.sampler.segmentation,
+                sim: config.sim,
+                tasks: self.task.iter().map(|&t| t.into()).collect(),
+            });
+        }
         Ok(SceneInputs {
             perception: read_config(self.config.as_deref(), PerceptionConfig::validate)
                 .bad_input()?,
@@ -178,6 +190,40 @@ mod tests {
             let e = load(&["--config", path]).err().expect("a bad config");
             assert!(e.contains(path), "{e}");
         }
+    }
+
+    #[test]
+    fn a_deployment_config_gives_its_sim_and_segmentation_as_the_kinect_model_was_trained() {
+        let kinect = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/kinect-v1.toml");
+        let inputs = load(&["--deployment", kinect]).expect("the shipped kinect config");
+        assert_eq!(inputs.sim.catalogue.name(), "household");
+        assert!(inputs.sim.noise.disparity_quantum > 0.0 && inputs.sim.noise.vignetting > 0.0);
+        // The shipped model was trained on exactly this segmentation and catalogue.
+        let model = jumble_perception::PairModelChoice::Kinect
+            .load()
+            .expect("kinect model");
+        assert_eq!(
+            model.training.segmentation_differences(&inputs.perception),
+            Vec::<String>::new()
+        );
+        assert!(model.training.segmentation.is_some());
+        assert_eq!(model.training.catalogue, inputs.sim.catalogue.name());
+        let config = JumbleConfig::load(Some(Path::new(kinect))).expect("loads");
+        assert_eq!(config.sampler.pair_model.name(), "kinect");
+
+        let both = load(&["--deployment", kinect, "--config", kinect]);
+        assert!(
+            both.err()
+                .expect("conflict")
+                .contains("cannot be used with")
+        );
+        let missing = load(&["--deployment", "/nonexistent/deployment.toml"]);
+        assert!(
+            missing
+                .err()
+                .expect("missing")
+                .contains("/nonexistent/deployment.toml")
+        );
     }
 
     #[test]

@@ -61,6 +61,11 @@ const EMBEDDED: &str = include_str!("../data/pair_model.json");
 /// --catalogue household`): perception that meets the bricks first at test time.
 const EMBEDDED_TRANSFER: &str = include_str!("../data/pair_model_transfer.json");
 
+/// The shipped model for a real Kinect v1 about a metre away (`jumble train-pairs --deployment
+/// configs/kinect-v1.toml`): household objects seen by the simulated camera at that distance
+/// with its disparity noise and vignetting, segmented as that config segments.
+const EMBEDDED_KINECT: &str = include_str!("../data/pair_model_kinect.json");
+
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum ModelError {
     #[error("reading {path}: {message}")]
@@ -179,6 +184,38 @@ pub struct TrainingInfo {
     pub other_pairs: u64,
     pub other_positives: u64,
     pub l2: f64,
+    /// The segmentation the training scenes were cut with (its patches are what the features
+    /// describe); absent in files written before it was recorded, which used the defaults of
+    /// their time.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub segmentation: Option<crate::PerceptionConfig>,
+}
+
+impl TrainingInfo {
+    /// The segmentation fields in which `config` differs from the one the model was trained
+    /// with (none when that is not recorded). `pair_feature_limit_sd` is not a segmentation
+    /// field: it applies the model.
+    pub fn segmentation_differences(&self, config: &crate::PerceptionConfig) -> Vec<String> {
+        let Some(trained) = &self.segmentation else {
+            return Vec::new();
+        };
+        let fields = |c: &crate::PerceptionConfig| -> Vec<(String, String)> {
+            let mut c = c.clone();
+            c.pair_feature_limit_sd = 0.0;
+            match serde_json::to_value(&c) {
+                Ok(serde_json::Value::Object(m)) => {
+                    m.into_iter().map(|(k, v)| (k, v.to_string())).collect()
+                }
+                _ => Vec::new(),
+            }
+        };
+        let (a, b) = (fields(trained), fields(config));
+        a.iter()
+            .zip(&b)
+            .filter(|(x, y)| x != y)
+            .map(|((k, trained), (_, used))| format!("{k} = {used} (trained with {trained})"))
+            .collect()
+    }
 }
 
 fn bricks() -> String {
@@ -203,7 +240,8 @@ pub struct PairModel {
 
 /// Which pair model the learned perception uses: a shipped one by name, or a file. In a config
 /// it is one string: `"in-domain"` (the default: trained on the bricks), `"transfer"` (trained
-/// on the household catalogue), or a path to a model JSON file (a path ends in `.json` or
+/// on the household catalogue), `"kinect"` (for a real Kinect v1 about a metre away, with
+/// `configs/kinect-v1.toml`), or a path to a model JSON file (a path ends in `.json` or
 /// contains a `/`, so that a misspelt name is an error, not a missing file).
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
@@ -211,18 +249,20 @@ pub enum PairModelChoice {
     #[default]
     InDomain,
     Transfer,
+    Kinect,
     File(std::path::PathBuf),
 }
 
 impl PairModelChoice {
     /// The names of the shipped models.
-    pub const NAMES: [&'static str; 2] = ["in-domain", "transfer"];
+    pub const NAMES: [&'static str; 3] = ["in-domain", "transfer", "kinect"];
 
     /// Parse a config or command-line value; the error lists the choices.
     pub fn parse(value: &str) -> Result<PairModelChoice, String> {
         match value {
             "in-domain" => Ok(PairModelChoice::InDomain),
             "transfer" => Ok(PairModelChoice::Transfer),
+            "kinect" => Ok(PairModelChoice::Kinect),
             path if path.ends_with(".json") || path.contains('/') => {
                 Ok(PairModelChoice::File(path.into()))
             }
@@ -239,6 +279,7 @@ impl PairModelChoice {
         match self {
             PairModelChoice::InDomain => "in-domain".into(),
             PairModelChoice::Transfer => "transfer".into(),
+            PairModelChoice::Kinect => "kinect".into(),
             PairModelChoice::File(path) => path.display().to_string(),
         }
     }
@@ -257,6 +298,9 @@ impl PairModelChoice {
             PairModelChoice::Transfer => {
                 "embedded:services/libs/perception/data/pair_model_transfer.json".into()
             }
+            PairModelChoice::Kinect => {
+                "embedded:services/libs/perception/data/pair_model_kinect.json".into()
+            }
             PairModelChoice::File(path) => path.display().to_string(),
         }
     }
@@ -266,6 +310,7 @@ impl PairModelChoice {
         match self {
             PairModelChoice::InDomain => Ok(EMBEDDED.as_bytes().to_vec()),
             PairModelChoice::Transfer => Ok(EMBEDDED_TRANSFER.as_bytes().to_vec()),
+            PairModelChoice::Kinect => Ok(EMBEDDED_KINECT.as_bytes().to_vec()),
             PairModelChoice::File(path) => std::fs::read(path).map_err(|e| ModelError::Io {
                 path: path.display().to_string(),
                 message: e.to_string(),
@@ -278,6 +323,9 @@ impl PairModelChoice {
         match self {
             PairModelChoice::InDomain => PairModel::embedded(),
             PairModelChoice::Transfer => PairModel::embedded_transfer(),
+            PairModelChoice::Kinect => {
+                PairModel::from_json_str(EMBEDDED_KINECT, "embedded pair_model_kinect.json")
+            }
             PairModelChoice::File(path) => PairModel::load(path),
         }
     }
@@ -335,6 +383,7 @@ impl PairModel {
                 other_pairs: 0,
                 other_positives: 0,
                 l2: 0.0,
+                segmentation: None,
             },
         }
     }
@@ -856,27 +905,70 @@ mod tests {
     }
 
     #[test]
-    fn both_shipped_models_load_and_differ_in_what_they_were_trained_on() {
+    fn the_shipped_models_load_and_differ_in_what_they_were_trained_on() {
         let in_domain = PairModelChoice::InDomain.load().expect("in-domain model");
         let transfer = PairModelChoice::Transfer.load().expect("transfer model");
+        let kinect = PairModelChoice::Kinect.load().expect("kinect model");
         assert_eq!(in_domain, PairModel::embedded().unwrap());
         assert_eq!(in_domain.training.catalogue, "bricks");
         assert_eq!(transfer.training.catalogue, "household");
+        assert_eq!(kinect.training.catalogue, "household");
         assert_ne!(in_domain.connected, transfer.connected);
-        let end = |t: &TrainingInfo| t.seed + u64::from(t.scenes);
+        assert_ne!(transfer.connected, kinect.connected);
+        let seeds = |t: &TrainingInfo| t.seed..t.seed + u64::from(t.scenes);
+        let ranges = [&in_domain, &transfer, &kinect].map(|m| seeds(&m.training));
+        for (i, a) in ranges.iter().enumerate() {
+            for b in &ranges[i + 1..] {
+                assert!(
+                    a.end <= b.start || b.end <= a.start,
+                    "{a:?} and {b:?} overlap"
+                );
+            }
+        }
+        // The kinect model records the segmentation it was trained on; the older two do not.
+        let segmentation = kinect.training.segmentation.as_ref().expect("recorded");
+        assert!(segmentation.thin_patch_width > 0.0);
+        assert!(transfer.training.segmentation.is_none());
+        let bytes = PairModelChoice::NAMES.map(|n| {
+            PairModelChoice::parse(n)
+                .and_then(|c| c.file_bytes().map_err(|e| e.to_string()))
+                .expect("shipped")
+        });
+        assert!(bytes[0] != bytes[1] && bytes[1] != bytes[2] && bytes[0] != bytes[2]);
         assert!(
-            end(&transfer.training) <= in_domain.training.seed
-                || end(&in_domain.training) <= transfer.training.seed,
-            "disjoint training seeds"
-        );
-        assert_ne!(
-            PairModelChoice::InDomain.file_bytes().unwrap(),
-            PairModelChoice::Transfer.file_bytes().unwrap()
-        );
-        assert!(
-            PairModelChoice::Transfer
+            PairModelChoice::Kinect
                 .source()
-                .ends_with("pair_model_transfer.json")
+                .ends_with("pair_model_kinect.json")
+        );
+    }
+
+    #[test]
+    fn a_segmentation_other_than_the_trained_one_is_named_field_by_field() {
+        let mut training = PairModel::neutral().training;
+        let config = crate::PerceptionConfig::default();
+        assert!(
+            training.segmentation_differences(&config).is_empty(),
+            "not recorded"
+        );
+        training.segmentation = Some(config.clone());
+        assert!(training.segmentation_differences(&config).is_empty());
+        // Clamping the features applies the model; it is not a segmentation change.
+        let clamped = crate::PerceptionConfig {
+            pair_feature_limit_sd: 3.0,
+            ..config.clone()
+        };
+        assert!(training.segmentation_differences(&clamped).is_empty());
+        let other = crate::PerceptionConfig {
+            thin_patch_width: 6.0,
+            min_patch_pixels: 50,
+            ..config
+        };
+        assert_eq!(
+            training.segmentation_differences(&other),
+            vec![
+                "min_patch_pixels = 50 (trained with 30)".to_string(),
+                "thin_patch_width = 6.0 (trained with 0.0)".to_string()
+            ]
         );
     }
 
@@ -886,6 +978,7 @@ mod tests {
         for (text, choice) in [
             ("in-domain", PairModelChoice::InDomain),
             ("transfer", PairModelChoice::Transfer),
+            ("kinect", PairModelChoice::Kinect),
             ("model.json", PairModelChoice::File("model.json".into())),
             ("runs/model", PairModelChoice::File("runs/model".into())),
         ] {
@@ -901,7 +994,8 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(
-            err.contains("unknown pair model \"tranfser\"") && err.contains("in-domain, transfer"),
+            err.contains("unknown pair model \"tranfser\"")
+                && err.contains("in-domain, transfer, kinect"),
             "{err}"
         );
         let missing = PairModelChoice::File("/nonexistent/model.json".into());

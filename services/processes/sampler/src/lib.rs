@@ -264,10 +264,32 @@ impl Stage {
 
 /// The learned perception of `config`: its oversegmentation with its pair model.
 pub fn learned_perception(config: &SamplerConfig) -> anyhow::Result<jumble_perception::Perception> {
+    let model = pair_model(config)?;
+    if let Some(warning) = segmentation_mismatch(&model, config) {
+        tracing::warn!("{warning}");
+    }
     Ok(jumble_perception::Perception::new(
         config.segmentation.clone(),
-        pair_model(config)?,
+        model,
     )?)
+}
+
+/// A warning when the pair model was trained on another segmentation than the config's: its
+/// probabilities then describe patches other than the ones it is given.
+pub fn segmentation_mismatch(
+    model: &jumble_perception::PairModel,
+    config: &SamplerConfig,
+) -> Option<String> {
+    let differences = model
+        .training
+        .segmentation_differences(&config.segmentation);
+    (!differences.is_empty()).then(|| {
+        format!(
+            "pair model {} was trained on another segmentation than [sampler.segmentation]: {}",
+            config.pair_model.name(),
+            differences.join(", ")
+        )
+    })
 }
 
 /// Oracle perception: patches from the simulator's ground-truth labels of this very frame,

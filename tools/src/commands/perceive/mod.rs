@@ -43,7 +43,9 @@ use crate::error::{BadInput, CliError, CliResult};
 use anyhow::Context;
 use jumble_ipc::Budget;
 use jumble_perception::Plane;
-use jumble_sampler::{LearnedRequest, encode_belief, learned_belief_of, learned_perception};
+use jumble_sampler::{
+    LearnedRequest, encode_belief, learned_belief_of, learned_perception, segmentation_mismatch,
+};
 use jumble_sensor::pcd::{MetaSource, ReplayDefaults, ReplayedFrame, read_frame, sidecar_path};
 use jumble_types::belief::{BeliefView, pair_index};
 use serde::Serialize;
@@ -85,6 +87,9 @@ pub fn run(args: Args) -> CliResult {
     let mut perception = learned_perception(&config.sampler)
         .context("the pair model or segmentation of the config")
         .bad_input()?;
+    if let Some(warning) = segmentation_mismatch(perception.model(), &config.sampler) {
+        eprintln!("jumble: warning: {warning}");
+    }
     let stems = output_names(&args.files)?;
     let mut frames = Vec::new();
     for (k, (path, stem)) in args.files.iter().zip(&stems).enumerate() {
