@@ -9,6 +9,7 @@ use jumble_sampler::SamplerConfig;
 use jumble_sensor::SensorConfig;
 use jumble_sim::SimConfig;
 use jumble_types::Task;
+use jumble_types::messages::{MAX_HEIGHT, MAX_WIDTH};
 use jumble_types::services::Deployment;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -103,6 +104,13 @@ impl JumbleConfig {
             Ok(())
         };
         positive(self.sampler.budget_ms, "[sampler] budget_ms")?;
+        let [width, height] = self.sampler.frame_size;
+        anyhow::ensure!(
+            (1..=MAX_WIDTH).contains(&width) && (1..=MAX_HEIGHT).contains(&height),
+            "config [sampler] frame_size {:?} must be at least 1 x 1 and at most the wire's \
+             {MAX_WIDTH} x {MAX_HEIGHT} pixels",
+            self.sampler.frame_size
+        );
         positive(self.planner.budget_ms, "[planner] budget_ms")?;
         positive(self.sensor.budget_ms, "[sensor] budget_ms")?;
         positive(self.sensor.republish_ms, "[sensor] republish_ms")?;
@@ -163,6 +171,24 @@ mod tests {
         let mut c = JumbleConfig::default();
         c.control.max_opening = 0.2;
         assert!(c.validate().is_err());
+        for size in [[0, 480], [640, 0], [MAX_WIDTH + 1, 480]] {
+            let mut c = JumbleConfig::default();
+            c.sampler.frame_size = size;
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains("[sampler] frame_size"), "{e}");
+        }
+        let mut c = JumbleConfig::default();
+        c.sampler.frame_size = [1280, 1024];
+        c.validate().expect("the wire's largest frame");
+        let text = c.to_toml().unwrap();
+        assert!(text.contains("frame_size"), "{text}");
+        assert_eq!(toml::from_str::<JumbleConfig>(&text).unwrap(), c);
+        assert!(
+            !JumbleConfig::default()
+                .to_toml()
+                .unwrap()
+                .contains("frame_size")
+        );
         let mut c = JumbleConfig::default();
         c.planner.pomdp.max_iterations = Some(0);
         assert!(c.validate().is_err());

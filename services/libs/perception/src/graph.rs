@@ -181,6 +181,11 @@ pub struct PatchGraph {
 }
 
 impl PatchGraph {
+    /// Room for a rectangle of `n` pixels (see `Perception::reserve`).
+    pub(crate) fn reserve(&mut self, n: usize) {
+        crate::prefault(&mut self.border_flags, n, 0);
+    }
+
     #[inline]
     pub fn pair_flags(&self, a: usize, b: usize) -> u8 {
         self.flags[pair_index(self.n, a, b)]

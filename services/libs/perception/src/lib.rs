@@ -49,6 +49,16 @@ pub use train::{HeldOutScores, PairExamples, PairFit, Split};
 /// No patch at this pixel (the same sentinel as the sampler's patch map).
 pub const NO_PATCH: u16 = u16::MAX;
 
+/// Give `v` room for `n` elements and write them once (then empty it again), so that its pages
+/// are mapped before a frame needs them.
+pub(crate) fn prefault<T: Clone>(v: &mut Vec<T>, n: usize, fill: T) {
+    if v.capacity() < n {
+        v.clear();
+        v.resize(n, fill);
+        v.clear();
+    }
+}
+
 /// Tuning of the per-frame pipeline. Every field has a default; unknown fields are rejected.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -367,6 +377,18 @@ impl Perception {
 
     pub fn config(&self) -> &PerceptionConfig {
         &self.config
+    }
+
+    /// Grow every per-pixel buffer to a `width` x `height` frame and write it once, so that
+    /// the first frame of that size does not pay for the pages (on a 640 x 480 real frame that
+    /// was 16 ms of its normals, most of the sampler's MCMC time). A larger frame later grows
+    /// the buffers again, once.
+    pub fn reserve(&mut self, width: usize, height: usize) {
+        let n = width.saturating_mul(height);
+        self.pre.reserve(n);
+        self.normals.reserve(n);
+        self.seg.reserve(n);
+        self.graph.reserve(n);
     }
 
     pub fn model(&self) -> &PairModel {
@@ -758,6 +780,22 @@ mod tests {
             ..PerceptionConfig::default()
         };
         assert!(negative.validate().is_err());
+    }
+
+    #[test]
+    fn reserving_for_a_frame_size_changes_no_result() {
+        let pts = boxes();
+        let plain = run(&pts, 0.0);
+        let mut p = Perception::with_defaults().expect("shipped model");
+        p.reserve(W, H);
+        let reserved = p.process(&view(&pts, 0.0)).expect("valid frame");
+        assert_eq!(reserved.patch_of_pixel, plain.patch_of_pixel);
+        assert_eq!(reserved.pair_probabilities, plain.pair_probabilities);
+        // A smaller reservation than the frame only means the frame grows the buffers.
+        let mut p = Perception::with_defaults().expect("shipped model");
+        p.reserve(16, 16);
+        let grown = p.process(&view(&pts, 0.0)).expect("valid frame");
+        assert_eq!(grown.patch_of_pixel, plain.patch_of_pixel);
     }
 
     #[test]

@@ -70,6 +70,15 @@ pub fn compute(
 }
 
 impl NormalScratch {
+    /// Room for a rectangle of `n` pixels (see `Perception::reserve`).
+    pub(crate) fn reserve(&mut self, n: usize) {
+        crate::prefault(&mut self.grad, n, [0.0; 8]);
+        crate::prefault(&mut self.tmp, n, [0.0; 8]);
+        crate::prefault(&mut self.normal, n, [0.0; 3]);
+        crate::prefault(&mut self.valid, n, false);
+        crate::prefault(&mut self.curvature, n, 0.0);
+    }
+
     /// Size every array to the rectangle `roi`, no normal anywhere yet.
     fn reset(&mut self, roi: Roi) {
         let rw = roi.u1 - roi.u0 + 1;

@@ -64,6 +64,15 @@ pub struct Preprocessed {
     candidates: Vec<u32>,
 }
 
+impl Preprocessed {
+    /// Room for a frame of `n` pixels (see `Perception::reserve`).
+    pub(crate) fn reserve(&mut self, n: usize) {
+        crate::prefault(&mut self.world, n, [0.0; 3]);
+        crate::prefault(&mut self.foreground, n, false);
+        crate::prefault(&mut self.candidates, n, 0);
+    }
+}
+
 /// Table points may lie this far below the workspace floor (noise) and still count for RANSAC.
 const RANSAC_BELOW_WORKSPACE: f32 = 0.03;
 /// RANSAC scores hypotheses on at most this many evenly spaced candidate points.

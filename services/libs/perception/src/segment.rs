@@ -145,6 +145,12 @@ impl Growth<'_> {
 }
 
 impl SegmentScratch {
+    /// Room for a rectangle of `n` pixels (see `Perception::reserve`).
+    pub(crate) fn reserve(&mut self, n: usize) {
+        crate::prefault(&mut self.label, n, UNSET);
+        crate::prefault(&mut self.queue, n, 0);
+    }
+
     fn reset(&mut self, n: usize) {
         self.label.clear();
         self.label.resize(n, UNSET);

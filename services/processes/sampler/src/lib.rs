@@ -59,6 +59,19 @@ pub struct SamplerConfig {
     pub pair_model: jumble_perception::PairModelChoice,
     /// Learned mode: MCMC, conditioning and hallucination.
     pub belief: belief::BeliefConfig,
+    /// The camera's frame size [width, height] in pixels: the perception's buffers are made
+    /// for it at start, so that the first frame's time goes to the MCMC and not to mapping
+    /// pages. A larger frame grows them once on arrival. `jumble run` sets it to the simulated
+    /// camera's; left out of a written config at its default.
+    #[serde(skip_serializing_if = "is_default_frame_size")]
+    pub frame_size: [u32; 2],
+}
+
+/// The frame size of the default (Kinect v1) camera.
+pub const DEFAULT_FRAME_SIZE: [u32; 2] = [640, 480];
+
+fn is_default_frame_size(size: &[u32; 2]) -> bool {
+    *size == DEFAULT_FRAME_SIZE
 }
 
 impl Default for SamplerConfig {
@@ -71,6 +84,7 @@ impl Default for SamplerConfig {
             segmentation: jumble_perception::PerceptionConfig::default(),
             pair_model: jumble_perception::PairModelChoice::InDomain,
             belief: belief::BeliefConfig::default(),
+            frame_size: DEFAULT_FRAME_SIZE,
         }
     }
 }
@@ -268,10 +282,10 @@ pub fn learned_perception(config: &SamplerConfig) -> anyhow::Result<jumble_perce
     if let Some(warning) = segmentation_mismatch(&model, config) {
         tracing::warn!("{warning}");
     }
-    Ok(jumble_perception::Perception::new(
-        config.segmentation.clone(),
-        model,
-    )?)
+    let mut perception = jumble_perception::Perception::new(config.segmentation.clone(), model)?;
+    let [width, height] = config.frame_size;
+    perception.reserve(width as usize, height as usize);
+    Ok(perception)
 }
 
 /// A warning when the pair model was trained on another segmentation than the config's: its

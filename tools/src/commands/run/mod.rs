@@ -194,6 +194,8 @@ pub(crate) fn settle(config: &mut JumbleConfig, suffix: &str) -> Result<(), CliE
     config.planner.max_moves = config.control.max_moves;
     // The planner's model of which hypotheses fit between the fingers opens them as control does.
     config.planner.grasp.synthesis.opening_margin = config.control.opening_margin;
+    // The sampler prepares its buffers for the frames the simulated camera renders.
+    config.sampler.frame_size = [config.sim.camera.width, config.sim.camera.height];
     let keep = 31usize.saturating_sub(suffix.len()).min(20);
     let base: String = config.deployment.name.chars().take(keep).collect();
     config.deployment = Deployment::new(format!("{base}-{suffix}"))
