@@ -458,6 +458,16 @@ mod ipc_tests {
         Deployment::new(format!("h{}{test}", std::process::id())).unwrap()
     }
 
+    /// Removes the deployment's files when dropped: declared right after the deployment, it is
+    /// dropped after every process of the test.
+    struct Leftovers(Deployment);
+
+    impl Drop for Leftovers {
+        fn drop(&mut self) {
+            crate::remove_leftover_files(&self.0);
+        }
+    }
+
     fn action(frame_id: u64, version: u32) -> PlanAction {
         PlanAction {
             version,
@@ -469,6 +479,7 @@ mod ipc_tests {
     #[test]
     fn the_newest_valid_sample_is_taken_and_a_bad_one_is_dropped_and_counted() {
         let d = deployment("newest");
+        let _leftovers = Leftovers(d.clone());
         let mut consumer = Process::open(&d, "consumer").unwrap();
         let producer = Process::open(&d, "producer").unwrap();
         let input = consumer.subscribe(&open::ACTION).unwrap();
@@ -513,6 +524,7 @@ mod ipc_tests {
     #[test]
     fn a_late_subscriber_gets_the_last_sample_once_the_history_is_delivered() {
         let d = deployment("late");
+        let _leftovers = Leftovers(d.clone());
         let producer = Process::open(&d, "producer").unwrap();
         let out = producer.publish(&open::ACTION).unwrap();
         out.publisher.send_copy(action(5, WIRE_VERSION)).unwrap();
@@ -527,6 +539,7 @@ mod ipc_tests {
     #[test]
     fn a_malformed_history_is_dropped_and_the_last_good_one_kept() {
         let d = deployment("history");
+        let _leftovers = Leftovers(d.clone());
         let mut consumer = Process::open(&d, "consumer").unwrap();
         let producer = Process::open(&d, "producer").unwrap();
         let mut history = LatestHistory::subscribe(&consumer).unwrap();

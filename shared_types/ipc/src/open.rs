@@ -431,6 +431,31 @@ pub fn wait(node: &Node<Ipc>, listener: &Listener<Ipc>, timeout: Duration) -> bo
     node.wait(Duration::ZERO).is_ok()
 }
 
+/// Remove the files a deployment's processes left in `/dev/shm` and `/tmp/iceoryx2` (every
+/// name with its prefix) once none of them runs any more; how many were removed. iceoryx2 keeps
+/// a management segment per prefix after the last node is gone.
+pub fn remove_leftover_files(d: &Deployment) -> usize {
+    let prefix = d.iceoryx_prefix();
+    let mut removed = 0;
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        let Ok(rd) = std::fs::read_dir(dir) else {
+            continue;
+        };
+        for entry in rd.flatten() {
+            if entry.file_name().to_string_lossy().starts_with(&prefix) {
+                let p = entry.path();
+                let ok = if p.is_dir() {
+                    std::fs::remove_dir_all(&p).is_ok()
+                } else {
+                    std::fs::remove_file(&p).is_ok()
+                };
+                removed += usize::from(ok);
+            }
+        }
+    }
+    removed
+}
+
 /// Remove the shared-memory resources of a deployment's dead nodes (after a crash or `kill -9`).
 pub fn cleanup_dead_nodes(deployment: &Deployment) -> Result<usize, IpcError> {
     let config = config(deployment)?;

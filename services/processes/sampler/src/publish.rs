@@ -2,7 +2,8 @@
 //!
 //! The message is laid out and checked before anything is loaned: a belief that does not fit
 //! the wire caps (or is inconsistent) is refused with a [`BeliefError`], so the caller drops
-//! that frame and the process goes on. Only an iceoryx2 failure is an error of the process.
+//! that frame and the process goes on, as it does when no sample is free to loan. Only a
+//! failure to send is an error of the process.
 
 use crate::{Belief, SamplerReport};
 use jumble_ipc::{Ipc, IpcContext, IpcError};
@@ -20,10 +21,15 @@ pub enum BeliefError {
     Layout(#[from] WireError),
     #[error("{0}")]
     Inconsistent(String),
+    /// No shared-memory sample to write it into (every one is still held by a reader, or the
+    /// pool is exhausted): this belief is dropped; the next frame tries again.
+    #[error("no belief sample free to write into: {0}")]
+    NoSample(String),
 }
 
-/// Publish `belief` of `frame`. The outer error is iceoryx2's; the inner one says why this
-/// belief was refused (nothing was sent).
+/// Publish `belief` of `frame`. The outer error is iceoryx2's failure to send; the inner one
+/// says why this belief was refused (nothing was sent), including when no sample could be
+/// loaned, which is a reason to drop this frame's belief, not to end the sampler.
 pub fn publish_belief(
     publisher: &iceoryx2::port::publisher::Publisher<Ipc, [u8], BeliefHeader>,
     frame: &CameraHeader,
@@ -33,9 +39,10 @@ pub fn publish_belief(
         Ok(layout) => layout,
         Err(e) => return Ok(Err(e)),
     };
-    let sample = publisher
-        .loan_slice_uninit(layout.bytes)
-        .ctx(|| "loan belief".into())?;
+    let sample = match publisher.loan_slice_uninit(layout.bytes) {
+        Ok(sample) => sample,
+        Err(e) => return Ok(Err(BeliefError::NoSample(format!("{e:?}")))),
+    };
     let mut sample = sample.write_from_fn(|_| 0u8);
     if let Err(e) = layout.write(belief, sample.payload_mut()) {
         // Dropping the unsent sample returns it to the pool.
@@ -180,5 +187,43 @@ fn header(frame: &CameraHeader, belief: &Belief, layout: &Layout) -> BeliefHeade
         episode: frame.episode,
         step: frame.step,
         ..counts.header(layout.sections)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jumble_types::belief::PerceptionMode;
+    use jumble_types::services::Deployment;
+
+    #[test]
+    fn with_every_sample_held_the_belief_is_dropped_with_its_reason_and_the_next_one_sent() {
+        let d = Deployment::new(format!("s{}noloan", std::process::id())).unwrap();
+        let process = jumble_ipc::Process::open(&d, "sampler").unwrap();
+        let out = process.publish(&jumble_ipc::BELIEF).unwrap();
+        // The publisher may hold two loans at once (the frames' quality of service).
+        let held: Vec<_> = (0..2)
+            .map(|_| out.publisher.loan_slice_uninit(64).expect("a loan"))
+            .collect();
+        let belief = Belief {
+            set: Default::default(),
+            pairs: Vec::new(),
+            particles: Vec::new(),
+            report: SamplerReport::default(),
+            mode: PerceptionMode::Learned,
+        };
+        let header: CameraHeader = bytemuck::Zeroable::zeroed();
+        match publish_belief(&out.publisher, &header, &belief) {
+            Ok(Err(BeliefError::NoSample(why))) => assert!(!why.is_empty()),
+            other => panic!("expected a dropped belief, got {other:?}"),
+        }
+        drop(held);
+        assert!(matches!(
+            publish_belief(&out.publisher, &header, &belief),
+            Ok(Ok(()))
+        ));
+        drop(out);
+        drop(process);
+        jumble_ipc::remove_leftover_files(&d);
     }
 }
