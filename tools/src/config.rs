@@ -13,6 +13,7 @@ use jumble_types::messages::{MAX_HEIGHT, MAX_WIDTH};
 use jumble_types::services::Deployment;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+use std::time::Duration;
 
 /// `--task clearing|search`: [`Task`] as a command-line value (clap's `ValueEnum` cannot be
 /// implemented on a type of another crate).
@@ -58,6 +59,60 @@ impl Default for ExperimentConfig {
     }
 }
 
+/// How the supervisor restarts a process that died (`[supervisor]` in the config).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SupervisorConfig {
+    /// Delay before the first restart (ms); it doubles with every further restart of the
+    /// process within the window ...
+    pub restart_delay_ms: u64,
+    /// ... up to this (ms).
+    pub max_restart_delay_ms: u64,
+    /// A process that dies more often than this within the window is not restarted again: the
+    /// run stops with a message naming it and the last error in its log.
+    pub max_restarts: u32,
+    pub restart_window_s: f64,
+}
+
+impl Default for SupervisorConfig {
+    fn default() -> Self {
+        SupervisorConfig {
+            restart_delay_ms: 250,
+            max_restart_delay_ms: 8_000,
+            max_restarts: 5,
+            restart_window_s: 60.0,
+        }
+    }
+}
+
+impl SupervisorConfig {
+    pub fn is_default(&self) -> bool {
+        *self == SupervisorConfig::default()
+    }
+
+    /// The error names the first bad field.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            self.restart_delay_ms <= self.max_restart_delay_ms,
+            "[supervisor] restart_delay_ms {} must not exceed max_restart_delay_ms {}",
+            self.restart_delay_ms,
+            self.max_restart_delay_ms
+        );
+        anyhow::ensure!(
+            self.restart_window_s.is_finite() && self.restart_window_s > 0.0,
+            "[supervisor] restart_window_s must be a positive number of seconds, got {}",
+            self.restart_window_s
+        );
+        Ok(())
+    }
+
+    /// The delay before a restart that follows `recent` restarts within the window.
+    pub fn delay(&self, recent: usize) -> Duration {
+        let doubled = self.restart_delay_ms.saturating_mul(1u64 << recent.min(32));
+        Duration::from_millis(doubled.min(self.max_restart_delay_ms))
+    }
+}
+
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct JumbleConfig {
@@ -68,6 +123,10 @@ pub struct JumbleConfig {
     pub sampler: SamplerConfig,
     pub planner: PlannerConfig,
     pub control: ControlConfig,
+    /// How `jumble run` restarts a process that died; left out of a written config at its
+    /// defaults.
+    #[serde(skip_serializing_if = "SupervisorConfig::is_default")]
+    pub supervisor: SupervisorConfig,
 }
 
 impl JumbleConfig {
@@ -104,6 +163,7 @@ impl JumbleConfig {
             Ok(())
         };
         positive(self.sampler.budget_ms, "[sampler] budget_ms")?;
+        self.supervisor.validate()?;
         let [width, height] = self.sampler.frame_size;
         anyhow::ensure!(
             (1..=MAX_WIDTH).contains(&width) && (1..=MAX_HEIGHT).contains(&height),
@@ -160,6 +220,42 @@ mod tests {
         let back: JumbleConfig = toml::from_str(&text).expect("parse");
         assert_eq!(back, c);
         back.validate().expect("defaults are valid");
+    }
+
+    #[test]
+    fn restart_delays_double_up_to_their_cap_and_bad_policies_are_refused() {
+        let policy = SupervisorConfig::default();
+        let ms: Vec<u128> = (0..8).map(|k| policy.delay(k).as_millis()).collect();
+        assert_eq!(ms, [250, 500, 1000, 2000, 4000, 8000, 8000, 8000]);
+        assert_eq!(policy.delay(200).as_millis(), 8000);
+        policy.validate().expect("defaults");
+        let inverted = SupervisorConfig {
+            restart_delay_ms: 9_000,
+            ..policy.clone()
+        };
+        assert!(
+            inverted
+                .validate()
+                .unwrap_err()
+                .to_string()
+                .contains("restart_delay_ms")
+        );
+        let window = SupervisorConfig {
+            restart_window_s: 0.0,
+            ..policy
+        };
+        assert!(
+            window
+                .validate()
+                .unwrap_err()
+                .to_string()
+                .contains("restart_window_s")
+        );
+        let mut c = JumbleConfig::default();
+        assert!(!c.to_toml().unwrap().contains("[supervisor]"));
+        c.supervisor.max_restarts = 2;
+        let text = c.to_toml().unwrap();
+        assert_eq!(toml::from_str::<JumbleConfig>(&text).unwrap(), c);
     }
 
     #[test]

@@ -172,8 +172,13 @@ impl<'a> Job<'a> {
                 self.started
             ));
             let run_dir = RunDir::create(&path, &config).map_err(|e| e.error)?;
-            let launch =
-                Launch::start(&run_dir, &config.deployment, None, self.setup.stop.clone())?;
+            let launch = Launch::start(
+                &run_dir,
+                &config.deployment,
+                &config.supervisor,
+                None,
+                self.setup.stop.clone(),
+            )?;
             tracing::info!(method = method.name(), job = self.job, dir = %path.display(), "started a system");
             self.system = Some(System {
                 method,

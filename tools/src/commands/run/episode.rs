@@ -286,7 +286,7 @@ impl<'a> Driver<'a> {
                 started.elapsed() < Duration::from_secs(120),
                 "the hardware process never answered sim/episode"
             );
-            self.launch.supervisor.poll();
+            self.launch.supervisor.poll()?;
             if let Some(reply) = self.request_episode(request)? {
                 break reply;
             }
@@ -335,7 +335,7 @@ impl<'a> Driver<'a> {
                 tracing::warn!(episode = e, "episode timed out");
                 break "timeout";
             }
-            self.launch.supervisor.poll();
+            self.launch.supervisor.poll()?;
             std::thread::sleep(Duration::from_millis(5));
             self.timings.receive(&self.ports.stats)?;
             self.timings.forget_old_frames();

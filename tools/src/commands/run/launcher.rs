@@ -1,12 +1,15 @@
 //! The launcher: starts the five processes (each `jumble <service> ...`), restarts one that
-//! dies, shuts them all down cleanly (SIGTERM, then SIGKILL after a grace period), and removes
-//! what they left in shared memory.
+//! dies (after a delay that doubles with each restart in a window, and not more than
+//! `[supervisor] max_restarts` times in it: then the run stops, naming the process and the last
+//! error in its log), shuts them all down cleanly (SIGTERM, then SIGKILL after a grace
+//! period), and removes what they left in shared memory.
 
 use super::rundir::RunDir;
+use crate::config::SupervisorConfig;
 use anyhow::Context;
 use jumble_ipc as ipc;
 use jumble_types::services::{Deployment, PROCESSES};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::fs::OpenOptions;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -39,14 +42,18 @@ impl Launch {
     pub fn start(
         run_dir: &RunDir,
         deployment: &Deployment,
+        policy: &SupervisorConfig,
         record: Option<&Path>,
         stop: Arc<AtomicBool>,
     ) -> anyhow::Result<Self> {
         let supervisor = Supervisor::start(
-            run_dir.path(),
-            &run_dir.config_path(),
-            deployment,
-            record,
+            Spawn {
+                run_dir: run_dir.path(),
+                config: &run_dir.config_path(),
+                deployment,
+                record,
+            },
+            policy.clone(),
             stop.clone(),
         )?;
         Ok(Launch {
@@ -66,7 +73,7 @@ impl Launch {
         let restarts = self.supervisor.restarts();
         self.supervisor.shutdown();
         let cleaned = ipc::cleanup_dead_nodes(&self.deployment).unwrap_or(0);
-        let leftovers = remove_shm_debris(&self.deployment);
+        let leftovers = ipc::remove_leftover_files(&self.deployment);
         if cleaned > 0 || leftovers > 0 {
             tracing::info!(cleaned, leftovers, "cleaned up shared memory");
         }
@@ -74,40 +81,29 @@ impl Launch {
     }
 }
 
-/// Shared-memory files of this deployment that survived its processes (there should be none).
-fn remove_shm_debris(d: &Deployment) -> usize {
-    let prefix = d.iceoryx_prefix();
-    let mut removed = 0;
-    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
-        let Ok(rd) = std::fs::read_dir(dir) else {
-            continue;
-        };
-        for entry in rd.flatten() {
-            if entry.file_name().to_string_lossy().starts_with(&prefix) {
-                let p = entry.path();
-                let ok = if p.is_dir() {
-                    std::fs::remove_dir_all(&p).is_ok()
-                } else {
-                    std::fs::remove_file(&p).is_ok()
-                };
-                removed += usize::from(ok);
-            }
-        }
-    }
-    removed
-}
-
 struct Managed {
     name: &'static str,
     args: Vec<String>,
     child: Option<Child>,
     restarts: u32,
-    last_start: Instant,
+    /// When each restart within the window happened.
+    recent: VecDeque<Instant>,
+    /// Died and waits for its restart until then.
+    restart_at: Option<Instant>,
+}
+
+/// What the processes are started with.
+pub struct Spawn<'a> {
+    pub run_dir: &'a Path,
+    pub config: &'a Path,
+    pub deployment: &'a Deployment,
+    pub record: Option<&'a Path>,
 }
 
 pub struct Supervisor {
     /// Set on Ctrl-C: from then on nothing is restarted.
     stop: Arc<AtomicBool>,
+    policy: SupervisorConfig,
     exe: PathBuf,
     logs: PathBuf,
     procs: Vec<Managed>,
@@ -115,12 +111,16 @@ pub struct Supervisor {
 
 impl Supervisor {
     pub fn start(
-        run_dir: &Path,
-        config: &Path,
-        d: &Deployment,
-        record: Option<&Path>,
+        spawn: Spawn<'_>,
+        policy: SupervisorConfig,
         stop: Arc<AtomicBool>,
     ) -> anyhow::Result<Self> {
+        let Spawn {
+            run_dir,
+            config,
+            deployment: d,
+            record,
+        } = spawn;
         let exe = std::env::current_exe()?;
         let mut procs = Vec::new();
         for name in PROCESSES {
@@ -146,11 +146,13 @@ impl Supervisor {
                 args,
                 child: None,
                 restarts: 0,
-                last_start: Instant::now(),
+                recent: VecDeque::new(),
+                restart_at: None,
             });
         }
         let mut sup = Supervisor {
             stop,
+            policy,
             exe,
             logs: run_dir.join("logs"),
             procs,
@@ -194,32 +196,77 @@ impl Supervisor {
         let child = command.spawn()?;
         tracing::debug!(process = p.name, pid = child.id(), "started");
         p.child = Some(child);
-        p.last_start = Instant::now();
         Ok(())
     }
 
-    /// Restart every process that has exited (with a short back-off against crash loops).
-    pub fn poll(&mut self) {
+    /// Restart the processes that died, each after its delay; an error, naming the process and
+    /// the last error in its log, when one died more than `max_restarts` times in the window
+    /// (the caller stops the run).
+    pub fn poll(&mut self) -> anyhow::Result<()> {
         if self.stop.load(Ordering::SeqCst) {
-            return;
+            return Ok(());
         }
+        let now = Instant::now();
         for k in 0..self.procs.len() {
+            if let Some(at) = self.procs[k].restart_at {
+                if now >= at {
+                    self.procs[k].restart_at = None;
+                    if let Err(e) = self.spawn(k) {
+                        let name = self.procs[k].name;
+                        tracing::error!(process = name, error = %e, "restart failed");
+                        self.schedule_restart(k, &format!("its restart failed: {e}"), now)?;
+                    }
+                }
+                continue;
+            }
             let exited = match self.procs[k].child.as_mut().map(|c| c.try_wait()) {
                 Some(Ok(Some(status))) => Some(status),
                 _ => None,
             };
             if let Some(status) = exited {
-                let p = &mut self.procs[k];
-                if p.last_start.elapsed() < Duration::from_millis(500) {
-                    continue;
-                }
-                p.restarts += 1;
-                tracing::warn!(process = p.name, %status, restarts = p.restarts, "process died; restarting it");
-                if let Err(e) = self.spawn(k) {
-                    tracing::error!(process = self.procs[k].name, error = %e, "restart failed");
-                }
+                self.procs[k].child = None;
+                self.schedule_restart(k, &format!("it exited with {status}"), now)?;
             }
         }
+        Ok(())
+    }
+
+    /// Count process `k`'s death and set the time of its restart, or give up on it.
+    fn schedule_restart(&mut self, k: usize, why: &str, now: Instant) -> anyhow::Result<()> {
+        let window = Duration::from_secs_f64(self.policy.restart_window_s);
+        let log = self.logs.join(format!("{}.log", self.procs[k].name));
+        let p = &mut self.procs[k];
+        while p
+            .recent
+            .front()
+            .is_some_and(|t| now.duration_since(*t) > window)
+        {
+            p.recent.pop_front();
+        }
+        if p.recent.len() >= self.policy.max_restarts as usize {
+            anyhow::bail!(
+                "the {} process died {} times within {} s, and {why}; not restarting it again \
+                 ([supervisor] max_restarts = {}). Its last error: {}. Its log: {}",
+                p.name,
+                p.recent.len() + 1,
+                self.policy.restart_window_s,
+                self.policy.max_restarts,
+                last_error(&log).unwrap_or_else(|| "none logged".into()),
+                log.display()
+            );
+        }
+        let delay = self.policy.delay(p.recent.len());
+        p.recent.push_back(now);
+        p.restarts += 1;
+        p.restart_at = Some(now + delay);
+        tracing::warn!(
+            process = p.name,
+            why,
+            restarts = p.restarts,
+            delay_ms = delay.as_millis() as u64,
+            "process died; restarting it"
+        );
+        Ok(())
     }
 
     pub fn total_restarts(&self) -> u32 {
@@ -262,8 +309,77 @@ impl Supervisor {
     }
 }
 
+/// The last line of a process log that reports an error (else its last line), without the
+/// terminal colours, at most 400 characters; `None` for an empty or unreadable log.
+fn last_error(log: &Path) -> Option<String> {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut file = std::fs::File::open(log).ok()?;
+    let len = file.metadata().ok()?.len();
+    file.seek(SeekFrom::Start(len.saturating_sub(64 * 1024)))
+        .ok()?;
+    let mut tail = Vec::new();
+    file.read_to_end(&mut tail).ok()?;
+    let text = strip_ansi(&String::from_utf8_lossy(&tail));
+    let lines: Vec<&str> = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect();
+    let line = lines
+        .iter()
+        .rev()
+        .find(|l| l.contains("ERROR") || l.starts_with("Error") || l.contains("error:"))
+        .or(lines.last())?;
+    Some(line.chars().take(400).collect())
+}
+
+/// `text` without ANSI escape sequences (ESC [ ... final byte).
+fn strip_ansi(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut chars = text.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            if chars.next() == Some('[') {
+                for d in chars.by_ref() {
+                    if ('@'..='~').contains(&d) {
+                        break;
+                    }
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
 impl Drop for Supervisor {
     fn drop(&mut self) {
         self.shutdown();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_last_error_of_a_log_is_found_without_its_colours() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let log = dir.path().join("hardware.log");
+        assert_eq!(last_error(&log), None, "no log");
+        std::fs::write(
+            &log,
+            "\u{1b}[2m2026-12-18T14:07:36Z\u{1b}[0m \u{1b}[32m INFO\u{1b}[0m started\n\
+             jumble: error: run/world_state.json: corrupt world state\n\
+             \u{1b}[32m INFO\u{1b}[0m shutting down\n\n",
+        )
+        .expect("write");
+        assert_eq!(
+            last_error(&log).as_deref(),
+            Some("jumble: error: run/world_state.json: corrupt world state")
+        );
+        std::fs::write(&log, "\u{1b}[32m INFO\u{1b}[0m only this\n").expect("write");
+        assert_eq!(last_error(&log).as_deref(), Some("INFO only this"));
     }
 }

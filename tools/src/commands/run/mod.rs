@@ -117,7 +117,13 @@ pub fn run(args: Args) -> CliResult {
     refuse_training_scenes(&config, &seeds)?;
     let run_dir = RunDir::create(&args.out, &config)?;
     let stop = launcher::stop_on_ctrl_c()?;
-    let mut launch = Launch::start(&run_dir, &config.deployment, args.record.as_deref(), stop)?;
+    let mut launch = Launch::start(
+        &run_dir,
+        &config.deployment,
+        &config.supervisor,
+        args.record.as_deref(),
+        stop,
+    )?;
     let result = episode::drive(&config, &run_dir, &mut launch);
     let restarts = launch.finish();
     run_dir.merge_traces();
