@@ -345,6 +345,112 @@ fn a_killed_service_is_restarted_and_nothing_is_executed_twice() {
     assert!(shm_debris(&d).is_empty(), "shared memory left behind");
 }
 
+/// Starts a clearing run (oracle perception) whose supervisor restarts quickly and at most
+/// twice, waits for its first step, then damages the hardware's world state while the hardware
+/// is stopped (so it cannot write it again) and kills it: its restart finds the damage.
+fn damage_the_world_state_under_a_run(dir: &Path, both_copies: bool) -> (Child, String) {
+    let config = dir.with_extension("toml");
+    std::fs::write(
+        &config,
+        "[supervisor]\nrestart_delay_ms = 50\nmax_restarts = 2\n",
+    )
+    .expect("write config");
+    let child = start_run_with(
+        dir,
+        "clearing",
+        "oracle",
+        12,
+        23,
+        &["--config", config.to_str().unwrap()],
+    );
+    wait_for("the effective config", Duration::from_secs(60), || {
+        deployment(dir).is_some()
+    });
+    let d = deployment(dir).expect("deployment");
+    wait_for("the first step", Duration::from_secs(120), || {
+        !steps(dir).is_empty()
+    });
+    let pid = *service_pids(&d, "hardware")
+        .first()
+        .expect("a hardware process");
+    // SAFETY: signals to a process of our own test run.
+    unsafe { libc::kill(pid, libc::SIGSTOP) };
+    let state = dir.join("world_state.json");
+    let written = std::fs::read_to_string(&state).expect("the world state");
+    std::fs::write(&state, &written[..written.len() / 2]).expect("damage the state");
+    if both_copies {
+        std::fs::write(dir.join("world_state.backup.json"), "{\"episode\": ").expect("damage");
+    }
+    // SAFETY: as above.
+    unsafe { libc::kill(pid, libc::SIGKILL) };
+    (child, d)
+}
+
+/// Every executed grasp is in the persisted history exactly once.
+fn assert_no_grasp_twice(dir: &Path) {
+    let history = std::fs::read_to_string(dir.join("history.jsonl")).expect("history");
+    let mut frames: Vec<u64> = history
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .filter(|v| v["type"] == "grasp")
+        .filter_map(|v| v["frame_id"].as_u64())
+        .collect();
+    let n = frames.len();
+    assert!(n > 0, "no grasp recorded");
+    frames.sort_unstable();
+    frames.dedup();
+    assert_eq!(frames.len(), n, "a grasp was executed twice");
+}
+
+#[test]
+fn a_damaged_world_state_is_restored_from_its_copy_and_the_run_completes() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dir = tmp.path().join("run");
+    let (child, d) = damage_the_world_state_under_a_run(&dir, false);
+    let (ok, stderr) = finish(child);
+    assert!(ok, "the run failed: {stderr}");
+    // Not `check_run_dir`: the grasp in flight when the hardware was stopped times out after
+    // `arm_timeout_ms`, by which time its frame's picture is gone.
+    let summary = read_json(&dir.join("summary.json"));
+    let episodes = summary["episodes"].as_array().expect("episodes");
+    assert_eq!(episodes.len(), 12, "{summary}");
+    let n_steps: u64 = episodes.iter().filter_map(|e| e["steps"].as_u64()).sum();
+    assert!(n_steps > 12, "{summary}");
+    assert_eq!(steps(&dir).len() as u64, n_steps);
+    assert!(
+        summary["restarts"]["hardware"].as_u64() >= Some(1),
+        "{summary}"
+    );
+    let log = std::fs::read_to_string(dir.join("logs/hardware.log")).expect("hardware log");
+    assert!(log.contains("restored its last good copy"), "{log}");
+    assert_no_grasp_twice(&dir);
+    assert!(shm_debris(&d).is_empty(), "shared memory left behind");
+}
+
+#[test]
+fn a_world_state_damaged_with_its_copy_stops_the_run_within_the_restart_cap_naming_both() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dir = tmp.path().join("run");
+    let (child, d) = damage_the_world_state_under_a_run(&dir, true);
+    let started = Instant::now();
+    let (ok, stderr) = finish(child);
+    assert!(!ok, "the run went on from a damaged world state");
+    // Three deaths (the kill and two failed restarts) 50 and 100 ms apart: well within 60 s.
+    assert!(started.elapsed() < Duration::from_secs(60));
+    for part in [
+        "the hardware process died 3 times",
+        "max_restarts = 2",
+        "world_state.json",
+        "world_state.backup.json",
+        "corrupt world state",
+        "hardware.log",
+    ] {
+        assert!(stderr.contains(part), "{part:?} missing: {stderr}");
+    }
+    assert_no_grasp_twice(&dir);
+    assert!(shm_debris(&d).is_empty(), "shared memory left behind");
+}
+
 #[test]
 fn a_corrupt_replay_file_stops_the_sensor_with_its_name() {
     let tmp = tempfile::tempdir().expect("tempdir");

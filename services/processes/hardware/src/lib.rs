@@ -46,6 +46,10 @@ pub struct HardwareArgs {
     pub run_dir: PathBuf,
 }
 
+/// The simulated world's state in the run directory, and its last good copy.
+const STATE_FILE: &str = "world_state.json";
+const STATE_BACKUP_FILE: &str = "world_state.backup.json";
+
 /// What survives a restart of the hardware process.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 struct PersistedWorld {
@@ -57,6 +61,47 @@ struct PersistedWorld {
     states: Vec<ObjectState>,
     /// Outcomes of executed command ids of this episode.
     executed: BTreeMap<u64, PersistedOutcome>,
+    /// SHA-256 (hex) of this state written without it: a file that does not match was
+    /// damaged after it was written. Absent in files written before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    checksum: Option<String>,
+}
+
+impl PersistedWorld {
+    fn digest(&self) -> anyhow::Result<String> {
+        use sha2::{Digest, Sha256};
+        let unsigned = PersistedWorld {
+            checksum: None,
+            ..self.clone()
+        };
+        let text = serde_json::to_string(&unsigned)?;
+        Ok(Sha256::digest(text.as_bytes())
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect())
+    }
+
+    /// The state as written: with its checksum.
+    fn to_signed_json(&self) -> anyhow::Result<String> {
+        let signed = PersistedWorld {
+            checksum: Some(self.digest()?),
+            ..self.clone()
+        };
+        Ok(serde_json::to_string(&signed)?)
+    }
+
+    /// Parse a written state and check its checksum.
+    fn from_signed_json(text: &str) -> anyhow::Result<PersistedWorld> {
+        let p: PersistedWorld = serde_json::from_str(text).context("not a world state")?;
+        if let Some(written) = &p.checksum {
+            let actual = p.digest()?;
+            anyhow::ensure!(
+                *written == actual,
+                "checksum mismatch (written {written}, content {actual}): damaged after writing"
+            );
+        }
+        Ok(p)
+    }
 }
 
 #[derive(Clone, Copy, Debug, Serialize, Deserialize)]
@@ -153,7 +198,7 @@ impl SimArm {
         grasp: GraspModelConfig,
         run_dir: &Path,
     ) -> anyhow::Result<Self> {
-        let state_path = run_dir.join("world_state.json");
+        let state_path = run_dir.join(STATE_FILE);
         let model_arm = match sim.world {
             WorldKind::Physics => None,
             WorldKind::Model => {
@@ -169,12 +214,27 @@ impl SimArm {
             persisted: None,
         };
         if arm.state_path.exists() {
-            let text = std::fs::read_to_string(&arm.state_path)
-                .with_context(|| format!("read {}", arm.state_path.display()))?;
-            let p: PersistedWorld = serde_json::from_str(&text)
-                .with_context(|| format!("{}: corrupt world state", arm.state_path.display()))?;
-            let world = World::from_states(&arm.sim, &arm.catalogue, p.task, &p.states)
-                .with_context(|| format!("{}: rebuild world", arm.state_path.display()))?;
+            let backup = run_dir.join(STATE_BACKUP_FILE);
+            let (p, world) = match arm.restore(&arm.state_path) {
+                Ok(restored) => restored,
+                Err(damage) => {
+                    let restored = arm.restore(&backup).map_err(|e| {
+                        anyhow::anyhow!(
+                            "{}: corrupt world state ({damage:#}), and its last good copy {}: \
+                             {e:#}; no command is executed from a damaged state (move both \
+                             files away to start the simulated world afresh)",
+                            arm.state_path.display(),
+                            backup.display()
+                        )
+                    })?;
+                    tracing::warn!(
+                        "{}: corrupt world state ({damage:#}); restored its last good copy {}",
+                        arm.state_path.display(),
+                        backup.display()
+                    );
+                    restored
+                }
+            };
             tracing::info!(
                 episode = p.episode,
                 step = p.step,
@@ -186,13 +246,28 @@ impl SimArm {
         Ok(arm)
     }
 
+    /// A written state and the world rebuilt from it.
+    fn restore(&self, path: &Path) -> anyhow::Result<(PersistedWorld, World)> {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("read {}", path.display()))?;
+        let p = PersistedWorld::from_signed_json(&text)?;
+        let world = World::from_states(&self.sim, &self.catalogue, p.task, &p.states)
+            .context("rebuild the world from it")?;
+        Ok((p, world))
+    }
+
+    /// Write the state, then its copy: each atomically, so that one of the two is always the
+    /// newest or the one before it, whole.
     fn persist(&self) -> anyhow::Result<()> {
         let Some(p) = &self.persisted else {
             return Ok(());
         };
-        let text = serde_json::to_string(p)?;
-        jumble_types::fs::write_atomically(&self.state_path, text.as_bytes())
-            .with_context(|| format!("write {}", self.state_path.display()))?;
+        let text = p.to_signed_json()?;
+        let backup = self.state_path.with_file_name(STATE_BACKUP_FILE);
+        for path in [&self.state_path, &backup] {
+            jumble_types::fs::write_atomically(path, text.as_bytes())
+                .with_context(|| format!("write {}", path.display()))?;
+        }
         Ok(())
     }
 
@@ -214,6 +289,7 @@ impl SimArm {
                 world_seq,
                 states: world.object_states(),
                 executed: BTreeMap::new(),
+                checksum: None,
             });
             self.world = Some(world);
             self.persist()?;
@@ -608,5 +684,68 @@ mod tests {
             jumble_types::messages::decode_reason(&again.reason),
             "already executed"
         );
+    }
+
+    #[test]
+    fn a_damaged_world_state_is_restored_from_its_copy_or_refused_naming_both_files() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let mut arm = default_arm(dir.path());
+        start_episode(&mut arm);
+        // The world as a restart from the undamaged state rebuilds it.
+        let states = default_arm(dir.path())
+            .world
+            .expect("restored")
+            .object_states();
+        let (main, backup) = (
+            dir.path().join(STATE_FILE),
+            dir.path().join(STATE_BACKUP_FILE),
+        );
+        let written = std::fs::read_to_string(&main).expect("state written");
+        assert_eq!(
+            std::fs::read_to_string(&backup).expect("copy written"),
+            written
+        );
+        assert!(written.contains("\"checksum\""), "{written}");
+
+        // Truncated, or one digit changed so that it still parses: the copy is used.
+        let flipped = {
+            let at = written.find("\"seed\":").expect("seed") + "\"seed\":".len();
+            let digit = written.as_bytes()[at];
+            let other = if digit == b'9' {
+                '8'
+            } else {
+                (digit + 1) as char
+            };
+            format!("{}{other}{}", &written[..at], &written[at + 1..])
+        };
+        for damaged in [&written[..written.len() / 2], flipped.as_str()] {
+            std::fs::write(&main, damaged).expect("damage");
+            let restarted = default_arm(dir.path());
+            assert_eq!(
+                restarted.world.as_ref().expect("restored").object_states(),
+                states
+            );
+        }
+
+        // Both damaged: the arm does not start, and says which files and why.
+        std::fs::write(&main, &flipped).expect("damage");
+        std::fs::write(&backup, "{").expect("damage");
+        let error = SimArm::load(
+            SimConfig::default(),
+            Catalogue::embedded().expect("catalogue"),
+            GraspModelConfig::default(),
+            dir.path(),
+        )
+        .err()
+        .expect("refused");
+        let message = format!("{error:#}");
+        for part in [
+            main.to_str().unwrap(),
+            backup.to_str().unwrap(),
+            "checksum mismatch",
+            "no command is executed",
+        ] {
+            assert!(message.contains(part), "{part}: {message}");
+        }
     }
 }
