@@ -452,6 +452,47 @@ fn a_world_state_damaged_with_its_copy_stops_the_run_within_the_restart_cap_nami
 }
 
 #[test]
+fn the_same_seed_gives_the_same_run_but_for_its_timings() {
+    // Oracle perception and the best-segmentation policy: no anytime search whose result
+    // depends on how busy the machine is, so the steps must agree exactly.
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let runs: Vec<Vec<Value>> = ["a", "b"]
+        .iter()
+        .map(|name| {
+            let dir = tmp.path().join(name);
+            let child = start_run_with(
+                &dir,
+                "clearing",
+                "oracle",
+                2,
+                5,
+                &["--policy", "best-segmentation"],
+            );
+            let (ok, stderr) = finish(child);
+            assert!(ok, "run {name} failed: {stderr}");
+            steps(&dir)
+                .into_iter()
+                .map(|mut step| {
+                    let timing = [
+                        "latency_ms",
+                        "deadline_missed",
+                        "frame_id",
+                        "grasp_to_grasp_ms",
+                        "settled_ns",
+                    ];
+                    for field in timing {
+                        step.as_object_mut().expect("a step object").remove(field);
+                    }
+                    step
+                })
+                .collect()
+        })
+        .collect();
+    assert!(runs[0].len() > 2, "too few steps to compare: {:?}", runs[0]);
+    assert_eq!(runs[0], runs[1]);
+}
+
+#[test]
 fn a_corrupt_replay_file_stops_the_sensor_with_its_name() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let dir = tmp.path().join("rec");
