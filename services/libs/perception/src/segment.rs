@@ -30,6 +30,8 @@ pub struct SegmentScratch {
     colour_sum: Vec<[f32; 3]>,
     parent: Vec<u32>,
     links: Vec<(u32, u32)>,
+    /// Per pixel: its region's root in this merging round (`UNSET` for none).
+    root: Vec<u32>,
     /// Per region: border pixels (thin-fragment test), and whether it is a thin fragment in
     /// this merging round.
     border: Vec<u32>,
@@ -149,6 +151,7 @@ impl SegmentScratch {
     pub(crate) fn reserve(&mut self, n: usize) {
         crate::prefault(&mut self.label, n, UNSET);
         crate::prefault(&mut self.queue, n, 0);
+        crate::prefault(&mut self.root, n, UNSET);
     }
 
     fn reset(&mut self, n: usize) {
@@ -303,11 +306,26 @@ fn merge_fragments(g: &Growth, s: &mut SegmentScratch) {
     s.parent.clear();
     s.parent.extend(0..s.count.len() as u32);
     for _round in 0..3 {
+        cache_roots(s);
         mark_thin_regions(g, s);
         collect_small_borders(g, s);
         if s.links.is_empty() || !merge_small_regions(g, s) {
             break;
         }
+    }
+}
+
+/// `s.root`: every pixel's region root, fixed until the round's merging starts.
+fn cache_roots(s: &mut SegmentScratch) {
+    s.root.clear();
+    for i in 0..s.label.len() {
+        let a = s.label[i];
+        let r = if a == UNSET {
+            UNSET
+        } else {
+            find(&mut s.parent, a)
+        };
+        s.root.push(r);
     }
 }
 
@@ -324,16 +342,16 @@ fn mark_thin_regions(g: &Growth, s: &mut SegmentScratch) {
     }
     s.border.clear();
     s.border.resize(n, 0);
-    for i in 0..s.label.len() {
-        let a = s.label[i];
-        if a == UNSET {
+    for i in 0..s.root.len() {
+        let ra = s.root[i];
+        if ra == UNSET {
             continue;
         }
-        let ra = find(&mut s.parent, a);
-        let on_border = g.grid.neighbours(i).into_iter().any(|j| match j {
-            None => true,
-            Some(j) => s.label[j] == UNSET || find(&mut s.parent, s.label[j]) != ra,
-        });
+        let on_border = g
+            .grid
+            .neighbours(i)
+            .into_iter()
+            .any(|j| j.is_none_or(|j| s.root[j] != ra));
         if on_border {
             s.border[ra as usize] += 1;
         }
@@ -354,18 +372,14 @@ fn is_fragment(g: &Growth, s: &SegmentScratch, r: u32) -> bool {
 /// fragment ([`is_fragment`]) and any other region on the same surface.
 fn collect_small_borders(g: &Growth, s: &mut SegmentScratch) {
     s.links.clear();
-    for i in 0..s.label.len() {
-        let a = s.label[i];
-        if a == UNSET {
+    for i in 0..s.root.len() {
+        let ra = s.root[i];
+        if ra == UNSET {
             continue;
         }
         for j in g.grid.forward_neighbours(i).into_iter().flatten() {
-            let b = s.label[j];
-            if b == UNSET {
-                continue;
-            }
-            let (ra, rb) = (find(&mut s.parent, a), find(&mut s.parent, b));
-            if ra == rb || !g.same_surface(i, j) {
+            let rb = s.root[j];
+            if rb == UNSET || ra == rb || !g.same_surface(i, j) {
                 continue;
             }
             if is_fragment(g, s, ra) {
