@@ -64,6 +64,12 @@ pub struct Args {
     /// PPGI rollout steps that value the particles leaving the last layer.
     #[arg(long)]
     leaf_rollout_steps: Option<usize>,
+    /// The policy where the solver does not search (POMCP's rollouts; PPGI's first action at a
+    /// node and its leaf rollouts): `model`, the model's domain knowledge (for Tiger the
+    /// closed-form optimal policy, for RockSample its preferred actions), or `random`, uniform
+    /// over the legal actions as in the published baselines.
+    #[arg(long, value_enum, default_value_t = RolloutArg::Model)]
+    rollout: RolloutArg,
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
@@ -94,6 +100,7 @@ pub fn run(args: Args) -> CliResult {
     let run = Run {
         problem,
         solver,
+        rollout: overrides.rollout,
         budget_ms: args.budget_ms,
         config: &config,
         report: &report,
@@ -154,13 +161,30 @@ fn overrides(args: &Args) -> Result<Overrides, CliError> {
         depth: args.depth,
         samples_per_node: args.samples_per_node,
         leaf_rollout_steps: args.leaf_rollout_steps,
+        rollout: args.rollout.into(),
     })
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum RolloutArg {
+    Model,
+    Random,
+}
+
+impl From<RolloutArg> for jumble_pomdp::Rollout {
+    fn from(r: RolloutArg) -> Self {
+        match r {
+            RolloutArg::Model => jumble_pomdp::Rollout::Model,
+            RolloutArg::Random => jumble_pomdp::Rollout::Random,
+        }
+    }
 }
 
 /// A finished evaluation and what it was run with, for printing.
 struct Run<'a> {
     problem: Problem,
     solver: SolverKind,
+    rollout: jumble_pomdp::Rollout,
     budget_ms: u64,
     config: &'a EvalConfig,
     report: &'a EvalReport,
@@ -172,6 +196,7 @@ impl Run<'_> {
         serde_json::json!({
             "problem": self.problem.to_string(),
             "solver": self.solver.to_string(),
+            "rollout": self.rollout.name(),
             "budget_ms": self.budget_ms,
             "max_steps": self.config.max_steps,
             "threads": self.config.threads,
@@ -203,8 +228,13 @@ impl Run<'_> {
             SolverKind::Ppgi => "passes",
         };
         println!(
-            "{} on {}, {} ms per step, {} episodes, {} steps",
-            self.solver, self.problem, self.budget_ms, report.episodes, report.steps
+            "{} on {}, {} rollouts, {} ms per step, {} episodes, {} steps",
+            self.solver,
+            self.problem,
+            self.rollout.name(),
+            self.budget_ms,
+            report.episodes,
+            report.steps
         );
         println!(
             "  mean discounted return  {:.3} +- {:.3} (standard error)",
@@ -258,5 +288,15 @@ mod tests {
         }
         let err = overrides(&args(&["--budget-ms", "5", "--width", "0"])).expect_err("refused");
         assert_eq!(err.exit, Exit::BadInput);
+    }
+
+    #[test]
+    fn the_rollout_is_the_models_unless_random_is_asked_for() {
+        let rollout = |flags: &[&str]| overrides(&args(flags)).expect("valid").rollout;
+        assert_eq!(rollout(&["--budget-ms", "5"]), jumble_pomdp::Rollout::Model);
+        assert_eq!(
+            rollout(&["--budget-ms", "5", "--rollout", "random"]),
+            jumble_pomdp::Rollout::Random
+        );
     }
 }

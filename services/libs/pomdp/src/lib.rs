@@ -52,7 +52,7 @@ pub use evaluate::{
     EpisodeReport, Estimate, EvalConfig, EvalError, EvalReport, ExactFilter, TimingSummary,
     evaluate,
 };
-pub use model::{PomdpModel, SimRng, Transition};
+pub use model::{PomdpModel, Rollout, SimRng, Transition};
 pub use pomcp::{Pomcp, PomcpConfig};
 pub use ppgi::{Ppgi, PpgiConfig};
 

@@ -149,10 +149,51 @@ impl DiscountedReturn {
     }
 }
 
-/// Discounted return of at most `steps` steps of the model's rollout policy from `state` (the
-/// value both solvers give a state beyond what they search).
+/// The policy a solver follows where it does not search: POMCP's rollouts from new leaves,
+/// PPGI's first action at a node and its rollouts beyond the last layer.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Rollout {
+    /// The model's [`PomdpModel::rollout_action`]: its domain knowledge (for Tiger the
+    /// closed-form optimal policy, for RockSample the preferred actions).
+    #[default]
+    Model,
+    /// Uniform over the legal actions: the published baselines' setting.
+    Random,
+}
+
+impl Rollout {
+    /// The name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Rollout::Model => "model",
+            Rollout::Random => "random",
+        }
+    }
+
+    /// The action this policy takes in `state`; `None` when there is none.
+    pub fn action<M: PomdpModel>(
+        self,
+        model: &M,
+        state: &M::State,
+        scratch: &mut Vec<M::Action>,
+        rng: &mut SimRng,
+    ) -> Option<M::Action> {
+        match self {
+            Rollout::Model => model.rollout_action(state, scratch, rng),
+            Rollout::Random => {
+                use rand::Rng;
+                model.legal_actions(state, scratch);
+                (!scratch.is_empty()).then(|| scratch[rng.random_range(0..scratch.len())])
+            }
+        }
+    }
+}
+
+/// Discounted return of at most `steps` steps of the rollout policy from `state` (the value
+/// both solvers give a state beyond what they search).
 pub(crate) fn rollout_return<M: PomdpModel>(
     model: &M,
+    rollout: Rollout,
     state: &mut M::State,
     steps: usize,
     scratch: &mut Vec<M::Action>,
@@ -160,7 +201,7 @@ pub(crate) fn rollout_return<M: PomdpModel>(
 ) -> f64 {
     let mut ret = DiscountedReturn::new(model.discount());
     for _ in 0..steps {
-        let Some(action) = model.rollout_action(state, scratch, rng) else {
+        let Some(action) = rollout.action(model, state, scratch, rng) else {
             break;
         };
         let t = model.step(state, action, rng);

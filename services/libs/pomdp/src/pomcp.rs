@@ -17,7 +17,7 @@ use rand::SeedableRng;
 
 use crate::arena::ChunkedArena;
 use crate::belief::ParticleBelief;
-use crate::model::{PomdpModel, SimRng, rollout_return};
+use crate::model::{PomdpModel, Rollout, SimRng, rollout_return};
 use crate::{OnlineSolver, PlanError, PlanStats, Planned};
 
 const NONE: u32 = u32::MAX;
@@ -43,6 +43,8 @@ pub struct PomcpConfig {
     /// Stop after this many simulations even if time is left (`None`: until the deadline).
     /// With a cap the answer no longer depends on the machine's speed, only on the seed.
     pub max_simulations: Option<u64>,
+    /// The policy of the rollouts from new leaves.
+    pub rollout: Rollout,
     /// Seed of the search's random stream.
     pub seed: u64,
 }
@@ -57,6 +59,7 @@ impl Default for PomcpConfig {
             frees_per_simulation: 4,
             safety_margin: Duration::from_micros(150),
             max_simulations: None,
+            rollout: Rollout::Model,
             seed: 0,
         }
     }
@@ -288,6 +291,7 @@ impl<'m, M: PomdpModel> Pomcp<'m, M> {
     fn rollout(&mut self, state: &mut M::State, depth: usize) -> f64 {
         rollout_return(
             self.model,
+            self.config.rollout,
             state,
             self.config.max_depth.saturating_sub(depth),
             &mut self.rollout_scratch,

@@ -35,7 +35,7 @@ use std::time::{Duration, Instant};
 use rand::{Rng, SeedableRng};
 
 use crate::belief::ParticleBelief;
-use crate::model::{DiscountedReturn, PomdpModel, SimRng, rollout_return};
+use crate::model::{DiscountedReturn, PomdpModel, Rollout, SimRng, rollout_return};
 use crate::{OnlineSolver, PlanError, PlanStats, Planned};
 
 /// PPGI parameters.
@@ -64,6 +64,9 @@ pub struct PpgiConfig {
     /// Stop after this many complete passes even if time is left (`None`: until the deadline).
     /// With a cap the answer no longer depends on the machine's speed, only on the seed.
     pub max_passes: Option<u64>,
+    /// The policy that gives a node reached for the first time its action, and that rolls out
+    /// beyond the last layer.
+    pub rollout: Rollout,
     /// Seed of the solver's random stream.
     pub seed: u64,
 }
@@ -81,6 +84,7 @@ impl Default for PpgiConfig {
             acceptance_z: 1.0,
             safety_margin: Duration::from_micros(150),
             max_passes: None,
+            rollout: Rollout::Model,
             seed: 0,
         }
     }
@@ -244,6 +248,7 @@ impl<'m, M: PomdpModel> Ppgi<'m, M> {
             model: self.model,
             layers: &self.layers,
             leaf_steps: self.config.leaf_rollout_steps,
+            rollout: self.config.rollout,
         };
         let mut total = 0.0;
         for _ in 0..simulations {
@@ -340,7 +345,8 @@ impl<'m, M: PomdpModel> Ppgi<'m, M> {
                 // the initial graph is as good as the rollout policy along the reached paths.
                 if graph_node.fresh && !states.is_empty() {
                     graph_node.fresh = false;
-                    if let Some(action) = self.model.rollout_action(
+                    if let Some(action) = self.config.rollout.action(
+                        self.model,
                         &states[0],
                         &mut self.rollout_scratch,
                         &mut self.rng,
@@ -518,6 +524,7 @@ impl<'m, M: PomdpModel> Ppgi<'m, M> {
             model: self.model,
             layers: &self.layers,
             leaf_steps: self.config.leaf_rollout_steps,
+            rollout: self.config.rollout,
         };
         self.rewards.clear();
         self.observations.clear();
@@ -759,6 +766,7 @@ struct Continuation<'g, M: PomdpModel> {
     model: &'g M,
     layers: &'g [Vec<GraphNode<M::Action, M::Observation>>],
     leaf_steps: usize,
+    rollout: Rollout,
 }
 
 impl<M: PomdpModel> Continuation<'_, M> {
@@ -792,7 +800,14 @@ impl<M: PomdpModel> Continuation<'_, M> {
         scratch: &mut Vec<M::Action>,
         rng: &mut SimRng,
     ) -> f64 {
-        rollout_return(self.model, state, self.leaf_steps, scratch, rng)
+        rollout_return(
+            self.model,
+            self.rollout,
+            state,
+            self.leaf_steps,
+            scratch,
+            rng,
+        )
     }
 }
 

@@ -168,6 +168,8 @@ pub struct Overrides {
     pub samples_per_node: Option<usize>,
     /// PPGI leaf rollout steps.
     pub leaf_rollout_steps: Option<usize>,
+    /// Both solvers' rollout policy (the model's by default).
+    pub rollout: crate::Rollout,
 }
 
 /// Runs `solver` on `problem` with the default settings changed by `overrides`. RockSample
@@ -187,6 +189,8 @@ pub fn run(
         pomcp.preferred_prior = (count > 0).then_some((count, value));
     }
     let mut ppgi = ppgi_config(problem);
+    pomcp.rollout = overrides.rollout;
+    ppgi.rollout = overrides.rollout;
     ppgi.width = overrides.width.unwrap_or(ppgi.width);
     ppgi.depth = overrides.depth.unwrap_or(ppgi.depth);
     ppgi.samples_per_node = overrides.samples_per_node.unwrap_or(ppgi.samples_per_node);

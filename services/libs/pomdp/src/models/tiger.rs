@@ -343,6 +343,35 @@ mod tests {
     use rand::SeedableRng;
 
     #[test]
+    fn the_model_rollout_is_the_counting_policy_and_the_random_one_is_uniform() {
+        use crate::Rollout;
+        let model = Tiger::default();
+        let mut rng = SimRng::seed_from_u64(3);
+        let mut scratch = Vec::new();
+        // Nothing heard yet: the counting (optimal) policy always listens.
+        let state = TigerState {
+            side: TigerSide::Left,
+            heard: 0,
+        };
+        let mut counts = [0usize; 3];
+        for _ in 0..3000 {
+            let by_model = Rollout::Model.action(&model, &state, &mut scratch, &mut rng);
+            assert_eq!(by_model, Some(TigerAction::Listen));
+            let random = Rollout::Random
+                .action(&model, &state, &mut scratch, &mut rng)
+                .expect("an action");
+            counts[match random {
+                TigerAction::Listen => 0,
+                TigerAction::OpenLeft => 1,
+                TigerAction::OpenRight => 2,
+            }] += 1;
+        }
+        for c in counts {
+            assert!((900..1100).contains(&c), "{counts:?}");
+        }
+    }
+
+    #[test]
     fn listening_is_accurate_at_the_configured_rate() {
         let model = Tiger::default();
         let mut rng = SimRng::seed_from_u64(1);
