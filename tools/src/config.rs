@@ -99,8 +99,10 @@ impl SupervisorConfig {
             self.max_restart_delay_ms
         );
         anyhow::ensure!(
-            self.restart_window_s.is_finite() && self.restart_window_s > 0.0,
-            "[supervisor] restart_window_s must be a positive number of seconds, got {}",
+            self.restart_window_s.is_finite()
+                && self.restart_window_s > 0.0
+                && self.restart_window_s <= 86_400.0,
+            "[supervisor] restart_window_s must be a number of seconds in (0, 86400], got {}",
             self.restart_window_s
         );
         Ok(())
