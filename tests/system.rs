@@ -331,17 +331,7 @@ fn a_killed_service_is_restarted_and_nothing_is_executed_twice() {
         "{killed} kills but {restarts} restarts: {summary}"
     );
     // The persisted history has every executed grasp exactly once.
-    let history = std::fs::read_to_string(dir.join("history.jsonl")).expect("history");
-    let mut frames: Vec<u64> = history
-        .lines()
-        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
-        .filter(|v| v["type"] == "grasp")
-        .filter_map(|v| v["frame_id"].as_u64())
-        .collect();
-    let n = frames.len();
-    frames.sort_unstable();
-    frames.dedup();
-    assert_eq!(frames.len(), n, "a grasp was executed twice");
+    assert_no_grasp_twice(&dir);
     assert!(shm_debris(&d).is_empty(), "shared memory left behind");
 }
 
