@@ -62,18 +62,19 @@ pub struct SceneInputs {
 impl SceneArgs {
     /// Read the config files; a bad input naming the file and what is wrong with it.
     pub fn load(&self) -> Result<SceneInputs, CliError> {
-        if let Some(path) = &self.deployment {
-            let config = JumbleConfig::load(Some(path))?;
-            return Ok(SceneInputs {
-                perception: config.sampler.segmentation,
-                sim: config.sim,
-                tasks: self.task.iter().map(|&t| t.into()).collect(),
-            });
-        }
+        let (perception, sim) = match &self.deployment {
+            Some(path) => {
+                let config = JumbleConfig::load(Some(path))?;
+                (config.sampler.segmentation, config.sim)
+            }
+            None => (
+                read_config(self.config.as_deref(), PerceptionConfig::validate).bad_input()?,
+                read_config(self.sim_config.as_deref(), SimConfig::validate).bad_input()?,
+            ),
+        };
         Ok(SceneInputs {
-            perception: read_config(self.config.as_deref(), PerceptionConfig::validate)
-                .bad_input()?,
-            sim: read_config(self.sim_config.as_deref(), SimConfig::validate).bad_input()?,
+            perception,
+            sim,
             tasks: self.task.iter().map(|&t| t.into()).collect(),
         })
     }
