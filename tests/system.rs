@@ -4,14 +4,12 @@
 
 mod common;
 
+use common::{Services, jumble, service_pids, shm_debris};
+
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
-
-fn jumble() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_jumble"))
-}
 
 fn read_json(path: &Path) -> Value {
     let text =
@@ -37,42 +35,6 @@ fn deployment(dir: &Path) -> Option<String> {
         .get("name")?
         .as_str()
         .map(str::to_string)
-}
-
-/// Pids of the processes of a deployment whose command line starts with `jumble <service>`.
-fn service_pids(deployment: &str, service: &str) -> Vec<i32> {
-    let mut out = Vec::new();
-    let Ok(rd) = std::fs::read_dir("/proc") else {
-        return out;
-    };
-    for entry in rd.flatten() {
-        let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else {
-            continue;
-        };
-        let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) else {
-            continue;
-        };
-        let args: Vec<String> = cmdline
-            .split(|&b| b == 0)
-            .map(|a| String::from_utf8_lossy(a).into_owned())
-            .collect();
-        if args.get(1).is_some_and(|a| a == service) && args.iter().any(|a| a == deployment) {
-            out.push(pid);
-        }
-    }
-    out
-}
-
-fn shm_debris(deployment: &str) -> Vec<String> {
-    let prefix = format!("jmb_{deployment}_");
-    std::fs::read_dir("/dev/shm")
-        .map(|rd| {
-            rd.flatten()
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.starts_with(&prefix))
-                .collect()
-        })
-        .unwrap_or_default()
 }
 
 fn start_run(dir: &Path, task: &str, perception: &str, episodes: u32, seed: u32) -> Child {
@@ -593,7 +555,7 @@ fn a_replayed_recording_without_labels_drives_the_learned_pipeline() {
     let cfg = tmp.path().join("replay.toml");
     std::fs::write(
         &cfg,
-        "[control]\narm_timeout_ms = 300\naction_max_age_ms = 60000\nmax_moves = 100\n",
+        "[control]\narm_timeout_ms = 300\naction_max_age_ms = 60000\nframe_max_age_ms = 60000\nmax_moves = 100\n",
     )
     .expect("config");
     let name = format!("rp{}", std::process::id());
@@ -627,7 +589,11 @@ fn a_replayed_recording_without_labels_drives_the_learned_pipeline() {
     let history = control_dir.join("history.jsonl");
     let steps = || {
         std::fs::read_to_string(&history)
-            .map(|t| t.lines().count())
+            .map(|t| {
+                t.lines()
+                    .filter(|l| l.contains("\"type\":\"grasp\""))
+                    .count()
+            })
             .unwrap_or(0)
     };
     let t = Instant::now();
@@ -663,64 +629,6 @@ fn a_replayed_recording_without_labels_drives_the_learned_pipeline() {
     }
 }
 
-/// The processes of one deployment started one by one, as on a robot PC; each one's stderr goes
-/// to `<dir>/<process>.log`. Dropping it terminates them all (SIGTERM, then wait).
-struct Services {
-    dir: PathBuf,
-    config: PathBuf,
-    deployment: String,
-    children: Vec<(String, Child)>,
-}
-
-impl Services {
-    fn spawn(&mut self, process: &str, args: &[&std::ffi::OsStr], log_level: &str) {
-        let log = std::fs::File::create(self.log(process)).expect("log file");
-        let child = jumble()
-            .arg(process)
-            .args(args)
-            .arg("--config")
-            .arg(&self.config)
-            .args(["--deployment", &self.deployment])
-            .env("JUMBLE_LOG", log_level)
-            .stdout(Stdio::null())
-            .stderr(log)
-            .spawn()
-            .expect("spawn service");
-        self.children.push((process.to_string(), child));
-    }
-
-    fn log(&self, process: &str) -> PathBuf {
-        self.dir.join(format!("{process}.log"))
-    }
-
-    /// The last lines of every process's log, for a failure message.
-    fn logs(&self) -> String {
-        let mut s = String::new();
-        for (name, _) in &self.children {
-            let text = std::fs::read_to_string(self.log(name)).unwrap_or_default();
-            let lines: Vec<&str> = text.lines().collect();
-            let tail = &lines[lines.len().saturating_sub(15)..];
-            s += &format!("--- {name}\n{}\n", tail.join("\n"));
-        }
-        s
-    }
-}
-
-impl Drop for Services {
-    fn drop(&mut self) {
-        for (_, child) in &mut self.children {
-            // SAFETY: SIGTERM to a process this test started.
-            unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-        }
-        for (_, child) in &mut self.children {
-            let _ = child.wait();
-        }
-        for f in shm_debris(&self.deployment) {
-            let _ = std::fs::remove_file(Path::new("/dev/shm").join(f));
-        }
-    }
-}
-
 /// A real recording drives the whole loop: PCL's Kinect frame (no labels, no calibration
 /// sidecar) replayed by the sensor gets the world of its floor, the learned perception and the
 /// MCMC make its belief, the planner chooses a grasp, control sends it, and the simulated arm
@@ -746,7 +654,7 @@ fn a_replayed_real_kinect_frame_drives_the_pipeline_to_a_grasp_the_arm_answers()
     let cfg = tmp.path().join("real.toml");
     std::fs::write(
         &cfg,
-        "[control]\narm_timeout_ms = 30000\naction_max_age_ms = 60000\nmax_moves = 1\n",
+        "[control]\narm_timeout_ms = 30000\naction_max_age_ms = 60000\nframe_max_age_ms = 60000\nmax_moves = 1\n",
     )
     .expect("config");
     let mut services = Services {

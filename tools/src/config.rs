@@ -181,6 +181,15 @@ impl JumbleConfig {
             self.control.action_max_age_ms,
             "[control] action_max_age_ms",
         )?;
+        positive(self.control.frame_max_age_ms, "[control] frame_max_age_ms")?;
+        let pipeline_ms = self.sampler.budget_ms + self.planner.budget_ms;
+        anyhow::ensure!(
+            self.control.frame_max_age_ms > pipeline_ms,
+            "config [control] frame_max_age_ms = {} must exceed the time from a frame to its \
+             action, [sampler] budget_ms + [planner] budget_ms = {pipeline_ms}: every action \
+             would be refused as planned on a stale frame",
+            self.control.frame_max_age_ms
+        );
         positive(
             self.experiment.episode_timeout_s * 1e3,
             "[experiment] episode_timeout_s",
@@ -222,6 +231,16 @@ mod tests {
         let back: JumbleConfig = toml::from_str(&text).expect("parse");
         assert_eq!(back, c);
         back.validate().expect("defaults are valid");
+    }
+
+    #[test]
+    fn a_frame_age_limit_shorter_than_the_pipeline_is_refused_naming_both() {
+        let mut c = JumbleConfig::default();
+        c.control.frame_max_age_ms = c.sampler.budget_ms + c.planner.budget_ms;
+        let err = c.validate().expect_err("refused").to_string();
+        assert!(err.contains("frame_max_age_ms") && err.contains("[planner] budget_ms"));
+        c.control.frame_max_age_ms += 1.0;
+        c.validate().expect("a limit above the budgets is fine");
     }
 
     #[test]

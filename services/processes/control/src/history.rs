@@ -1,5 +1,10 @@
 //! The persisted grasp history: an append-only JSON-lines file in the run directory, fsync'd
 //! after every record, so a restarted control process knows what it already executed.
+//!
+//! A command is written ahead (a `sent` record) before it goes to the arm, and its outcome (a
+//! `grasp` record) after. A `sent` without its `grasp` is a command control may have lost the
+//! answer of (killed while the arm had it): the next start records it as a grasp whose outcome
+//! is unknown, so it is neither lost from the history nor sent again.
 
 use jumble_types::messages::HistoryEntry;
 use jumble_types::{Destination, GraspStatus};
@@ -32,6 +37,19 @@ pub enum HistoryRecord {
         #[serde(default)]
         settled_ns: u64,
     },
+    /// A command about to go to the arm, synced before it is sent.
+    Sent {
+        episode: u32,
+        step: u32,
+        frame_id: u64,
+        command_id: u64,
+        centre: [f32; 3],
+        yaw: f32,
+        width: f32,
+        grasp_z: f32,
+        destination: Destination,
+        target_occlusion: f32,
+    },
     /// The episode ended: the planner stopped, or the move limit was reached.
     EpisodeEnd {
         episode: u32,
@@ -43,9 +61,9 @@ pub enum HistoryRecord {
 impl HistoryRecord {
     pub fn episode(&self) -> u32 {
         match self {
-            HistoryRecord::Grasp { episode, .. } | HistoryRecord::EpisodeEnd { episode, .. } => {
-                *episode
-            }
+            HistoryRecord::Grasp { episode, .. }
+            | HistoryRecord::Sent { episode, .. }
+            | HistoryRecord::EpisodeEnd { episode, .. } => *episode,
         }
     }
 
@@ -86,10 +104,51 @@ impl HistoryRecord {
                 moved_object,
                 settled_ns,
             }),
-            HistoryRecord::EpisodeEnd { .. } => None,
+            HistoryRecord::Sent { .. } | HistoryRecord::EpisodeEnd { .. } => None,
         }
     }
+
+    /// The grasp record of a sent command whose outcome never came: a timeout, since the arm
+    /// may have moved (until `now_ns`).
+    fn outcome_unknown(&self, now_ns: u64) -> Option<HistoryRecord> {
+        let HistoryRecord::Sent {
+            episode,
+            step,
+            frame_id,
+            command_id,
+            centre,
+            yaw,
+            width,
+            grasp_z,
+            destination,
+            target_occlusion,
+        } = *self
+        else {
+            return None;
+        };
+        Some(HistoryRecord::Grasp {
+            episode,
+            step,
+            frame_id,
+            command_id,
+            centre,
+            yaw,
+            width,
+            grasp_z,
+            destination,
+            target_occlusion,
+            status: GraspStatus::Timeout,
+            reason: OUTCOME_UNKNOWN.into(),
+            reward: 0.0,
+            moved_object: 0,
+            settled_ns: now_ns,
+        })
+    }
 }
+
+/// The reason of a grasp whose command was sent by a control process that stopped before the
+/// arm's answer came.
+pub const OUTCOME_UNKNOWN: &str = "outcome unknown: control stopped while the arm had the command";
 
 #[derive(Debug, thiserror::Error)]
 pub enum HistoryError {
@@ -113,6 +172,8 @@ pub struct HistoryLog {
     records: Vec<HistoryRecord>,
     /// A torn last line (a crash in the middle of a write) that was ignored on load.
     pub ignored_torn_tail: bool,
+    /// Sent commands without an outcome found on load, now recorded as [`OUTCOME_UNKNOWN`].
+    pub outcomes_unknown: usize,
 }
 
 impl HistoryLog {
@@ -167,12 +228,29 @@ impl HistoryLog {
             // Cut the torn tail so the next append starts on a fresh line.
             file.set_len(valid_len).map_err(io)?;
         }
-        Ok(HistoryLog {
+        let mut log = HistoryLog {
             path: path.to_path_buf(),
             file,
-            records,
+            records: Vec::new(),
             ignored_torn_tail,
-        })
+            outcomes_unknown: 0,
+        };
+        let now = jumble_types::time::monotonic_ns();
+        let unanswered: Vec<HistoryRecord> = records
+            .iter()
+            .filter(|sent| {
+                matches!(sent, HistoryRecord::Sent { command_id, .. }
+                    if !records.iter().any(|r| matches!(r,
+                        HistoryRecord::Grasp { command_id: c, .. } if c == command_id)))
+            })
+            .filter_map(|sent| sent.outcome_unknown(now))
+            .collect();
+        log.records = records;
+        for grasp in unanswered {
+            log.append(grasp)?;
+            log.outcomes_unknown += 1;
+        }
+        Ok(log)
     }
 
     /// Append and fsync one record; only then is it considered done.
@@ -197,11 +275,26 @@ impl HistoryLog {
         &self.records
     }
 
-    /// Was the action planned on `frame_id` already executed (or refused)?
+    /// Was the action planned on `frame_id` already executed, sent or refused?
     pub fn executed_frame(&self, frame_id: u64) -> bool {
+        self.records.iter().any(|r| {
+            matches!(r, HistoryRecord::Grasp { frame_id: f, .. }
+                | HistoryRecord::Sent { frame_id: f, .. } if *f == frame_id)
+        })
+    }
+
+    /// When the last recorded motion ended (monotonic ns; 0 without one): a restarted control
+    /// acts on no frame captured before it. A time after `now_ns` (a history from before a
+    /// reboot reset the clock) counts as now.
+    pub fn last_motion_end_ns(&self, now_ns: u64) -> u64 {
         self.records
             .iter()
-            .any(|r| matches!(r, HistoryRecord::Grasp { frame_id: f, .. } if *f == frame_id))
+            .filter_map(|r| match r {
+                HistoryRecord::Grasp { settled_ns, .. } => Some(*settled_ns),
+                _ => None,
+            })
+            .max()
+            .map_or(0, |t| t.min(now_ns))
     }
 
     pub fn episode_entries(&self, episode: u32) -> Vec<HistoryEntry> {
@@ -275,6 +368,73 @@ mod tests {
         assert_eq!(log.episode_entries(0).len(), 2);
         assert!(log.episode_ended(0));
         assert!(!log.episode_ended(1));
+    }
+
+    fn sent(frame_id: u64, episode: u32, step: u32) -> HistoryRecord {
+        let HistoryRecord::Grasp {
+            centre,
+            yaw,
+            width,
+            grasp_z,
+            destination,
+            target_occlusion,
+            ..
+        } = grasp(frame_id, episode, step)
+        else {
+            unreachable!("grasp() makes a grasp record")
+        };
+        HistoryRecord::Sent {
+            episode,
+            step,
+            frame_id,
+            command_id: frame_id,
+            centre,
+            yaw,
+            width,
+            grasp_z,
+            destination,
+            target_occlusion,
+        }
+    }
+
+    #[test]
+    fn a_sent_command_without_its_outcome_is_recorded_as_unknown_once_and_never_resent() {
+        let (_dir, path) = written_log([sent(10, 0, 0), grasp(10, 0, 0), sent(11, 0, 1)]);
+        let log = HistoryLog::open(&path).expect("reopen");
+        assert_eq!(log.outcomes_unknown, 1);
+        assert!(log.executed_frame(11), "a sent command is never sent again");
+        let entries = log.episode_entries(0);
+        assert_eq!(entries.len(), 2, "both grasps are in the history");
+        assert_eq!(entries[1].command_id, 11);
+        assert_eq!(entries[1].status, GraspStatus::Timeout as u8);
+        match log.records().last() {
+            Some(HistoryRecord::Grasp { reason, .. }) => assert_eq!(reason, OUTCOME_UNKNOWN),
+            other => panic!("expected the unknown outcome last, got {other:?}"),
+        }
+        drop(log);
+        // Recorded durably: the next start finds nothing to resolve.
+        let log = HistoryLog::open(&path).expect("reopen again");
+        assert_eq!(log.outcomes_unknown, 0);
+        assert_eq!(log.episode_entries(0).len(), 2);
+    }
+
+    #[test]
+    fn a_restart_waits_for_the_last_motion_but_not_for_a_clock_before_a_reboot() {
+        let mut late = grasp(10, 0, 0);
+        if let HistoryRecord::Grasp { settled_ns, .. } = &mut late {
+            *settled_ns = 5_000;
+        }
+        let (_dir, path) = written_log([grasp(9, 0, 0), late]);
+        let log = HistoryLog::open(&path).expect("reopen");
+        assert_eq!(log.last_motion_end_ns(10_000), 5_000);
+        assert_eq!(log.last_motion_end_ns(4_000), 4_000);
+        let (_dir, empty) = written_log([]);
+        assert_eq!(
+            HistoryLog::open(&empty)
+                .expect("open")
+                .last_motion_end_ns(9),
+            0
+        );
     }
 
     #[test]

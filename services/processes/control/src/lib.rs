@@ -23,6 +23,9 @@ use std::time::{Duration, Instant};
 pub struct ControlConfig {
     /// An action older than this (from publication to arrival) is not executed.
     pub action_max_age_ms: f64,
+    /// An action planned on a camera frame captured longer ago than this is not executed: the
+    /// world may have changed since (a stalled camera, a frame with a stale timestamp).
+    pub frame_max_age_ms: f64,
     /// How long to wait for the arm's answer; a timeout is an outcome, never a hang.
     pub arm_timeout_ms: f64,
     /// Moves per episode (the paper's table clearing: six).
@@ -37,6 +40,7 @@ impl Default for ControlConfig {
     fn default() -> Self {
         ControlConfig {
             action_max_age_ms: 5000.0,
+            frame_max_age_ms: 10_000.0,
             arm_timeout_ms: 10_000.0,
             max_moves: 6,
             opening_margin: 0.006,
@@ -74,6 +78,13 @@ pub fn command_for(
     let age_ms = now_ns.saturating_sub(action.published_ns) as f64 / 1e6;
     if age_ms > config.action_max_age_ms {
         return Err(Refusal::Stale("older than action_max_age_ms"));
+    }
+    // A capture time in the future (another clock) is as untrustworthy as an old one.
+    let frame_age_ms = now_ns.abs_diff(action.capture_ns) as f64 / 1e6;
+    if frame_age_ms > config.frame_max_age_ms {
+        return Err(Refusal::Stale(
+            "planned on a frame captured further from now than frame_max_age_ms",
+        ));
     }
     check_safe(action, &frame.workspace, config)?;
     let opening = (action.grasp.width + config.opening_margin).min(config.max_opening);
@@ -139,6 +150,14 @@ pub fn run(args: ControlArgs) -> anyhow::Result<()> {
     if log.ignored_torn_tail {
         tracing::warn!("history had a torn last line (crash during a write); it was dropped");
     }
+    if log.outcomes_unknown > 0 {
+        tracing::warn!(
+            commands = log.outcomes_unknown,
+            "the last control process stopped while the arm had a command; recorded as a \
+             timeout (outcome unknown), never sent again"
+        );
+    }
+    let last_motion_end_ns = log.last_motion_end_ns(monotonic_ns());
     tracing::info!(records = log.records().len(), "grasp history loaded");
 
     let mut process = Process::open(&d, "control")?;
@@ -159,7 +178,7 @@ pub fn run(args: ControlArgs) -> anyhow::Result<()> {
         config,
         newest: None,
         episode: None,
-        last_motion_end_ns: 0,
+        last_motion_end_ns,
     };
 
     while process.wait(&actions, Duration::from_millis(100)) {
@@ -275,6 +294,8 @@ impl Controller {
                 (None, why)
             }
             Ok(command) => {
+                // Written ahead: a control killed during the call finds it on its restart.
+                self.log.append(sent_record(action, ep, steps))?;
                 let sent = monotonic_ns();
                 let outcome = arm.call(&process.node, command)?;
                 self.last_motion_end_ns = motion_end(sent, outcome.as_ref(), monotonic_ns());
@@ -340,6 +361,23 @@ impl Controller {
             })?;
         }
         Ok(())
+    }
+}
+
+/// The write-ahead record of the command made of `action`.
+fn sent_record(action: &PlanAction, episode: u32, step: u32) -> HistoryRecord {
+    let g = &action.grasp;
+    HistoryRecord::Sent {
+        episode,
+        step,
+        frame_id: action.frame_id,
+        command_id: action.frame_id,
+        centre: g.centre,
+        yaw: g.yaw,
+        width: g.width,
+        grasp_z: g.grasp_z,
+        destination: Destination::from_code(action.destination).unwrap_or(Destination::Away),
+        target_occlusion: action.target_occlusion,
     }
 }
 
@@ -449,6 +487,30 @@ mod tests {
         let late = 2000 + (cfg.action_max_age_ms * 1e6) as u64 + 1;
         assert!(matches!(
             command_for(&action(5), Some(&frame(5)), 0, late, &cfg),
+            Err(Refusal::Stale(_))
+        ));
+    }
+
+    #[test]
+    fn an_action_on_a_frame_with_a_stale_or_future_timestamp_is_skipped() {
+        let cfg = ControlConfig::default();
+        let max_ns = (cfg.frame_max_age_ms * 1e6) as u64;
+        // Published just now, but on a frame captured longer ago than the limit.
+        let mut old = action(5);
+        old.capture_ns = 1000;
+        old.published_ns = 1000 + max_ns;
+        let now = 1000 + max_ns + 1;
+        assert!(matches!(
+            command_for(&old, Some(&frame(5)), 0, now, &cfg),
+            Err(Refusal::Stale(_))
+        ));
+        // At the limit it is still acted on.
+        assert!(command_for(&old, Some(&frame(5)), 0, now - 1, &cfg).is_ok());
+        // A capture time from the future is not believed either.
+        let mut future = action(5);
+        future.capture_ns = 3000 + max_ns + 1;
+        assert!(matches!(
+            command_for(&future, Some(&frame(5)), 0, 3000, &cfg),
             Err(Refusal::Stale(_))
         ));
     }
