@@ -703,6 +703,51 @@ fn a_deployment_killed_whole_starts_again_over_its_leftovers() {
     rig.finish(Some(arm));
 }
 
+/// Another user of the machine can open none of a running deployment's services: a control
+/// process started as `nobody` on a live deployment is refused at once, naming the owner, and
+/// the deployment goes on. (Switching users needs root, as CI runs; otherwise nothing to test.)
+#[test]
+fn another_user_cannot_join_a_running_deployment() {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("not root: cannot run a process as another user; skipped");
+        return;
+    }
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let mut rig = Rig::start(
+        tmp.path(),
+        "fu",
+        "arm_timeout_ms = 2000\naction_max_age_ms = 60000\nframe_max_age_ms = 60000",
+    );
+    let arm = FakeArm::start(&rig.deployment(), vec![Answer::Good]);
+    rig.replay(tmp.path(), 2);
+    rig.wait_grasps(1, Duration::from_secs(120));
+    // A directory the intruder may write (the test's own is closed to it).
+    let intruder_dir = std::env::temp_dir().join(format!("jumble-intruder-{}", std::process::id()));
+    std::fs::create_dir_all(&intruder_dir).expect("mkdir");
+    std::os::unix::fs::chown(&intruder_dir, Some(65534), Some(65534)).expect("chown");
+    let out = {
+        use std::os::unix::process::CommandExt;
+        jumble()
+            .args(["control", "--deployment", &rig.deployment(), "--run-dir"])
+            .arg(&intruder_dir)
+            .uid(65534)
+            .gid(65534)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .output()
+            .expect("run the intruder")
+    };
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success(),
+        "another user joined the deployment: {stderr}"
+    );
+    assert!(stderr.contains("belongs to uid 0"), "{stderr}");
+    rig.wait_grasps(2, Duration::from_secs(120));
+    rig.finish(Some(arm));
+}
+
 /// `kill -9` of one randomly chosen service at a random moment of a `jumble run`, over 20 seeded
 /// runs: each run completes its episodes, the killed service was restarted, no grasp is in the
 /// history twice, and the launcher leaves no shared memory.

@@ -9,6 +9,7 @@
 //!
 //! The wire types themselves are `jumble-types` (built here with its `zero-copy` feature).
 
+pub mod access;
 pub mod harness;
 pub mod open;
 pub mod stats;

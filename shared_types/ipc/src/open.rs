@@ -25,6 +25,7 @@ use jumble_types::services::{self, Deployment};
 use std::borrow::Cow;
 use std::fmt::Debug;
 use std::marker::PhantomData;
+use std::path::Path;
 use std::time::Duration;
 
 /// The iceoryx2 service variant used everywhere (inter-process, shared memory).
@@ -55,12 +56,18 @@ impl<T, E: Debug> IpcContext<T> for Result<T, E> {
 }
 
 /// The iceoryx2 configuration of a deployment: its own file prefix, so deployments (and tests)
-/// never share shared-memory segments.
+/// never share shared-memory segments, and the running user's own root for iceoryx2's records
+/// ([`crate::access`]).
 pub fn config(deployment: &Deployment) -> Result<iceoryx2::config::Config, IpcError> {
     let mut config = iceoryx2::config::Config::default();
     let prefix = deployment.iceoryx_prefix();
     config.global.prefix =
         iceoryx2::prelude::FileName::new(prefix.as_bytes()).ctx(|| format!("prefix {prefix:?}"))?;
+    let root = crate::access::root_dir();
+    let root = root.to_string_lossy();
+    config.global.set_root_path(
+        &iceoryx2::prelude::Path::new(root.as_bytes()).ctx(|| format!("root {root:?}"))?,
+    );
     Ok(config)
 }
 
@@ -87,15 +94,21 @@ fn create_node(
     process: &str,
     signals: SignalHandlingMode,
 ) -> Result<Node<Ipc>, IpcError> {
+    crate::access::prepare_root()?;
+    // Before the node: another user's segments are refused with their owner named.
+    crate::access::secure_segments(deployment)?;
     let config = config(deployment)?;
     let name = NodeName::new(&format!("{}-{process}", deployment.name))
         .ctx(|| format!("node name for {process}"))?;
-    NodeBuilder::new()
+    let node = NodeBuilder::new()
         .name(&name)
         .config(&config)
         .signal_handling_mode(signals)
         .create::<Ipc>()
-        .ctx(|| format!("create node {process}"))
+        .ctx(|| format!("create node {process}"))?;
+    // After it: its management segment, created open to all, is closed.
+    crate::access::secure_segments(deployment)?;
+    Ok(node)
 }
 
 fn service_name(deployment: &Deployment, name: &str) -> Result<ServiceName, IpcError> {
@@ -431,13 +444,14 @@ pub fn wait(node: &Node<Ipc>, listener: &Listener<Ipc>, timeout: Duration) -> bo
     node.wait(Duration::ZERO).is_ok()
 }
 
-/// Remove the files a deployment's processes left in `/dev/shm` and `/tmp/iceoryx2` (every
+/// Remove the files a deployment's processes left in `/dev/shm` and the iceoryx2 root (every
 /// name with its prefix) once none of them runs any more; how many were removed. iceoryx2 keeps
 /// a management segment per prefix after the last node is gone.
 pub fn remove_leftover_files(d: &Deployment) -> usize {
     let prefix = d.iceoryx_prefix();
     let mut removed = 0;
-    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+    let root = crate::access::root_dir();
+    for dir in [Path::new(crate::access::SHM_DIR), root.as_path()] {
         let Ok(rd) = std::fs::read_dir(dir) else {
             continue;
         };
