@@ -2,7 +2,7 @@
 //! from wherever the points live (a shared-memory sample, a file, the simulator's buffer).
 
 use crate::error::WireError;
-use crate::geometry::{Aabb, PointXYZRGB, Pose};
+use crate::geometry::{Aabb, Intrinsics, PointXYZRGB, Pose};
 use crate::messages::CameraHeader;
 
 /// An organized cloud (row-major, `width * height` points in the camera frame, NaN for no
@@ -13,6 +13,9 @@ pub struct CameraFrame<'a> {
     pub points: &'a [PointXYZRGB],
     pub width: usize,
     pub height: usize,
+    /// The camera's pinhole model: perception scales its pixel-valued parameters by the focal
+    /// length.
+    pub intrinsics: Intrinsics,
     pub world_from_camera: Pose,
     pub workspace: Aabb,
     pub table_z: f32,
@@ -30,6 +33,7 @@ impl<'a> CameraFrame<'a> {
             points,
             width: header.width as usize,
             height: header.height as usize,
+            intrinsics: header.intrinsics,
             world_from_camera: header.world_from_camera,
             workspace: header.workspace,
             table_z: header.table_z,

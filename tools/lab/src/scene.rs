@@ -168,6 +168,41 @@ mod tests {
         assert!(same as f64 > 0.99 * out.patch_of_pixel.len() as f64);
     }
 
+    /// The same scenes seen by a camera of twice the resolution (and focal length) segment
+    /// alike: the pixel-valued parameters scale with the focal length, so the patch count, the
+    /// purity and the pair model's view barely change, where unscaled they gave about twice the
+    /// patches (and 256-patch truncation at 1280 x 1024).
+    #[test]
+    fn twice_the_resolution_segments_the_same_scenes_alike() {
+        let double = {
+            let mut sim = SimConfig::default();
+            let c = &mut sim.camera;
+            c.width *= 2;
+            c.height *= 2;
+            let k = &mut c.intrinsics;
+            (k.fx, k.fy) = (2.0 * k.fx, 2.0 * k.fy);
+            (k.cx, k.cy) = (2.0 * k.cx + 0.5, 2.0 * k.cy + 0.5);
+            sim
+        };
+        let mut p = Perception::with_defaults().expect("shipped model");
+        let (mut patches, mut purity) = ([0usize; 2], [0f64; 2]);
+        for (k, sim) in [SimConfig::default(), double].iter().enumerate() {
+            let scenes = Scenes::new(sim, 4_000_100).expect("embedded catalogue");
+            for seed in 4_000_100..4_000_104 {
+                let f = scenes.render(Task::Clearing, seed).expect("scene");
+                let out = p.process(&scenes.view(&f, false)).expect("valid frame");
+                assert_eq!(out.dropped_patches, 0);
+                patches[k] += out.patches.len();
+                let major = patch_majorities(&out, &f.labels);
+                let pure: f64 = major.iter().map(|&(_, m, t)| m as f64 / t as f64).sum();
+                purity[k] += pure / major.len() as f64 / 4.0;
+            }
+        }
+        let ratio = patches[1] as f64 / patches[0] as f64;
+        assert!((0.8..=1.25).contains(&ratio), "patches {patches:?}");
+        assert!(purity[1] > 0.99 && purity[0] > 0.99, "purity {purity:?}");
+    }
+
     /// The household catalogue makes piles the way the bricks do: both tasks' scenes settle
     /// inside the workspace, the search scene holds multi-part objects, and the camera sees
     /// most of the objects.

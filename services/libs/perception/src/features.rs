@@ -95,7 +95,9 @@ pub fn pair_features(g: &PatchGraph, a: usize, b: usize, out: &mut [f32]) {
     out[7] = chroma_distance;
     out[8] = (ia / ib).ln().abs();
     out[9] = (small / large).ln();
-    out[10] = small.ln();
+    // Pixel counts at the reference focal length (see `GraphInput::pixel_scale`).
+    let s = g.pixel_scale;
+    out[10] = (small / (s * s)).ln();
     out[11] = dot(pa.normal, pb.normal);
     out[12] = 100.0 * coplanarity;
     out[13] = 100.0 * dist;
@@ -119,7 +121,7 @@ pub fn pair_features(g: &PatchGraph, a: usize, b: usize, out: &mut [f32]) {
     match g.adjacency_of(a, b) {
         Some(e) => {
             let m = e.pairs.max(1) as f32;
-            out[3] = (1.0 + e.pairs as f32).ln();
+            out[3] = (1.0 + e.pairs as f32 / s).ln();
             out[4] = e.pairs as f32 / small.sqrt();
             out[18] = 100.0 * e.mean_step().abs();
             out[19] = 100.0 * e.step_std();

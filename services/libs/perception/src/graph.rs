@@ -175,6 +175,8 @@ pub struct PatchGraph {
     pub dropped_connections: usize,
     /// Flags per pair, upper triangle row-major.
     pub flags: Vec<u8>,
+    /// [`GraphInput::pixel_scale`] of the frame the graph was built from.
+    pub pixel_scale: f32,
     adj_index: Vec<u32>,
     border_flags: Vec<u8>,
     sums: Vec<[f64; 10]>,
@@ -212,6 +214,10 @@ pub struct GraphInput<'a> {
     pub patch_of_pixel: &'a [u16],
     /// Patches in the map (ids 0..n).
     pub n: usize,
+    /// The frame's focal length over the config's reference one: pixel counts of the features
+    /// are normalised by it (lengths) or its square (areas), so that the pair model sees the
+    /// same numbers at any resolution.
+    pub pixel_scale: f32,
 }
 
 const BORDER: u8 = 1;
@@ -220,6 +226,7 @@ const OCCLUDED: u8 = 2;
 /// Build the patch graph of one segmented frame into `g`.
 pub fn build(input: &GraphInput, g: &mut PatchGraph) {
     g.reset(input.n);
+    g.pixel_scale = input.pixel_scale;
     let Some(roi) = input.pre.roi else { return };
     if input.n == 0 {
         return;

@@ -59,6 +59,9 @@ pub(crate) fn prefault<T: Clone>(v: &mut Vec<T>, n: usize, fill: T) {
     }
 }
 
+/// Largest normal window half size and gap bridged (pixels), after scaling to a frame.
+const MAX_WINDOW_RADIUS: u32 = 16;
+
 /// Tuning of the per-frame pipeline. Every field has a default; unknown fields are rejected.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -82,7 +85,11 @@ pub struct PerceptionConfig {
     /// allowance of this many pixel footprints.
     pub depth_step_abs: f32,
     pub depth_step_pixels: f32,
-    /// Focal length used to turn depth into a pixel footprint (pixels).
+    /// The focal length (pixels) the pixel-valued fields are given for. A frame of focal length
+    /// f applies them scaled by s = f / focal_px ([`PerceptionConfig::at_focal_length`]): the
+    /// normal window, gaps, thin widths and occluding border counts as lengths (times s),
+    /// `min_patch_pixels` as an area (times s squared), and the depth step's pixel footprint is
+    /// z / f. So one config segments a scene alike at any resolution of the same field of view.
     pub focal_px: f32,
     /// Region seeds are taken from pixels with curvature below this first.
     pub seed_curvature: f32,
@@ -201,7 +208,7 @@ impl PerceptionConfig {
                 reason: "must be in [0, 1]",
             });
         }
-        if self.normal_radius == 0 || self.normal_radius > 16 {
+        if self.normal_radius == 0 || self.normal_radius > MAX_WINDOW_RADIUS {
             return Err(PerceptionError::Config {
                 field: "normal_radius",
                 reason: "must be in 1..=16 pixels",
@@ -219,13 +226,33 @@ impl PerceptionConfig {
                 reason: "must be in [0, 64] pixels (0: off)",
             });
         }
-        if self.gap_pixels > 16 {
+        if self.gap_pixels > MAX_WINDOW_RADIUS {
             return Err(PerceptionError::Config {
                 field: "gap_pixels",
                 reason: "must be <= 16",
             });
         }
         Ok(())
+    }
+
+    /// This config as it applies to a frame of focal length `fx` (pixels): the pixel-valued
+    /// fields scaled by `fx / focal_px` (see [`PerceptionConfig::focal_px`]), and `focal_px`
+    /// set to `fx`. At `focal_px` itself it is the config unchanged.
+    pub fn at_focal_length(&self, fx: f32) -> PerceptionConfig {
+        let s = fx / self.focal_px;
+        if !s.is_finite() || s <= 0.0 || (s - 1.0).abs() < 1e-6 {
+            return self.clone();
+        }
+        let length = |v: u32| (v as f32 * s).round() as u32;
+        PerceptionConfig {
+            focal_px: fx,
+            normal_radius: length(self.normal_radius).clamp(1, MAX_WINDOW_RADIUS),
+            min_patch_pixels: ((self.min_patch_pixels as f32 * s * s).round() as u32).max(1),
+            thin_patch_width: self.thin_patch_width * s,
+            gap_pixels: length(self.gap_pixels).min(MAX_WINDOW_RADIUS),
+            min_occluding_pixels: length(self.min_occluding_pixels).max(1),
+            ..self.clone()
+        }
     }
 
     /// Largest depth difference (m) between neighbouring pixels on one surface at depth `z`.
@@ -250,6 +277,8 @@ pub enum PerceptionError {
         expected: usize,
         got: usize,
     },
+    #[error("the camera's focal length fx = {0} is not a positive number of pixels")]
+    Intrinsics(f32),
     #[error("world_from_camera is not a finite rigid transform")]
     Pose,
     #[error("workspace is not a finite box with min < max")]
@@ -420,7 +449,8 @@ impl Perception {
     ) -> Result<(), PerceptionError> {
         check_frame(frame)?;
         let start = Instant::now();
-        let cfg = &self.config;
+        let frame_config = self.config.at_focal_length(frame.intrinsics.fx);
+        let cfg = &frame_config;
 
         preprocess::preprocess(cfg, frame, &mut self.pre);
         let t_pre = Instant::now();
@@ -445,6 +475,7 @@ impl Perception {
             ns: &self.normals,
             patch_of_pixel: &out.patch_of_pixel,
             n: seg.n_patches,
+            pixel_scale: frame.intrinsics.fx / self.config.focal_px,
         };
         graph::build(&input, &mut self.graph);
         let t_graph = Instant::now();
@@ -513,6 +544,10 @@ fn check_frame(frame: &CameraFrame<'_>) -> Result<(), PerceptionError> {
     }
     if !frame.world_from_camera.is_rigid(1e-3) {
         return Err(PerceptionError::Pose);
+    }
+    let fx = frame.intrinsics.fx;
+    if !(fx.is_finite() && fx > 0.0) {
+        return Err(PerceptionError::Intrinsics(fx));
     }
     if !frame.workspace.is_valid() {
         return Err(PerceptionError::Workspace);
@@ -621,6 +656,7 @@ mod tests {
             points,
             width: W,
             height: H,
+            intrinsics: jumble_types::Intrinsics::KINECT_V1,
             world_from_camera: down_pose(),
             workspace: workspace(),
             table_z,
@@ -872,6 +908,53 @@ mod tests {
             })
             .expect("empty frame");
         assert!(out.patches.is_empty());
+    }
+
+    #[test]
+    fn pixel_valued_fields_scale_with_the_focal_length_and_nothing_else_does() {
+        let cfg = PerceptionConfig {
+            thin_patch_width: 6.0,
+            ..PerceptionConfig::default()
+        };
+        assert_eq!(cfg.at_focal_length(cfg.focal_px), cfg);
+        let double = cfg.at_focal_length(2.0 * cfg.focal_px);
+        assert_eq!(double.normal_radius, 2 * cfg.normal_radius);
+        assert_eq!(double.min_patch_pixels, 4 * cfg.min_patch_pixels);
+        assert_eq!(double.thin_patch_width, 2.0 * cfg.thin_patch_width);
+        assert_eq!(double.gap_pixels, 2 * cfg.gap_pixels);
+        assert_eq!(double.min_occluding_pixels, 2 * cfg.min_occluding_pixels);
+        // The depth step at a depth is the same slope: the footprint halves with the pixels.
+        let z = 0.5;
+        let slope_allowance = |c: &PerceptionConfig| c.depth_step_limit(z) - c.depth_step_abs;
+        assert!((slope_allowance(&double) - slope_allowance(&cfg) / 2.0).abs() < 1e-7);
+        let metric = PerceptionConfig {
+            normal_radius: cfg.normal_radius,
+            min_patch_pixels: cfg.min_patch_pixels,
+            thin_patch_width: cfg.thin_patch_width,
+            gap_pixels: cfg.gap_pixels,
+            min_occluding_pixels: cfg.min_occluding_pixels,
+            focal_px: cfg.focal_px,
+            ..double.clone()
+        };
+        assert_eq!(metric, cfg, "only the pixel-valued fields change");
+        // A far wider lens never asks for more than the window the pipeline allows.
+        let huge = cfg.at_focal_length(20.0 * cfg.focal_px);
+        assert_eq!(huge.normal_radius, MAX_WINDOW_RADIUS);
+        assert_eq!(huge.gap_pixels, MAX_WINDOW_RADIUS);
+        // A focal length that is not a positive number is refused on the frame.
+        let mut p = Perception::with_defaults().expect("shipped model");
+        let pts = vec![PointXYZRGB::INVALID; W * H];
+        let frame = CameraFrame {
+            intrinsics: jumble_types::Intrinsics {
+                fx: f32::NAN,
+                ..jumble_types::Intrinsics::KINECT_V1
+            },
+            ..view(&pts, 0.0)
+        };
+        assert!(matches!(
+            p.process(&frame),
+            Err(PerceptionError::Intrinsics(_))
+        ));
     }
 
     #[test]

@@ -312,6 +312,7 @@ mod tests {
             points: &pts,
             width: w,
             height: h,
+            intrinsics: jumble_types::Intrinsics::KINECT_V1,
             world_from_camera: Pose::IDENTITY,
             workspace: ws,
             table_z: -10.0,

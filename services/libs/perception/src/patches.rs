@@ -6,7 +6,8 @@
 
 pub use crate::NO_PATCH;
 use jumble_types::belief::{
-    EdgeRecord, MAX_PATCHES, OccluderRecord, PATCH_OCCLUDERS, PatchPoint, PatchRecord,
+    EdgeRecord, MAX_BELIEF_POINTS, MAX_PATCHES, OccluderRecord, PATCH_OCCLUDERS, PatchPoint,
+    PatchRecord,
 };
 use jumble_types::{CameraFrame, PointXYZRGB};
 
@@ -19,6 +20,9 @@ pub struct PatchSet {
     pub edges: Vec<EdgeRecord>,
     /// Patches dropped because the frame had more than [`MAX_PATCHES`] (the smallest go first).
     pub dropped: usize,
+    /// Points left out to fit [`MAX_BELIEF_POINTS`]: every patch keeps every k-th of its points
+    /// (its statistics are of all of them), so a frame of more pixels degrades evenly.
+    pub thinned_points: usize,
 }
 
 /// Depth step (m) above which a neighbouring pixel counts as occluding the patch border.
@@ -51,11 +55,39 @@ pub fn build_patches(frame: &CameraFrame, patch_of_pixel: &[u16], min_points: us
             record
         })
         .collect();
-    PatchSet {
+    let mut set = PatchSet {
         patches,
         points,
         edges: borders.edges,
         dropped: map.dropped,
+        thinned_points: 0,
+    };
+    set.thin_to(MAX_BELIEF_POINTS);
+    set
+}
+
+impl PatchSet {
+    /// Keep every k-th point of each patch, k the smallest stride that brings the points to at
+    /// most `max` (each patch keeps at least its first point).
+    fn thin_to(&mut self, max: usize) {
+        let total = self.points.len();
+        // Each patch rounds its share up by at most one point.
+        let room = max.saturating_sub(self.patches.len());
+        if total <= max || room == 0 {
+            return;
+        }
+        let stride = total.div_ceil(room);
+        let mut kept = Vec::with_capacity(max);
+        for record in &mut self.patches {
+            let start = record.point_start as usize;
+            let end = start + record.point_count as usize;
+            let first = kept.len();
+            kept.extend(self.points[start..end].iter().step_by(stride).copied());
+            record.point_start = first as u32;
+            record.point_count = (kept.len() - first) as u32;
+        }
+        self.thinned_points = total - kept.len();
+        self.points = kept;
     }
 }
 
@@ -302,6 +334,7 @@ mod tests {
             points,
             width,
             height: points.len().checked_div(width).unwrap_or(0),
+            intrinsics: jumble_types::Intrinsics::KINECT_V1,
             world_from_camera: Pose::IDENTITY,
             workspace: Aabb::new([-10.0; 3], [10.0; 3]),
             table_z: 0.0,
@@ -378,5 +411,37 @@ mod tests {
         assert!(set.patches.len() <= 2);
         let set = build_patches(&frame(&pts, 0), &ids, 1);
         assert!(set.edges.is_empty());
+    }
+
+    #[test]
+    fn points_beyond_the_cap_are_thinned_evenly_and_the_statistics_kept() {
+        let (pts, ids) = scene();
+        let mut set = build_patches(&frame(&pts, 6), &ids, 1);
+        let before = set.patches.clone();
+        set.thin_to(24);
+        assert_eq!(set.thinned_points, 0, "within the cap nothing changes");
+        for max in [5, 7, 10, 23] {
+            let mut thin = set.clone();
+            thin.thin_to(max);
+            assert!(
+                thin.points.len() <= max,
+                "{} points for a cap of {max}",
+                thin.points.len()
+            );
+            assert_eq!(thin.thinned_points, 24 - thin.points.len());
+            let mut next = 0;
+            for (p, full) in thin.patches.iter().zip(&before) {
+                assert_eq!(p.point_start as usize, next, "patches stay contiguous");
+                assert!(p.point_count >= 1 && p.point_count <= full.point_count);
+                next += p.point_count as usize;
+                // Each patch keeps its own points, and its statistics of all of them.
+                let own = &set.points[full.point_start as usize..][..full.point_count as usize];
+                let kept = &thin.points[p.point_start as usize..][..p.point_count as usize];
+                assert!(kept.iter().all(|k| own.contains(k)));
+                assert_eq!(p.centroid, full.centroid);
+                assert_eq!(p.border_total, full.border_total);
+            }
+            assert_eq!(next, thin.points.len());
+        }
     }
 }

@@ -297,6 +297,7 @@ mod tests {
             points,
             width,
             height,
+            intrinsics: jumble_types::Intrinsics::KINECT_V1,
             world_from_camera,
             workspace,
             table_z,

@@ -101,6 +101,7 @@ impl Frame {
             points: &self.points,
             width: self.width as usize,
             height: self.height as usize,
+            intrinsics: self.intrinsics,
             world_from_camera: self.world_from_camera,
             workspace,
             table_z,

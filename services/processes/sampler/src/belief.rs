@@ -278,6 +278,7 @@ mod tests {
             points: &[],
             width: 0,
             height: 0,
+            intrinsics: jumble_types::Intrinsics::KINECT_V1,
             world_from_camera: Pose::IDENTITY,
             workspace: Aabb::new([-0.2, -0.2, 0.0], [0.2, 0.2, 0.2]),
             table_z: 0.0,
@@ -334,6 +335,7 @@ mod tests {
             points,
             edges: vec![EdgeRecord { a: 0, b: 1 }, EdgeRecord { a: 1, b: 2 }],
             dropped: 0,
+            thinned_points: 0,
         }
     }
 

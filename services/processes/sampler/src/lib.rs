@@ -323,6 +323,7 @@ fn oracle_belief(
     };
     let t = std::time::Instant::now();
     let set = build_patches(work.frame, &patch_map, config.min_patch_points);
+    warn_thinned(&set);
     stats.record(frame_id, "patches", t, 0.0);
     let n = set.patches.len();
     let elapsed_ms = work.budget.elapsed_ms();
@@ -416,6 +417,7 @@ pub fn learned_belief_of(
         );
     }
     let mut set = build_patches(frame, &out.patch_of_pixel, 1);
+    warn_thinned(&set);
     if set.patches.len() != out.n_patches() {
         return Err(format!(
             "patch renumbering mismatch: {} patches, the oversegmentation has {}",
@@ -462,6 +464,19 @@ pub fn learned_belief_of(
 }
 
 /// P(same object) of patches `i` and `j` in a packed pair array.
+/// A frame of more pixels than the belief message holds points keeps every k-th point of
+/// each patch: said once per frame.
+fn warn_thinned(set: &PatchSet) {
+    if set.thinned_points > 0 {
+        tracing::warn!(
+            left_out = set.thinned_points,
+            kept = set.points.len(),
+            "frame has more patch points than the belief message holds; each patch keeps every \
+             k-th of its points"
+        );
+    }
+}
+
 pub fn pair(pairs: &[f32], n: usize, i: usize, j: usize) -> f32 {
     pairs[pair_index(n, i, j)]
 }
