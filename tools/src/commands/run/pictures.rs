@@ -80,21 +80,44 @@ pub struct Recent {
 const RECENT: usize = 4;
 
 fn push<T>(q: &mut VecDeque<T>, v: T) {
-    if q.len() == RECENT {
-        q.pop_front();
+    push_keeping(q, v, |_| false);
+}
+
+/// Push `v`, making room by dropping the oldest entry that is not `pinned` (the oldest of all
+/// when every one is).
+fn push_keeping<T>(q: &mut VecDeque<T>, v: T, pinned: impl Fn(&T) -> bool) {
+    if q.len() >= RECENT {
+        let k = q.iter().position(|x| !pinned(x)).unwrap_or(0);
+        q.remove(k);
     }
     q.push_back(v);
 }
 
+/// Whether the planner acted on `frame_id`. A frame or belief it acted on stays until newer
+/// actions push it out: a step whose grasp takes long (an arm that times out) sees the sensor
+/// republish more frames than are kept, and its picture must still find the frame it was
+/// planned on.
+fn acted_on(actions: &VecDeque<PlanAction>, frame_id: u64) -> bool {
+    actions.iter().any(|a| a.frame_id == frame_id)
+}
+
 impl Recent {
     pub fn frame(&mut self, header: CameraHeader, points: &[PointXYZRGB]) {
-        push(&mut self.frames, (header, points.to_vec()));
+        let actions = &self.actions;
+        push_keeping(&mut self.frames, (header, points.to_vec()), |(h, _)| {
+            acted_on(actions, h.frame_id)
+        });
     }
 
     pub fn belief(&mut self, header: BeliefHeader, bytes: &[u8]) {
         let mut buf = vec![0u128; bytes.len().div_ceil(16)];
         bytemuck::cast_slice_mut::<u128, u8>(&mut buf)[..bytes.len()].copy_from_slice(bytes);
-        push(&mut self.beliefs, (header, buf, bytes.len()));
+        let actions = &self.actions;
+        push_keeping(
+            &mut self.beliefs,
+            (header, buf, bytes.len()),
+            |(h, _, _)| acted_on(actions, h.frame_id),
+        );
     }
 
     pub fn action(&mut self, action: PlanAction) {
@@ -275,4 +298,28 @@ fn belief_caption(view: &BeliefView) -> String {
             .get(view.header.best_particle as usize)
             .map_or(0, |p| p.n_hypotheses)
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use jumble_types::fixtures::{camera_header, plan_action};
+
+    #[test]
+    fn the_frame_acted_on_outlives_the_frames_republished_while_its_grasp_runs() {
+        let mut recent = Recent::default();
+        let points = [PointXYZRGB::INVALID; 4];
+        recent.frame(camera_header(1), &points);
+        recent.action(plan_action(1));
+        for id in 2..20 {
+            recent.frame(camera_header(id), &points);
+        }
+        let step = recent.of_frame(1);
+        assert_eq!(step.frames.len(), 1, "the acted-on frame was evicted");
+        assert_eq!(step.actions.len(), 1);
+        assert_eq!(recent.frames.len(), RECENT);
+        assert_eq!(recent.frames.back().map(|(h, _)| h.frame_id), Some(19));
+        // Frames no action names go oldest first.
+        assert!(recent.of_frame(2).frames.is_empty());
+    }
 }
