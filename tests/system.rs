@@ -114,6 +114,15 @@ fn check_run_dir(dir: &Path, episodes: usize) -> Value {
         assert!(s["p99"].as_f64() >= s["p50"].as_f64() && s["max"].as_f64() >= s["p99"].as_f64());
     }
     assert!(summary["deadline_misses"].is_object());
+    // The launcher sampled what the processes hold at least once (at the start).
+    let resources = &summary["resources"];
+    assert!(resources["samples"].as_u64() >= Some(1), "{summary}");
+    for p in ["sensor", "sampler", "planner", "control", "hardware", "launcher"] {
+        assert!(
+            resources[format!("{p}.rss_kb")]["max"].as_u64() > Some(0),
+            "no memory sample of {p}: {resources}"
+        );
+    }
     let steps = steps(dir);
     let n_steps: u64 = eps.iter().map(|e| e["steps"].as_u64().unwrap_or(0)).sum();
     assert_eq!(steps.len() as u64, n_steps);

@@ -72,6 +72,10 @@ pub struct SupervisorConfig {
     /// run stops with a message naming it and the last error in its log.
     pub max_restarts: u32,
     pub restart_window_s: f64,
+    /// Every this many seconds the launcher samples each process's resident memory and open
+    /// file descriptors, and the deployment's shared-memory files, into `resources.jsonl`
+    /// (0: off).
+    pub resource_sample_s: f64,
 }
 
 impl Default for SupervisorConfig {
@@ -81,6 +85,7 @@ impl Default for SupervisorConfig {
             max_restart_delay_ms: 8_000,
             max_restarts: 5,
             restart_window_s: 60.0,
+            resource_sample_s: 10.0,
         }
     }
 }
@@ -104,6 +109,11 @@ impl SupervisorConfig {
                 && self.restart_window_s <= 86_400.0,
             "[supervisor] restart_window_s must be a number of seconds in (0, 86400], got {}",
             self.restart_window_s
+        );
+        anyhow::ensure!(
+            self.resource_sample_s.is_finite() && self.resource_sample_s >= 0.0,
+            "[supervisor] resource_sample_s must be a number of seconds, 0 for off, got {}",
+            self.resource_sample_s
         );
         Ok(())
     }

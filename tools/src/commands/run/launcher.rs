@@ -4,6 +4,7 @@
 //! error in its log), shuts them all down cleanly (SIGTERM, then SIGKILL after a grace
 //! period), and removes what they left in shared memory.
 
+use super::resources::ResourceLog;
 use super::rundir::RunDir;
 use crate::config::SupervisorConfig;
 use anyhow::Context;
@@ -107,6 +108,7 @@ pub struct Supervisor {
     exe: PathBuf,
     logs: PathBuf,
     procs: Vec<Managed>,
+    resources: ResourceLog,
 }
 
 impl Supervisor {
@@ -150,12 +152,18 @@ impl Supervisor {
                 restart_at: None,
             });
         }
+        let resources = ResourceLog::create(
+            run_dir,
+            d.iceoryx_prefix(),
+            Duration::from_secs_f64(policy.resource_sample_s),
+        )?;
         let mut sup = Supervisor {
             stop,
             policy,
             exe,
             logs: run_dir.join("logs"),
             procs,
+            resources,
         };
         for k in 0..sup.procs.len() {
             sup.spawn(k)?;
@@ -206,6 +214,11 @@ impl Supervisor {
         if self.stop.load(Ordering::SeqCst) {
             return Ok(());
         }
+        let pids = self
+            .procs
+            .iter()
+            .filter_map(|p| Some((p.name, p.child.as_ref()?.id())));
+        self.resources.poll(pids);
         let now = Instant::now();
         for k in 0..self.procs.len() {
             if let Some(at) = self.procs[k].restart_at {

@@ -9,6 +9,7 @@
 pub(crate) mod episode;
 pub(crate) mod launcher;
 pub(crate) mod pictures;
+pub(crate) mod resources;
 pub(crate) mod rundir;
 
 use crate::config::{JumbleConfig, TaskArg};

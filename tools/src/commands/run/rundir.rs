@@ -89,6 +89,9 @@ impl RunDir {
             );
             map.insert("mean_reward".into(), json!(mean_reward(episodes)));
             map.insert("restarts".into(), json!(restarts));
+            if let Some(resources) = super::resources::summarize(&self.path) {
+                map.insert("resources".into(), resources);
+            }
         }
         let path = self.path.join("summary.json");
         std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
