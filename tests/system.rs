@@ -117,7 +117,9 @@ fn check_run_dir(dir: &Path, episodes: usize) -> Value {
     // The launcher sampled what the processes hold at least once (at the start).
     let resources = &summary["resources"];
     assert!(resources["samples"].as_u64() >= Some(1), "{summary}");
-    for p in ["sensor", "sampler", "planner", "control", "hardware", "launcher"] {
+    for p in [
+        "sensor", "sampler", "planner", "control", "hardware", "launcher",
+    ] {
         assert!(
             resources[format!("{p}.rss_kb")]["max"].as_u64() > Some(0),
             "no memory sample of {p}: {resources}"

@@ -10,7 +10,7 @@ use jumble_composition::{
 };
 use jumble_grasp::{GraspModel, GraspModelConfig, HistoryLikelihood, PatchCloud};
 use jumble_types::CameraFrame;
-use jumble_types::belief::{HiddenRecord, PatchRecord, pair_index};
+use jumble_types::belief::{HiddenRecord, MAX_HIDDEN, MAX_PARTICLES, PatchRecord, pair_index};
 use jumble_types::messages::HistoryEntry;
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
@@ -114,7 +114,7 @@ pub fn sample_belief(
     };
     timings.hallucinate_ms = t.elapsed().as_secs_f64() * 1e3;
 
-    let particles = compositions
+    let mut particles: Vec<Particle> = compositions
         .iter()
         .zip(hidden)
         .map(|(c, hidden)| Particle {
@@ -127,6 +127,14 @@ pub fn sample_belief(
             hidden,
         })
         .collect();
+    let left_out = clamp_hidden(&mut particles, MAX_HIDDEN);
+    if left_out > 0 {
+        tracing::warn!(
+            left_out,
+            "more hidden objects than the belief message holds; each particle keeps its most \
+             likely"
+        );
+    }
     let s = &result.stats;
     let report = SamplerReport {
         samples_drawn: s.samples_drawn as u64,
@@ -136,6 +144,28 @@ pub fn sample_belief(
         elapsed_ms: (started.elapsed().as_secs_f64() * 1e3) as f32,
     };
     Ok((particles, report, timings))
+}
+
+/// Keep at most `max` hidden objects over the particles a belief message carries (the first
+/// [`MAX_PARTICLES`]): each keeps its most likely, an equal share. Returns how many were left
+/// out.
+fn clamp_hidden(particles: &mut [Particle], max: usize) -> usize {
+    let n = particles.len().min(MAX_PARTICLES);
+    let sent = &mut particles[..n];
+    let total: usize = sent.iter().map(|p| p.hidden.len()).sum();
+    if total <= max || sent.is_empty() {
+        return 0;
+    }
+    let share = max / sent.len();
+    let mut left_out = 0;
+    for p in sent {
+        if p.hidden.len() > share {
+            p.hidden.sort_by(|a, b| b.p_exists.total_cmp(&a.p_exists));
+            left_out += p.hidden.len() - share;
+            p.hidden.truncate(share);
+        }
+    }
+    left_out
 }
 
 /// The MCMC's problem: every pair's probability clamped into [eps, 1 - eps] (the chain must
@@ -368,5 +398,32 @@ mod tests {
         let set = PatchSet::default();
         let (particles, _) = sample(&set, &[], Instant::now());
         assert!(particles.is_empty());
+    }
+
+    #[test]
+    fn hidden_objects_beyond_the_message_cap_keep_each_particles_most_likely() {
+        let hidden = |k: usize| HiddenRecord {
+            behind_hypothesis: k as u16,
+            _pad: 0,
+            p_attribute: 0.5,
+            hidden_volume: 1e-4,
+            p_exists: k as f32 / 10.0,
+        };
+        let particle = |n: usize| Particle {
+            weight: 1.0,
+            labels: vec![0; 3],
+            hidden: (0..n).map(hidden).collect(),
+        };
+        let mut within = vec![particle(4), particle(4)];
+        assert_eq!(clamp_hidden(&mut within, 8), 0);
+        assert_eq!(within[0].hidden.len(), 4);
+        let mut over = vec![particle(10), particle(2), particle(6)];
+        assert_eq!(clamp_hidden(&mut over, 9), 10);
+        let kept: Vec<Vec<u16>> = over
+            .iter()
+            .map(|p| p.hidden.iter().map(|h| h.behind_hypothesis).collect())
+            .collect();
+        assert_eq!(kept, [vec![9, 8, 7], vec![0, 1], vec![5, 4, 3]]);
+        assert!(over.iter().map(|p| p.hidden.len()).sum::<usize>() <= 9);
     }
 }
