@@ -146,6 +146,9 @@ impl HistoryRecord {
     }
 }
 
+/// Episodes whose records a [`HistoryLog`] keeps in memory: the current one and the one before.
+pub const KEPT_EPISODES: u32 = 2;
+
 /// The reason of a grasp whose command was sent by a control process that stopped before the
 /// arm's answer came.
 pub const OUTCOME_UNKNOWN: &str = "outcome unknown: control stopped while the arm had the command";
@@ -250,7 +253,25 @@ impl HistoryLog {
             log.append(grasp)?;
             log.outcomes_unknown += 1;
         }
+        log.forget_old_episodes();
         Ok(log)
+    }
+
+    /// Keep in memory only the records of the newest [`KEPT_EPISODES`] episodes (the file
+    /// keeps all): a robot that runs for weeks must not grow with its history. An action on a
+    /// frame of an older episode is refused anyway, as not planned on the newest frame.
+    fn forget_old_episodes(&mut self) {
+        let Some(newest) = self.records.iter().map(HistoryRecord::episode).max() else {
+            return;
+        };
+        let oldest_kept = newest.saturating_sub(KEPT_EPISODES - 1);
+        if self
+            .records
+            .first()
+            .is_some_and(|r| r.episode() < oldest_kept)
+        {
+            self.records.retain(|r| r.episode() >= oldest_kept);
+        }
     }
 
     /// Append and fsync one record; only then is it considered done.
@@ -268,6 +289,7 @@ impl HistoryLog {
         self.file.write_all(line.as_bytes()).map_err(io)?;
         self.file.sync_data().map_err(io)?;
         self.records.push(record);
+        self.forget_old_episodes();
         Ok(())
     }
 
@@ -435,6 +457,21 @@ mod tests {
                 .last_motion_end_ns(9),
             0
         );
+    }
+
+    #[test]
+    fn only_the_newest_episodes_stay_in_memory_and_the_file_keeps_all() {
+        let records = (0..5u32).flat_map(|e| [grasp(100 + u64::from(e), e, 0)]);
+        let (_dir, path) = written_log(records);
+        let mut log = HistoryLog::open(&path).expect("reopen");
+        assert_eq!(log.records().len(), KEPT_EPISODES as usize);
+        assert!(log.executed_frame(104) && log.executed_frame(103));
+        assert!(log.episode_entries(0).is_empty());
+        log.append(grasp(105, 5, 0)).expect("append");
+        assert_eq!(log.episode_entries(3).len(), 0, "episode 3 forgotten");
+        assert_eq!(log.episode_entries(5).len(), 1);
+        let text = std::fs::read_to_string(&path).expect("the file");
+        assert_eq!(text.lines().count(), 6, "the file keeps every record");
     }
 
     #[test]

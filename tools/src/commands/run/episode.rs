@@ -57,9 +57,12 @@ pub fn drive(
     let mut driver = Driver::open(config, run_dir, launch, progress)?;
     let mut results = Vec::new();
     for e in 0..config.experiment.episodes {
-        let Some(result) = driver.play(e, scene_seed(config.experiment.seed, e))? else {
+        let Some(mut result) = driver.play(e, scene_seed(config.experiment.seed, e))? else {
             break;
         };
+        // Its steps are in steps.jsonl: a run of thousands of episodes keeps none in memory
+        // (they were 33 kB an episode of the launcher's memory in the 1,000-episode soak).
+        result.lines = Vec::new();
         results.push(result);
         driver.progress.inc(1);
     }
