@@ -417,8 +417,13 @@ fn a_world_state_damaged_with_its_copy_stops_the_run_within_the_restart_cap_nami
 #[test]
 fn the_same_seed_gives_the_same_run_but_for_its_timings() {
     // Oracle perception and the best-segmentation policy: no anytime search whose result
-    // depends on how busy the machine is, so the steps must agree exactly.
+    // depends on how busy the machine is, so the steps must agree exactly. A frame the sensor
+    // republishes (after `republish_ms` without a new world) is a new exposure with noise of
+    // its own: on a loaded machine a slow step could be planned on one, so none is made.
     let tmp = tempfile::tempdir().expect("tempdir");
+    let config = tmp.path().join("steady.toml");
+    std::fs::write(&config, "[sensor]\nrepublish_ms = 60000.0\n").expect("config");
+    let config = config.to_string_lossy().into_owned();
     let runs: Vec<Vec<Value>> = ["a", "b"]
         .iter()
         .map(|name| {
@@ -429,7 +434,7 @@ fn the_same_seed_gives_the_same_run_but_for_its_timings() {
                 "oracle",
                 2,
                 5,
-                &["--policy", "best-segmentation"],
+                &["--policy", "best-segmentation", "--config", &config],
             );
             let (ok, stderr) = finish(child);
             assert!(ok, "run {name} failed: {stderr}");
