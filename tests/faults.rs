@@ -256,9 +256,21 @@ struct Rig {
 }
 
 impl Rig {
-    /// `control` is the `[control]` section's body; the timeouts are generous for a loaded
-    /// debug build unless the test sets its own.
-    fn start(tmp: &Path, name: &str, control: &str) -> Rig {
+    /// With the arm's timeout `arm_timeout_ms`, and action and frame ages generous for a
+    /// loaded debug build.
+    fn start(tmp: &Path, name: &str, arm_timeout_ms: u32) -> Rig {
+        Rig::start_with(
+            tmp,
+            name,
+            &format!(
+                "arm_timeout_ms = {arm_timeout_ms}\naction_max_age_ms = 60000\n\
+                 frame_max_age_ms = 60000"
+            ),
+        )
+    }
+
+    /// `control` is the `[control]` section's body.
+    fn start_with(tmp: &Path, name: &str, control: &str) -> Rig {
         let config = tmp.join("faults.toml");
         std::fs::write(&config, format!("[control]\nmax_moves = 100\n{control}\n"))
             .expect("config");
@@ -405,11 +417,7 @@ fn statuses(grasps: &[Value]) -> Vec<&str> {
 #[test]
 fn an_arm_that_hangs_gets_each_command_once_and_each_grasp_times_out() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let mut rig = Rig::start(
-        tmp.path(),
-        "fh",
-        "arm_timeout_ms = 800\naction_max_age_ms = 60000\nframe_max_age_ms = 60000",
-    );
+    let mut rig = Rig::start(tmp.path(), "fh", 800);
     let arm = FakeArm::start(&rig.deployment(), vec![Answer::Hang]);
     rig.replay(tmp.path(), 3);
     let grasps = rig.wait_grasps(3, Duration::from_secs(120));
@@ -422,11 +430,7 @@ fn an_arm_that_hangs_gets_each_command_once_and_each_grasp_times_out() {
 #[test]
 fn an_answer_after_the_timeout_is_never_believed() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let mut rig = Rig::start(
-        tmp.path(),
-        "fl",
-        "arm_timeout_ms = 800\naction_max_age_ms = 60000\nframe_max_age_ms = 60000",
-    );
+    let mut rig = Rig::start(tmp.path(), "fl", 800);
     let arm = FakeArm::start(
         &rig.deployment(),
         vec![Answer::Late(Duration::from_millis(1100))],
@@ -443,11 +447,7 @@ fn an_answer_after_the_timeout_is_never_believed() {
 #[test]
 fn garbage_from_the_arm_is_ignored_and_the_next_good_answer_is_taken() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let mut rig = Rig::start(
-        tmp.path(),
-        "fg",
-        "arm_timeout_ms = 800\naction_max_age_ms = 60000\nframe_max_age_ms = 60000",
-    );
+    let mut rig = Rig::start(tmp.path(), "fg", 800);
     let arm = FakeArm::start(&rig.deployment(), vec![Answer::Garbage, Answer::Good]);
     rig.replay(tmp.path(), 2);
     let grasps = rig.wait_grasps(2, Duration::from_secs(120));
@@ -462,11 +462,7 @@ fn garbage_from_the_arm_is_ignored_and_the_next_good_answer_is_taken() {
 #[test]
 fn an_arm_that_dies_mid_grasp_and_comes_back_gets_no_command_twice() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let mut rig = Rig::start(
-        tmp.path(),
-        "fd",
-        "arm_timeout_ms = 800\naction_max_age_ms = 60000\nframe_max_age_ms = 60000",
-    );
+    let mut rig = Rig::start(tmp.path(), "fd", 800);
     let arm = FakeArm::start(
         &rig.deployment(),
         vec![Answer::Die(Duration::from_millis(500)), Answer::Good],
@@ -487,11 +483,7 @@ fn an_arm_that_dies_mid_grasp_and_comes_back_gets_no_command_twice() {
 #[test]
 fn control_killed_while_the_arm_has_its_command_records_it_once_and_goes_on() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let mut rig = Rig::start(
-        tmp.path(),
-        "fc",
-        "arm_timeout_ms = 20000\naction_max_age_ms = 60000\nframe_max_age_ms = 60000",
-    );
+    let mut rig = Rig::start(tmp.path(), "fc", 20000);
     let arm = FakeArm::start(
         &rig.deployment(),
         vec![Answer::Late(Duration::from_secs(3)), Answer::Good],
@@ -537,6 +529,24 @@ fn control_killed_while_the_arm_has_its_command_records_it_once_and_goes_on() {
     rig.finish(Some(arm));
 }
 
+/// Publishes fresh frames with ids after `id` until the arm receives a command (the processes
+/// may still be starting); the id of the last frame published. Fails after two minutes.
+fn fresh_frames_until_a_command(camera: &FakeCamera, arm: &FakeArm, rig: &Rig, mut id: u64) -> u64 {
+    let t = Instant::now();
+    while arm.received().is_empty() && t.elapsed() < Duration::from_secs(120) {
+        id += 1;
+        camera.publish(id, monotonic_ns());
+        std::thread::sleep(Duration::from_millis(700));
+    }
+    let received = arm.wait_received(1, Duration::from_secs(5));
+    assert!(
+        !received.is_empty(),
+        "no command on fresh frames\n{}",
+        rig.services.logs()
+    );
+    id
+}
+
 /// How long a frame that must not be acted on is given to be (wrongly) acted on.
 const GRACE: Duration = Duration::from_secs(4);
 
@@ -545,23 +555,11 @@ const GRACE: Duration = Duration::from_secs(4);
 #[test]
 fn a_stalled_camera_pauses_the_loop_and_it_resumes() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let rig = Rig::start(
-        tmp.path(),
-        "fs",
-        "arm_timeout_ms = 2000\naction_max_age_ms = 60000\nframe_max_age_ms = 60000",
-    );
+    let rig = Rig::start(tmp.path(), "fs", 2000);
     let arm = FakeArm::start(&rig.deployment(), vec![Answer::Good]);
     let camera = FakeCamera::open(&rig.deployment());
-    // The first frame again until the processes are up and one command went out.
-    let t = Instant::now();
-    let mut id = 0;
-    while arm.received().is_empty() && t.elapsed() < Duration::from_secs(120) {
-        id += 1;
-        camera.publish(id, monotonic_ns());
-        std::thread::sleep(Duration::from_millis(700));
-    }
-    let before = arm.wait_received(1, Duration::from_secs(5));
-    assert!(!before.is_empty(), "no command\n{}", rig.services.logs());
+    let id = fresh_frames_until_a_command(&camera, &arm, &rig, 0);
+    let before = arm.received();
     std::thread::sleep(GRACE);
     assert_eq!(arm.received(), before, "a command without a new frame");
     camera.publish(id + 100, monotonic_ns());
@@ -580,22 +578,11 @@ fn a_stalled_camera_pauses_the_loop_and_it_resumes() {
 #[test]
 fn a_frame_out_of_order_is_never_acted_on() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let rig = Rig::start(
-        tmp.path(),
-        "fo",
-        "arm_timeout_ms = 2000\naction_max_age_ms = 60000\nframe_max_age_ms = 60000",
-    );
+    let rig = Rig::start(tmp.path(), "fo", 2000);
     let arm = FakeArm::start(&rig.deployment(), vec![Answer::Good]);
     let camera = FakeCamera::open(&rig.deployment());
-    let t = Instant::now();
-    let mut id = 1_000;
-    while arm.received().is_empty() && t.elapsed() < Duration::from_secs(120) {
-        id += 1;
-        camera.publish(id, monotonic_ns());
-        std::thread::sleep(Duration::from_millis(700));
-    }
-    let before = arm.wait_received(1, Duration::from_secs(5));
-    assert!(!before.is_empty(), "no command\n{}", rig.services.logs());
+    let id = fresh_frames_until_a_command(&camera, &arm, &rig, 1_000);
+    let before = arm.received();
     // Older ids, captured now.
     for old in [5, 500] {
         camera.publish(old, monotonic_ns());
@@ -618,7 +605,7 @@ fn a_frame_out_of_order_is_never_acted_on() {
 #[test]
 fn frames_with_stale_or_future_timestamps_are_never_acted_on() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let rig = Rig::start(
+    let rig = Rig::start_with(
         tmp.path(),
         "ft",
         "arm_timeout_ms = 2000\naction_max_age_ms = 60000\nframe_max_age_ms = 20000",
@@ -645,18 +632,7 @@ fn frames_with_stale_or_future_timestamps_are_never_acted_on() {
         "acted on a stale frame: {:?}",
         arm.received()
     );
-    let t = Instant::now();
-    while arm.received().is_empty() && t.elapsed() < Duration::from_secs(120) {
-        id += 1;
-        camera.publish(id, monotonic_ns());
-        std::thread::sleep(Duration::from_millis(700));
-    }
-    let received = arm.wait_received(1, Duration::from_secs(5));
-    assert!(
-        !received.is_empty(),
-        "no command on fresh frames\n{}",
-        rig.services.logs()
-    );
+    fresh_frames_until_a_command(&camera, &arm, &rig, id);
     drop(camera);
     rig.finish(Some(arm));
 }
@@ -666,11 +642,7 @@ fn frames_with_stale_or_future_timestamps_are_never_acted_on() {
 #[test]
 fn a_deployment_killed_whole_starts_again_over_its_leftovers() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let mut rig = Rig::start(
-        tmp.path(),
-        "fk",
-        "arm_timeout_ms = 2000\naction_max_age_ms = 60000\nframe_max_age_ms = 60000",
-    );
+    let mut rig = Rig::start(tmp.path(), "fk", 2000);
     let arm = FakeArm::start(&rig.deployment(), vec![Answer::Good]);
     rig.replay(tmp.path(), 4);
     rig.wait_grasps(1, Duration::from_secs(120));
@@ -714,11 +686,7 @@ fn another_user_cannot_join_a_running_deployment() {
         return;
     }
     let tmp = tempfile::tempdir().expect("tempdir");
-    let mut rig = Rig::start(
-        tmp.path(),
-        "fu",
-        "arm_timeout_ms = 2000\naction_max_age_ms = 60000\nframe_max_age_ms = 60000",
-    );
+    let mut rig = Rig::start(tmp.path(), "fu", 2000);
     let arm = FakeArm::start(&rig.deployment(), vec![Answer::Good]);
     rig.replay(tmp.path(), 2);
     rig.wait_grasps(1, Duration::from_secs(120));
