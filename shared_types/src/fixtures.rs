@@ -73,3 +73,175 @@ pub fn grasp_outcome(command_id: u64) -> GraspOutcome {
         reason: encode_reason("lifted and moved"),
     }
 }
+
+/// How many cases a fuzz property runs: `default` (sized for CI), or `JUMBLE_FUZZ_CASES` when
+/// set, for the long runs (`JUMBLE_FUZZ_CASES=200000 cargo test --release -p CRATE fuzz`).
+pub fn fuzz_cases(default: u32) -> u32 {
+    match std::env::var("JUMBLE_FUZZ_CASES") {
+        Ok(text) => text
+            .trim()
+            .parse()
+            .unwrap_or_else(|_| panic!("JUMBLE_FUZZ_CASES={text:?} is not a case count")),
+        Err(_) => default,
+    }
+}
+
+/// The shape of a [`belief`] fixture.
+#[derive(Clone, Copy, Debug)]
+pub struct BeliefShape {
+    /// 1..=MAX_PATCHES patches, each of `1 + (seed-dependent) % 4` points.
+    pub patches: usize,
+    pub particles: usize,
+    /// Seeds the labels, hypothesis counts, hidden objects, edges and geometry.
+    pub seed: u64,
+}
+
+/// A belief message as a receiver gets it: the header and a 16-byte aligned payload.
+#[derive(Clone, Debug)]
+pub struct BeliefMessage {
+    pub header: crate::belief::BeliefHeader,
+    buf: Vec<u128>,
+    len: usize,
+}
+
+impl BeliefMessage {
+    pub fn payload(&self) -> &[u8] {
+        &bytemuck::cast_slice(&self.buf)[..self.len]
+    }
+
+    pub fn payload_mut(&mut self) -> &mut [u8] {
+        &mut bytemuck::cast_slice_mut(&mut self.buf)[..self.len]
+    }
+
+    /// The payload cut to `len` bytes (at most its length; alignment kept).
+    pub fn truncate(&mut self, len: usize) {
+        self.len = self.len.min(len);
+    }
+}
+
+/// A valid learned-perception belief of `shape` over a 64 x 48 image of [`camera_header`]'s
+/// workspace: patches of a few points on small boxes on the table, every pair probability,
+/// edges between neighbours, particles of random compositions with hidden objects, weights
+/// summing to one.
+pub fn belief(shape: BeliefShape) -> BeliefMessage {
+    use crate::belief::{
+        BeliefCounts, EdgeRecord, HiddenRecord, OccluderRecord, PATCH_OCCLUDERS, ParticleRecord,
+        PatchPoint, PatchRecord, PerceptionMode, sections_mut,
+    };
+    let mut state = shape.seed ^ 0x9e37_79b9_7f4a_7c15;
+    let mut next = move || {
+        // splitmix64
+        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    };
+    let n = shape.patches.clamp(1, crate::belief::MAX_PATCHES);
+    let particles = shape.particles.clamp(1, 64);
+    let sizes: Vec<usize> = (0..n).map(|_| 1 + (next() % 4) as usize).collect();
+    let hyps: Vec<usize> = (0..particles).map(|_| 1 + (next() as usize) % n).collect();
+    let hidden: Vec<usize> = (0..particles).map(|_| (next() % 3) as usize).collect();
+    let counts = BeliefCounts {
+        patches: n,
+        points: sizes.iter().sum(),
+        edges: n - 1,
+        particles,
+        hidden: hidden.iter().sum(),
+    };
+    let (sections, len) = counts.layout().expect("a fixture within capacity");
+    let mut message = BeliefMessage {
+        header: crate::belief::BeliefHeader {
+            perception: PerceptionMode::Learned as u8,
+            frame_id: 1,
+            capture_ns: 1000,
+            published_ns: 2000,
+            samples_drawn: 100,
+            min_ess: 10.0,
+            elapsed_ms: 5.0,
+            width: 64,
+            height: 48,
+            world_from_camera: Pose::IDENTITY,
+            workspace: Aabb::new([-0.2, -0.15, 0.0], [0.2, 0.15, 0.15]),
+            table_z: 0.0,
+            ..counts.header(sections)
+        },
+        buf: vec![0u128; len.div_ceil(16)],
+        len,
+    };
+    let s = sections_mut(message.payload_mut(), &sections).expect("a consistent layout");
+    let mut point = 0usize;
+    for (i, (patch, &size)) in s.patches.iter_mut().zip(&sizes).enumerate() {
+        let centre = [
+            -0.15 + 0.3 * (i as f32 / n as f32),
+            -0.1 + 0.2 * ((next() % 100) as f32 / 100.0),
+            0.01 + 0.03 * ((next() % 100) as f32 / 100.0),
+        ];
+        for k in 0..size {
+            s.points[point + k] = PatchPoint {
+                xyz: [centre[0] + 0.002 * k as f32, centre[1], centre[2]],
+                pixel: ((point + k) % (64 * 48)) as u32,
+            };
+        }
+        let red = (next() % 2) as f32;
+        *patch = PatchRecord {
+            centroid: centre,
+            normal: [0.0, 0.0, 1.0],
+            mean_rgb: [0.2 + 0.7 * red, 0.1, 0.1],
+            redness: red,
+            bbox_min: [centre[0] - 0.01, centre[1] - 0.01, 0.0],
+            bbox_max: [centre[0] + 0.01, centre[1] + 0.01, centre[2]],
+            point_start: point as u32,
+            point_count: size as u32,
+            border_total: 8,
+            border_occluded: 2,
+            hidden_volume: 1e-5,
+            occluders: [OccluderRecord::NONE; PATCH_OCCLUDERS],
+        };
+        if i > 0 {
+            patch.occluders[0] = OccluderRecord {
+                patch: (i - 1) as u16,
+                pixels: 2,
+            };
+        }
+        point += size;
+    }
+    for p in s.pairs.iter_mut() {
+        *p = (next() % 1001) as f32 / 1000.0;
+    }
+    for (i, e) in s.edges.iter_mut().enumerate() {
+        *e = EdgeRecord {
+            a: i as u16,
+            b: (i + 1) as u16,
+        };
+    }
+    let mut hidden_start = 0usize;
+    for (k, particle) in s.particles.iter_mut().enumerate() {
+        *particle = ParticleRecord {
+            weight: 1.0 / particles as f32,
+            n_hypotheses: hyps[k] as u16,
+            n_hidden: hidden[k] as u16,
+            hidden_start: hidden_start as u32,
+        };
+        let row = &mut s.labels[k * n..(k + 1) * n];
+        for (patch, label) in row.iter_mut().enumerate() {
+            // Every hypothesis label is used: the first ones in order, the rest at random.
+            *label = if patch < hyps[k] {
+                patch as u16
+            } else {
+                (next() as usize % hyps[k]) as u16
+            };
+        }
+        for h in &mut s.hidden[hidden_start..hidden_start + hidden[k]] {
+            *h = HiddenRecord {
+                behind_hypothesis: (next() as usize % hyps[k]) as u16,
+                _pad: 0,
+                p_attribute: 0.5,
+                hidden_volume: 2e-5,
+                p_exists: 0.25,
+            };
+        }
+        hidden_start += hidden[k];
+    }
+    message
+}

@@ -18,6 +18,8 @@ pub mod error;
 pub mod fixtures;
 pub mod frame;
 pub mod fs;
+#[cfg(test)]
+mod fuzz;
 pub mod geometry;
 pub mod messages;
 pub mod seed;

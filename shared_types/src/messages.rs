@@ -525,7 +525,7 @@ pub struct WorldHeader {
     pub version: u32,
     pub episode: u32,
     pub step: u32,
-    /// 0 clearing, 1 search.
+    /// [`Task`] code (0 clearing, 1 search); an unknown code is refused.
     pub task: u32,
     /// Increases with every published world state.
     pub world_seq: u64,
@@ -540,6 +540,7 @@ pub const MAX_WORLD_OBJECTS: usize = 128;
 impl WorldHeader {
     pub fn validate(&self, objects: &[WorldObject], catalogue_len: usize) -> Result<(), WireError> {
         check_version(self.version)?;
+        Task::from_code(self.task)?;
         if objects.len() > MAX_WORLD_OBJECTS {
             return Err(WireError::Capacity {
                 what: "world objects",
