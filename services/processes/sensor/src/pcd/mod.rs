@@ -70,6 +70,8 @@
 
 mod compressed;
 mod error;
+#[cfg(test)]
+mod fuzz;
 mod ply;
 mod reader;
 mod records;

@@ -92,7 +92,7 @@ pub(super) struct DecodedCloud {
 
 /// The cloud in a PCD file's bytes. The header is checked in full (format, dimensions, fields,
 /// record size, enough binary data, viewpoint) before any point is decoded.
-fn decode_pcd(bytes: &[u8]) -> Result<DecodedCloud, PcdProblem> {
+pub(super) fn decode_pcd(bytes: &[u8]) -> Result<DecodedCloud, PcdProblem> {
     let section = find_data_section(bytes)?;
     let compressed = section.kind == "binary_compressed";
     // pcd-rs does not know `binary_compressed`: its header is parsed as `DATA binary` (pcd-rs
@@ -129,7 +129,14 @@ fn decode_pcd(bytes: &[u8]) -> Result<DecodedCloud, PcdProblem> {
             });
         }
     }
-    let mut cloud = CloudBuilder::new(&meta, &layout)?;
+    // Reserve for no more records than the data can hold (an ascii record is at least a digit
+    // and a separator): a header that lies about its size must not reserve memory for it.
+    let min_record_bytes = match meta.data {
+        DataKind::Binary => record_bytes,
+        DataKind::Ascii => 2,
+    };
+    let room = (data.len() as u64 / min_record_bytes).min(meta.num_points);
+    let mut cloud = CloudBuilder::new(&meta, &layout, room as usize)?;
     match meta.data {
         DataKind::Binary => {
             decode_binary(data, &meta.field_defs, record_bytes, &layout, &mut cloud)?
@@ -219,11 +226,11 @@ struct CloudBuilder {
 }
 
 impl CloudBuilder {
-    /// Room for the header's points; the viewpoint is checked here.
-    fn new(meta: &PcdMeta, layout: &FieldLayout) -> Result<Self, PcdProblem> {
+    /// Room for `room` points (at most the header's, which check_dimensions bounds); the
+    /// viewpoint is checked here.
+    fn new(meta: &PcdMeta, layout: &FieldLayout, room: usize) -> Result<Self, PcdProblem> {
         let camera_from_points = camera_from_viewpoint(&meta.viewpoint)?;
-        // Bounded by check_dimensions.
-        let n = meta.num_points as usize;
+        let n = room;
         Ok(CloudBuilder {
             declared: meta.num_points,
             camera_from_points,

@@ -104,7 +104,7 @@ fn check_lengths(
 }
 
 /// The PCD file of the points (with a `label` field only when `labels` is given).
-fn encode_points(
+pub(super) fn encode_points(
     header: &CameraHeader,
     points: &[PointXYZRGB],
     labels: Option<&[InstanceLabel]>,
@@ -135,7 +135,11 @@ fn encode_points(
 }
 
 /// A `DATA binary` file of [`encode_points`] re-encoded as `DATA binary_compressed`.
-fn compress_pcd(binary: &[u8], points: usize, labelled: bool) -> Result<Vec<u8>, String> {
+pub(super) fn compress_pcd(
+    binary: &[u8],
+    points: usize,
+    labelled: bool,
+) -> Result<Vec<u8>, String> {
     const DATA_LINE: &[u8] = b"DATA binary\n";
     let at = binary
         .windows(DATA_LINE.len())
