@@ -115,6 +115,9 @@ impl SupervisorConfig {
     }
 }
 
+/// The longest budget, timeout or reserve a configuration may set (ms): a day.
+pub const MAX_DURATION_MS: f64 = 86_400_000.0;
+
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct JumbleConfig {
@@ -157,14 +160,37 @@ impl JumbleConfig {
         self.sim
             .validate()
             .map_err(|e| anyhow::anyhow!("config [sim]: {e}"))?;
+        // Every duration becomes a `Duration` (a deadline, a timeout): at most a day, so that
+        // none overflows one.
         let positive = |v: f64, what: &str| -> anyhow::Result<()> {
             anyhow::ensure!(
-                v.is_finite() && v > 0.0,
-                "config {what} must be a positive number of milliseconds, got {v}"
+                v.is_finite() && v > 0.0 && v <= MAX_DURATION_MS,
+                "config {what} must be a positive number of milliseconds, at most \
+                 {MAX_DURATION_MS} (a day), got {v}"
+            );
+            Ok(())
+        };
+        let reserve = |v: f64, what: &str| -> anyhow::Result<()> {
+            anyhow::ensure!(
+                v.is_finite() && (0.0..=MAX_DURATION_MS).contains(&v),
+                "config {what} must be a number of milliseconds in [0, {MAX_DURATION_MS}], got {v}"
             );
             Ok(())
         };
         positive(self.sampler.budget_ms, "[sampler] budget_ms")?;
+        reserve(
+            self.sampler.publish_reserve_ms,
+            "[sampler] publish_reserve_ms",
+        )?;
+        self.sampler
+            .segmentation
+            .validate()
+            .map_err(|e| anyhow::anyhow!("config [sampler.segmentation]: {e}"))?;
+        self.sampler
+            .belief
+            .mcmc
+            .validate()
+            .map_err(|e| anyhow::anyhow!("config [sampler.belief.mcmc]: {e}"))?;
         self.supervisor.validate()?;
         let [width, height] = self.sampler.frame_size;
         anyhow::ensure!(
@@ -174,6 +200,7 @@ impl JumbleConfig {
             self.sampler.frame_size
         );
         positive(self.planner.budget_ms, "[planner] budget_ms")?;
+        reserve(self.planner.pomdp.reserve_ms, "[planner.pomdp] reserve_ms")?;
         positive(self.sensor.budget_ms, "[sensor] budget_ms")?;
         positive(self.sensor.republish_ms, "[sensor] republish_ms")?;
         positive(self.control.arm_timeout_ms, "[control] arm_timeout_ms")?;
@@ -258,6 +285,44 @@ mod tests {
         c.supervisor.max_restarts = 2;
         let text = c.to_toml().unwrap();
         assert_eq!(toml::from_str::<JumbleConfig>(&text).unwrap(), c);
+    }
+
+    /// Found by `fuzz_config_mutated`: these validated, then panicked the process that turned
+    /// them into a `Duration` (`[planner] budget_ms = 1e300`: every belief) or failed it at
+    /// start (`[sampler.segmentation]` was not checked).
+    #[test]
+    fn durations_too_long_for_a_deadline_and_bad_sampler_sections_are_refused() {
+        let refused = |change: fn(&mut JumbleConfig), want: &str| {
+            let mut c = JumbleConfig::default();
+            change(&mut c);
+            let e = c.validate().expect_err(want).to_string();
+            assert!(e.contains(want), "want {want:?} in {e:?}");
+        };
+        refused(|c| c.planner.budget_ms = 1e300, "[planner] budget_ms");
+        refused(|c| c.sampler.budget_ms = 1e300, "[sampler] budget_ms");
+        refused(
+            |c| c.control.arm_timeout_ms = 1e300,
+            "[control] arm_timeout_ms",
+        );
+        refused(
+            |c| c.sampler.publish_reserve_ms = -1e300,
+            "[sampler] publish_reserve_ms",
+        );
+        refused(
+            |c| c.planner.pomdp.reserve_ms = 1e300,
+            "[planner.pomdp] reserve_ms",
+        );
+        refused(
+            |c| c.sampler.segmentation.neighbour_step = 0.0,
+            "[sampler.segmentation]",
+        );
+        refused(
+            |c| c.sampler.belief.mcmc.samples = 0,
+            "[sampler.belief.mcmc]",
+        );
+        let mut c = JumbleConfig::default();
+        c.planner.budget_ms = MAX_DURATION_MS;
+        c.validate().expect("a day's budget");
     }
 
     #[test]

@@ -7,6 +7,8 @@
 pub mod commands;
 pub mod config;
 pub mod error;
+#[cfg(test)]
+mod fuzz;
 pub mod telemetry;
 
 pub use error::{BadInput, CliError, CliResult, Exit};

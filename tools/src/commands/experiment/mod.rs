@@ -9,6 +9,8 @@
 //! - [`jobs`]: the systems that play the units, side by side.
 //! - [`report`]: statistics, plots and `report.md`.
 
+#[cfg(test)]
+mod fuzz;
 mod jobs;
 mod plan;
 mod plots;

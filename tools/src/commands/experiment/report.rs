@@ -140,12 +140,12 @@ struct MethodFacts {
     wrong_boxed: f64,
     /// Over the episodes where it was measured: grasps that lifted a non-red object and
     /// revealed a fully red one (the paper's "occluders removed to reveal a red object").
-    revealed_red: Option<u32>,
+    revealed_red: Option<u64>,
     stop_reasons: BTreeMap<String, usize>,
     /// Of the episodes whose end was measured, the share the planner stopped while the arm
     /// could still lift an object, and how many were measured.
     stopped_early: Option<(f64, usize)>,
-    restarts: u32,
+    restarts: u64,
     deadline_misses: u64,
     wall_s: f64,
     grasp_to_grasp: Option<[f64; 2]>,
@@ -177,8 +177,10 @@ fn mean(values: impl Iterator<Item = f64>) -> f64 {
 fn method_facts(merged: &Merged, method: &str) -> MethodFacts {
     let lines: Vec<&ResultLine> = merged.of(method).collect();
     let rewards: Vec<f64> = lines.iter().map(|l| l.reward).collect();
-    let grasps: u32 = lines.iter().map(|l| l.grasps).sum();
-    let succeeded: u32 = lines.iter().map(|l| l.grasps_succeeded).sum();
+    // The counts come from a file: summed in u64 (saturating), so that no file overflows them.
+    let total = |values: &mut dyn Iterator<Item = u64>| values.fold(0u64, u64::saturating_add);
+    let grasps = total(&mut lines.iter().map(|l| u64::from(l.grasps)));
+    let succeeded = total(&mut lines.iter().map(|l| u64::from(l.grasps_succeeded)));
     let mut stop_reasons = BTreeMap::new();
     for l in &lines {
         *stop_reasons.entry(l.stop_reason.clone()).or_insert(0) += 1;
@@ -219,17 +221,21 @@ fn method_facts(merged: &Merged, method: &str) -> MethodFacts {
         summary: jumble_stats::describe(&rewards),
         rewards,
         moves: mean(lines.iter().map(|l| f64::from(l.moves))),
-        success_rate: (grasps > 0).then(|| f64::from(succeeded) / f64::from(grasps)),
+        success_rate: (grasps > 0).then(|| succeeded as f64 / grasps as f64),
         moved_aside: mean(lines.iter().map(|l| f64::from(l.moved_aside))),
         wrong_boxed: mean(lines.iter().map(|l| f64::from(l.wrong_boxed))),
         revealed_red: lines
             .iter()
-            .filter_map(|l| l.revealed_red)
-            .reduce(|a, b| a + b),
+            .filter_map(|l| l.revealed_red.map(u64::from))
+            .reduce(u64::saturating_add),
         stop_reasons,
         stopped_early,
-        restarts: lines.iter().map(|l| l.restarts).sum(),
-        deadline_misses: lines.iter().flat_map(|l| l.deadline_misses.values()).sum(),
+        restarts: total(&mut lines.iter().map(|l| u64::from(l.restarts))),
+        deadline_misses: total(
+            &mut lines
+                .iter()
+                .flat_map(|l| l.deadline_misses.values().copied()),
+        ),
         wall_s: lines.iter().map(|l| l.wall_s).sum(),
         grasp_to_grasp: quantile(&mut between, 0.5)
             .zip(quantile(&mut between, 0.99))

@@ -30,6 +30,11 @@ impl From<jumble_profiling::StageStats> for Quantiles {
 }
 
 /// How one method did on one scene.
+/// Largest |reward| a results line may hold: an episode's reward is a sum over its grasps.
+pub const MAX_ABS_REWARD: f64 = 1e6;
+/// Largest time (in ms, or s for `wall_s`) a results line may hold: about 30 years in ms.
+pub const MAX_TIME: f64 = 1e12;
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ResultLine {
     pub scene: u32,
@@ -126,6 +131,49 @@ impl ResultLine {
 
     /// Whether the planner stopped while the arm could still have lifted an object (`None`
     /// when that was not measured). Stops at the move limit or by a timeout are not early.
+    /// The numbers a report computes and plots with are in range: the reward within
+    /// [`MAX_ABS_REWARD`] of zero, every time (ms, s) in `[0, MAX_TIME]`.
+    pub fn check(&self) -> Result<(), String> {
+        if !(self.reward.abs() <= MAX_ABS_REWARD) {
+            return Err(format!(
+                "reward {} is not a number within {MAX_ABS_REWARD} of zero",
+                self.reward
+            ));
+        }
+        let time = |what: &str, v: f64| {
+            if (0.0..=MAX_TIME).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("{what} {v} is not a time in [0, {MAX_TIME}]"))
+            }
+        };
+        time("wall_s", self.wall_s)?;
+        let quantiles = |what: &str, q: &Quantiles| {
+            time(&format!("{what} p50"), q.p50)?;
+            time(&format!("{what} p99"), q.p99)
+        };
+        for (stage, q) in &self.latency_ms {
+            quantiles(&format!("latency_ms.{stage}"), q)?;
+        }
+        if let Some(q) = &self.grasp_to_grasp_ms {
+            quantiles("grasp_to_grasp_ms", q)?;
+        }
+        if let Some(q) = &self.stage_sum_ms {
+            quantiles("stage_sum_ms", q)?;
+        }
+        for (k, step) in self.steps.iter().enumerate() {
+            for (stage, &ms) in step {
+                time(&format!("steps[{k}].{stage}"), ms)?;
+            }
+        }
+        for (k, ms) in self.steps_grasp_to_grasp_ms.iter().enumerate() {
+            if let Some(ms) = *ms {
+                time(&format!("steps_grasp_to_grasp_ms[{k}]"), ms)?;
+            }
+        }
+        Ok(())
+    }
+
     pub fn stopped_early(&self) -> Option<bool> {
         self.liftable_at_stop
             .map(|n| n > 0 && self.stop_reason == "planner stopped")
@@ -218,6 +266,9 @@ pub fn read(path: &Path, tail: Tail) -> Result<Existing, CliError> {
         }
         let line: ResultLine = serde_json::from_str(raw).map_err(|e| {
             CliError::bad_input(anyhow::anyhow!("{}:{}: {e}", path.display(), n + 1))
+        })?;
+        line.check().map_err(|why| {
+            CliError::bad_input(anyhow::anyhow!("{}:{}: {why}", path.display(), n + 1))
         })?;
         if !seen.insert((line.scene, line.method.clone())) {
             return Err(CliError::bad_input(anyhow::anyhow!(
