@@ -245,3 +245,100 @@ pub fn belief(shape: BeliefShape) -> BeliefMessage {
     }
     message
 }
+
+/// A change of a structured document (TOML or JSON): which node (an index into the nodes in
+/// document order, wrapped) and what to do with it.
+#[derive(Clone, Debug)]
+pub enum Edit {
+    /// Replace the node by the `k`-th special value (wrapped).
+    Set(usize, usize),
+    Delete(usize),
+    /// Add a key no section knows.
+    Unknown(usize),
+    /// Repeat an array element (or put a value in an empty array).
+    Repeat(usize),
+}
+
+fn json_special(k: usize) -> serde_json::Value {
+    use serde_json::{Value, json};
+    let all: [Value; 22] = [
+        Value::Null,
+        json!(true),
+        json!("x"),
+        json!(""),
+        json!(0),
+        json!(1),
+        json!(-1),
+        json!(2),
+        json!(0.5),
+        json!(-0.0),
+        json!(1e308),
+        json!(-1e308),
+        json!(1e-308),
+        json!(u32::MAX),
+        json!(u64::from(u32::MAX) + 1),
+        json!(u64::MAX),
+        json!(i64::MIN),
+        json!([]),
+        json!([0, 1]),
+        json!({}),
+        json!([[0.5]]),
+        json!(1.000_000_1),
+    ];
+    all[k % all.len()].clone()
+}
+
+fn nth_json<'a>(
+    value: &'a mut serde_json::Value,
+    n: &mut usize,
+) -> Option<&'a mut serde_json::Value> {
+    if *n == 0 {
+        return Some(value);
+    }
+    *n -= 1;
+    match value {
+        serde_json::Value::Object(o) => o.values_mut().find_map(|v| nth_json(v, n)),
+        serde_json::Value::Array(a) => a.iter_mut().find_map(|v| nth_json(v, n)),
+        _ => None,
+    }
+}
+
+fn count_json(value: &serde_json::Value) -> usize {
+    1 + match value {
+        serde_json::Value::Object(o) => o.values().map(count_json).sum(),
+        serde_json::Value::Array(a) => a.iter().map(count_json).sum(),
+        _ => 0,
+    }
+}
+
+/// Apply `edits` to a JSON document (the fuzzers of the JSON file readers).
+pub fn edit_json(root: &mut serde_json::Value, edits: &[Edit]) {
+    for e in edits {
+        let count = count_json(root);
+        let mut at = match *e {
+            Edit::Set(n, _) | Edit::Delete(n) | Edit::Unknown(n) | Edit::Repeat(n) => n % count,
+        };
+        let Some(node) = nth_json(root, &mut at) else {
+            continue;
+        };
+        match (e, node) {
+            (Edit::Set(_, k), node) => *node = json_special(*k),
+            (Edit::Delete(n), serde_json::Value::Object(o)) => {
+                if let Some(key) = o.keys().nth(n % o.len().max(1)).cloned() {
+                    o.remove(&key);
+                }
+            }
+            (Edit::Delete(_), serde_json::Value::Array(a)) => {
+                a.pop();
+            }
+            (Edit::Unknown(_), serde_json::Value::Object(o)) => {
+                o.insert("no_such_key".into(), serde_json::Value::from(1));
+            }
+            (Edit::Repeat(_), serde_json::Value::Array(a)) => {
+                let v = a.last().cloned().unwrap_or(serde_json::Value::from(0.5));
+                a.push(v);
+            }
+            _ => {}
+        }
+    }
+}

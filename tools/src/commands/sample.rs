@@ -223,3 +223,98 @@ mod tests {
         assert_eq!(err.exit, Exit::BadInput);
     }
 }
+
+/// Fuzzing of the problem file (proptest; `JUMBLE_FUZZ_CASES` raises the case count, see the
+/// README's "Fuzzing"): valid problems with values replaced, keys deleted or added, rows and
+/// edges repeated, and random text. `jumble sample` answers with compositions of the problem's
+/// size or refuses the file as bad input (exit 2), and never panics.
+#[cfg(test)]
+mod fuzz {
+    use super::*;
+    use crate::error::Exit;
+    use crate::fuzz::{config, edit_json, edits};
+    use proptest::prelude::*;
+
+    /// A valid problem of `n` patches in a chain, probabilities from `p`.
+    fn problem(n: usize, p: &[f64]) -> serde_json::Value {
+        let mut rows = vec![vec![0.5; n]; n];
+        for i in 0..n {
+            for j in i + 1..n {
+                let v = p[(i * n + j) % p.len()];
+                rows[i][j] = v;
+                rows[j][i] = v;
+            }
+        }
+        let edges: Vec<[usize; 2]> = (1..n).map(|i| [i - 1, i]).collect();
+        serde_json::json!({"n": n, "p_same": rows, "edges": edges})
+    }
+
+    fn check(text: &str, seed: u64) -> Result<(), TestCaseError> {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let (path, out) = (dir.path().join("problem.json"), dir.path().join("out.json"));
+        std::fs::write(&path, text).expect("write");
+        let args = Args {
+            problem: path,
+            samples: 20,
+            ess: 5.0,
+            starts: 4,
+            t_max: 512,
+            seed,
+            budget_ms: Some(20.0),
+            out: Some(out.clone()),
+        };
+        match run(args) {
+            Ok(()) => {
+                let problem: serde_json::Value = serde_json::from_str(text).expect("it was read");
+                let n = problem["n"].as_u64().expect("n") as usize;
+                let written: serde_json::Value =
+                    serde_json::from_str(&std::fs::read_to_string(&out).expect("output"))
+                        .expect("JSON output");
+                let compositions = written["compositions"].as_array().expect("compositions");
+                prop_assert!(!compositions.is_empty());
+                for c in compositions {
+                    let labels = c["labels"].as_array().expect("labels");
+                    prop_assert_eq!(labels.len(), n);
+                    prop_assert!(
+                        labels
+                            .iter()
+                            .all(|l| l.as_u64().is_some_and(|l| l < n as u64))
+                    );
+                }
+            }
+            Err(e) => {
+                let message = format!("{:#}", e.error);
+                prop_assert!(e.exit == Exit::BadInput, "not bad input: {}", message);
+            }
+        }
+        Ok(())
+    }
+
+    proptest! {
+        #![proptest_config(config(150))]
+
+        #[test]
+        fn fuzz_problem_file_mutated(
+            n in 1usize..7,
+            p in proptest::collection::vec(0.01f64..0.99, 1..8),
+            edits in edits(3),
+            seed in any::<u64>(),
+        ) {
+            let valid = problem(n, &p);
+            let mut value = valid.clone();
+            edit_json(&mut value, &edits);
+            check(&value.to_string(), seed)?;
+            check(&valid.to_string(), seed)?;
+        }
+
+        #[test]
+        fn fuzz_problem_file_text(
+            bytes in proptest::collection::vec(any::<u8>(), 0..120),
+            cut in any::<usize>(),
+        ) {
+            check(&String::from_utf8_lossy(&bytes), 0)?;
+            let text = problem(3, &[0.3, 0.6]).to_string();
+            check(&text[..cut % (text.len() + 1)], 0)?;
+        }
+    }
+}
