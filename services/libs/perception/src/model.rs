@@ -1003,3 +1003,85 @@ mod tests {
         assert!(matches!(missing.file_bytes(), Err(ModelError::Io { .. })));
     }
 }
+
+/// Fuzzing of the pair model file (proptest; `JUMBLE_FUZZ_CASES` raises the case count, see the
+/// README's "Fuzzing"): the shipped models with values replaced, keys deleted or added, arrays
+/// grown or shrunk, bytes overwritten or cut. The property: a file is loaded or refused with an
+/// error naming it, never a panic; a loaded model gives every pair a probability in
+/// `[P_MIN, 1 - P_MIN]` and the perception accepts it.
+#[cfg(test)]
+mod fuzz {
+    use super::*;
+    use crate::features::N_FEATURES;
+    use jumble_types::fixtures::{Edit, edit_json, fuzz_cases};
+    use proptest::prelude::*;
+    use proptest::test_runner::Config;
+
+    fn edits() -> impl Strategy<Value = Vec<Edit>> {
+        let edit = prop_oneof![
+            6 => (any::<usize>(), any::<usize>()).prop_map(|(n, k)| Edit::Set(n, k)),
+            2 => any::<usize>().prop_map(Edit::Delete),
+            1 => any::<usize>().prop_map(Edit::Unknown),
+            1 => any::<usize>().prop_map(Edit::Repeat),
+        ];
+        proptest::collection::vec(edit, 1..4)
+    }
+
+    fn check(text: &str, features: &[f32]) -> Result<(), TestCaseError> {
+        match PairModel::from_json_str(text, "fuzz.json") {
+            Ok(model) => {
+                for connected in [false, true] {
+                    for limit in [f32::INFINITY, 3.0] {
+                        let p = model.probability_within(features, connected, limit);
+                        prop_assert!((P_MIN..=1.0 - P_MIN).contains(&p), "probability {}", p);
+                    }
+                }
+                let perception = crate::Perception::new(crate::PerceptionConfig::default(), model);
+                prop_assert!(perception.is_ok(), "{:?}", perception.err());
+            }
+            Err(e) => prop_assert!(e.to_string().starts_with("fuzz.json: "), "{}", e),
+        }
+        Ok(())
+    }
+
+    fn features() -> impl Strategy<Value = Vec<f32>> {
+        let value = prop_oneof![
+            4 => -10.0f32..10.0,
+            1 => Just(f32::MAX),
+            1 => Just(-f32::MAX),
+            1 => Just(0.0f32),
+        ];
+        proptest::collection::vec(value, N_FEATURES)
+    }
+
+    proptest! {
+        #![proptest_config(Config {
+            cases: fuzz_cases(300),
+            failure_persistence: None,
+            ..Config::default()
+        })]
+
+        #[test]
+        fn fuzz_pair_model_mutated(
+            which in 0usize..3,
+            edits in edits(),
+            flips in proptest::collection::vec((any::<usize>(), any::<u8>()), 0..2),
+            cut in prop_oneof![4 => Just(usize::MAX), 1 => any::<usize>()],
+            features in features(),
+        ) {
+            let shipped = [EMBEDDED, EMBEDDED_TRANSFER, EMBEDDED_KINECT][which];
+            check(shipped, &features)?;
+            let mut value: serde_json::Value = serde_json::from_str(shipped).expect("JSON");
+            edit_json(&mut value, &edits);
+            let mut bytes = value.to_string().into_bytes();
+            for (at, b) in flips {
+                let n = bytes.len();
+                bytes[at % n] = b;
+            }
+            if cut != usize::MAX {
+                bytes.truncate(cut % (bytes.len() + 1));
+            }
+            check(&String::from_utf8_lossy(&bytes), &features)?;
+        }
+    }
+}

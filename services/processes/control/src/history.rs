@@ -5,7 +5,7 @@ use jumble_types::messages::HistoryEntry;
 use jumble_types::{Destination, GraspStatus};
 use serde::{Deserialize, Serialize};
 use std::fs::{File, OpenOptions};
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// One line of `history.jsonl`.
@@ -106,6 +106,76 @@ pub enum HistoryError {
     },
 }
 
+/// The records of a history file's bytes, and how many of its bytes they take.
+struct Loaded {
+    records: Vec<HistoryRecord>,
+    /// Bytes up to the end of the last good line (its newline included when it has one).
+    valid_len: usize,
+    ignored_torn_tail: bool,
+}
+
+/// Parse `raw` line by line (`\n`-terminated; a `\r` before it is whitespace to JSON). An
+/// unterminated last line that is not a record (not UTF-8, not JSON) is a torn tail; any other
+/// bad line, or a record the receivers of `control/history` would refuse (a negative width, an
+/// infinite coordinate from `1e39` in an f32 field), is corrupt.
+fn load_records(path: &Path, raw: &[u8]) -> Result<Loaded, HistoryError> {
+    let mut loaded = Loaded {
+        records: Vec::new(),
+        valid_len: 0,
+        ignored_torn_tail: false,
+    };
+    let mut start = 0;
+    let mut line = 0;
+    while start < raw.len() {
+        line += 1;
+        let (end, next) = match raw[start..].iter().position(|&b| b == b'\n') {
+            Some(i) => (start + i, start + i + 1),
+            None => (raw.len(), raw.len()),
+        };
+        let terminated = next > end;
+        let parsed = std::str::from_utf8(&raw[start..end])
+            .map_err(|e| e.to_string())
+            .and_then(|text| {
+                if text.trim().is_empty() {
+                    return Ok(None);
+                }
+                serde_json::from_str::<HistoryRecord>(text)
+                    .map(Some)
+                    .map_err(|e| e.to_string())
+            });
+        match parsed {
+            Ok(record) => {
+                if let Some(Err(e)) = record
+                    .as_ref()
+                    .and_then(HistoryRecord::to_entry)
+                    .map(|entry| entry.validate())
+                {
+                    return Err(HistoryError::Corrupt {
+                        path: path.to_path_buf(),
+                        line,
+                        reason: e.to_string(),
+                    });
+                }
+                loaded.records.extend(record);
+                loaded.valid_len = next;
+            }
+            Err(reason) if !terminated => {
+                tracing::warn!(path = %path.display(), error = %reason, "ignoring a torn last history line");
+                loaded.ignored_torn_tail = true;
+            }
+            Err(reason) => {
+                return Err(HistoryError::Corrupt {
+                    path: path.to_path_buf(),
+                    line,
+                    reason,
+                });
+            }
+        }
+        start = next;
+    }
+    Ok(loaded)
+}
+
 /// The history file, opened for appending.
 pub struct HistoryLog {
     path: PathBuf,
@@ -125,48 +195,27 @@ impl HistoryLog {
             path: path.to_path_buf(),
             source,
         };
-        let mut records = Vec::new();
-        let mut ignored_torn_tail = false;
-        let mut valid_len = 0u64;
-        if path.exists() {
-            let reader = BufReader::new(File::open(path).map_err(io)?);
-            let lines: Vec<String> = reader.lines().collect::<Result<_, _>>().map_err(io)?;
-            let raw = std::fs::read(path).map_err(io)?;
-            let ends_with_newline = raw.last() == Some(&b'\n');
-            let n = lines.len();
-            for (k, line) in lines.iter().enumerate() {
-                if line.trim().is_empty() {
-                    valid_len += line.len() as u64 + 1;
-                    continue;
-                }
-                match serde_json::from_str::<HistoryRecord>(line) {
-                    Ok(r) => {
-                        records.push(r);
-                        valid_len += line.len() as u64 + 1;
-                    }
-                    Err(e) if k + 1 == n && !ends_with_newline => {
-                        tracing::warn!(path = %path.display(), error = %e, "ignoring a torn last history line");
-                        ignored_torn_tail = true;
-                    }
-                    Err(e) => {
-                        return Err(HistoryError::Corrupt {
-                            path: path.to_path_buf(),
-                            line: k + 1,
-                            reason: e.to_string(),
-                        });
-                    }
-                }
-            }
-        }
-        let file = OpenOptions::new()
+        let raw = match std::fs::read(path) {
+            Ok(raw) => raw,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
+            Err(e) => return Err(io(e)),
+        };
+        let loaded = load_records(path, &raw)?;
+        let mut file = OpenOptions::new()
             .create(true)
             .append(true)
             .open(path)
             .map_err(io)?;
-        if ignored_torn_tail {
+        if loaded.ignored_torn_tail {
             // Cut the torn tail so the next append starts on a fresh line.
-            file.set_len(valid_len).map_err(io)?;
+            file.set_len(loaded.valid_len as u64).map_err(io)?;
+        } else if loaded.valid_len > 0 && raw[loaded.valid_len - 1] != b'\n' {
+            // The last record is complete but its newline was never written: end its line,
+            // or the next record would be appended to it.
+            file.write_all(b"\n").map_err(io)?;
+            file.sync_data().map_err(io)?;
         }
+        let (records, ignored_torn_tail) = (loaded.records, loaded.ignored_torn_tail);
         Ok(HistoryLog {
             path: path.to_path_buf(),
             file,
@@ -309,6 +358,186 @@ mod tests {
             Err(HistoryError::Corrupt { line, .. }) => assert_eq!(line, 1),
             Err(e) => panic!("unexpected error {e}"),
             Ok(_) => panic!("corruption accepted"),
+        }
+    }
+}
+
+/// Fuzzing of `history.jsonl` (proptest; `JUMBLE_FUZZ_CASES` raises the case count, see the
+/// README's "Fuzzing"): a written history with a record's values replaced, keys deleted or
+/// added, bytes overwritten or inserted, the file cut. The property: opening never panics; an
+/// opened history yields entries the `control/history` receivers accept, and opening it again
+/// (after the torn tail was cut) gives the same records.
+#[cfg(test)]
+mod fuzz {
+    use super::*;
+    use jumble_types::fixtures::{Edit, edit_json, fuzz_cases};
+    use proptest::prelude::*;
+    use proptest::test_runner::Config;
+
+    fn grasp(k: u32) -> HistoryRecord {
+        HistoryRecord::Grasp {
+            episode: k / 3,
+            step: k % 3,
+            frame_id: u64::from(k) + 1,
+            command_id: u64::from(k) + 1,
+            centre: [0.01 * k as f32, 0.0, 0.01],
+            yaw: 0.2,
+            width: 0.016,
+            grasp_z: 0.005,
+            destination: Destination::Away,
+            target_occlusion: 0.1,
+            status: GraspStatus::Failure,
+            reason: "slipped".into(),
+            reward: 0.0,
+            moved_object: 0,
+            settled_ns: 5,
+        }
+    }
+
+    fn edit() -> impl Strategy<Value = Edit> {
+        prop_oneof![
+            6 => (any::<usize>(), any::<usize>()).prop_map(|(n, k)| Edit::Set(n, k)),
+            2 => any::<usize>().prop_map(Edit::Delete),
+            1 => any::<usize>().prop_map(Edit::Unknown),
+            1 => any::<usize>().prop_map(Edit::Repeat),
+        ]
+    }
+
+    /// Found by `fuzz_history_file_mutated`: a grasp record with `"width": -1.0` (or a
+    /// coordinate of `1e39`, infinite as an f32) was loaded and its entry published on
+    /// `control/history`, whose receivers refuse it.
+    #[test]
+    fn a_record_the_receivers_would_refuse_is_a_corrupt_line() {
+        for (field, value, want) in [
+            ("width", serde_json::json!(-1.0), "negative width"),
+            ("yaw", serde_json::json!(1e39), "non-finite number"),
+            ("reward", serde_json::json!(-1e39), "non-finite number"),
+        ] {
+            let mut second = serde_json::to_value(grasp(1)).expect("serializes");
+            second[field] = value;
+            let text = format!(
+                "{}\n{second}\n",
+                serde_json::to_value(grasp(0)).expect("json")
+            );
+            let dir = tempfile::tempdir().expect("tempdir");
+            let path = dir.path().join("history.jsonl");
+            std::fs::write(&path, text).expect("write");
+            let e = HistoryLog::open(&path).err().expect("refused").to_string();
+            assert!(
+                e.contains("history.jsonl:2: corrupt history record: "),
+                "{e}"
+            );
+            assert!(e.contains(want), "{e}");
+        }
+    }
+
+    /// Found by `fuzz_history_file_mutated`: a history whose last record had lost only its
+    /// newline (or, with CRLF lines, a torn tail cut one byte short per line) got the next
+    /// record appended to that line, and the next start refused the whole history as corrupt.
+    /// A torn tail cut inside a multi-byte character failed the open as an i/o error.
+    #[test]
+    fn what_is_appended_after_a_damaged_end_reads_back() {
+        let line = |k| serde_json::to_string(&grasp(k)).expect("json");
+        let reason_e = serde_json::to_string(&HistoryRecord::EpisodeEnd {
+            episode: 0,
+            steps: 1,
+            reason: "été".into(),
+        })
+        .expect("json");
+        let cut_in_char = &reason_e.as_bytes()[..reason_e.find('é').expect("é") + 1];
+        let files: [(Vec<u8>, usize); 3] = [
+            (format!("{}\n{}", line(0), line(1)).into_bytes(), 2),
+            (
+                format!("{}\r\n{}\r\n{{\"type\"", line(0), line(1)).into_bytes(),
+                2,
+            ),
+            (
+                [format!("{}\n", line(0)).as_bytes(), cut_in_char].concat(),
+                1,
+            ),
+        ];
+        for (k, (bytes, kept)) in files.into_iter().enumerate() {
+            let dir = tempfile::tempdir().expect("tempdir");
+            let path = dir.path().join("history.jsonl");
+            std::fs::write(&path, &bytes).expect("write");
+            let mut log = HistoryLog::open(&path).unwrap_or_else(|e| panic!("file {k}: {e}"));
+            assert_eq!(log.records().len(), kept, "file {k}");
+            log.append(grasp(7)).expect("append");
+            drop(log);
+            let log = HistoryLog::open(&path).unwrap_or_else(|e| panic!("file {k} again: {e}"));
+            assert_eq!(log.records().len(), kept + 1, "file {k}");
+            assert_eq!(log.records()[kept], grasp(7));
+        }
+    }
+
+    proptest! {
+        #![proptest_config(Config {
+            cases: fuzz_cases(200),
+            failure_persistence: None,
+            ..Config::default()
+        })]
+
+        #[test]
+        fn fuzz_history_file_mutated(
+            n in 1u32..6,
+            edited in any::<usize>(),
+            edits in proptest::collection::vec(edit(), 0..3),
+            bytes in proptest::collection::vec((any::<usize>(), prop_oneof![
+                Just(b'\n'), Just(b'\r'), Just(b'{'), Just(b'"'), Just(b'0'), any::<u8>()
+            ]), 0..3),
+            insert in any::<bool>(),
+            cut in prop_oneof![3 => Just(usize::MAX), 1 => any::<usize>()],
+        ) {
+            let mut lines: Vec<serde_json::Value> = (0..n)
+                .map(|k| serde_json::to_value(grasp(k)).expect("a record serializes"))
+                .collect();
+            lines.push(serde_json::to_value(HistoryRecord::EpisodeEnd {
+                episode: 9,
+                steps: 3,
+                reason: "stop".into(),
+            }).expect("serializes"));
+            let k = edited % lines.len();
+            edit_json(&mut lines[k], &edits);
+            let mut text: Vec<u8> = lines
+                .iter()
+                .flat_map(|l| format!("{l}\n").into_bytes())
+                .collect();
+            for (at, b) in bytes {
+                let at = at % text.len();
+                if insert { text.insert(at, b) } else { text[at] = b }
+            }
+            if cut != usize::MAX {
+                text.truncate(cut % (text.len() + 1));
+            }
+            let dir = tempfile::tempdir().expect("tempdir");
+            let path = dir.path().join("history.jsonl");
+            std::fs::write(&path, &text).expect("write");
+            match HistoryLog::open(&path) {
+                Ok(log) => {
+                    for episode in 0..=9 {
+                        for entry in log.episode_entries(episode) {
+                            let valid = entry.validate();
+                            prop_assert!(valid.is_ok(), "entry {:?}: {:?}", entry, valid.err());
+                        }
+                    }
+                    let records = log.records().to_vec();
+                    drop(log);
+                    let again = HistoryLog::open(&path);
+                    prop_assert!(again.is_ok(), "reopening: {:?}", again.err().map(|e| e.to_string()));
+                    let mut again = again.unwrap();
+                    prop_assert_eq!(again.records(), &records[..]);
+                    prop_assert!(!again.ignored_torn_tail);
+                    // What is appended next reads back after the records that were there.
+                    again.append(grasp(7)).expect("append");
+                    drop(again);
+                    let appended = HistoryLog::open(&path);
+                    prop_assert!(appended.is_ok(), "after an append: {:?}", appended.err().map(|e| e.to_string()));
+                    let appended = appended.unwrap();
+                    prop_assert_eq!(appended.records().len(), records.len() + 1);
+                    prop_assert_eq!(&appended.records()[..records.len()], &records[..]);
+                }
+                Err(e) => prop_assert!(e.to_string().contains("history.jsonl")),
+            }
         }
     }
 }
