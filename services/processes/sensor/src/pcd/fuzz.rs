@@ -656,3 +656,30 @@ fn a_lying_ascii_header_reserves_no_memory_for_points_that_are_not_there() {
         );
     }
 }
+
+/// Found by `fuzz_ply_mutated` (long run): a 268-byte binary PLY whose header declared
+/// `element vertex 100000` made ply-rs reserve 800 KB (20 MB for 1,310,720) before finding the
+/// data missing. Counts beyond the bytes after the header are now refused first.
+#[test]
+fn a_lying_ply_element_count_is_refused_before_reserving_room_for_it() {
+    for (format, count) in [("binary_little_endian", 100_000), ("ascii", 1_310_720)] {
+        let file = format!(
+            "ply\nformat {format} 1.0\nelement vertex {count}\nproperty float x\n\
+             property float y\nproperty float z\nproperty uchar red\nproperty uchar green\n\
+             property uchar blue\nend_header\n0 0 0 1 2 3\n"
+        );
+        let (result, largest) = largest_allocation(|| decode_ply(file.as_bytes()));
+        let e = result.err().expect("refused").to_string();
+        assert!(
+            e.contains(&format!(
+                "element `vertex` declares {count} entries, but only 12 bytes"
+            )),
+            "{e}"
+        );
+        assert!(
+            largest < 300 << 10,
+            "{largest} bytes for a {}-byte file",
+            file.len()
+        );
+    }
+}

@@ -76,10 +76,23 @@ pub(super) fn decode_ply(bytes: &[u8]) -> Result<DecodedCloud, PcdProblem> {
     check_vertex_properties(vertex)?;
     let (width, height) = image_size(&header, vertex.count)?;
     let mut points = Vec::new();
+    // Every entry takes at least a byte of data (ascii: a value and a separator), so a count
+    // beyond the bytes that follow the header is a lie: refused before the parser reserves
+    // room for it.
+    let data_bytes = bytes.len().saturating_sub(header_bytes(bytes));
+    let mut declared = 0usize;
     for def in header.elements.values() {
         if def.count > MAX_CLOUD_POINTS {
             return Err(PcdProblem::Header(format!(
                 "PLY: element `{}` has {} entries, more than {MAX_CLOUD_POINTS}",
+                def.name, def.count
+            )));
+        }
+        declared += def.count;
+        if declared > data_bytes {
+            return Err(PcdProblem::Header(format!(
+                "PLY: element `{}` declares {} entries, but only {data_bytes} bytes of data \
+                 follow the header",
                 def.name, def.count
             )));
         }
@@ -100,6 +113,21 @@ pub(super) fn decode_ply(bytes: &[u8]) -> Result<DecodedCloud, PcdProblem> {
         points,
         labels: None,
     })
+}
+
+/// Bytes of the header: up to and including the line `end_header`.
+fn header_bytes(bytes: &[u8]) -> usize {
+    const END: &[u8] = b"end_header";
+    bytes
+        .windows(END.len())
+        .position(|w| w == END)
+        .map_or(0, |at| {
+            let after = at + END.len();
+            bytes[after..]
+                .iter()
+                .position(|&b| b == b'\n')
+                .map_or(bytes.len(), |i| after + i + 1)
+        })
 }
 
 fn point_of(v: &Vertex) -> PointXYZRGB {
