@@ -749,3 +749,94 @@ mod tests {
         }
     }
 }
+
+/// Fuzzing of `world_state.json` (proptest; `JUMBLE_FUZZ_CASES` raises the case count, see the
+/// README's "Fuzzing"): the state of a started episode with values replaced, keys deleted or
+/// added, then signed again (so that the checksum does not stop every change) or left with a
+/// stale or no checksum. The property: a restart restores it or refuses with an error naming
+/// the file, never a panic; a restored world publishes a `sim/world` message its receivers
+/// accept.
+#[cfg(test)]
+mod fuzz {
+    use super::*;
+    use jumble_types::fixtures::{Edit, edit_json, fuzz_cases};
+    use proptest::prelude::*;
+    use proptest::test_runner::Config;
+    use std::sync::OnceLock;
+
+    /// The signed state of episode 0 of seed 3 (a physics pile: made once).
+    fn valid_state() -> &'static str {
+        static STATE: OnceLock<String> = OnceLock::new();
+        STATE.get_or_init(|| {
+            let dir = tempfile::tempdir().expect("tempdir");
+            let mut arm = arm(dir.path()).expect("arm");
+            arm.new_episode(&EpisodeRequest::new(0, 3, Task::Clearing))
+                .expect("episode");
+            std::fs::read_to_string(dir.path().join(STATE_FILE)).expect("state written")
+        })
+    }
+
+    fn arm(dir: &Path) -> anyhow::Result<SimArm> {
+        SimArm::load(
+            SimConfig::default(),
+            Catalogue::embedded().expect("catalogue"),
+            GraspModelConfig::default(),
+            dir,
+        )
+    }
+
+    fn edit() -> impl Strategy<Value = Edit> {
+        prop_oneof![
+            6 => (any::<usize>(), any::<usize>()).prop_map(|(n, k)| Edit::Set(n, k)),
+            2 => any::<usize>().prop_map(Edit::Delete),
+            1 => any::<usize>().prop_map(Edit::Unknown),
+            1 => any::<usize>().prop_map(Edit::Repeat),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(Config {
+            cases: fuzz_cases(60),
+            failure_persistence: None,
+            ..Config::default()
+        })]
+
+        #[test]
+        fn fuzz_world_state_mutated(
+            edits in proptest::collection::vec(edit(), 1..4),
+            signing in 0u8..3,
+            with_backup in any::<bool>(),
+        ) {
+            let mut value: serde_json::Value =
+                serde_json::from_str(valid_state()).expect("the state is JSON");
+            edit_json(&mut value, &edits);
+            let text = match signing {
+                // Signed again: the edit gets past the checksum when it still parses.
+                0 => match serde_json::from_value::<PersistedWorld>(value.clone()) {
+                    Ok(p) => p.to_signed_json().expect("signs"),
+                    Err(_) => value.to_string(),
+                },
+                1 => {
+                    if let Some(o) = value.as_object_mut() {
+                        o.remove("checksum");
+                    }
+                    value.to_string()
+                }
+                _ => value.to_string(),
+            };
+            let dir = tempfile::tempdir().expect("tempdir");
+            std::fs::write(dir.path().join(STATE_FILE), &text).expect("write");
+            if with_backup {
+                std::fs::write(dir.path().join(STATE_BACKUP_FILE), valid_state()).expect("write");
+            }
+            match arm(dir.path()) {
+                Ok(arm) => {
+                    let (header, objects) = arm.world_message().expect("a restored episode");
+                    let valid = header.validate(&objects, arm.catalogue.len());
+                    prop_assert!(valid.is_ok(), "restored {}: {:?}", text, valid.err());
+                }
+                Err(e) => prop_assert!(format!("{e:#}").contains(STATE_FILE), "{:#}", e),
+            }
+        }
+    }
+}
