@@ -103,8 +103,9 @@ fn check_report(dirs: &[std::path::PathBuf], out: &Path) -> Result<(), TestCaseE
             return Ok(());
         }
     };
+    prop_assert!(merged.missing_shards.len() < Shard::MAX_COUNT as usize);
     for shard in &merged.missing_shards {
-        prop_assert!(shard.index < shard.count);
+        prop_assert!(shard.check().is_ok());
     }
     let report = match Report::compute(&merged) {
         Ok(report) => report,
@@ -165,7 +166,8 @@ proptest! {
         scene in any::<u32>(),
     ) {
         if let Ok(shard) = Shard::parse(&format!("{k}{sep}{n}")) {
-            prop_assert!(shard.index < shard.count);
+            prop_assert!(shard.index < shard.count && shard.count <= Shard::MAX_COUNT);
+            prop_assert!(shard.check().is_ok());
             let _ = shard.plays(scene);
         }
     }
@@ -238,4 +240,28 @@ fn a_negative_or_absurd_time_or_reward_is_refused_naming_the_line() {
             "{message}"
         );
     }
+}
+
+/// Seen while writing `fuzz_experiment_results_mutated` (its CI cases had not reached it): a
+/// manifest's shard was not checked, so `"count": 4294967295` made the report list four
+/// billion missing shards (34 GB), and `"count": 0` would divide by zero where a shard plays.
+#[test]
+fn a_manifest_with_an_impossible_shard_is_refused_naming_it() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    for (k, (index, count)) in [(0, u32::MAX), (0, 0), (3, 2)].into_iter().enumerate() {
+        let mut value = directory(Shard::WHOLE);
+        value["manifest"]["shard"] = serde_json::json!({"index": index, "count": count});
+        let dir = tmp.path().join(k.to_string());
+        write_directory(&dir, &value, None, false);
+        let e = Merged::load(&[dir]).err().expect("refused");
+        assert_eq!(e.exit, Exit::BadInput);
+        let message = format!("{:#}", e.error);
+        assert!(
+            message.contains("manifest.json: ")
+                && message.contains(&format!("shard {index}/{count} is not K/N")),
+            "{message}"
+        );
+    }
+    assert!(Shard::parse("0/65537").is_err());
+    assert!(Shard::parse("65535/65536").is_ok());
 }

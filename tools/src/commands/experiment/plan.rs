@@ -20,16 +20,37 @@ pub struct Shard {
 impl Shard {
     pub const WHOLE: Shard = Shard { index: 0, count: 1 };
 
-    /// `K/N` with `0 <= K < N`.
+    /// Most shards an experiment may be split into (a report lists the missing ones).
+    pub const MAX_COUNT: u32 = 65_536;
+
+    /// `K/N` with `0 <= K < N <= MAX_COUNT`.
     pub fn parse(text: &str) -> Result<Shard, String> {
-        let bad = || format!("{text:?}: a shard is K/N, shard K (0-based) of N, with 0 <= K < N");
+        let bad = || {
+            format!(
+                "{text:?}: a shard is K/N, shard K (0-based) of N, with 0 <= K < N <= {}",
+                Shard::MAX_COUNT
+            )
+        };
         let (k, n) = text.split_once('/').ok_or_else(bad)?;
         let index: u32 = k.trim().parse().map_err(|_| bad())?;
         let count: u32 = n.trim().parse().map_err(|_| bad())?;
-        if count == 0 || index >= count {
-            return Err(bad());
+        let shard = Shard { index, count };
+        shard.check().map_err(|_| bad())?;
+        Ok(shard)
+    }
+
+    /// `0 <= index < count <= MAX_COUNT` (what [`Self::parse`] accepts; a manifest's shard is
+    /// checked too).
+    pub fn check(&self) -> Result<(), String> {
+        if self.count == 0 || self.index >= self.count || self.count > Shard::MAX_COUNT {
+            return Err(format!(
+                "shard {}/{} is not K/N with 0 <= K < N <= {}",
+                self.index,
+                self.count,
+                Shard::MAX_COUNT
+            ));
         }
-        Ok(Shard { index, count })
+        Ok(())
     }
 
     pub fn plays(&self, scene: u32) -> bool {
@@ -165,7 +186,13 @@ impl Manifest {
     pub fn read(path: &Path) -> anyhow::Result<Manifest> {
         let text = std::fs::read_to_string(path)
             .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+        let manifest: Manifest =
+            serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        manifest
+            .shard
+            .check()
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        Ok(manifest)
     }
 
     pub fn write(&self, path: &Path) -> anyhow::Result<()> {
