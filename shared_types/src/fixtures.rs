@@ -89,9 +89,11 @@ pub fn fuzz_cases(default: u32) -> u32 {
 /// The shape of a [`belief`] fixture.
 #[derive(Clone, Copy, Debug)]
 pub struct BeliefShape {
-    /// 1..=MAX_PATCHES patches, each of `1 + (seed-dependent) % 4` points.
+    /// 1..=MAX_PATCHES patches.
     pub patches: usize,
     pub particles: usize,
+    /// Points per patch on a 4 mm grid (the top of a small box); 0: one to four in a row.
+    pub points_per_patch: usize,
     /// Seeds the labels, hypothesis counts, hidden objects, edges and geometry.
     pub seed: u64,
 }
@@ -139,7 +141,13 @@ pub fn belief(shape: BeliefShape) -> BeliefMessage {
     };
     let n = shape.patches.clamp(1, crate::belief::MAX_PATCHES);
     let particles = shape.particles.clamp(1, 64);
-    let sizes: Vec<usize> = (0..n).map(|_| 1 + (next() % 4) as usize).collect();
+    let sizes: Vec<usize> = (0..n)
+        .map(|_| match shape.points_per_patch {
+            0 => 1 + (next() % 4) as usize,
+            k => k.min(64),
+        })
+        .collect();
+    let side = |size: usize| (size as f64).sqrt().ceil().max(1.0) as usize;
     let hyps: Vec<usize> = (0..particles).map(|_| 1 + (next() as usize) % n).collect();
     let hidden: Vec<usize> = (0..particles).map(|_| (next() % 3) as usize).collect();
     let counts = BeliefCounts {
@@ -177,9 +185,11 @@ pub fn belief(shape: BeliefShape) -> BeliefMessage {
             -0.1 + 0.2 * ((next() % 100) as f32 / 100.0),
             0.01 + 0.03 * ((next() % 100) as f32 / 100.0),
         ];
+        let row = side(size);
         for k in 0..size {
+            let (u, v) = ((k % row) as f32, (k / row) as f32);
             s.points[point + k] = PatchPoint {
-                xyz: [centre[0] + 0.002 * k as f32, centre[1], centre[2]],
+                xyz: [centre[0] + 0.004 * u, centre[1] + 0.004 * v, centre[2]],
                 pixel: ((point + k) % (64 * 48)) as u32,
             };
         }
@@ -189,8 +199,12 @@ pub fn belief(shape: BeliefShape) -> BeliefMessage {
             normal: [0.0, 0.0, 1.0],
             mean_rgb: [0.2 + 0.7 * red, 0.1, 0.1],
             redness: red,
-            bbox_min: [centre[0] - 0.01, centre[1] - 0.01, 0.0],
-            bbox_max: [centre[0] + 0.01, centre[1] + 0.01, centre[2]],
+            bbox_min: [centre[0], centre[1], centre[2]],
+            bbox_max: [
+                centre[0] + 0.004 * (side(size) - 1) as f32,
+                centre[1] + 0.004 * ((size - 1) / side(size)) as f32,
+                centre[2],
+            ],
             point_start: point as u32,
             point_count: size as u32,
             border_total: 8,

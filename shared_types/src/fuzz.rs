@@ -358,11 +358,14 @@ pub(crate) fn check_belief_invariants(view: &BeliefView<'_>) {
 }
 
 fn shape() -> impl Strategy<Value = BeliefShape> {
-    (1usize..24, 1usize..8, any::<u64>()).prop_map(|(patches, particles, seed)| BeliefShape {
-        patches,
-        particles,
-        seed,
-    })
+    (1usize..24, 1usize..8, 0usize..30, any::<u64>()).prop_map(
+        |(patches, particles, points_per_patch, seed)| BeliefShape {
+            patches,
+            particles,
+            points_per_patch,
+            seed,
+        },
+    )
 }
 
 proptest! {
@@ -475,6 +478,7 @@ fn the_fixture_belief_is_valid_for_every_shape() {
             let message = fixtures::belief(BeliefShape {
                 patches,
                 particles,
+                points_per_patch: 9,
                 seed: 11,
             });
             let view = BeliefView::parse(&message.header, message.payload())

@@ -26,7 +26,8 @@ pub(crate) fn cell_index(coordinate: f64, cell_size: f64) -> i64 {
     let scaled = coordinate / cell_size;
     let truncated = scaled as i64;
     if (truncated as f64) > scaled {
-        truncated - 1
+        // Saturating: below i64::MIN (a coordinate of -1e30 m) stays there.
+        truncated.saturating_sub(1)
     } else {
         truncated
     }
@@ -257,6 +258,9 @@ mod tests {
             assert_eq!(cell_index(v, 1.0), v.floor() as i64, "{v}");
         }
         assert_eq!(cell_index(-0.004, 0.004), -1);
+        // Found by the planner's fuzzing: these overflowed.
+        assert_eq!(cell_index(-1e30, 0.004), i64::MIN);
+        assert_eq!(cell_index(1e30, 0.004), i64::MAX);
         assert_eq!(cell_index(0.0039, 0.004), 0);
     }
 

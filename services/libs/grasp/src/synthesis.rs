@@ -218,8 +218,14 @@ impl GraspSynthesizer {
             max_y = max_y.max(y);
         }
         let origin = [cell_index(min_x, cell), cell_index(min_y, cell)];
-        let cells_x = (cell_index(max_x, cell) - origin[0] + 1) as u64;
-        let cells_y = (cell_index(max_y, cell) - origin[1] + 1) as u64;
+        // Saturating: a point far away (finite, but 1e30 m) is an extent too large, not an
+        // overflow.
+        let cells = |max: f64, origin: i64| {
+            cell_index(max, cell)
+                .saturating_sub(origin)
+                .saturating_add(1) as u64
+        };
+        let (cells_x, cells_y) = (cells(max_x, origin[0]), cells(max_y, origin[1]));
         let limit = self.config.max_cells_per_axis;
         if cells_x > u64::from(limit) || cells_y > u64::from(limit) {
             return Err(GraspError::ExtentTooLarge {

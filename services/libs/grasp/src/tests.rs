@@ -793,3 +793,26 @@ fn a_neighbour_under_a_finger_blocks_but_one_beyond_the_fingers_does_not() {
         );
     }
 }
+
+/// Found by the planner's fuzzing (`fuzz_plan_on_mutated_beliefs`): a finite but absurd point
+/// (x = 1e30 m, or -1e30 m) in a hypothesis overflowed the footprint's cell count (and the
+/// cell index) instead of being an extent too large.
+#[test]
+fn a_point_far_away_is_an_extent_too_large_not_an_overflow() {
+    for far in [1e30f32, -1e30, 1e18] {
+        let mut points: Vec<[f32; 3]> = (0..30)
+            .map(|k| {
+                [
+                    0.001 * (k % 6) as f32,
+                    0.001 * (k / 6) as f32,
+                    TABLE_Z + 0.02,
+                ]
+            })
+            .collect();
+        points[7][0] = far;
+        match synthesize_one(&points) {
+            Err(GraspError::ExtentTooLarge { .. }) => {}
+            other => panic!("x = {far}: {other:?}"),
+        }
+    }
+}

@@ -3,6 +3,8 @@
 //! so they are tested without IPC; [`run`] is the thin IPC loop around them.
 
 pub mod colour;
+#[cfg(test)]
+mod fuzz;
 pub mod manipulation;
 pub mod policy;
 
