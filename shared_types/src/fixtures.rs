@@ -127,8 +127,8 @@ impl BeliefMessage {
 /// summing to one.
 pub fn belief(shape: BeliefShape) -> BeliefMessage {
     use crate::belief::{
-        BeliefCounts, EdgeRecord, HiddenRecord, OccluderRecord, PATCH_OCCLUDERS, ParticleRecord,
-        PatchPoint, PatchRecord, PerceptionMode, sections_mut,
+        BeliefCounts, EdgeRecord, OccluderRecord, PATCH_OCCLUDERS, PatchPoint, PatchRecord,
+        PerceptionMode, sections_mut,
     };
     let mut state = shape.seed ^ 0x9e37_79b9_7f4a_7c15;
     let mut next = move || {
@@ -229,6 +229,21 @@ pub fn belief(shape: BeliefShape) -> BeliefMessage {
             b: (i + 1) as u16,
         };
     }
+    write_particles(s, &hyps, &hidden, n, &mut next);
+    message
+}
+
+/// The particles of [`belief`]: equal weights, `hyps[k]` hypotheses each (every label used),
+/// `hidden[k]` hidden objects each.
+fn write_particles(
+    s: crate::belief::BeliefSectionsMut<'_>,
+    hyps: &[usize],
+    hidden: &[usize],
+    n: usize,
+    next: &mut impl FnMut() -> u64,
+) {
+    use crate::belief::{HiddenRecord, ParticleRecord};
+    let particles = hyps.len();
     let mut hidden_start = 0usize;
     for (k, particle) in s.particles.iter_mut().enumerate() {
         *particle = ParticleRecord {
@@ -257,7 +272,6 @@ pub fn belief(shape: BeliefShape) -> BeliefMessage {
         }
         hidden_start += hidden[k];
     }
-    message
 }
 
 /// A change of a structured document (TOML or JSON): which node (an index into the nodes in
