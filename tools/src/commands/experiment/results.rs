@@ -134,7 +134,7 @@ impl ResultLine {
     /// The numbers a report computes and plots with are in range: the reward within
     /// [`MAX_ABS_REWARD`] of zero, every time (ms, s) in `[0, MAX_TIME]`.
     pub fn check(&self) -> Result<(), String> {
-        if !(self.reward.abs() <= MAX_ABS_REWARD) {
+        if !self.reward.is_finite() || self.reward.abs() > MAX_ABS_REWARD {
             return Err(format!(
                 "reward {} is not a number within {MAX_ABS_REWARD} of zero",
                 self.reward
