@@ -117,6 +117,18 @@ struct PersistedOutcome {
     revealed_red: u32,
 }
 
+/// One object of a `sim/world` message.
+fn world_object(s: &ObjectState) -> WorldObject {
+    WorldObject {
+        id: s.id as u32,
+        kind: s.kind,
+        position: s.pose.position,
+        rotation: s.pose.rotation,
+        location: s.location.code(),
+        _pad: [0; 3],
+    }
+}
+
 /// The arm's own re-check of a command, independent of what control checked: finite numbers,
 /// inside the workspace box, opening within the gripper's range. `Err` = rejected, with a reason.
 pub fn check_command(command: &GraspCommand, sim: &SimConfig) -> Result<(), String> {
@@ -251,6 +263,20 @@ impl SimArm {
         let text =
             std::fs::read_to_string(path).with_context(|| format!("read {}", path.display()))?;
         let p = PersistedWorld::from_signed_json(&text)?;
+        // What is restored is published on `sim/world`: it must be what its receivers accept.
+        let objects: Vec<WorldObject> = p.states.iter().map(world_object).collect();
+        let header = WorldHeader {
+            version: WIRE_VERSION,
+            episode: p.episode,
+            step: p.step,
+            task: p.task.code(),
+            world_seq: p.world_seq,
+            settled_ns: 0,
+            scene_seed: p.seed,
+        };
+        header
+            .validate(&objects, self.catalogue.len())
+            .map_err(|e| anyhow::anyhow!("not a valid world: {e}"))?;
         let world = World::from_states(&self.sim, &self.catalogue, p.task, &p.states)
             .context("rebuild the world from it")?;
         Ok((p, world))
@@ -431,18 +457,7 @@ impl SimArm {
 
     fn world_message(&self) -> Option<(WorldHeader, Vec<WorldObject>)> {
         let p = self.persisted.as_ref()?;
-        let objects = p
-            .states
-            .iter()
-            .map(|s| WorldObject {
-                id: s.id as u32,
-                kind: s.kind,
-                position: s.pose.position,
-                rotation: s.pose.rotation,
-                location: s.location.code(),
-                _pad: [0; 3],
-            })
-            .collect();
+        let objects = p.states.iter().map(world_object).collect();
         let header = WorldHeader {
             version: WIRE_VERSION,
             episode: p.episode,
@@ -792,6 +807,26 @@ mod fuzz {
             1 => any::<usize>().prop_map(Edit::Unknown),
             1 => any::<usize>().prop_map(Edit::Repeat),
         ]
+    }
+
+    /// Found by the long run of `fuzz_world_state_mutated`: a re-signed state with one
+    /// quaternion component set to 0 was restored, and every `sim/world` message after it was
+    /// refused by the sensor ("not a unit quaternion").
+    #[test]
+    fn a_state_the_world_receivers_would_refuse_is_not_restored() {
+        let mut p = PersistedWorld::from_signed_json(valid_state()).expect("valid");
+        p.states[0].pose.rotation = [0.0, 0.0, 0.5, 0.5];
+        let dir = tempfile::tempdir().expect("tempdir");
+        std::fs::write(
+            dir.path().join(STATE_FILE),
+            p.to_signed_json().expect("signs"),
+        )
+        .expect("write");
+        let e = format!("{:#}", arm(dir.path()).err().expect("refused"));
+        assert!(
+            e.contains(STATE_FILE) && e.contains("not a unit quaternion"),
+            "{e}"
+        );
     }
 
     proptest! {

@@ -84,3 +84,52 @@ proptest! {
         prop_assert!(valid.is_ok(), "{:?} from {:?}: {:?}", action, decision, valid.err());
     }
 }
+
+/// Found by the long run of `fuzz_plan_on_mutated_beliefs`: two patches of one hypothesis whose
+/// `border_total` add up past u32::MAX (valid: the belief only needs occluded <= total)
+/// overflowed the hypothesis' border count.
+#[test]
+fn border_counts_past_u32_max_do_not_overflow() {
+    let mut message = fixtures::belief(BeliefShape {
+        patches: 3,
+        particles: 1,
+        points_per_patch: 25,
+        seed: 5,
+    });
+    let s = message.header.sections[jumble_types::belief::SECTION_PATCHES];
+    let patches: &mut [jumble_types::belief::PatchRecord] = bytemuck::cast_slice_mut(
+        &mut message.payload_mut()[s.offset as usize..(s.offset + s.len) as usize],
+    );
+    for p in patches.iter_mut() {
+        p.border_total = u32::MAX;
+        p.border_occluded = u32::MAX / 2;
+    }
+    // One hypothesis of all three patches in the only particle.
+    let l = message.header.sections[jumble_types::belief::SECTION_LABELS];
+    message.payload_mut()[l.offset as usize..(l.offset + l.len) as usize].fill(0);
+    let p = message.header.sections[jumble_types::belief::SECTION_PARTICLES];
+    let particles: &mut [jumble_types::belief::ParticleRecord] = bytemuck::cast_slice_mut(
+        &mut message.payload_mut()[p.offset as usize..(p.offset + p.len) as usize],
+    );
+    particles[0].n_hypotheses = 1;
+    particles[0].n_hidden = 0;
+    let view = BeliefView::parse(&message.header, message.payload()).expect("a valid belief");
+    for policy in PolicyKind::ALL {
+        let config = PlannerConfig {
+            policy,
+            budget_ms: 20.0,
+            ..PlannerConfig::default()
+        };
+        let model = jumble_grasp::GraspModel::new(config.grasp.clone()).expect("model");
+        let budget = Budget::start(config.budget_ms);
+        let decision = plan(
+            &view,
+            &[],
+            &model,
+            &config,
+            Instant::now() + Duration::from_millis(20),
+        );
+        let action = action_message(&decision, &config, &view, &budget);
+        assert!(action.validate().is_ok(), "{policy:?}: {action:?}");
+    }
+}

@@ -593,8 +593,12 @@ impl Prepared {
                 let mut by: std::collections::BTreeMap<usize, u32> = Default::default();
                 for &p in members {
                     let patch = &view.patches[p as usize];
-                    seen.border += patch.border_total;
-                    seen.occluded += patch.border_occluded.min(patch.border_total);
+                    // Saturating: the counts come from the belief (a patch may claim u32::MAX
+                    // border pixels).
+                    seen.border = seen.border.saturating_add(patch.border_total);
+                    seen.occluded = seen
+                        .occluded
+                        .saturating_add(patch.border_occluded.min(patch.border_total));
                     for o in patch.occluders.iter().filter(|o| !o.is_none()) {
                         if members.binary_search(&u32::from(o.patch)).is_ok() {
                             continue;
@@ -603,7 +607,8 @@ impl Prepared {
                         while held_by != 0 {
                             let j = held_by.trailing_zeros() as usize;
                             held_by &= held_by - 1;
-                            *by.entry(j).or_default() += u32::from(o.pixels);
+                            let pixels = by.entry(j).or_default();
+                            *pixels = pixels.saturating_add(u32::from(o.pixels));
                         }
                     }
                 }
