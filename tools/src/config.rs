@@ -350,8 +350,10 @@ mod tests {
             "[sampler.belief.mcmc]",
         );
         let mut c = JumbleConfig::default();
-        c.planner.budget_ms = MAX_DURATION_MS;
-        c.validate().expect("a day's budget");
+        // Half a day's planning, on frames that may be a day old by the time it acts.
+        c.planner.budget_ms = MAX_DURATION_MS / 2.0;
+        c.control.frame_max_age_ms = MAX_DURATION_MS;
+        c.validate().expect("half a day's budget");
     }
 
     #[test]
