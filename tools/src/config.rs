@@ -2,6 +2,7 @@
 //! takes its own section; unknown keys anywhere are an error that names them.
 
 use crate::error::{BadInput, CliError};
+use crate::realtime::RealtimeConfig;
 use anyhow::Context;
 use jumble_control::ControlConfig;
 use jumble_planner::policy::PlannerConfig;
@@ -129,6 +130,10 @@ pub struct JumbleConfig {
     /// defaults.
     #[serde(skip_serializing_if = "SupervisorConfig::is_default")]
     pub supervisor: SupervisorConfig,
+    /// CPU affinity, SCHED_FIFO and mlockall per process (all off by default); left out of a
+    /// written config at its defaults.
+    #[serde(skip_serializing_if = "RealtimeConfig::is_default")]
+    pub realtime: RealtimeConfig,
 }
 
 impl JumbleConfig {
@@ -166,6 +171,7 @@ impl JumbleConfig {
         };
         positive(self.sampler.budget_ms, "[sampler] budget_ms")?;
         self.supervisor.validate()?;
+        self.realtime.validate()?;
         let [width, height] = self.sampler.frame_size;
         anyhow::ensure!(
             (1..=MAX_WIDTH).contains(&width) && (1..=MAX_HEIGHT).contains(&height),
@@ -292,5 +298,25 @@ mod tests {
         assert!(c.validate().is_err());
         c.planner.pomdp.max_iterations = Some(1);
         c.validate().expect("a cap of one iteration is valid");
+    }
+
+    #[test]
+    fn the_realtime_section_is_off_by_default_checked_and_round_trips() {
+        let c = JumbleConfig::default();
+        assert!(!c.to_toml().unwrap().contains("realtime"));
+        let text = "[realtime]\nmlockall = true\n[realtime.planner]\ncpus = [1]\npriority = 80\n";
+        let c: JumbleConfig = toml::from_str(text).expect("parse");
+        c.validate().expect("valid");
+        assert_eq!(c.realtime.request("planner").priority, Some(80));
+        let back: JumbleConfig = toml::from_str(&c.to_toml().unwrap()).unwrap();
+        assert_eq!(back, c);
+        let bad: JumbleConfig =
+            toml::from_str("[realtime.sampler]\npriority = 120\n").expect("parse");
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("[realtime.sampler] priority 120"), "{e}");
+        let e = toml::from_str::<JumbleConfig>("[realtime.planner]\nprio = 3\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("prio"), "{e}");
     }
 }

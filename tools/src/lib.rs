@@ -7,6 +7,7 @@
 pub mod commands;
 pub mod config;
 pub mod error;
+pub mod realtime;
 pub mod telemetry;
 
 pub use error::{BadInput, CliError, CliResult, Exit};

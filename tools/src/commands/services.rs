@@ -21,8 +21,9 @@ pub struct Common {
 }
 
 impl Common {
-    /// Starts the process's logging and tracing, reads its config, and runs `service` on it
-    /// with the deployment (the flag's, else the config's).
+    /// Starts the process's logging and tracing, reads its config, applies its `[realtime]`
+    /// options (a refusal is a warning, or the end when the section says `required`), and runs
+    /// `service` on it with the deployment (the flag's, else the config's).
     fn serve(
         &self,
         process: &str,
@@ -36,6 +37,7 @@ impl Common {
                 .bad_input()?,
             None => config.deployment.clone(),
         };
+        crate::realtime::apply(&config.realtime.request(process))?;
         service(config, deployment).map_err(CliError::from)
     }
 }

@@ -1,0 +1,622 @@
+//! Realtime deployment options (`[realtime]` in the config): CPU affinity, a `SCHED_FIFO`
+//! priority and `mlockall` per process, applied by every process at start (in
+//! [`crate::commands::services`], the start-up path all five share) before it opens its
+//! services, so its later allocations and mappings are locked too.
+//!
+//! Everything is off by default. An option the machine does not grant (a CPU that does not
+//! exist or is not in the process's mask, `EPERM` for `SCHED_FIFO` without root or
+//! `RLIMIT_RTPRIO`, `mlockall` over `RLIMIT_MEMLOCK`) is a warning naming the process and what
+//! it did not get, and the process runs without it; with `required = true` it is an error and
+//! the process does not start.
+//!
+//! The options are set on the process's main thread (Linux scheduling and affinity are per
+//! thread), so the threads it starts afterwards inherit them; the trace writer, started before,
+//! stays at normal priority on every CPU. The loops of the five processes sleep on events with
+//! timeouts and their solvers stop at their deadlines, so no thread spins at FIFO priority; the
+//! kernel's RT throttling (`/proc/sys/kernel/sched_rt_runtime_us`) is the backstop, and
+//! [`apply`] warns when it is off.
+
+use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
+
+/// The highest CPU index a config may name (the kernel's `cpu_set_t` holds 1024).
+pub const MAX_CPU: usize = 1023;
+
+/// `[realtime]`: the section of every process, and `mlockall` for all of them.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RealtimeConfig {
+    /// Lock every process's memory (`mlockall(MCL_CURRENT | MCL_FUTURE)`) unless its own
+    /// section says otherwise.
+    pub mlockall: bool,
+    pub sensor: ProcessRealtime,
+    pub sampler: ProcessRealtime,
+    pub planner: ProcessRealtime,
+    pub control: ProcessRealtime,
+    pub hardware: ProcessRealtime,
+}
+
+/// `[realtime.<process>]`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ProcessRealtime {
+    /// Run only on these CPUs (`sched_setaffinity`); empty: wherever the kernel chooses.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub cpus: Vec<usize>,
+    /// `SCHED_FIFO` at this priority (1..=99); absent: the normal scheduler.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub priority: Option<u32>,
+    /// Overrides `[realtime] mlockall` for this process.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mlockall: Option<bool>,
+    /// Refuse to start when an option asked for is not granted (else: a warning).
+    pub required: bool,
+}
+
+/// What one process asks for, all sections resolved.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Request {
+    pub process: String,
+    pub cpus: Vec<usize>,
+    pub priority: Option<u32>,
+    pub mlockall: bool,
+    pub required: bool,
+}
+
+impl Request {
+    /// Whether it asks for anything at all.
+    pub fn asks(&self) -> bool {
+        !self.cpus.is_empty() || self.priority.is_some() || self.mlockall
+    }
+}
+
+impl RealtimeConfig {
+    pub fn is_default(&self) -> bool {
+        *self == RealtimeConfig::default()
+    }
+
+    /// The five sections with their process names, in the order of the process graph.
+    pub fn sections(&self) -> [(&'static str, &ProcessRealtime); 5] {
+        [
+            ("sensor", &self.sensor),
+            ("sampler", &self.sampler),
+            ("planner", &self.planner),
+            ("control", &self.control),
+            ("hardware", &self.hardware),
+        ]
+    }
+
+    /// What `process` asks for; nothing for a name that has no section.
+    pub fn request(&self, process: &str) -> Request {
+        let section = self
+            .sections()
+            .into_iter()
+            .find(|(name, _)| *name == process)
+            .map(|(_, s)| s.clone())
+            .unwrap_or_default();
+        Request {
+            process: process.to_string(),
+            mlockall: section.mlockall.unwrap_or(self.mlockall),
+            cpus: section.cpus,
+            priority: section.priority,
+            required: section.required,
+        }
+    }
+
+    /// The error names the section and the bad value. Whether a CPU exists is a question for
+    /// the machine the process starts on ([`apply`], `jumble doctor`).
+    pub fn validate(&self) -> anyhow::Result<()> {
+        for (name, s) in self.sections() {
+            let mut seen = std::collections::BTreeSet::new();
+            for &cpu in &s.cpus {
+                anyhow::ensure!(
+                    cpu <= MAX_CPU,
+                    "config [realtime.{name}] cpus: CPU {cpu} is beyond the largest index a \
+                     CPU set holds ({MAX_CPU})"
+                );
+                anyhow::ensure!(
+                    seen.insert(cpu),
+                    "config [realtime.{name}] cpus: CPU {cpu} is listed twice"
+                );
+            }
+            if let Some(p) = s.priority {
+                anyhow::ensure!(
+                    (1..=99).contains(&p),
+                    "config [realtime.{name}] priority {p} must be a SCHED_FIFO priority in 1..=99"
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What a process got of its request.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Outcome {
+    /// Each option granted, e.g. "CPUs [1]".
+    pub granted: Vec<String>,
+    /// Each option refused, and why.
+    pub refused: Vec<String>,
+}
+
+/// The calling thread's CPU mask (the CPUs it may run on), ascending.
+pub fn affinity() -> std::io::Result<Vec<usize>> {
+    // SAFETY: cpu_set_t is plain data; sched_getaffinity writes at most its size into it.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        Ok((0..=MAX_CPU)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect())
+    }
+}
+
+fn set_affinity(cpus: &[usize]) -> std::io::Result<()> {
+    // SAFETY: as above; every index is at most MAX_CPU, inside the set (checked by validate
+    // and again here).
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for &c in cpus.iter().filter(|&&c| c <= MAX_CPU) {
+            libc::CPU_SET(c, &mut set);
+        }
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+    }
+    Ok(())
+}
+
+/// The calling thread's scheduling policy and priority.
+pub fn scheduler() -> (i32, i32) {
+    // SAFETY: plain syscalls on the calling thread with a valid out-pointer.
+    unsafe {
+        let policy = libc::sched_getscheduler(0);
+        let mut param: libc::sched_param = std::mem::zeroed();
+        libc::sched_getparam(0, &mut param);
+        (policy, param.sched_priority)
+    }
+}
+
+/// Put the calling thread under `policy` at `priority` (0 for `SCHED_OTHER`).
+pub fn set_scheduler(policy: i32, priority: i32) -> std::io::Result<()> {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: pid 0 is the calling thread; param is a valid pointer.
+    if unsafe { libc::sched_setscheduler(0, policy, &param) } != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    Ok(())
+}
+
+pub fn policy_name(policy: i32) -> &'static str {
+    match policy {
+        libc::SCHED_OTHER => "SCHED_OTHER",
+        libc::SCHED_FIFO => "SCHED_FIFO",
+        libc::SCHED_RR => "SCHED_RR",
+        libc::SCHED_BATCH => "SCHED_BATCH",
+        libc::SCHED_IDLE => "SCHED_IDLE",
+        _ => "another policy",
+    }
+}
+
+/// A resource limit's soft and hard values (`None`: unlimited).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct Limit {
+    pub soft: Option<u64>,
+    pub hard: Option<u64>,
+}
+
+pub fn limit(resource: libc::__rlimit_resource_t) -> std::io::Result<Limit> {
+    let mut r = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: a valid out-pointer.
+    if unsafe { libc::getrlimit(resource, &mut r) } != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    let value = |v: libc::rlim_t| (v != libc::RLIM_INFINITY).then_some(v);
+    Ok(Limit {
+        soft: value(r.rlim_cur),
+        hard: value(r.rlim_max),
+    })
+}
+
+/// `/proc/sys/kernel/sched_rt_runtime_us` (-1: RT throttling off), if readable.
+pub fn rt_runtime_us() -> Option<i64> {
+    std::fs::read_to_string("/proc/sys/kernel/sched_rt_runtime_us")
+        .ok()?
+        .trim()
+        .parse()
+        .ok()
+}
+
+/// `/proc/sys/kernel/sched_rt_period_us`, if readable.
+pub fn rt_period_us() -> Option<i64> {
+    std::fs::read_to_string("/proc/sys/kernel/sched_rt_period_us")
+        .ok()?
+        .trim()
+        .parse()
+        .ok()
+}
+
+/// The CPUs online, from `/sys/devices/system/cpu/online` ("0-3,5"), else `sysconf`.
+pub fn online_cpus() -> Vec<usize> {
+    if let Ok(text) = std::fs::read_to_string("/sys/devices/system/cpu/online")
+        && let Some(cpus) = parse_cpu_list(text.trim())
+    {
+        return cpus;
+    }
+    // SAFETY: sysconf has no preconditions.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    (0..usize::try_from(n).unwrap_or(1).max(1)).collect()
+}
+
+/// A kernel CPU list ("0-3,5") as indices; `None` when malformed.
+pub fn parse_cpu_list(text: &str) -> Option<Vec<usize>> {
+    let mut cpus = Vec::new();
+    for part in text.split(',').filter(|p| !p.is_empty()) {
+        match part.split_once('-') {
+            Some((a, b)) => {
+                let (a, b): (usize, usize) = (a.trim().parse().ok()?, b.trim().parse().ok()?);
+                if a > b || b > MAX_CPU {
+                    return None;
+                }
+                cpus.extend(a..=b);
+            }
+            None => cpus.push(part.trim().parse().ok()?),
+        }
+    }
+    Some(cpus)
+}
+
+/// CPU indices as a kernel-style list: [0, 1, 2, 5] is "0-2,5".
+pub fn format_cpu_list(cpus: &[usize]) -> String {
+    let mut out = String::new();
+    let mut k = 0;
+    while k < cpus.len() {
+        let start = cpus[k];
+        let mut end = start;
+        while k + 1 < cpus.len() && cpus[k + 1] == end + 1 {
+            k += 1;
+            end = cpus[k];
+        }
+        if !out.is_empty() {
+            out.push(',');
+        }
+        if end == start {
+            let _ = write!(out, "{start}");
+        } else {
+            let _ = write!(out, "{start}-{end}");
+        }
+        k += 1;
+    }
+    if out.is_empty() { "none".into() } else { out }
+}
+
+/// Why `SCHED_FIFO` at `priority` was refused, in words.
+fn fifo_refusal(priority: u32, err: &std::io::Error) -> String {
+    let rtprio = limit(libc::RLIMIT_RTPRIO)
+        .ok()
+        .and_then(|l| l.soft)
+        .map_or("unlimited".into(), |v| v.to_string());
+    match err.raw_os_error() {
+        Some(libc::EPERM) => format!(
+            "SCHED_FIFO priority {priority}: not permitted (EPERM; RLIMIT_RTPRIO is {rtprio}: \
+             run as root, give the binary CAP_SYS_NICE, or raise `rtprio` in \
+             /etc/security/limits.conf)"
+        ),
+        _ => format!("SCHED_FIFO priority {priority}: {err}"),
+    }
+}
+
+fn mlockall_refusal(err: &std::io::Error) -> String {
+    let memlock = limit(libc::RLIMIT_MEMLOCK)
+        .ok()
+        .and_then(|l| l.soft)
+        .map_or("unlimited".into(), |v| format!("{} KiB", v / 1024));
+    format!(
+        "mlockall: {err} (RLIMIT_MEMLOCK is {memlock}: run as root, give the binary \
+         CAP_IPC_LOCK, or raise `memlock` in /etc/security/limits.conf)"
+    )
+}
+
+/// Try `SCHED_FIFO` at `priority` on a throwaway thread (which restores its policy before it
+/// ends): whether this process may use it, without changing any thread that stays.
+pub fn probe_fifo(priority: u32) -> Result<(), String> {
+    let outcome = std::thread::spawn(move || {
+        let before = scheduler();
+        let result = set_scheduler(libc::SCHED_FIFO, priority as i32);
+        if result.is_ok() {
+            let _ = set_scheduler(before.0, before.1);
+        }
+        result.map_err(|e| fifo_refusal(priority, &e))
+    })
+    .join();
+    outcome.unwrap_or_else(|_| Err("the probe thread panicked".into()))
+}
+
+/// Try `mlockall(MCL_CURRENT)` and undo it at once.
+pub fn probe_mlockall() -> Result<(), String> {
+    // SAFETY: mlockall/munlockall take flags only; undone at once.
+    unsafe {
+        if libc::mlockall(libc::MCL_CURRENT) != 0 {
+            return Err(mlockall_refusal(&std::io::Error::last_os_error()));
+        }
+        libc::munlockall();
+    }
+    Ok(())
+}
+
+/// The CPUs of `cpus` that this thread may not run on (absent, offline, or outside its mask).
+fn missing_cpus(cpus: &[usize], allowed: &[usize]) -> Vec<usize> {
+    cpus.iter()
+        .copied()
+        .filter(|c| !allowed.contains(c))
+        .collect()
+}
+
+fn cpu_refusal(missing: &[usize], allowed: &[usize]) -> String {
+    let which = missing
+        .iter()
+        .map(|c| format!("CPU {c}"))
+        .collect::<Vec<_>>()
+        .join(", ");
+    format!(
+        "{which}: not on this machine or not in this process's mask (it may run on CPUs {})",
+        format_cpu_list(allowed)
+    )
+}
+
+/// What `request` would get here, without applying it: the same checks as [`apply`], with
+/// `SCHED_FIFO` and `mlockall` tried and undone (`jumble doctor`).
+pub fn predict(request: &Request) -> Outcome {
+    let mut out = Outcome::default();
+    if !request.cpus.is_empty() {
+        match affinity() {
+            Ok(allowed) => {
+                let missing = missing_cpus(&request.cpus, &allowed);
+                if missing.is_empty() {
+                    out.granted
+                        .push(format!("CPUs {}", format_cpu_list(&request.cpus)));
+                } else {
+                    out.refused.push(cpu_refusal(&missing, &allowed));
+                }
+            }
+            Err(e) => out.refused.push(format!("CPU affinity: {e}")),
+        }
+    }
+    if let Some(p) = request.priority {
+        match probe_fifo(p) {
+            Ok(()) => out.granted.push(format!("SCHED_FIFO {p}")),
+            Err(why) => out.refused.push(why),
+        }
+    }
+    if request.mlockall {
+        match probe_mlockall() {
+            Ok(()) => out.granted.push("mlockall".into()),
+            Err(why) => out.refused.push(why),
+        }
+    }
+    out
+}
+
+/// Apply `request` to the calling thread (affinity, FIFO) and the process (`mlockall`), log
+/// what was granted, and warn about what was not; an error when something was refused and the
+/// request is `required`.
+pub fn apply(request: &Request) -> anyhow::Result<Outcome> {
+    let mut out = Outcome::default();
+    if !request.asks() {
+        return Ok(out);
+    }
+    if !request.cpus.is_empty() {
+        let allowed = affinity().unwrap_or_default();
+        let missing = missing_cpus(&request.cpus, &allowed);
+        if !missing.is_empty() {
+            out.refused.push(cpu_refusal(&missing, &allowed));
+        } else {
+            match set_affinity(&request.cpus) {
+                Ok(()) => out
+                    .granted
+                    .push(format!("CPUs {}", format_cpu_list(&request.cpus))),
+                Err(e) => out.refused.push(format!(
+                    "CPUs {}: sched_setaffinity: {e}",
+                    format_cpu_list(&request.cpus)
+                )),
+            }
+        }
+    }
+    if let Some(p) = request.priority {
+        match set_scheduler(libc::SCHED_FIFO, p as i32) {
+            Ok(()) => {
+                out.granted.push(format!("SCHED_FIFO {p}"));
+                if rt_runtime_us() == Some(-1) {
+                    tracing::warn!(
+                        process = %request.process,
+                        "realtime: the kernel's RT throttling is off (sched_rt_runtime_us = -1): \
+                         a FIFO thread that never sleeps would starve the other tasks"
+                    );
+                }
+            }
+            Err(e) => out.refused.push(fifo_refusal(p, &e)),
+        }
+    }
+    if request.mlockall {
+        // SAFETY: flags only.
+        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
+            out.granted.push("mlockall".into());
+        } else {
+            out.refused
+                .push(mlockall_refusal(&std::io::Error::last_os_error()));
+        }
+    }
+    let process = &request.process;
+    if !out.refused.is_empty() && request.required {
+        anyhow::bail!(
+            "the {process} process did not get its realtime options ([realtime.{process}] \
+             required = true): {}",
+            out.refused.join("; ")
+        );
+    }
+    if !out.granted.is_empty() {
+        tracing::info!(process = %process, granted = %out.granted.join(", "), "realtime: applied");
+    }
+    for why in &out.refused {
+        tracing::warn!(
+            process = %process,
+            "realtime: the {process} process did not get {why}; it runs without it \
+             (required = true would stop it instead)"
+        );
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn request(cpus: Vec<usize>, priority: Option<u32>, required: bool) -> Request {
+        Request {
+            process: "planner".into(),
+            cpus,
+            priority,
+            mlockall: false,
+            required,
+        }
+    }
+
+    /// Runs `f` on a thread of its own, so a test's scheduling changes never outlive it.
+    fn on_thread<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> T {
+        std::thread::spawn(f).join().expect("test thread")
+    }
+
+    #[test]
+    fn the_config_parses_resolves_and_refuses_bad_values_naming_them() {
+        let c: RealtimeConfig = toml::from_str(
+            "mlockall = true\n[planner]\ncpus = [1]\npriority = 80\nrequired = true\n\
+             [sensor]\nmlockall = false\n",
+        )
+        .expect("parse");
+        c.validate().expect("valid");
+        let planner = c.request("planner");
+        assert_eq!(planner.cpus, [1]);
+        assert_eq!(planner.priority, Some(80));
+        assert!(planner.mlockall && planner.required && planner.asks());
+        assert!(
+            !c.request("sensor").mlockall,
+            "a section overrides mlockall"
+        );
+        assert!(c.request("control").mlockall, "the section's default");
+        assert!(!RealtimeConfig::default().request("planner").asks());
+
+        for (text, expect) in [
+            ("[planner]\npriority = 0\n", "[realtime.planner] priority 0"),
+            (
+                "[sampler]\npriority = 100\n",
+                "[realtime.sampler] priority 100",
+            ),
+            (
+                "[control]\ncpus = [1, 1]\n",
+                "[realtime.control] cpus: CPU 1",
+            ),
+            (
+                "[hardware]\ncpus = [5000]\n",
+                "[realtime.hardware] cpus: CPU 5000",
+            ),
+        ] {
+            let c: RealtimeConfig = toml::from_str(text).expect(text);
+            let e = c.validate().expect_err(text).to_string();
+            assert!(e.contains(expect), "{text}: {e}");
+        }
+        assert!(toml::from_str::<RealtimeConfig>("[planner]\ncpu = [1]\n").is_err());
+        assert!(toml::from_str::<RealtimeConfig>("[viewer]\npriority = 3\n").is_err());
+        assert!(toml::from_str::<RealtimeConfig>("[planner]\npriority = -3\n").is_err());
+    }
+
+    #[test]
+    fn cpu_lists_parse_and_format_like_the_kernels() {
+        assert_eq!(parse_cpu_list("0-2,5"), Some(vec![0, 1, 2, 5]));
+        assert_eq!(parse_cpu_list("0"), Some(vec![0]));
+        assert_eq!(parse_cpu_list("2-1"), None);
+        assert_eq!(parse_cpu_list("x"), None);
+        assert_eq!(format_cpu_list(&[0, 1, 2, 5]), "0-2,5");
+        assert_eq!(format_cpu_list(&[1]), "1");
+        assert_eq!(format_cpu_list(&[]), "none");
+    }
+
+    #[test]
+    fn affinity_to_cpu_0_is_applied_to_the_calling_thread() {
+        let (outcome, mask) = on_thread(|| {
+            let outcome = apply(&request(vec![0], None, true)).expect("CPU 0 exists");
+            (outcome, affinity().expect("mask"))
+        });
+        assert_eq!(outcome.granted, ["CPUs 0"]);
+        assert!(outcome.refused.is_empty());
+        assert_eq!(mask, [0]);
+    }
+
+    #[test]
+    fn a_cpu_that_does_not_exist_is_an_error_when_required_and_a_warning_otherwise() {
+        let err = on_thread(|| apply(&request(vec![MAX_CPU], None, true)))
+            .expect_err("CPU 1023 does not exist here");
+        let e = err.to_string();
+        assert!(
+            e.contains("planner") && e.contains("CPU 1023") && e.contains("required"),
+            "{e}"
+        );
+        let (outcome, mask) = on_thread(|| {
+            let before = affinity().expect("mask");
+            let outcome = apply(&request(vec![MAX_CPU], None, false)).expect("a warning");
+            (outcome, before == affinity().expect("mask"))
+        });
+        assert!(outcome.granted.is_empty());
+        assert!(outcome.refused[0].contains("CPU 1023"), "{outcome:?}");
+        assert!(mask, "the mask is left as it was");
+    }
+
+    /// As root (or with CAP_SYS_NICE / RLIMIT_RTPRIO) the thread runs SCHED_FIFO afterwards;
+    /// elsewhere the refusal is a warning, and an error when required.
+    #[test]
+    fn fifo_is_applied_when_permitted_and_refused_clearly_when_not() {
+        let permitted = probe_fifo(10).is_ok();
+        let (result, policy) = on_thread(|| {
+            let result = apply(&request(Vec::new(), Some(10), false));
+            let policy = scheduler();
+            let _ = set_scheduler(libc::SCHED_OTHER, 0);
+            (result, policy)
+        });
+        let outcome = result.expect("never an error when not required");
+        if permitted {
+            assert_eq!(outcome.granted, ["SCHED_FIFO 10"]);
+            assert_eq!(policy, (libc::SCHED_FIFO, 10));
+        } else {
+            assert!(outcome.refused[0].contains("SCHED_FIFO priority 10"));
+            assert_eq!(policy.0, libc::SCHED_OTHER);
+            let err = on_thread(|| apply(&request(Vec::new(), Some(10), true)));
+            assert!(err.is_err());
+        }
+        // The probe left this thread as it was.
+        assert_eq!(scheduler().0, libc::SCHED_OTHER);
+    }
+
+    #[test]
+    fn mlockall_is_applied_or_refused_and_undone() {
+        let permitted = probe_mlockall().is_ok();
+        let outcome = on_thread(move || {
+            let mut r = request(Vec::new(), None, false);
+            r.mlockall = true;
+            let outcome = apply(&r).expect("not required");
+            // SAFETY: undo the lock for the rest of the test binary.
+            unsafe { libc::munlockall() };
+            outcome
+        });
+        if permitted {
+            assert_eq!(outcome.granted, ["mlockall"]);
+        } else {
+            assert!(outcome.refused[0].starts_with("mlockall"));
+        }
+    }
+}
