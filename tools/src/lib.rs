@@ -76,6 +76,9 @@ enum Command {
     /// The depth noise of recorded frames and of the simulated camera, measured on their
     /// support plane (quantization, noise scale, missing returns).
     DepthNoise(commands::depth_noise::Args),
+    /// What this machine allows a realtime deployment (cores, RT limits, SCHED_FIFO, mlockall,
+    /// /dev/shm, iceoryx2 leftovers) and what each process of the config will get.
+    Doctor(commands::doctor::Args),
 }
 
 pub fn main() -> ExitCode {
@@ -100,6 +103,7 @@ pub fn main() -> ExitCode {
         Command::Perceive(args) => commands::perceive::run(args),
         Command::Calibrate(args) => commands::calibrate::run(args),
         Command::DepthNoise(args) => commands::depth_noise::run(args),
+        Command::Doctor(args) => commands::doctor::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

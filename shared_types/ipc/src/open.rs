@@ -471,3 +471,21 @@ pub fn cleanup_dead_nodes(deployment: &Deployment) -> Result<usize, IpcError> {
     .ctx(|| "list nodes".into())?;
     Ok(cleaned)
 }
+
+/// How many nodes of a deployment are alive and how many are dead (their process is gone, its
+/// resources are still there); `jumble doctor` tells a running deployment from leftovers so.
+pub fn node_census(deployment: &Deployment) -> Result<(usize, usize), IpcError> {
+    let config = config(deployment)?;
+    let (mut alive, mut dead) = (0usize, 0usize);
+    Node::<Ipc>::list(&config, |state| {
+        match state {
+            NodeState::Alive(_) => alive += 1,
+            NodeState::Dead(_) => dead += 1,
+            // Another user's node, or one being created: count it as alive, never remove it.
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => alive += 1,
+        }
+        CallbackProgression::Continue
+    })
+    .ctx(|| "list nodes".into())?;
+    Ok((alive, dead))
+}

@@ -4,6 +4,7 @@ pub mod calibrate;
 pub mod calibrate_belief;
 pub mod calibrate_grasps;
 pub mod depth_noise;
+pub mod doctor;
 pub mod eval_perception;
 pub mod experiment;
 pub mod latency;

@@ -1,0 +1,136 @@
+//! `jumble doctor` as a user runs it: the real binary, on the defaults and on a config whose
+//! `[realtime]` asks for a CPU this machine does not have.
+
+use serde_json::Value;
+use std::process::{Command, Output};
+
+fn doctor(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_jumble"))
+        .arg("doctor")
+        .args(args)
+        .output()
+        .expect("run jumble doctor")
+}
+
+fn stdout(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+#[test]
+fn plain_doctor_reports_the_machine_and_every_process_section() {
+    let out = doctor(&[]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = stdout(&out);
+    for section in [
+        "machine",
+        "CPUs online",
+        "RLIMIT_RTPRIO",
+        "RLIMIT_MEMLOCK",
+        "SCHED_FIFO",
+        "RT throttling",
+        "/dev/shm",
+        "iceoryx2 shared memory",
+        "realtime options per process",
+    ] {
+        assert!(text.contains(section), "no {section:?} in:\n{text}");
+    }
+    for process in ["sensor", "sampler", "planner", "control", "hardware"] {
+        assert!(
+            text.lines()
+                .any(|l| l.trim_start().starts_with(process) && l.contains("nothing asked")),
+            "{process} asks for nothing by default:\n{text}"
+        );
+    }
+}
+
+#[test]
+fn doctor_says_when_the_config_asks_for_a_cpu_that_does_not_exist() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("rt.toml");
+    std::fs::write(
+        &config,
+        "[realtime.planner]\ncpus = [1000]\nrequired = true\n[realtime.sampler]\ncpus = [0]\n",
+    )
+    .expect("write config");
+    let path = config.to_str().expect("utf-8 path");
+    let out = doctor(&["--config", path]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = stdout(&out);
+    assert!(
+        text.contains("CPU 1000: not on this machine"),
+        "the missing CPU is named:\n{text}"
+    );
+    assert!(text.contains("will NOT start (required = true)"), "{text}");
+
+    let out = doctor(&["--config", path, "--json"]);
+    assert!(out.status.success());
+    let report: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let processes = report["processes"].as_array().expect("processes");
+    let by_name = |name: &str| {
+        processes
+            .iter()
+            .find(|p| p["process"] == name)
+            .unwrap_or_else(|| panic!("no {name}"))
+    };
+    let planner = by_name("planner");
+    assert_eq!(planner["cpus"], serde_json::json!([1000]));
+    assert!(planner["refused"][0].as_str().unwrap().contains("CPU 1000"));
+    let sampler = by_name("sampler");
+    assert_eq!(sampler["granted"], serde_json::json!(["CPUs 0"]));
+    assert!(!report["machine"]["cpus_online"].as_array().unwrap().is_empty());
+}
+
+#[test]
+fn a_realtime_value_out_of_range_is_bad_input_naming_it() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("rt.toml");
+    std::fs::write(&config, "[realtime.planner]\npriority = 150\n").expect("write config");
+    let out = doctor(&["--config", config.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("[realtime.planner] priority 150"),
+        "{stderr}"
+    );
+}
+
+/// A process whose `[realtime]` section is `required` and cannot be granted does not start,
+/// and says which process and what it did not get (before it opens any shared memory).
+#[test]
+fn a_process_refused_its_required_realtime_options_does_not_start() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("rt.toml");
+    std::fs::write(
+        &config,
+        "[realtime.planner]\ncpus = [1000]\nrequired = true\n",
+    )
+    .expect("write config");
+    let deployment = format!("rt{}", std::process::id());
+    let out = Command::new(env!("CARGO_BIN_EXE_jumble"))
+        .args(["planner", "--config", config.to_str().unwrap()])
+        .args(["--deployment", &deployment])
+        .output()
+        .expect("run jumble planner");
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("the planner process did not get its realtime options")
+            && stderr.contains("CPU 1000"),
+        "{stderr}"
+    );
+    let prefix = format!("jmb_{deployment}_");
+    let debris: Vec<_> = std::fs::read_dir("/dev/shm")
+        .expect("/dev/shm")
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .collect();
+    assert!(debris.is_empty(), "it opened shared memory: {debris:?}");
+}

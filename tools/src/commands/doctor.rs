@@ -1,0 +1,469 @@
+//! `jumble doctor`: what this machine allows a realtime deployment (cores, the RT limits,
+//! `SCHED_FIFO`, `mlockall`, the kernel's RT throttling, `/dev/shm`), what iceoryx2 left behind
+//! in shared memory, and what each process of the config asks for against what it will get.
+
+use crate::config::JumbleConfig;
+use crate::error::CliResult;
+use crate::realtime::{self, Limit, format_cpu_list};
+use jumble_types::services::Deployment;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The deployment config whose `[realtime]` sections are checked; the defaults when absent.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The report as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Remove the shared-memory files of jumble deployments none of whose processes runs.
+    #[arg(long)]
+    pub clean: bool,
+}
+
+#[derive(Debug, Serialize)]
+struct Machine {
+    cpus_online: Vec<usize>,
+    /// The CPUs this process may run on.
+    affinity: Vec<usize>,
+    euid: u32,
+    rlimit_rtprio: Option<Limit>,
+    rlimit_memlock: Option<Limit>,
+    /// The highest SCHED_FIFO priority a throwaway thread got (and gave back); `None`: none.
+    fifo_max_priority: Option<u32>,
+    fifo_detail: String,
+    mlockall_permitted: bool,
+    mlockall_detail: String,
+    sched_rt_runtime_us: Option<i64>,
+    sched_rt_period_us: Option<i64>,
+}
+
+#[derive(Debug, Serialize)]
+struct Shm {
+    path: &'static str,
+    size_bytes: Option<u64>,
+    free_bytes: Option<u64>,
+}
+
+/// The iceoryx2 files of one jumble deployment.
+#[derive(Debug, Serialize)]
+struct DeploymentFiles {
+    deployment: String,
+    files: usize,
+    bytes: u64,
+    alive_nodes: usize,
+    dead_nodes: usize,
+    /// No process of the deployment runs: the files are leftovers.
+    leftover: bool,
+    removed: usize,
+}
+
+#[derive(Debug, Serialize)]
+struct ProcessReport {
+    process: String,
+    cpus: Vec<usize>,
+    priority: Option<u32>,
+    mlockall: bool,
+    required: bool,
+    granted: Vec<String>,
+    refused: Vec<String>,
+    verdict: String,
+}
+
+#[derive(Debug, Serialize)]
+struct Report {
+    config: String,
+    machine: Machine,
+    shm: Shm,
+    deployments: Vec<DeploymentFiles>,
+    /// iceoryx2 files that are not jumble's (another prefix).
+    other_iceoryx2_files: usize,
+    processes: Vec<ProcessReport>,
+}
+
+pub fn run(args: Args) -> CliResult {
+    let config = JumbleConfig::load(args.config.as_deref())?;
+    let report = Report {
+        config: args
+            .config
+            .as_ref()
+            .map_or("the defaults".into(), |p| p.display().to_string()),
+        machine: machine(),
+        shm: shm(),
+        deployments: deployments(args.clean),
+        other_iceoryx2_files: other_iceoryx2_files(),
+        processes: processes(&config),
+    };
+    let text = if args.json {
+        serde_json::to_string_pretty(&report).map_err(anyhow::Error::from)? + "\n"
+    } else {
+        format_report(&report)
+    };
+    super::print_stdout(&text)?;
+    Ok(())
+}
+
+fn machine() -> Machine {
+    let rtprio = realtime::limit(libc::RLIMIT_RTPRIO).ok();
+    let (fifo_max_priority, fifo_detail) = match realtime::probe_fifo(99) {
+        Ok(()) => (Some(99), "permitted at every priority 1..=99".to_string()),
+        Err(why) => match rtprio.and_then(|l| l.soft).filter(|&s| s > 0) {
+            Some(soft) => {
+                let p = soft.min(99) as u32;
+                match realtime::probe_fifo(p) {
+                    Ok(()) => (
+                        Some(p),
+                        format!("permitted up to priority {p} (RLIMIT_RTPRIO)"),
+                    ),
+                    Err(why) => (None, why),
+                }
+            }
+            None => (None, why),
+        },
+    };
+    let (mlockall_permitted, mlockall_detail) = match realtime::probe_mlockall() {
+        Ok(()) => (true, "permitted".to_string()),
+        Err(why) => (false, why),
+    };
+    Machine {
+        cpus_online: realtime::online_cpus(),
+        affinity: realtime::affinity().unwrap_or_default(),
+        // SAFETY: geteuid has no preconditions.
+        euid: unsafe { libc::geteuid() },
+        rlimit_rtprio: rtprio,
+        rlimit_memlock: realtime::limit(libc::RLIMIT_MEMLOCK).ok(),
+        fifo_max_priority,
+        fifo_detail,
+        mlockall_permitted,
+        mlockall_detail,
+        sched_rt_runtime_us: realtime::rt_runtime_us(),
+        sched_rt_period_us: realtime::rt_period_us(),
+    }
+}
+
+fn shm() -> Shm {
+    let path = "/dev/shm";
+    // SAFETY: statvfs writes into a zeroed struct; the path is a NUL-terminated literal.
+    let stat = unsafe {
+        let mut s: libc::statvfs = std::mem::zeroed();
+        (libc::statvfs(c"/dev/shm".as_ptr(), &mut s) == 0).then_some(s)
+    };
+    Shm {
+        path,
+        size_bytes: stat.map(|s| s.f_blocks * s.f_frsize),
+        free_bytes: stat.map(|s| s.f_bavail * s.f_frsize),
+    }
+}
+
+/// The deployment a jumble iceoryx2 file belongs to: `jmb_<name>_<40 hex digits>...`.
+fn deployment_of(file: &str) -> Option<&str> {
+    let rest = file.strip_prefix("jmb_")?;
+    rest.match_indices('_')
+        .map(|(i, _)| i)
+        .find(|&i| {
+            let tail = rest.as_bytes().get(i + 1..i + 41);
+            tail.is_some_and(|t| t.iter().all(u8::is_ascii_hexdigit))
+        })
+        .map(|i| &rest[..i])
+}
+
+/// Every jumble deployment with files in /dev/shm or /tmp/iceoryx2, and whether any of its
+/// processes still runs; with `clean`, the files of those none of whose processes runs are
+/// removed.
+fn deployments(clean: bool) -> Vec<DeploymentFiles> {
+    let mut found: BTreeMap<String, (usize, u64)> = BTreeMap::new();
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let Some(deployment) = deployment_of(&name) else {
+                continue;
+            };
+            let bytes = entry.metadata().map(|m| m.len()).unwrap_or(0);
+            let slot = found.entry(deployment.to_string()).or_default();
+            slot.0 += 1;
+            slot.1 += bytes;
+        }
+    }
+    found
+        .into_iter()
+        .map(|(name, (files, bytes))| {
+            let d = Deployment::new(name.clone()).ok();
+            let census = d.as_ref().and_then(|d| jumble_ipc::node_census(d).ok());
+            let (alive_nodes, dead_nodes) = census.unwrap_or((1, 0));
+            let leftover = census.is_some() && alive_nodes == 0;
+            let removed = match (&d, clean && leftover) {
+                (Some(d), true) => {
+                    let _ = jumble_ipc::cleanup_dead_nodes(d);
+                    jumble_ipc::remove_leftover_files(d)
+                }
+                _ => 0,
+            };
+            DeploymentFiles {
+                deployment: name,
+                files,
+                bytes,
+                alive_nodes,
+                dead_nodes,
+                leftover,
+                removed,
+            }
+        })
+        .collect()
+}
+
+/// iceoryx2 files of other prefixes (iceoryx2's default is `iox2_`).
+fn other_iceoryx2_files() -> usize {
+    std::fs::read_dir("/dev/shm")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with("iox2_"))
+        .count()
+}
+
+fn processes(config: &JumbleConfig) -> Vec<ProcessReport> {
+    config
+        .realtime
+        .sections()
+        .into_iter()
+        .map(|(name, _)| {
+            let request = config.realtime.request(name);
+            let outcome = realtime::predict(&request);
+            let verdict = if !request.asks() {
+                "nothing asked: the normal scheduler, any CPU".to_string()
+            } else if outcome.refused.is_empty() {
+                "gets everything it asks for".to_string()
+            } else if request.required {
+                "will NOT start (required = true)".to_string()
+            } else {
+                "starts with a warning, without what was refused".to_string()
+            };
+            ProcessReport {
+                process: name.to_string(),
+                cpus: request.cpus.clone(),
+                priority: request.priority,
+                mlockall: request.mlockall,
+                required: request.required,
+                granted: outcome.granted,
+                refused: outcome.refused,
+                verdict,
+            }
+        })
+        .collect()
+}
+
+fn bytes(b: u64) -> String {
+    const GIB: f64 = (1u64 << 30) as f64;
+    const MIB: f64 = (1u64 << 20) as f64;
+    let b = b as f64;
+    if b >= GIB {
+        format!("{:.1} GiB", b / GIB)
+    } else if b >= MIB {
+        format!("{:.1} MiB", b / MIB)
+    } else {
+        format!("{:.1} KiB", b / 1024.0)
+    }
+}
+
+fn limit_text(limit: Option<Limit>, unit_bytes: bool) -> String {
+    let one = |v: Option<u64>| match v {
+        None => "unlimited".to_string(),
+        Some(v) if unit_bytes => bytes(v),
+        Some(v) => v.to_string(),
+    };
+    limit.map_or("unreadable".into(), |l| {
+        format!("{} (soft) / {} (hard)", one(l.soft), one(l.hard))
+    })
+}
+
+fn throttling_text(runtime: Option<i64>, period: Option<i64>) -> String {
+    match (runtime, period) {
+        (Some(-1), _) => "OFF (sched_rt_runtime_us = -1): a runaway FIFO thread can starve \
+                          the machine"
+            .into(),
+        (Some(r), Some(p)) if p > 0 => format!(
+            "sched_rt_runtime_us {r} of sched_rt_period_us {p}: RT threads get at most {:.1} % \
+             of each CPU, {:.1} % stays for the others",
+            100.0 * r as f64 / p as f64,
+            100.0 - 100.0 * r as f64 / p as f64
+        ),
+        _ => "unreadable".into(),
+    }
+}
+
+fn format_report(r: &Report) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "jumble doctor (config: {})\n\nmachine", r.config);
+    format_machine(&mut out, &r.machine, &r.shm);
+    format_shm_files(&mut out, r);
+    format_processes(&mut out, &r.processes);
+    out
+}
+
+fn format_machine(out: &mut String, m: &Machine, shm: &Shm) {
+    let mut row = |k: &str, v: String| {
+        let _ = writeln!(out, "  {k:<22} {v}");
+    };
+    row(
+        "CPUs online",
+        format!(
+            "{} ({})",
+            m.cpus_online.len(),
+            format_cpu_list(&m.cpus_online)
+        ),
+    );
+    row("this process may use", format_cpu_list(&m.affinity));
+    row(
+        "user",
+        if m.euid == 0 {
+            "root (euid 0): its capabilities, when it has them, lift the two limits below".into()
+        } else {
+            format!("euid {}", m.euid)
+        },
+    );
+    row("RLIMIT_RTPRIO", limit_text(m.rlimit_rtprio, false));
+    row("RLIMIT_MEMLOCK", limit_text(m.rlimit_memlock, true));
+    row(
+        "SCHED_FIFO",
+        format!(
+            "{} ({}; tried on a throwaway thread and restored)",
+            if m.fifo_max_priority.is_some() {
+                "yes"
+            } else {
+                "NO"
+            },
+            m.fifo_detail
+        ),
+    );
+    row(
+        "mlockall",
+        format!(
+            "{} ({})",
+            if m.mlockall_permitted { "yes" } else { "NO" },
+            m.mlockall_detail
+        ),
+    );
+    row(
+        "RT throttling",
+        throttling_text(m.sched_rt_runtime_us, m.sched_rt_period_us),
+    );
+    row(
+        "/dev/shm",
+        match (shm.size_bytes, shm.free_bytes) {
+            (Some(size), Some(free)) => format!("{} size, {} free", bytes(size), bytes(free)),
+            _ => "cannot stat /dev/shm".into(),
+        },
+    );
+}
+
+fn format_shm_files(out: &mut String, r: &Report) {
+    let leftovers: Vec<&DeploymentFiles> = r.deployments.iter().filter(|d| d.leftover).collect();
+    let running: Vec<&DeploymentFiles> = r.deployments.iter().filter(|d| !d.leftover).collect();
+    let _ = writeln!(out, "\niceoryx2 shared memory");
+    let _ = writeln!(
+        out,
+        "  {} jumble deployment(s) running, {} left over (no process of theirs runs){}",
+        running.len(),
+        leftovers.len(),
+        if r.other_iceoryx2_files > 0 {
+            format!(
+                "; {} iceoryx2 files of other prefixes",
+                r.other_iceoryx2_files
+            )
+        } else {
+            String::new()
+        }
+    );
+    for d in running.iter().chain(&leftovers) {
+        let _ = writeln!(
+            out,
+            "  {:<32} {:>3} files {:>10}  {}",
+            d.deployment,
+            d.files,
+            bytes(d.bytes),
+            if d.leftover {
+                if d.removed > 0 {
+                    format!("leftover, {} files removed", d.removed)
+                } else {
+                    format!("leftover ({} dead nodes)", d.dead_nodes)
+                }
+            } else {
+                format!("running ({} live nodes)", d.alive_nodes)
+            }
+        );
+    }
+    if !leftovers.is_empty() && leftovers.iter().all(|d| d.removed == 0) {
+        let _ = writeln!(out, "  (`jumble doctor --clean` removes the leftovers)");
+    }
+}
+
+fn format_processes(out: &mut String, processes: &[ProcessReport]) {
+    let _ = writeln!(
+        out,
+        "\nrealtime options per process ([realtime] of the config)\n  {:<9} {:<6} {:<9} {:<9} \
+         {:<9} will get",
+        "process", "cpus", "priority", "mlockall", "required"
+    );
+    for p in processes {
+        let cpus = if p.cpus.is_empty() {
+            "-".into()
+        } else {
+            format_cpu_list(&p.cpus)
+        };
+        let priority = p.priority.map_or("-".into(), |v| format!("FIFO {v}"));
+        let yes = |b: bool| if b { "yes" } else { "no" };
+        let _ = writeln!(
+            out,
+            "  {:<9} {:<6} {:<9} {:<9} {:<9} {}",
+            p.process,
+            cpus,
+            priority,
+            yes(p.mlockall),
+            yes(p.required),
+            p.verdict
+        );
+        for g in &p.granted {
+            let _ = writeln!(out, "  {:<46}   + {g}", "");
+        }
+        for why in &p.refused {
+            let _ = writeln!(out, "  {:<46}   - {why}", "");
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_file_names_its_deployment_even_with_underscores() {
+        let hash = "9204dd183d1c4d8e1ff592a30766ffa6765aa8b5";
+        assert_eq!(
+            deployment_of(&format!("jmb_default-x1_{hash}_node.0_10_0.global_mgmt")),
+            Some("default-x1")
+        );
+        assert_eq!(
+            deployment_of(&format!("jmb_my_robot_{hash}.service")),
+            Some("my_robot")
+        );
+        assert_eq!(deployment_of("jmb_nohash_here"), None);
+        assert_eq!(deployment_of(&format!("iox2_{hash}")), None);
+    }
+
+    #[test]
+    fn throttling_and_limits_read_plainly() {
+        assert!(throttling_text(Some(950_000), Some(1_000_000)).contains("5.0 % stays"));
+        assert!(throttling_text(Some(-1), Some(1_000_000)).starts_with("OFF"));
+        let l = Limit {
+            soft: Some(8 << 20),
+            hard: None,
+        };
+        assert_eq!(
+            limit_text(Some(l), true),
+            "8.0 MiB (soft) / unlimited (hard)"
+        );
+    }
+}
