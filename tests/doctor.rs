@@ -85,7 +85,12 @@ fn doctor_says_when_the_config_asks_for_a_cpu_that_does_not_exist() {
     assert!(planner["refused"][0].as_str().unwrap().contains("CPU 1000"));
     let sampler = by_name("sampler");
     assert_eq!(sampler["granted"], serde_json::json!(["CPUs 0"]));
-    assert!(!report["machine"]["cpus_online"].as_array().unwrap().is_empty());
+    assert!(
+        !report["machine"]["cpus_online"]
+            .as_array()
+            .unwrap()
+            .is_empty()
+    );
 }
 
 #[test]

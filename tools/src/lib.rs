@@ -52,6 +52,9 @@ enum Command {
     Sample(commands::sample::Args),
     /// One-way IPC latency, iceoryx2 against a Unix domain socket copy, 64 B to 4.9 MB.
     BenchIpc(commands::bench_ipc::Args),
+    /// Deadline adherence of the real sampler and planner processes over many cycles, with an
+    /// optional busy-loop load: misses, p50, p99 and max per stage.
+    BenchDeadlines(commands::bench_deadlines::Args),
     /// Train the patch-pair same-object model on simulated scenes with ground truth.
     TrainPairs(commands::train_pairs::Args),
     /// Measure the perception (patches, pair probabilities, best segmentation) on held-out scenes.
@@ -95,6 +98,7 @@ pub fn main() -> ExitCode {
         Command::Pomdp(args) => commands::pomdp::run(args),
         Command::Sample(args) => commands::sample::run(args),
         Command::BenchIpc(args) => commands::bench_ipc::run(args),
+        Command::BenchDeadlines(args) => commands::bench_deadlines::run(args),
         Command::Latency(args) => commands::latency::run(args),
         Command::TrainPairs(args) => commands::train_pairs::run(args),
         Command::EvalPerception(args) => commands::eval_perception::run(args),

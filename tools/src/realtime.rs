@@ -141,10 +141,15 @@ pub struct Outcome {
 
 /// The calling thread's CPU mask (the CPUs it may run on), ascending.
 pub fn affinity() -> std::io::Result<Vec<usize>> {
+    affinity_of(0)
+}
+
+/// The CPU mask of thread `tid` (a process's pid is its main thread; 0: the calling thread).
+pub fn affinity_of(tid: i32) -> std::io::Result<Vec<usize>> {
     // SAFETY: cpu_set_t is plain data; sched_getaffinity writes at most its size into it.
     unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
-        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+        if libc::sched_getaffinity(tid, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
             return Err(std::io::Error::last_os_error());
         }
         Ok((0..=MAX_CPU)
@@ -153,7 +158,8 @@ pub fn affinity() -> std::io::Result<Vec<usize>> {
     }
 }
 
-fn set_affinity(cpus: &[usize]) -> std::io::Result<()> {
+/// Run the calling thread only on `cpus`.
+pub fn set_affinity(cpus: &[usize]) -> std::io::Result<()> {
     // SAFETY: as above; every index is at most MAX_CPU, inside the set (checked by validate
     // and again here).
     unsafe {
@@ -170,11 +176,16 @@ fn set_affinity(cpus: &[usize]) -> std::io::Result<()> {
 
 /// The calling thread's scheduling policy and priority.
 pub fn scheduler() -> (i32, i32) {
-    // SAFETY: plain syscalls on the calling thread with a valid out-pointer.
+    scheduler_of(0)
+}
+
+/// Thread `tid`'s scheduling policy and priority (-1 for a thread that is gone).
+pub fn scheduler_of(tid: i32) -> (i32, i32) {
+    // SAFETY: plain syscalls with a valid out-pointer.
     unsafe {
-        let policy = libc::sched_getscheduler(0);
+        let policy = libc::sched_getscheduler(tid);
         let mut param: libc::sched_param = std::mem::zeroed();
-        libc::sched_getparam(0, &mut param);
+        libc::sched_getparam(tid, &mut param);
         (policy, param.sched_priority)
     }
 }

@@ -131,14 +131,21 @@ fn us_to_ms(us: u64) -> f64 {
     us as f64 / 1000.0
 }
 
-struct StageAccumulator {
+/// One stage's latencies: an HDR histogram in microseconds, the exact max and sum.
+pub struct StageAccumulator {
     histogram: Histogram<u64>,
     max_ms: f64,
     sum_ms: f64,
 }
 
+impl Default for StageAccumulator {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 impl StageAccumulator {
-    fn new() -> Self {
+    pub fn new() -> Self {
         Self {
             // Fixed bounds keep the memory per stage bounded; `saturating_record` clamps a
             // longer sample to the hour. The bounds and precision are constants that
@@ -150,14 +157,16 @@ impl StageAccumulator {
         }
     }
 
-    fn record(&mut self, ms: f64) {
+    /// Record one latency in milliseconds (a non-finite or negative one as 0).
+    pub fn record(&mut self, ms: f64) {
         let sanitized = if ms.is_finite() && ms >= 0.0 { ms } else { 0.0 };
         self.histogram.saturating_record(ms_to_us(sanitized));
         self.max_ms = self.max_ms.max(sanitized);
         self.sum_ms += sanitized;
     }
 
-    fn finish(&self) -> StageStats {
+    /// The percentiles, max, mean and count of what was recorded.
+    pub fn finish(&self) -> StageStats {
         let h = &self.histogram;
         // HDR reports the upper edge of a value's bucket, which can lie above the largest
         // sample; a percentile above the max would confuse every reader, so clamp.
@@ -187,7 +196,7 @@ pub fn summarize(records: &[StepRecord]) -> LatencySummary {
         for (stage, &ms) in &record.latency_ms {
             accumulators
                 .entry(StageName::new(stage.as_str()))
-                .or_insert_with(StageAccumulator::new)
+                .or_default()
                 .record(ms);
         }
         for (key, &missed) in &record.deadline_missed {

@@ -1,4 +1,5 @@
 //! One module per subcommand; `scene_inputs` holds what the simulated-scene commands share.
+pub mod bench_deadlines;
 pub mod bench_ipc;
 pub mod calibrate;
 pub mod calibrate_belief;

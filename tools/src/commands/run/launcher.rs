@@ -52,6 +52,7 @@ impl Launch {
                 config: &run_dir.config_path(),
                 deployment,
                 record,
+                processes: &PROCESSES,
             },
             policy.clone(),
             stop.clone(),
@@ -98,6 +99,8 @@ pub struct Spawn<'a> {
     pub config: &'a Path,
     pub deployment: &'a Deployment,
     pub record: Option<&'a Path>,
+    /// Which of the processes to start (`jumble run`: all five).
+    pub processes: &'a [&'static str],
 }
 
 pub struct Supervisor {
@@ -120,10 +123,11 @@ impl Supervisor {
             config,
             deployment: d,
             record,
+            processes,
         } = spawn;
         let exe = std::env::current_exe()?;
         let mut procs = Vec::new();
-        for name in PROCESSES {
+        for &name in processes {
             let mut args = vec![
                 name.to_string(),
                 "--config".into(),
@@ -267,6 +271,14 @@ impl Supervisor {
             "process died; restarting it"
         );
         Ok(())
+    }
+
+    /// The pid of each running process.
+    pub fn pids(&self) -> Vec<(&'static str, u32)> {
+        self.procs
+            .iter()
+            .filter_map(|p| p.child.as_ref().map(|c| (p.name, c.id())))
+            .collect()
     }
 
     pub fn total_restarts(&self) -> u32 {

@@ -1,0 +1,135 @@
+//! `jumble bench-deadlines` as a user runs it: the real binary drives the real sampler and
+//! planner processes for a few cycles, with `[realtime]` options that each process applies at
+//! start, read back from outside.
+
+use serde_json::Value;
+use std::process::Command;
+
+fn shm_debris(deployment: &str) -> Vec<String> {
+    let prefix = format!("jmb_{deployment}_");
+    std::fs::read_dir("/dev/shm")
+        .map(|rd| {
+            rd.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(&prefix))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Whether this machine lets a thread use SCHED_FIFO (root here), tried on a throwaway thread.
+fn fifo_permitted() -> bool {
+    std::thread::spawn(|| {
+        let param = libc::sched_param { sched_priority: 1 };
+        // SAFETY: the calling (throwaway) thread only; it ends right after.
+        unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) == 0 }
+    })
+    .join()
+    .unwrap_or(false)
+}
+
+#[test]
+fn a_short_bench_counts_every_cycle_per_stage_and_the_processes_run_as_configured() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let config = tmp.path().join("rt.toml");
+    std::fs::write(
+        &config,
+        "[realtime.sampler]\ncpus = [0]\npriority = 10\n\
+         [realtime.planner]\ncpus = [0]\npriority = 10\n",
+    )
+    .expect("write config");
+    let out = tmp.path().join("bench");
+    let cycles = 30;
+    let status = Command::new(env!("CARGO_BIN_EXE_jumble"))
+        .args(["bench-deadlines", "--config", config.to_str().unwrap()])
+        .args([
+            "--cycles",
+            &cycles.to_string(),
+            "--warmup",
+            "3",
+            "--scenes",
+            "2",
+        ])
+        .args(["--perception", "oracle", "--policy", "pomdp"])
+        .args(["--sampler-budget-ms", "50", "--planner-budget-ms", "20"])
+        .args(["--load", "1", "--json", "--out", out.to_str().unwrap()])
+        .output()
+        .expect("run jumble bench-deadlines");
+    let stderr = String::from_utf8_lossy(&status.stderr);
+    assert!(status.status.success(), "{stderr}");
+    let report: Value = serde_json::from_slice(&status.stdout).expect("JSON report");
+    let effective: toml::Value =
+        toml::from_str(&std::fs::read_to_string(out.join("config.toml")).expect("config.toml"))
+            .expect("TOML");
+    let deployment = effective["deployment"]["name"]
+        .as_str()
+        .expect("deployment")
+        .to_string();
+    assert!(
+        shm_debris(&deployment).is_empty(),
+        "shared memory left behind"
+    );
+
+    assert_eq!(report["cycles"], cycles);
+    assert_eq!(report["load_threads"], 1);
+    let stages = report["stages"].as_array().expect("stages");
+    let stage = |name: &str| {
+        stages
+            .iter()
+            .find(|s| s["stage"] == name)
+            .unwrap_or_else(|| panic!("no {name} in {stages:?}"))
+    };
+    for (name, budget) in [("sampler.total", 50.0), ("planner.total", 20.0)] {
+        let s = stage(name);
+        assert_eq!(s["budget_ms"], budget);
+        let lost = report["lost_cycles"].as_u64().unwrap();
+        assert_eq!(s["cycles"].as_u64().unwrap() + lost, cycles, "{name}");
+        let misses = s["misses"]
+            .as_u64()
+            .expect("a budgeted stage counts misses");
+        assert!(misses <= s["cycles"].as_u64().unwrap());
+        let (p50, p99, max) = (
+            s["p50_ms"].as_f64().unwrap(),
+            s["p99_ms"].as_f64().unwrap(),
+            s["max_ms"].as_f64().unwrap(),
+        );
+        assert!(0.0 < p50 && p50 <= p99 && p99 <= max, "{s}");
+    }
+    assert!(
+        stage("sampler.patches")["misses"].is_null(),
+        "unbudgeted stages count no misses"
+    );
+
+    let observed = report["observed"].as_array().expect("observed");
+    assert_eq!(observed.len(), 2, "{observed:?}");
+    let fifo = fifo_permitted();
+    for o in observed {
+        assert_eq!(o["cpus"], "0", "{o}");
+        if fifo {
+            assert_eq!(o["policy"], "SCHED_FIFO", "{o}");
+            assert_eq!(o["priority"], 10, "{o}");
+        } else {
+            assert_eq!(o["policy"], "SCHED_OTHER", "{o}");
+        }
+    }
+    let logs = std::fs::read_to_string(out.join("logs/planner.log")).expect("planner log");
+    assert!(logs.contains("realtime: applied"), "{logs}");
+}
+
+#[test]
+fn bad_bench_flags_are_bad_input() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    for flags in [
+        &["--cycles", "0"][..],
+        &["--load-cpus", "1000"][..],
+        &["--gap-ms", "-1"][..],
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_jumble"))
+            .arg("bench-deadlines")
+            .args(flags)
+            .args(["--out", tmp.path().join("b").to_str().unwrap()])
+            .output()
+            .expect("run");
+        assert_eq!(out.status.code(), Some(2), "{flags:?}");
+    }
+}

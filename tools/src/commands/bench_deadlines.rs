@@ -1,0 +1,723 @@
+//! `jumble bench-deadlines`: deadline adherence of the real sampler and planner processes.
+//!
+//! The command starts the sampler and the planner as `jumble run` starts them (their own
+//! processes, the config's `[realtime]` applied by each at start, over iceoryx2), and plays the
+//! camera itself: it renders a few simulated scenes once, then publishes them in turn, one
+//! frame per cycle, each with a new frame id, and waits for the planner's action on that frame
+//! before the next (the robot's pipeline: one frame, one belief, one plan). The processes report
+//! their stage timings on `stats/<process>`; a stage with a budget missed its deadline when it
+//! took longer than the budget plus `--tolerance-ms` (0 by default: the same test as the
+//! `deadline_missed` flags). Optional busy-loop threads load the machine meanwhile.
+
+use super::run::episode::scene_seed;
+use super::run::launcher::{Spawn, Supervisor, stop_on_ctrl_c};
+use super::run::{PerceptionArg, PolicyArg, refuse_training_scenes, settle};
+use crate::config::JumbleConfig;
+use crate::error::{CliError, CliResult};
+use crate::realtime;
+use anyhow::Context;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use jumble_ipc::{self as ipc, Ipc, IpcContext, OpenTopic};
+use jumble_profiling::stats::{StageAccumulator, StageStats, compare_processes};
+use jumble_types::messages::{
+    CameraHeader, LabelHeader, PlanAction, StageSample, StatsHeader, WIRE_VERSION,
+};
+use jumble_types::services;
+use jumble_types::time::monotonic_ns;
+use jumble_types::{PointXYZRGB, Task};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Deployment config (TOML): its budgets, perception, `[realtime]` sections; the defaults
+    /// when absent.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Measured cycles (one frame, its belief, its plan), after the warm-up.
+    #[arg(long, default_value_t = 10_000)]
+    pub cycles: u64,
+    /// Cycles played first and not measured (page faults, caches, the first connections).
+    #[arg(long, default_value_t = 20)]
+    pub warmup: u64,
+    /// Busy-loop threads that load the machine while it runs (0: none).
+    #[arg(long, default_value_t = 0)]
+    pub load: usize,
+    /// Pin the load threads to these CPUs (comma-separated, one thread per CPU in turn); the
+    /// kernel places them when absent.
+    #[arg(long, value_delimiter = ',')]
+    pub load_cpus: Vec<usize>,
+    /// `[sampler] budget_ms` for this run.
+    #[arg(long)]
+    pub sampler_budget_ms: Option<f64>,
+    /// `[sampler] publish_reserve_ms` for this run.
+    #[arg(long)]
+    pub sampler_reserve_ms: Option<f64>,
+    /// `[planner] budget_ms` for this run.
+    #[arg(long)]
+    pub planner_budget_ms: Option<f64>,
+    /// The planner's policy; the POMDP by default, whose solver plans until the deadline (the
+    /// greedy policies finish in a few milliseconds and test no deadline).
+    #[arg(long, value_enum, default_value = "pomdp")]
+    pub policy: PolicyArg,
+    /// The sampler's perception (the config's when absent).
+    #[arg(long, value_enum)]
+    pub perception: Option<PerceptionArg>,
+    /// How many simulated scenes the camera plays in turn.
+    #[arg(long, default_value_t = 4)]
+    pub scenes: u32,
+    /// Seed of the scenes (seed S plays scenes S*1000003 + k; 3 and up: the evaluation range).
+    #[arg(long, default_value_t = 3)]
+    pub seed: u64,
+    /// Pause between a cycle's action and the next frame (ms), as a camera's period would; it
+    /// also keeps SCHED_FIFO work under the kernel's RT share (`jumble doctor`).
+    #[arg(long, default_value_t = 5.0)]
+    pub gap_ms: f64,
+    /// A stage missed its deadline when it took longer than its budget plus this (ms).
+    #[arg(long, default_value_t = 0.0)]
+    pub tolerance_ms: f64,
+    /// A cycle without an action after this long (s) is counted lost and the next one starts.
+    #[arg(long, default_value_t = 10.0)]
+    pub cycle_timeout_s: f64,
+    /// Directory for the effective config, the processes' logs and report.json (created).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// One stage over the measured cycles.
+#[derive(Debug, Serialize)]
+struct StageRow {
+    stage: String,
+    /// 0: the stage has no budget of its own.
+    budget_ms: f64,
+    cycles: u64,
+    misses: Option<u64>,
+    p50_ms: f64,
+    p99_ms: f64,
+    max_ms: f64,
+    mean_ms: f64,
+}
+
+/// What a spawned process actually runs with, read from outside (its main thread).
+#[derive(Debug, Serialize)]
+struct Observed {
+    process: String,
+    pid: u32,
+    policy: String,
+    priority: i32,
+    cpus: String,
+    locked_kib: Option<u64>,
+}
+
+#[derive(Debug, Serialize)]
+struct Report {
+    cycles: u64,
+    lost_cycles: u64,
+    warmup: u64,
+    load_threads: usize,
+    load_cpus: Vec<usize>,
+    tolerance_ms: f64,
+    gap_ms: f64,
+    policy: String,
+    perception: String,
+    sampler_budget_ms: f64,
+    planner_budget_ms: f64,
+    restarts: BTreeMap<String, u32>,
+    observed: Vec<Observed>,
+    loadavg_before: String,
+    loadavg_after: String,
+    wall_s: f64,
+    stages: Vec<StageRow>,
+}
+
+pub fn run(args: Args) -> CliResult {
+    let _t = crate::telemetry::init("bench-deadlines", None)?;
+    let config = effective_config(&args)?;
+    let seeds: Vec<u64> = (0..args.scenes).map(|k| scene_seed(args.seed, k)).collect();
+    refuse_training_scenes(&config, &seeds)?;
+    check_load_cpus(&args.load_cpus)?;
+    std::fs::create_dir_all(args.out.join("logs"))
+        .with_context(|| format!("create {}", args.out.display()))?;
+    let config_path = args.out.join("config.toml");
+    std::fs::write(&config_path, config.to_toml()?)
+        .with_context(|| format!("write {}", config_path.display()))?;
+    let frames = render_frames(&config, &seeds)?;
+    let stop = stop_on_ctrl_c()?;
+    let d = config.deployment.clone();
+    let result = (|| {
+        let ports = Ports::open(&d)?;
+        let mut supervisor = Supervisor::start(
+            Spawn {
+                run_dir: &args.out,
+                config: &config_path,
+                deployment: &d,
+                record: None,
+                processes: &["sampler", "planner"],
+            },
+            config.supervisor.clone(),
+            stop.clone(),
+        )?;
+        let load = Load::start(args.load, &args.load_cpus);
+        let outcome = drive(&args, &frames, &ports, &mut supervisor, &stop);
+        load.stop();
+        let restarts = supervisor.restarts();
+        supervisor.shutdown();
+        outcome.map(|o| (o, restarts))
+    })();
+    let _ = ipc::cleanup_dead_nodes(&d);
+    ipc::remove_leftover_files(&d);
+    let (m, restarts) = result?;
+    if stop.load(Ordering::SeqCst) {
+        return Err(CliError::interrupted("no report written"));
+    }
+    let report = Report {
+        cycles: args.cycles,
+        lost_cycles: m.lost_cycles,
+        observed: m.observed,
+        loadavg_before: m.loadavg_before,
+        loadavg_after: m.loadavg_after,
+        wall_s: m.wall_s,
+        stages: m.stages,
+        restarts,
+        policy: format!("{:?}", config.planner.policy),
+        perception: config.sampler.perception.name().into(),
+        sampler_budget_ms: config.sampler.budget_ms,
+        planner_budget_ms: config.planner.budget_ms,
+        load_threads: args.load,
+        load_cpus: args.load_cpus.clone(),
+        tolerance_ms: args.tolerance_ms,
+        gap_ms: args.gap_ms,
+        warmup: args.warmup,
+    };
+    let json = serde_json::to_string_pretty(&report).map_err(anyhow::Error::from)? + "\n";
+    let report_path = args.out.join("report.json");
+    std::fs::write(&report_path, &json)
+        .with_context(|| format!("write {}", report_path.display()))?;
+    let text = if args.json {
+        json
+    } else {
+        format_report(&report)
+    };
+    super::print_stdout(&text)?;
+    Ok(())
+}
+
+/// The config file with the flags applied, a deployment of its own, validated.
+fn effective_config(args: &Args) -> Result<JumbleConfig, CliError> {
+    crate::ensure_input!(args.cycles > 0, "--cycles must be at least 1");
+    crate::ensure_input!(
+        (1..=64).contains(&args.scenes),
+        "--scenes must be in 1..=64"
+    );
+    crate::ensure_input!(args.load <= 256, "--load must be at most 256 threads");
+    for (v, flag) in [
+        (args.gap_ms, "--gap-ms"),
+        (args.tolerance_ms, "--tolerance-ms"),
+    ] {
+        crate::ensure_input!(
+            v.is_finite() && (0.0..=60_000.0).contains(&v),
+            "{flag} must be a number of milliseconds in 0..=60000, got {v}"
+        );
+    }
+    crate::ensure_input!(
+        args.cycle_timeout_s.is_finite() && args.cycle_timeout_s > 0.0,
+        "--cycle-timeout-s must be a positive number of seconds"
+    );
+    let mut config = JumbleConfig::load(args.config.as_deref())?;
+    if let Some(ms) = args.sampler_budget_ms {
+        config.sampler.budget_ms = ms;
+    }
+    if let Some(ms) = args.sampler_reserve_ms {
+        config.sampler.publish_reserve_ms = ms;
+    }
+    if let Some(ms) = args.planner_budget_ms {
+        config.planner.budget_ms = ms;
+    }
+    if let Some(perception) = args.perception {
+        config.sampler.perception = perception.into();
+    }
+    config.planner.policy = args.policy.into();
+    if config.planner.policy == jumble_types::messages::PolicyKind::PomdpHallucination {
+        config.sampler.belief.hallucinate = true;
+    }
+    let base = config.deployment.name.clone();
+    config.deployment.name = format!("bd{}", base.chars().take(8).collect::<String>());
+    settle(&mut config, &std::process::id().to_string())?;
+    Ok(config)
+}
+
+fn check_load_cpus(cpus: &[usize]) -> CliResult {
+    let allowed = realtime::affinity().unwrap_or_default();
+    for &cpu in cpus {
+        crate::ensure_input!(
+            allowed.contains(&cpu),
+            "--load-cpus: CPU {cpu} is not one this process may use ({})",
+            realtime::format_cpu_list(&allowed)
+        );
+    }
+    Ok(())
+}
+
+/// One rendered frame of a scene: the camera header (frame id set per cycle), points, labels.
+struct Frame {
+    header: CameraHeader,
+    points: Vec<PointXYZRGB>,
+    labels: Vec<u16>,
+}
+
+fn render_frames(config: &JumbleConfig, seeds: &[u64]) -> anyhow::Result<Vec<Frame>> {
+    let sim = &config.sim;
+    let catalogue = sim.catalogue.load().context("load the catalogue")?;
+    let task: Task = config.experiment.task;
+    seeds
+        .iter()
+        .map(|&seed| {
+            let frame = jumble_lab::scene::render_scene(sim, &catalogue, task, seed)
+                .map_err(|e| anyhow::anyhow!("render scene {seed}: {e}"))?;
+            let header = CameraHeader {
+                version: WIRE_VERSION,
+                width: frame.width,
+                height: frame.height,
+                has_labels: 1,
+                frame_id: 0,
+                capture_ns: 0,
+                intrinsics: frame.intrinsics,
+                world_from_camera: frame.world_from_camera,
+                workspace: sim.workspace.aabb(),
+                table_z: 0.0,
+                episode: 0,
+                step: 0,
+                _pad: 0,
+            };
+            header
+                .validate(frame.points.len())
+                .map_err(|e| anyhow::anyhow!("scene {seed}: {e}"))?;
+            Ok(Frame {
+                header,
+                points: frame.points,
+                labels: frame.labels,
+            })
+        })
+        .collect()
+}
+
+/// The bench's side of the bus: it publishes the camera (and its labels) and reads the actions
+/// and the stage timings.
+struct Ports {
+    camera: Publisher<Ipc, [PointXYZRGB], CameraHeader>,
+    camera_event: iceoryx2::port::notifier::Notifier<Ipc>,
+    labels: Publisher<Ipc, [u16], LabelHeader>,
+    actions: Subscriber<Ipc, PlanAction, ()>,
+    action_event: Listener<Ipc>,
+    stats: Vec<Subscriber<Ipc, [StageSample], StatsHeader>>,
+    node: Node<Ipc>,
+}
+
+impl Ports {
+    fn open(d: &services::Deployment) -> anyhow::Result<Ports> {
+        let node = ipc::node_without_signal_handling(d, "bench")?;
+        let mut stats = Vec::new();
+        for p in ["sampler", "planner"] {
+            let topic = ipc::stats_topic(p);
+            stats.push(
+                topic
+                    .open(&node, d)?
+                    .subscriber_builder()
+                    .create()
+                    .ctx(|| format!("stats/{p} subscriber"))?,
+            );
+        }
+        Ok(Ports {
+            camera: ipc::CAMERA.publisher(&ipc::CAMERA.open(&node, d)?)?,
+            camera_event: ipc::event(&node, d, services::CAMERA_POINTS)?.notifier()?,
+            labels: ipc::LABELS.publisher(&ipc::LABELS.open(&node, d)?)?,
+            actions: ipc::ACTION
+                .open(&node, d)?
+                .subscriber_builder()
+                .create()
+                .ctx(|| "action subscriber".into())?,
+            action_event: ipc::event(&node, d, services::PLAN_ACTION)?.listener()?,
+            stats,
+            node,
+        })
+    }
+
+    /// Publish `frame` as frame `frame_id`: labels first, then the cloud, then the event.
+    fn publish(&self, frame: &Frame, frame_id: u64) -> anyhow::Result<()> {
+        let header = CameraHeader {
+            frame_id,
+            capture_ns: frame_id,
+            ..frame.header
+        };
+        let mut labels = self
+            .labels
+            .loan_slice_uninit(frame.labels.len())
+            .ctx(|| "loan labels".into())?
+            .write_from_slice(&frame.labels);
+        *labels.user_header_mut() = LabelHeader {
+            version: WIRE_VERSION,
+            width: header.width,
+            height: header.height,
+            _pad: 0,
+            frame_id,
+        };
+        labels.send().ctx(|| "send labels".into())?;
+        let mut points = self
+            .camera
+            .loan_slice_uninit(frame.points.len())
+            .ctx(|| "loan camera frame".into())?
+            .write_from_slice(&frame.points);
+        *points.user_header_mut() = header;
+        points.send().ctx(|| "send camera frame".into())?;
+        self.camera_event.notify().ctx(|| "notify camera".into())?;
+        Ok(())
+    }
+
+    /// Every pending stage timing of the measured frames (ids from `from`) into `stages`.
+    fn drain_stats(&self, from: u64, stages: &mut Stages) -> anyhow::Result<()> {
+        for sub in &self.stats {
+            while let Some(s) = sub.receive().ctx(|| "receive stats".into())? {
+                for st in s.payload().iter().filter(|st| st.frame_id >= from) {
+                    stages.record(st);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Waits up to `timeout` for the action on `frame_id`, collecting stage timings meanwhile;
+    /// false when it did not come.
+    fn await_action(
+        &self,
+        frame_id: u64,
+        timeout: Duration,
+        from: u64,
+        stages: &mut Stages,
+    ) -> anyhow::Result<bool> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            self.drain_stats(from, stages)?;
+            while let Some(a) = self.actions.receive().ctx(|| "receive action".into())? {
+                if a.payload().frame_id == frame_id {
+                    return Ok(true);
+                }
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(false);
+            }
+            ipc::wait(
+                &self.node,
+                &self.action_event,
+                left.min(Duration::from_millis(50)),
+            );
+        }
+    }
+}
+
+/// Stage name to its latencies and misses.
+struct Stages {
+    tolerance_ns: u64,
+    by_name: BTreeMap<String, (StageAccumulator, u64, u64)>,
+}
+
+impl Stages {
+    fn record(&mut self, st: &StageSample) {
+        let Ok(name) = st.name() else { return };
+        let (acc, budget_ns, misses) = self
+            .by_name
+            .entry(name.to_string())
+            .or_insert_with(|| (StageAccumulator::new(), 0, 0));
+        acc.record(st.duration_ns as f64 / 1e6);
+        if st.budget_ns > 0 {
+            *budget_ns = st.budget_ns;
+            if st.duration_ns > st.budget_ns.saturating_add(self.tolerance_ns) {
+                *misses += 1;
+            }
+        }
+    }
+
+    fn rows(&self) -> Vec<StageRow> {
+        let mut rows: Vec<StageRow> = self
+            .by_name
+            .iter()
+            .map(|(name, (acc, budget_ns, misses))| {
+                let s: StageStats = acc.finish();
+                StageRow {
+                    stage: name.clone(),
+                    budget_ms: *budget_ns as f64 / 1e6,
+                    cycles: s.count,
+                    misses: (*budget_ns > 0).then_some(*misses),
+                    p50_ms: s.p50,
+                    p99_ms: s.p99,
+                    max_ms: s.max,
+                    mean_ms: s.mean,
+                }
+            })
+            .collect();
+        rows.sort_by(|a, b| {
+            let (pa, sa) = a.stage.split_once('.').unwrap_or((&a.stage, ""));
+            let (pb, sb) = b.stage.split_once('.').unwrap_or((&b.stage, ""));
+            compare_processes(pa, pb)
+                .then((sa == "total").cmp(&(sb == "total")))
+                .then(sa.cmp(sb))
+        });
+        rows
+    }
+}
+
+/// Busy-loop threads (normal priority) until stopped.
+struct Load {
+    stop: Arc<AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Load {
+    fn start(n: usize, cpus: &[usize]) -> Load {
+        let stop = Arc::new(AtomicBool::new(false));
+        let threads = (0..n)
+            .map(|k| {
+                let stop = stop.clone();
+                let cpu = (!cpus.is_empty()).then(|| cpus[k % cpus.len()]);
+                std::thread::spawn(move || {
+                    if let Some(cpu) = cpu
+                        && let Err(e) = realtime::set_affinity(&[cpu])
+                    {
+                        tracing::warn!(cpu, error = %e, "could not pin a load thread");
+                    }
+                    let mut x = 1u64;
+                    while !stop.load(Ordering::Relaxed) {
+                        for _ in 0..10_000 {
+                            x = std::hint::black_box(
+                                x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1),
+                            );
+                        }
+                    }
+                })
+            })
+            .collect();
+        Load { stop, threads }
+    }
+
+    fn stop(self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The scheduling, CPUs and locked memory of each spawned process's main thread.
+fn observe(supervisor: &Supervisor) -> Vec<Observed> {
+    supervisor
+        .pids()
+        .into_iter()
+        .map(|(name, pid)| {
+            let (policy, priority) = realtime::scheduler_of(pid as i32);
+            let locked_kib = std::fs::read_to_string(format!("/proc/{pid}/status"))
+                .ok()
+                .and_then(|s| {
+                    s.lines()
+                        .find_map(|l| l.strip_prefix("VmLck:"))
+                        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+                });
+            Observed {
+                process: name.to_string(),
+                pid,
+                policy: realtime::policy_name(policy).into(),
+                priority,
+                cpus: realtime::affinity_of(pid as i32)
+                    .map_or("?".into(), |c| realtime::format_cpu_list(&c)),
+                locked_kib,
+            }
+        })
+        .collect()
+}
+
+fn loadavg() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.trim().to_string())
+        .unwrap_or_default()
+}
+
+/// What [`drive`] measured.
+struct Measured {
+    lost_cycles: u64,
+    observed: Vec<Observed>,
+    loadavg_before: String,
+    loadavg_after: String,
+    wall_s: f64,
+    stages: Vec<StageRow>,
+}
+
+/// Waits for the first action (the processes start, load their models and connect), then plays
+/// the warm-up and the measured cycles.
+fn drive(
+    args: &Args,
+    frames: &[Frame],
+    ports: &Ports,
+    supervisor: &mut Supervisor,
+    stop: &AtomicBool,
+) -> anyhow::Result<Measured> {
+    let mut stages = Stages {
+        tolerance_ns: (args.tolerance_ms * 1e6) as u64,
+        by_name: BTreeMap::new(),
+    };
+    let started = Instant::now();
+    loop {
+        anyhow::ensure!(
+            started.elapsed() < Duration::from_secs(120),
+            "the sampler and planner did not answer a frame within 120 s; their logs are in {}",
+            args.out.join("logs").display()
+        );
+        if stop.load(Ordering::SeqCst) {
+            return Err(anyhow::anyhow!("interrupted"));
+        }
+        supervisor.poll()?;
+        let id = monotonic_ns();
+        ports.publish(&frames[0], id)?;
+        if ports.await_action(id, Duration::from_millis(1000), u64::MAX, &mut stages)? {
+            break;
+        }
+    }
+    let bar = indicatif::ProgressBar::new(args.warmup + args.cycles).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{msg} [{elapsed_precise}] {wide_bar} {pos}/{len} cycles (eta {eta})",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_message("bench-deadlines");
+    let timeout = Duration::from_secs_f64(args.cycle_timeout_s);
+    let gap = Duration::from_secs_f64(args.gap_ms / 1e3);
+    let (mut from, mut lost, mut lost_in_a_row) = (u64::MAX, 0u64, 0u32);
+    let mut observed = Vec::new();
+    let mut loadavg_before = String::new();
+    let mut measured_since = Instant::now();
+    for cycle in 0..args.warmup + args.cycles {
+        if stop.load(Ordering::SeqCst) {
+            break;
+        }
+        supervisor.poll()?;
+        let id = monotonic_ns();
+        if cycle == args.warmup {
+            from = id;
+            observed = observe(supervisor);
+            loadavg_before = loadavg();
+            measured_since = Instant::now();
+        }
+        ports.publish(&frames[cycle as usize % frames.len()], id)?;
+        if ports.await_action(id, timeout, from, &mut stages)? {
+            lost_in_a_row = 0;
+        } else {
+            lost += u64::from(cycle >= args.warmup);
+            lost_in_a_row += 1;
+            tracing::warn!(cycle, "no action within {:?}", timeout);
+            anyhow::ensure!(
+                lost_in_a_row < 3,
+                "three cycles in a row without an action; the processes' logs are in {}",
+                args.out.join("logs").display()
+            );
+        }
+        if !gap.is_zero() {
+            std::thread::sleep(gap);
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    // The planner reports its stages just after its action: collect the last ones.
+    let settle_until = Instant::now() + Duration::from_millis(500);
+    while Instant::now() < settle_until {
+        ports.drain_stats(from, &mut stages)?;
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Ok(Measured {
+        lost_cycles: lost,
+        observed,
+        loadavg_before,
+        loadavg_after: loadavg(),
+        wall_s: measured_since.elapsed().as_secs_f64(),
+        stages: stages.rows(),
+    })
+}
+
+fn format_report(r: &Report) -> String {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{} cycles ({} lost), {} warm-up; load: {} busy-loop thread(s){}; policy {}, perception \
+         {}; budgets sampler {} ms, planner {} ms; a miss is over budget + {} ms; {:.0} s",
+        r.cycles,
+        r.lost_cycles,
+        r.warmup,
+        r.load_threads,
+        if r.load_cpus.is_empty() {
+            String::new()
+        } else {
+            format!(" on CPUs {}", realtime::format_cpu_list(&r.load_cpus))
+        },
+        r.policy,
+        r.perception,
+        r.sampler_budget_ms,
+        r.planner_budget_ms,
+        r.tolerance_ms,
+        r.wall_s
+    );
+    for o in &r.observed {
+        let _ = writeln!(
+            out,
+            "  {:<8} pid {:<7} {} {} on CPUs {}, {} KiB locked",
+            o.process,
+            o.pid,
+            o.policy,
+            o.priority,
+            o.cpus,
+            o.locked_kib.map_or("?".into(), |k| k.to_string())
+        );
+    }
+    let restarted: u32 = r.restarts.values().sum();
+    if restarted > 0 {
+        let _ = writeln!(out, "  restarts: {:?}", r.restarts);
+    }
+    let _ = writeln!(
+        out,
+        "  loadavg before {} / after {}\n\n{:<24} {:>9} {:>7} {:>7} {:>9} {:>9} {:>9}",
+        r.loadavg_before,
+        r.loadavg_after,
+        "stage",
+        "budget",
+        "cycles",
+        "misses",
+        "p50 ms",
+        "p99 ms",
+        "max ms"
+    );
+    for s in &r.stages {
+        let _ = writeln!(
+            out,
+            "{:<24} {:>9} {:>7} {:>7} {:>9.2} {:>9.2} {:>9.2}",
+            s.stage,
+            if s.budget_ms > 0.0 {
+                format!("{} ms", s.budget_ms)
+            } else {
+                "-".into()
+            },
+            s.cycles,
+            s.misses.map_or("-".into(), |m| m.to_string()),
+            s.p50_ms,
+            s.p99_ms,
+            s.max_ms
+        );
+    }
+    out
+}
