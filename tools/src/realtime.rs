@@ -459,6 +459,17 @@ pub fn apply(request: &Request) -> anyhow::Result<Outcome> {
         // SAFETY: flags only.
         if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
             out.granted.push("mlockall".into());
+            // SAFETY: geteuid has no preconditions.
+            let root = unsafe { libc::geteuid() } == 0;
+            if let Some(soft) = limit(libc::RLIMIT_MEMLOCK).ok().and_then(|l| l.soft)
+                && !root
+            {
+                tracing::warn!(
+                    process = %request.process,
+                    "realtime: memory locked under RLIMIT_MEMLOCK {} KiB: an allocation or                      mapping beyond it will fail; raise `memlock` for this user",
+                    soft / 1024
+                );
+            }
         } else {
             out.refused
                 .push(mlockall_refusal(&std::io::Error::last_os_error()));
