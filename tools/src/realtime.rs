@@ -9,6 +9,9 @@
 //! it did not get, and the process runs without it; with `required = true` it is an error and
 //! the process does not start.
 //!
+//! `mlockall` is `MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT`: every page the process touches stays
+//! resident, and the large, mostly untouched iceoryx2 segments are not populated to be locked.
+//!
 //! The options are set on the process's main thread (Linux scheduling and affinity are per
 //! thread), so the threads it starts afterwards inherit them; the trace writer, started before,
 //! stays at normal priority on every CPU. The loops of the five processes sleep on events with
@@ -26,8 +29,8 @@ pub const MAX_CPU: usize = 1023;
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RealtimeConfig {
-    /// Lock every process's memory (`mlockall(MCL_CURRENT | MCL_FUTURE)`) unless its own
-    /// section says otherwise.
+    /// Lock every process's memory (`mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)`) unless
+    /// its own section says otherwise.
     pub mlockall: bool,
     pub sensor: ProcessRealtime,
     pub sampler: ProcessRealtime,
@@ -457,7 +460,11 @@ pub fn apply(request: &Request) -> anyhow::Result<Outcome> {
     }
     if request.mlockall {
         // SAFETY: flags only.
-        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
+        // MCL_ONFAULT: a page is locked when first touched, not populated up front. iceoryx2
+        // maps its segments for the worst case (gigabytes for the camera and belief services
+        // here), and locking them whole would take that much RAM for pages never used.
+        let flags = libc::MCL_CURRENT | libc::MCL_FUTURE | libc::MCL_ONFAULT;
+        if unsafe { libc::mlockall(flags) } == 0 {
             out.granted.push("mlockall".into());
             // SAFETY: geteuid has no preconditions.
             let root = unsafe { libc::geteuid() } == 0;

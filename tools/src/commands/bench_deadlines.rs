@@ -117,7 +117,10 @@ struct Observed {
     policy: String,
     priority: i32,
     cpus: String,
+    /// `VmLck`: the size of the locked mappings (with `MCL_ONFAULT`, not all of it resident).
     locked_kib: Option<u64>,
+    /// `VmRSS`: what is resident.
+    resident_kib: Option<u64>,
 }
 
 #[derive(Debug, Serialize)]
@@ -525,13 +528,13 @@ fn observe(supervisor: &Supervisor) -> Vec<Observed> {
         .into_iter()
         .map(|(name, pid)| {
             let (policy, priority) = realtime::scheduler_of(pid as i32);
-            let locked_kib = std::fs::read_to_string(format!("/proc/{pid}/status"))
-                .ok()
-                .and_then(|s| {
-                    s.lines()
-                        .find_map(|l| l.strip_prefix("VmLck:"))
-                        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-                });
+            let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+            let kib = |key: &str| {
+                status
+                    .lines()
+                    .find_map(|l| l.strip_prefix(key))
+                    .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+            };
             Observed {
                 process: name.to_string(),
                 pid,
@@ -539,7 +542,8 @@ fn observe(supervisor: &Supervisor) -> Vec<Observed> {
                 priority,
                 cpus: realtime::affinity_of(pid as i32)
                     .map_or("?".into(), |c| realtime::format_cpu_list(&c)),
-                locked_kib,
+                locked_kib: kib("VmLck:"),
+                resident_kib: kib("VmRSS:"),
             }
         })
         .collect()
@@ -676,13 +680,14 @@ fn format_report(r: &Report) -> String {
     for o in &r.observed {
         let _ = writeln!(
             out,
-            "  {:<8} pid {:<7} {} {} on CPUs {}, {} KiB locked",
+            "  {:<8} pid {:<7} {} {} on CPUs {}, {} KiB mapped locked, {} KiB resident",
             o.process,
             o.pid,
             o.policy,
             o.priority,
             o.cpus,
-            o.locked_kib.map_or("?".into(), |k| k.to_string())
+            o.locked_kib.map_or("?".into(), |k| k.to_string()),
+            o.resident_kib.map_or("?".into(), |k| k.to_string())
         );
     }
     let restarted: u32 = r.restarts.values().sum();
