@@ -53,7 +53,10 @@ struct Shm {
 struct DeploymentFiles {
     deployment: String,
     files: usize,
+    /// The files' sizes (iceoryx2 sizes its segments for the worst case; they are sparse).
     bytes: u64,
+    /// What they occupy in memory.
+    used_bytes: u64,
     alive_nodes: usize,
     dead_nodes: usize,
     /// No process of the deployment runs: the files are leftovers.
@@ -174,22 +177,27 @@ fn deployment_of(file: &str) -> Option<&str> {
 /// processes still runs; with `clean`, the files of those none of whose processes runs are
 /// removed.
 fn deployments(clean: bool) -> Vec<DeploymentFiles> {
-    let mut found: BTreeMap<String, (usize, u64)> = BTreeMap::new();
+    use std::os::unix::fs::MetadataExt;
+    let mut found: BTreeMap<String, (usize, u64, u64)> = BTreeMap::new();
     for dir in ["/dev/shm", "/tmp/iceoryx2"] {
         for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
             let name = entry.file_name().to_string_lossy().into_owned();
             let Some(deployment) = deployment_of(&name) else {
                 continue;
             };
-            let bytes = entry.metadata().map(|m| m.len()).unwrap_or(0);
+            let (bytes, used) = entry
+                .metadata()
+                .map(|m| (m.len(), m.blocks() * 512))
+                .unwrap_or((0, 0));
             let slot = found.entry(deployment.to_string()).or_default();
             slot.0 += 1;
             slot.1 += bytes;
+            slot.2 += used;
         }
     }
     found
         .into_iter()
-        .map(|(name, (files, bytes))| {
+        .map(|(name, (files, bytes, used_bytes))| {
             let d = Deployment::new(name.clone()).ok();
             let census = d.as_ref().and_then(|d| jumble_ipc::node_census(d).ok());
             let (alive_nodes, dead_nodes) = census.unwrap_or((1, 0));
@@ -205,6 +213,7 @@ fn deployments(clean: bool) -> Vec<DeploymentFiles> {
                 deployment: name,
                 files,
                 bytes,
+                used_bytes,
                 alive_nodes,
                 dead_nodes,
                 leftover,
@@ -380,10 +389,11 @@ fn format_shm_files(out: &mut String, r: &Report) {
     for d in running.iter().chain(&leftovers) {
         let _ = writeln!(
             out,
-            "  {:<32} {:>3} files {:>10}  {}",
+            "  {:<32} {:>3} files {:>10} sized {:>10} used  {}",
             d.deployment,
             d.files,
             bytes(d.bytes),
+            bytes(d.used_bytes),
             if d.leftover {
                 if d.removed > 0 {
                     format!("leftover, {} files removed", d.removed)
