@@ -9,6 +9,7 @@ pub mod config;
 pub mod error;
 #[cfg(test)]
 mod fuzz;
+pub mod realtime;
 pub mod telemetry;
 
 pub use error::{BadInput, CliError, CliResult, Exit};
@@ -53,6 +54,9 @@ enum Command {
     Sample(commands::sample::Args),
     /// One-way IPC latency, iceoryx2 against a Unix domain socket copy, 64 B to 4.9 MB.
     BenchIpc(commands::bench_ipc::Args),
+    /// Deadline adherence of the real sampler and planner processes over many cycles, with an
+    /// optional busy-loop load: misses, p50, p99 and max per stage.
+    BenchDeadlines(commands::bench_deadlines::Args),
     /// Train the patch-pair same-object model on simulated scenes with ground truth.
     TrainPairs(commands::train_pairs::Args),
     /// Measure the perception (patches, pair probabilities, best segmentation) on held-out scenes.
@@ -77,6 +81,9 @@ enum Command {
     /// The depth noise of recorded frames and of the simulated camera, measured on their
     /// support plane (quantization, noise scale, missing returns).
     DepthNoise(commands::depth_noise::Args),
+    /// What this machine allows a realtime deployment (cores, RT limits, SCHED_FIFO, mlockall,
+    /// /dev/shm, iceoryx2 leftovers) and what each process of the config will get.
+    Doctor(commands::doctor::Args),
 }
 
 pub fn main() -> ExitCode {
@@ -93,6 +100,7 @@ pub fn main() -> ExitCode {
         Command::Pomdp(args) => commands::pomdp::run(args),
         Command::Sample(args) => commands::sample::run(args),
         Command::BenchIpc(args) => commands::bench_ipc::run(args),
+        Command::BenchDeadlines(args) => commands::bench_deadlines::run(args),
         Command::Latency(args) => commands::latency::run(args),
         Command::TrainPairs(args) => commands::train_pairs::run(args),
         Command::EvalPerception(args) => commands::eval_perception::run(args),
@@ -101,6 +109,7 @@ pub fn main() -> ExitCode {
         Command::Perceive(args) => commands::perceive::run(args),
         Command::Calibrate(args) => commands::calibrate::run(args),
         Command::DepthNoise(args) => commands::depth_noise::run(args),
+        Command::Doctor(args) => commands::doctor::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

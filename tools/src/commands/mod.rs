@@ -1,9 +1,11 @@
 //! One module per subcommand; `scene_inputs` holds what the simulated-scene commands share.
+pub mod bench_deadlines;
 pub mod bench_ipc;
 pub mod calibrate;
 pub mod calibrate_belief;
 pub mod calibrate_grasps;
 pub mod depth_noise;
+pub mod doctor;
 pub mod eval_perception;
 pub mod experiment;
 pub mod latency;
