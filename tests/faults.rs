@@ -690,6 +690,9 @@ fn another_user_cannot_join_a_running_deployment() {
     let arm = FakeArm::start(&rig.deployment(), vec![Answer::Good]);
     rig.replay(tmp.path(), 2);
     rig.wait_grasps(1, Duration::from_secs(120));
+    // The intruder's own iceoryx2 root, removed after it unless it was there before.
+    let intruder_root = Path::new("/tmp/jumble-65534");
+    let root_was_there = intruder_root.exists();
     // A directory the intruder may write (the test's own is closed to it).
     let intruder_dir = std::env::temp_dir().join(format!("jumble-intruder-{}", std::process::id()));
     std::fs::create_dir_all(&intruder_dir).expect("mkdir");
@@ -706,6 +709,10 @@ fn another_user_cannot_join_a_running_deployment() {
             .output()
             .expect("run the intruder")
     };
+    let _ = std::fs::remove_dir_all(&intruder_dir);
+    if !root_was_there {
+        let _ = std::fs::remove_dir_all(intruder_root);
+    }
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
         !out.status.success(),
@@ -723,6 +730,9 @@ fn another_user_cannot_join_a_running_deployment() {
 fn twenty_seeded_runs_survive_a_random_kill() {
     let services = ["sensor", "sampler", "planner", "control", "hardware"];
     let mut rng = rand::rngs::StdRng::seed_from_u64(13);
+    // Long enough a run that a moment up to 1.5 s after its first step is inside it on a fast
+    // machine (an oracle episode takes about half a second in a debug build).
+    const EPISODES: usize = 5;
     let mut killed_at_all = 0;
     for run in 0..20u32 {
         let victim = services[rng.random_range(0..services.len())];
@@ -737,7 +747,7 @@ fn twenty_seeded_runs_survive_a_random_kill() {
                 "--perception",
                 "oracle",
                 "--episodes",
-                "2",
+                &EPISODES.to_string(),
                 "--no-frames",
             ])
             .args(["--seed", &(300 + run).to_string()])
@@ -750,6 +760,14 @@ fn twenty_seeded_runs_survive_a_random_kill() {
             .spawn()
             .expect("start jumble run");
         let d = wait_deployment(&dir, &mut child);
+        // The moment counts from the first step: before it, the processes are starting.
+        let t = Instant::now();
+        while std::fs::metadata(dir.join("steps.jsonl")).map_or(true, |m| m.len() == 0)
+            && t.elapsed() < Duration::from_secs(60)
+            && child.try_wait().expect("poll").is_none()
+        {
+            std::thread::sleep(Duration::from_millis(5));
+        }
         let t = Instant::now();
         while t.elapsed() < delay && child.try_wait().expect("poll").is_none() {
             std::thread::sleep(Duration::from_millis(5));
@@ -770,7 +788,7 @@ fn twenty_seeded_runs_survive_a_random_kill() {
         .expect("summary JSON");
         assert_eq!(
             summary["episodes"].as_array().map(Vec::len),
-            Some(2),
+            Some(EPISODES),
             "{what}: {summary}"
         );
         if !pids.is_empty() {
@@ -798,7 +816,7 @@ fn twenty_seeded_runs_survive_a_random_kill() {
         );
     }
     assert!(
-        killed_at_all >= 15,
+        killed_at_all >= 18,
         "only {killed_at_all} of 20 runs had a victim to kill"
     );
 }
