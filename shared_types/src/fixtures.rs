@@ -86,6 +86,16 @@ pub fn fuzz_cases(default: u32) -> u32 {
     }
 }
 
+/// The proptest config of a fuzz property: [`fuzz_cases`]`(default)` cases and no persistence
+/// files (a failure is turned into a named regression test instead).
+pub fn fuzz_config(default: u32) -> proptest::test_runner::Config {
+    proptest::test_runner::Config {
+        cases: fuzz_cases(default),
+        failure_persistence: None,
+        ..proptest::test_runner::Config::default()
+    }
+}
+
 /// The shape of a [`belief`] fixture.
 #[derive(Clone, Copy, Debug)]
 pub struct BeliefShape {
@@ -285,6 +295,18 @@ pub enum Edit {
     Unknown(usize),
     /// Repeat an array element (or put a value in an empty array).
     Repeat(usize),
+}
+
+/// A random [`Edit`] of a structured document: mostly a value replaced, sometimes a key deleted,
+/// an unknown key added or an array element repeated.
+pub fn edit() -> impl proptest::strategy::Strategy<Value = Edit> {
+    use proptest::prelude::*;
+    prop_oneof![
+        6 => (any::<usize>(), any::<usize>()).prop_map(|(n, k)| Edit::Set(n, k)),
+        2 => any::<usize>().prop_map(Edit::Delete),
+        1 => any::<usize>().prop_map(Edit::Unknown),
+        1 => any::<usize>().prop_map(Edit::Repeat),
+    ]
 }
 
 fn json_special(k: usize) -> serde_json::Value {

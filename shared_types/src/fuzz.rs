@@ -6,23 +6,12 @@
 
 use crate::belief::{BeliefHeader, BeliefView, MAX_PATCHES, PerceptionMode};
 use crate::domain::{Destination, GraspStatus, Location, Task};
-use crate::fixtures::{self, BeliefShape, fuzz_cases};
+use crate::fixtures::{self, BeliefShape, fuzz_config};
 use crate::geometry::PointXYZRGB;
 use crate::messages::*;
 use crate::{CameraFrame, WireError};
 use bytemuck::Pod;
 use proptest::prelude::*;
-use proptest::test_runner::Config;
-
-/// Cases per property in CI; `JUMBLE_FUZZ_CASES` overrides. No persistence files: a failure is
-/// turned into a named regression test instead.
-fn config(default: u32) -> Config {
-    Config {
-        cases: fuzz_cases(default),
-        failure_persistence: None,
-        ..Config::default()
-    }
-}
 
 /// One overwrite of a message's bytes: at a (wrapped) offset, a value chosen to hit the edges
 /// of what validators check.
@@ -369,7 +358,7 @@ fn shape() -> impl Strategy<Value = BeliefShape> {
 }
 
 proptest! {
-    #![proptest_config(config(2000))]
+    #![proptest_config(fuzz_config(2000))]
 
     /// Arbitrary bytes as every fixed message type, with an arbitrary payload length.
     #[test]

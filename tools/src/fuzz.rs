@@ -11,27 +11,13 @@
 use crate::config::JumbleConfig;
 use crate::error::Exit;
 use jumble_ipc::harness::Budget;
-pub(crate) use jumble_types::fixtures::{Edit, edit_json, fuzz_cases};
+use jumble_types::fixtures;
+pub(crate) use jumble_types::fixtures::{Edit, edit_json, fuzz_config};
 use proptest::prelude::*;
-use proptest::test_runner::Config;
 use std::time::Duration;
 
-pub(crate) fn config(default: u32) -> Config {
-    Config {
-        cases: fuzz_cases(default),
-        failure_persistence: None,
-        ..Config::default()
-    }
-}
-
 pub(crate) fn edits(max: usize) -> impl Strategy<Value = Vec<Edit>> {
-    let edit = prop_oneof![
-        6 => (any::<usize>(), any::<usize>()).prop_map(|(n, k)| Edit::Set(n, k)),
-        2 => any::<usize>().prop_map(Edit::Delete),
-        1 => any::<usize>().prop_map(Edit::Unknown),
-        1 => any::<usize>().prop_map(Edit::Repeat),
-    ];
-    proptest::collection::vec(edit, 1..=max)
+    proptest::collection::vec(fixtures::edit(), 1..=max)
 }
 
 fn toml_special(k: usize) -> toml::Value {
@@ -191,7 +177,7 @@ fn default_toml() -> toml::Value {
 }
 
 proptest! {
-    #![proptest_config(config(300))]
+    #![proptest_config(fuzz_config(300))]
 
     /// The default configuration with values replaced, keys deleted or unknown keys added.
     #[test]

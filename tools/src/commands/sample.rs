@@ -232,7 +232,7 @@ mod tests {
 mod fuzz {
     use super::*;
     use crate::error::Exit;
-    use crate::fuzz::{config, edit_json, edits};
+    use crate::fuzz::{edit_json, edits, fuzz_config};
     use proptest::prelude::*;
 
     /// A valid problem of `n` patches in a chain, probabilities from `p`.
@@ -291,7 +291,7 @@ mod fuzz {
     }
 
     proptest! {
-        #![proptest_config(config(150))]
+        #![proptest_config(fuzz_config(150))]
 
         #[test]
         fn fuzz_problem_file_mutated(

@@ -1013,18 +1013,11 @@ mod tests {
 mod fuzz {
     use super::*;
     use crate::features::N_FEATURES;
-    use jumble_types::fixtures::{Edit, edit_json, fuzz_cases};
+    use jumble_types::fixtures::{self, Edit, edit_json, fuzz_config};
     use proptest::prelude::*;
-    use proptest::test_runner::Config;
 
     fn edits() -> impl Strategy<Value = Vec<Edit>> {
-        let edit = prop_oneof![
-            6 => (any::<usize>(), any::<usize>()).prop_map(|(n, k)| Edit::Set(n, k)),
-            2 => any::<usize>().prop_map(Edit::Delete),
-            1 => any::<usize>().prop_map(Edit::Unknown),
-            1 => any::<usize>().prop_map(Edit::Repeat),
-        ];
-        proptest::collection::vec(edit, 1..4)
+        proptest::collection::vec(fixtures::edit(), 1..4)
     }
 
     fn check(text: &str, features: &[f32]) -> Result<(), TestCaseError> {
@@ -1055,11 +1048,7 @@ mod fuzz {
     }
 
     proptest! {
-        #![proptest_config(Config {
-            cases: fuzz_cases(300),
-            failure_persistence: None,
-            ..Config::default()
-        })]
+        #![proptest_config(fuzz_config(300))]
 
         #[test]
         fn fuzz_pair_model_mutated(

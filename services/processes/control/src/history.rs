@@ -572,9 +572,8 @@ mod tests {
 #[cfg(test)]
 mod fuzz {
     use super::*;
-    use jumble_types::fixtures::{Edit, edit_json, fuzz_cases};
+    use jumble_types::fixtures::{edit, edit_json, fuzz_config};
     use proptest::prelude::*;
-    use proptest::test_runner::Config;
 
     /// Grasp `k` of episode 0: with the episode end of episode 1 below, every record is of
     /// the episodes a log keeps in memory ([`KEPT_EPISODES`]), so the records compare whole.
@@ -596,15 +595,6 @@ mod fuzz {
             moved_object: 0,
             settled_ns: 5,
         }
-    }
-
-    fn edit() -> impl Strategy<Value = Edit> {
-        prop_oneof![
-            6 => (any::<usize>(), any::<usize>()).prop_map(|(n, k)| Edit::Set(n, k)),
-            2 => any::<usize>().prop_map(Edit::Delete),
-            1 => any::<usize>().prop_map(Edit::Unknown),
-            1 => any::<usize>().prop_map(Edit::Repeat),
-        ]
     }
 
     /// Found by `fuzz_history_file_mutated`: a grasp record with `"width": -1.0` (or a
@@ -675,11 +665,7 @@ mod fuzz {
     }
 
     proptest! {
-        #![proptest_config(Config {
-            cases: fuzz_cases(200),
-            failure_persistence: None,
-            ..Config::default()
-        })]
+        #![proptest_config(fuzz_config(200))]
 
         #[test]
         fn fuzz_history_file_mutated(

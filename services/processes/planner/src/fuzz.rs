@@ -8,10 +8,9 @@ use super::action_message;
 use super::policy::{PlannerConfig, plan};
 use jumble_ipc::Budget;
 use jumble_types::belief::BeliefView;
-use jumble_types::fixtures::{self, BeliefShape, fuzz_cases};
+use jumble_types::fixtures::{self, BeliefShape, fuzz_config};
 use jumble_types::messages::PolicyKind;
 use proptest::prelude::*;
-use proptest::test_runner::Config;
 use std::time::{Duration, Instant};
 
 /// A 4-byte word to write over a field: the edges of what validation checks.
@@ -48,11 +47,7 @@ fn overwrite(bytes: &mut [u8], writes: &[(usize, [u8; 4])]) {
 }
 
 proptest! {
-    #![proptest_config(Config {
-        cases: fuzz_cases(100),
-        failure_persistence: None,
-        ..Config::default()
-    })]
+    #![proptest_config(fuzz_config(100))]
 
     #[test]
     fn fuzz_plan_on_mutated_beliefs(

@@ -9,7 +9,7 @@ use super::report::{Merged, Report};
 use super::results::ResultLine;
 use super::results::tests::line;
 use crate::error::Exit;
-use crate::fuzz::{config, edit_json, edits};
+use crate::fuzz::{edit_json, edits, fuzz_config};
 use proptest::prelude::*;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -125,7 +125,7 @@ fn check_report(dirs: &[std::path::PathBuf], out: &Path) -> Result<(), TestCaseE
 }
 
 proptest! {
-    #![proptest_config(config(120))]
+    #![proptest_config(fuzz_config(120))]
 
     /// One or two shards' directories, the first with its manifest and results edited.
     #[test]

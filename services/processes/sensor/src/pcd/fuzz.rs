@@ -15,20 +15,11 @@ use super::{
     PcdData, PcdProblem, ReplayDefaults, ReplayedFrame, check_dimensions, read_frame, sidecar_path,
     write_frame_as,
 };
-use jumble_types::fixtures::fuzz_cases;
+use jumble_types::fixtures::fuzz_config;
 use jumble_types::{CameraFrame, PointXYZRGB};
 use proptest::prelude::*;
-use proptest::test_runner::Config;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-
-fn config(default: u32) -> Config {
-    Config {
-        cases: fuzz_cases(default),
-        failure_persistence: None,
-        ..Config::default()
-    }
-}
 
 /// The test binary's allocator: the system's, recording the largest single allocation made by
 /// a thread while it measures (other threads and other tests are not counted).
@@ -470,7 +461,7 @@ fn replace_json_scalar(text: &str, k: usize, value: &str) -> String {
 }
 
 proptest! {
-    #![proptest_config(config(600))]
+    #![proptest_config(fuzz_config(600))]
 
     /// Valid PCD files (ascii, binary, binary_compressed) with their header and data edited.
     #[test]
@@ -570,7 +561,7 @@ fn split_ply(bytes: &[u8]) -> (Vec<String>, Vec<u8>) {
 }
 
 proptest! {
-    #![proptest_config(config(150))]
+    #![proptest_config(fuzz_config(150))]
 
     /// A recorded frame (PCD and sidecar files) with a value of its sidecar replaced, or its
     /// sidecar's bytes changed: `read_frame` returns a consistent frame or an error naming the
