@@ -118,6 +118,20 @@ struct PersistedOutcome {
 }
 
 /// One object of a `sim/world` message.
+/// The `sim/world` message of a persisted state, stamped `settled_ns`.
+fn world_message_of(p: &PersistedWorld, settled_ns: u64) -> (WorldHeader, Vec<WorldObject>) {
+    let header = WorldHeader {
+        version: WIRE_VERSION,
+        episode: p.episode,
+        step: p.step,
+        task: p.task.code(),
+        world_seq: p.world_seq,
+        settled_ns,
+        scene_seed: p.seed,
+    };
+    (header, p.states.iter().map(world_object).collect())
+}
+
 fn world_object(s: &ObjectState) -> WorldObject {
     WorldObject {
         id: s.id as u32,
@@ -264,16 +278,7 @@ impl SimArm {
             std::fs::read_to_string(path).with_context(|| format!("read {}", path.display()))?;
         let p = PersistedWorld::from_signed_json(&text)?;
         // What is restored is published on `sim/world`: it must be what its receivers accept.
-        let objects: Vec<WorldObject> = p.states.iter().map(world_object).collect();
-        let header = WorldHeader {
-            version: WIRE_VERSION,
-            episode: p.episode,
-            step: p.step,
-            task: p.task.code(),
-            world_seq: p.world_seq,
-            settled_ns: 0,
-            scene_seed: p.seed,
-        };
+        let (header, objects) = world_message_of(&p, 0);
         header
             .validate(&objects, self.catalogue.len())
             .map_err(|e| anyhow::anyhow!("not a valid world: {e}"))?;
@@ -457,17 +462,7 @@ impl SimArm {
 
     fn world_message(&self) -> Option<(WorldHeader, Vec<WorldObject>)> {
         let p = self.persisted.as_ref()?;
-        let objects = p.states.iter().map(world_object).collect();
-        let header = WorldHeader {
-            version: WIRE_VERSION,
-            episode: p.episode,
-            step: p.step,
-            task: p.task.code(),
-            world_seq: p.world_seq,
-            settled_ns: monotonic_ns(),
-            scene_seed: p.seed,
-        };
-        Some((header, objects))
+        Some(world_message_of(p, monotonic_ns()))
     }
 }
 
@@ -774,9 +769,8 @@ mod tests {
 #[cfg(test)]
 mod fuzz {
     use super::*;
-    use jumble_types::fixtures::{Edit, edit_json, fuzz_cases};
+    use jumble_types::fixtures::{edit, edit_json, fuzz_config};
     use proptest::prelude::*;
-    use proptest::test_runner::Config;
     use std::sync::OnceLock;
 
     /// The signed state of episode 0 of seed 3 (a physics pile: made once).
@@ -800,15 +794,6 @@ mod fuzz {
         )
     }
 
-    fn edit() -> impl Strategy<Value = Edit> {
-        prop_oneof![
-            6 => (any::<usize>(), any::<usize>()).prop_map(|(n, k)| Edit::Set(n, k)),
-            2 => any::<usize>().prop_map(Edit::Delete),
-            1 => any::<usize>().prop_map(Edit::Unknown),
-            1 => any::<usize>().prop_map(Edit::Repeat),
-        ]
-    }
-
     /// Found by the long run of `fuzz_world_state_mutated`: a re-signed state with one
     /// quaternion component set to 0 was restored, and every `sim/world` message after it was
     /// refused by the sensor ("not a unit quaternion").
@@ -830,11 +815,7 @@ mod fuzz {
     }
 
     proptest! {
-        #![proptest_config(Config {
-            cases: fuzz_cases(60),
-            failure_persistence: None,
-            ..Config::default()
-        })]
+        #![proptest_config(fuzz_config(60))]
 
         #[test]
         fn fuzz_world_state_mutated(
