@@ -2,20 +2,10 @@
 //! planner processes for a few cycles, with `[realtime]` options that each process applies at
 //! start, read back from outside.
 
-use serde_json::Value;
-use std::process::Command;
+mod common;
 
-fn shm_debris(deployment: &str) -> Vec<String> {
-    let prefix = format!("jmb_{deployment}_");
-    std::fs::read_dir("/dev/shm")
-        .map(|rd| {
-            rd.flatten()
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.starts_with(&prefix))
-                .collect()
-        })
-        .unwrap_or_default()
-}
+use common::{jumble, shm_debris};
+use serde_json::Value;
 
 /// Whether this machine lets a thread use SCHED_FIFO (root here), tried on a throwaway thread.
 fn fifo_permitted() -> bool {
@@ -40,7 +30,7 @@ fn a_short_bench_counts_every_cycle_per_stage_and_the_processes_run_as_configure
     .expect("write config");
     let out = tmp.path().join("bench");
     let cycles = 30;
-    let status = Command::new(env!("CARGO_BIN_EXE_jumble"))
+    let status = jumble()
         .args(["bench-deadlines", "--config", config.to_str().unwrap()])
         .args([
             "--cycles",
@@ -124,7 +114,7 @@ fn bad_bench_flags_are_bad_input() {
         &["--load-cpus", "1000"][..],
         &["--gap-ms", "-1"][..],
     ] {
-        let out = Command::new(env!("CARGO_BIN_EXE_jumble"))
+        let out = jumble()
             .arg("bench-deadlines")
             .args(flags)
             .args(["--out", tmp.path().join("b").to_str().unwrap()])

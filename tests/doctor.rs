@@ -1,11 +1,14 @@
 //! `jumble doctor` as a user runs it: the real binary, on the defaults and on a config whose
 //! `[realtime]` asks for a CPU this machine does not have.
 
+mod common;
+
+use common::jumble;
 use serde_json::Value;
-use std::process::{Command, Output};
+use std::process::Output;
 
 fn doctor(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_jumble"))
+    jumble()
         .arg("doctor")
         .args(args)
         .output()
@@ -119,7 +122,7 @@ fn a_process_refused_its_required_realtime_options_does_not_start() {
     )
     .expect("write config");
     let deployment = format!("rt{}", std::process::id());
-    let out = Command::new(env!("CARGO_BIN_EXE_jumble"))
+    let out = jumble()
         .args(["planner", "--config", config.to_str().unwrap()])
         .args(["--deployment", &deployment])
         .output()
