@@ -730,13 +730,14 @@ fn another_user_cannot_join_a_running_deployment() {
 fn twenty_seeded_runs_survive_a_random_kill() {
     let services = ["sensor", "sampler", "planner", "control", "hardware"];
     let mut rng = rand::rngs::StdRng::seed_from_u64(13);
-    // Long enough a run that a moment up to 1.5 s after its first step is inside it on a fast
-    // machine (an oracle episode takes about half a second in a debug build).
-    const EPISODES: usize = 5;
+    // Long enough a run that a moment up to 0.5 s after its first step is well inside it on a
+    // fast machine (an oracle step takes 40 ms there: 60 steps), so the launcher is still
+    // supervising when the victim dies.
+    const EPISODES: usize = 10;
     let mut killed_at_all = 0;
     for run in 0..20u32 {
         let victim = services[rng.random_range(0..services.len())];
-        let delay = Duration::from_millis(rng.random_range(0..1500));
+        let delay = Duration::from_millis(rng.random_range(0..500));
         let tmp = tempfile::tempdir().expect("tempdir");
         let dir = tmp.path().join("run");
         let config = tmp.path().join("kill.toml");
