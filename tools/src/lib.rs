@@ -87,6 +87,7 @@ enum Command {
 }
 
 pub fn main() -> ExitCode {
+    realtime::keep_freed_heap();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(args) => commands::run::run(args),

@@ -22,6 +22,31 @@
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 
+/// Allocations at least this large are mapped on their own, and unmapped when freed; smaller
+/// ones stay in the heap (glibc's default threshold moves between 128 KiB and 32 MiB as the
+/// process frees large blocks).
+const MMAP_THRESHOLD: i32 = 32 << 20;
+
+/// Keeps freed heap memory in the process for its next allocations instead of giving it back
+/// to the kernel: glibc trims the top of the heap and unmaps large blocks as they are freed,
+/// and a deadline stage pays for it twice, in the free and again in the page faults of the next
+/// cycle. Measured on the planner with POMCP (`jumble bench-deadlines` with `[planner.pomdp]
+/// solver = "pomcp"`): freeing a search tree took 0.1-3.3 ms between the solver's answer and
+/// the published action, and 70 of 200 plans ended past the 200 ms budget (max 202.4 ms);
+/// with this, none of 60 did. The price is that a process's heap stays at its high-water mark
+/// (flat in the soak). Every jumble command does this first; a no-op off glibc.
+pub fn keep_freed_heap() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt takes two integers and changes allocator tuning only; it is called at
+    // start-up, before any other thread exists.
+    unsafe {
+        // -1: never trim the heap's top. A fixed mmap threshold also stops glibc's dynamic one
+        // from moving.
+        libc::mallopt(libc::M_TRIM_THRESHOLD, -1);
+        libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD);
+    }
+}
+
 /// The highest CPU index a config may name (the kernel's `cpu_set_t` holds 1024).
 pub const MAX_CPU: usize = 1023;
 
@@ -473,7 +498,8 @@ pub fn apply(request: &Request) -> anyhow::Result<Outcome> {
             {
                 tracing::warn!(
                     process = %request.process,
-                    "realtime: memory locked under RLIMIT_MEMLOCK {} KiB: an allocation or                      mapping beyond it will fail; raise `memlock` for this user",
+                    "realtime: memory locked under RLIMIT_MEMLOCK {} KiB: an allocation or \
+                     mapping beyond it will fail; raise `memlock` for this user",
                     soft / 1024
                 );
             }
