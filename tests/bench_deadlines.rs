@@ -85,6 +85,17 @@ fn a_short_bench_counts_every_cycle_per_stage_and_the_processes_run_as_configure
         );
         assert!(0.0 < p50 && p50 <= p99 && p99 <= max, "{s}");
     }
+    let solver = &report["solver"];
+    let lost = report["lost_cycles"].as_u64().unwrap();
+    assert_eq!(
+        solver["actions"].as_u64().unwrap() + lost,
+        cycles,
+        "{solver}"
+    );
+    assert!(
+        solver["solved"].as_u64() <= solver["actions"].as_u64(),
+        "{solver}"
+    );
     assert!(
         stage("sampler.patches")["misses"].is_null(),
         "unbudgeted stages count no misses"

@@ -251,6 +251,27 @@ impl JumbleConfig {
             "config [planner.pomdp] max_iterations must be at least 1 (leave it out to plan \
              until the budget ends)"
         );
+        let pomdp = &self.planner.pomdp;
+        let most = match pomdp.solver {
+            jumble_planner::policy::SolverChoice::Pomcp => jumble_pomdp::MAX_SEARCH_THREADS,
+            jumble_planner::policy::SolverChoice::Ppgi => 1,
+        };
+        anyhow::ensure!(
+            (1..=most).contains(&pomdp.search_threads),
+            "config [planner.pomdp] search_threads = {} must be 1 to {most} for solver {:?} \
+             (only POMCP searches on several threads)",
+            pomdp.search_threads,
+            pomdp.solver
+        );
+        let pinned = self.realtime.request("planner").cpus;
+        anyhow::ensure!(
+            pinned.is_empty() || pinned.len() >= pomdp.search_threads,
+            "config [realtime.planner] cpus = {pinned:?} pins the planner to {} CPU(s) but \
+             [planner.pomdp] search_threads = {}: the search threads would share CPUs and miss \
+             their deadlines; give the planner a CPU per search thread",
+            pinned.len(),
+            pomdp.search_threads
+        );
         self.planner
             .colour
             .validate()
@@ -394,6 +415,35 @@ mod tests {
         assert!(c.validate().is_err());
         c.planner.pomdp.max_iterations = Some(1);
         c.validate().expect("a cap of one iteration is valid");
+    }
+
+    #[test]
+    fn search_threads_are_for_pomcp_and_need_a_cpu_each_when_pinned() {
+        let text = |extra: &str| format!("[planner.pomdp]\nsolver = \"pomcp\"\n{extra}");
+        let parse = |t: &str| toml::from_str::<JumbleConfig>(t).expect("parse");
+        parse(&text("search_threads = 2\n"))
+            .validate()
+            .expect("POMCP on two threads");
+        for (bad, says) in [
+            (text("search_threads = 0\n"), "search_threads = 0"),
+            (text("search_threads = 65\n"), "search_threads = 65"),
+            (
+                "[planner.pomdp]\nsearch_threads = 2\n".to_string(),
+                "only POMCP",
+            ),
+            (
+                text("search_threads = 2\n[realtime.planner]\ncpus = [1]\n"),
+                "[realtime.planner] cpus = [1]",
+            ),
+        ] {
+            let e = parse(&bad).validate().unwrap_err().to_string();
+            assert!(e.contains(says), "{bad}: {e}");
+        }
+        parse(&text(
+            "search_threads = 2\n[realtime.planner]\ncpus = [0, 1]\n",
+        ))
+        .validate()
+        .expect("a CPU per search thread");
     }
 
     #[test]

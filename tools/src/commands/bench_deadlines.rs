@@ -142,6 +142,41 @@ struct Report {
     loadavg_after: String,
     wall_s: f64,
     stages: Vec<StageRow>,
+    solver: SolverRow,
+}
+
+/// The solver's work per measured action (PPGI passes or POMCP simulations; 0 when the
+/// policy has no solver or fell back to its greedy answer).
+#[derive(Debug, Serialize)]
+struct SolverRow {
+    actions: usize,
+    /// Actions whose solver completed at least one iteration.
+    solved: usize,
+    mean_iterations: f64,
+    median_iterations: f64,
+}
+
+impl SolverRow {
+    fn of(iterations: &[u32]) -> SolverRow {
+        let mut sorted = iterations.to_vec();
+        sorted.sort_unstable();
+        let median = match sorted.len() {
+            0 => 0.0,
+            n if n % 2 == 1 => f64::from(sorted[n / 2]),
+            n => (f64::from(sorted[n / 2 - 1]) + f64::from(sorted[n / 2])) / 2.0,
+        };
+        let total: f64 = sorted.iter().map(|&n| f64::from(n)).sum();
+        SolverRow {
+            actions: sorted.len(),
+            solved: sorted.iter().filter(|&&n| n > 0).count(),
+            mean_iterations: if sorted.is_empty() {
+                0.0
+            } else {
+                total / sorted.len() as f64
+            },
+            median_iterations: median,
+        }
+    }
 }
 
 pub fn run(args: Args) -> CliResult {
@@ -192,6 +227,7 @@ pub fn run(args: Args) -> CliResult {
         loadavg_after: m.loadavg_after,
         wall_s: m.wall_s,
         stages: m.stages,
+        solver: m.solver,
         restarts,
         policy: format!("{:?}", config.planner.policy),
         perception: config.sampler.perception.name().into(),
@@ -400,25 +436,25 @@ impl Ports {
     }
 
     /// Waits up to `timeout` for the action on `frame_id`, collecting stage timings meanwhile;
-    /// false when it did not come.
+    /// the action's solver iterations, or `None` when it did not come.
     fn await_action(
         &self,
         frame_id: u64,
         timeout: Duration,
         from: u64,
         stages: &mut Stages,
-    ) -> anyhow::Result<bool> {
+    ) -> anyhow::Result<Option<u32>> {
         let deadline = Instant::now() + timeout;
         loop {
             self.drain_stats(from, stages)?;
             while let Some(a) = self.actions.receive().ctx(|| "receive action".into())? {
                 if a.payload().frame_id == frame_id {
-                    return Ok(true);
+                    return Ok(Some(a.payload().solver_iterations));
                 }
             }
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
-                return Ok(false);
+                return Ok(None);
             }
             ipc::wait(
                 &self.node,
@@ -557,6 +593,7 @@ fn loadavg() -> String {
 
 /// What [`drive`] measured.
 struct Measured {
+    solver: SolverRow,
     lost_cycles: u64,
     observed: Vec<Observed>,
     loadavg_before: String,
@@ -591,7 +628,10 @@ fn drive(
         supervisor.poll()?;
         let id = monotonic_ns();
         ports.publish(&frames[0], id)?;
-        if ports.await_action(id, Duration::from_millis(1000), u64::MAX, &mut stages)? {
+        if ports
+            .await_action(id, Duration::from_millis(1000), u64::MAX, &mut stages)?
+            .is_some()
+        {
             break;
         }
     }
@@ -608,6 +648,7 @@ fn drive(
     let mut observed = Vec::new();
     let mut loadavg_before = String::new();
     let mut measured_since = Instant::now();
+    let mut iterations = Vec::with_capacity(args.cycles as usize);
     for cycle in 0..args.warmup + args.cycles {
         if stop.load(Ordering::SeqCst) {
             break;
@@ -621,8 +662,11 @@ fn drive(
             measured_since = Instant::now();
         }
         ports.publish(&frames[cycle as usize % frames.len()], id)?;
-        if ports.await_action(id, timeout, from, &mut stages)? {
+        if let Some(n) = ports.await_action(id, timeout, from, &mut stages)? {
             lost_in_a_row = 0;
+            if cycle >= args.warmup {
+                iterations.push(n);
+            }
         } else {
             lost += u64::from(cycle >= args.warmup);
             lost_in_a_row += 1;
@@ -652,6 +696,7 @@ fn drive(
         loadavg_after: loadavg(),
         wall_s: measured_since.elapsed().as_secs_f64(),
         stages: stages.rows(),
+        solver: SolverRow::of(&iterations),
     })
 }
 
@@ -690,6 +735,11 @@ fn format_report(r: &Report) -> String {
             o.resident_kib.map_or("?".into(), |k| k.to_string())
         );
     }
+    let _ = writeln!(
+        out,
+        "  solver: {} of {} actions planned, iterations per action mean {:.1}, median {:.1}",
+        r.solver.solved, r.solver.actions, r.solver.mean_iterations, r.solver.median_iterations
+    );
     let restarted: u32 = r.restarts.values().sum();
     if restarted > 0 {
         let _ = writeln!(out, "  restarts: {:?}", r.restarts);

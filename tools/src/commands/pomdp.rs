@@ -33,9 +33,14 @@ pub struct Args {
     /// Master seed (world, belief and solver streams derive from it).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Episodes run in parallel, each on one thread (per-step budgets stay per thread).
+    /// Episodes run in parallel (per-step budgets stay per episode); each takes
+    /// --search-threads threads.
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// Threads one search runs on (POMCP only: root parallelisation, one tree per thread).
+    /// Give every search thread a core of its own: --threads × --search-threads ≤ cores.
+    #[arg(long, default_value_t = 1)]
+    search_threads: usize,
     /// Step cap per episode [default: 100 for Tiger (the fixed horizon), 200 for RockSample].
     #[arg(long)]
     max_steps: Option<usize>,
@@ -80,6 +85,15 @@ pub fn run(args: Args) -> CliResult {
     let solver: SolverKind = args.solver.parse().context("--solver").bad_input()?;
     let config = eval_config(&args, problem)?;
     let overrides = overrides(&args)?;
+    let cores = std::thread::available_parallelism().map_or(1, std::num::NonZero::get);
+    let wanted = args.threads.saturating_mul(args.search_threads);
+    if wanted > cores {
+        eprintln!(
+            "warning: {} episode(s) × {} search thread(s) = {wanted} threads on {cores} core(s): \
+             the searches share cores, so each gets less than its budget's worth of work",
+            args.threads, args.search_threads
+        );
+    }
     let progress = ProgressBar::new(args.episodes as u64);
     let style =
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} episodes {msg}")
@@ -101,6 +115,7 @@ pub fn run(args: Args) -> CliResult {
         problem,
         solver,
         rollout: overrides.rollout,
+        search_threads: args.search_threads,
         budget_ms: args.budget_ms,
         config: &config,
         report: &report,
@@ -118,6 +133,12 @@ fn eval_config(args: &Args, problem: Problem) -> Result<EvalConfig, CliError> {
     ensure_input!(args.budget_ms > 0, "--budget-ms must be at least 1");
     ensure_input!(args.episodes > 0, "--episodes must be at least 1");
     ensure_input!(args.threads > 0, "--threads must be at least 1");
+    ensure_input!(
+        (1..=jumble_pomdp::MAX_SEARCH_THREADS).contains(&args.search_threads),
+        "--search-threads must be 1 to {}, got {}",
+        jumble_pomdp::MAX_SEARCH_THREADS,
+        args.search_threads
+    );
     ensure_input!(args.particles > 0, "--particles must be at least 1");
     let max_steps = args
         .max_steps
@@ -162,6 +183,7 @@ fn overrides(args: &Args) -> Result<Overrides, CliError> {
         samples_per_node: args.samples_per_node,
         leaf_rollout_steps: args.leaf_rollout_steps,
         rollout: args.rollout.into(),
+        search_threads: Some(args.search_threads),
     })
 }
 
@@ -185,6 +207,7 @@ struct Run<'a> {
     problem: Problem,
     solver: SolverKind,
     rollout: jumble_pomdp::Rollout,
+    search_threads: usize,
     budget_ms: u64,
     config: &'a EvalConfig,
     report: &'a EvalReport,
@@ -200,6 +223,7 @@ impl Run<'_> {
             "budget_ms": self.budget_ms,
             "max_steps": self.config.max_steps,
             "threads": self.config.threads,
+            "search_threads": self.search_threads,
             "seed": self.config.seed,
             "mean_return": report.mean_return,
             "stderr": report.stderr,
@@ -228,10 +252,11 @@ impl Run<'_> {
             SolverKind::Ppgi => "passes",
         };
         println!(
-            "{} on {}, {} rollouts, {} ms per step, {} episodes, {} steps",
+            "{} on {}, {} rollouts, {} search thread(s), {} ms per step, {} episodes, {} steps",
             self.solver,
             self.problem,
             self.rollout.name(),
+            self.search_threads,
             self.budget_ms,
             report.episodes,
             report.steps
@@ -281,6 +306,7 @@ mod tests {
         for flags in [
             &["--budget-ms", "0"][..],
             &["--budget-ms", "5", "--threads", "0"][..],
+            &["--budget-ms", "5", "--search-threads", "0"][..],
             &["--budget-ms", "5", "--max-steps", "0"][..],
         ] {
             let err = eval_config(&args(flags), problem).expect_err("refused");

@@ -2,6 +2,7 @@
 //!
 //! * [`PomdpModel`]: the model interface (sample, step, legal and preferred actions, discount).
 //! * [`Pomcp`]: PO-UCT with particle beliefs, rollouts, tree reuse and incremental freeing.
+//! * [`ParallelPomcp`]: one POMCP search on several threads (root parallelisation).
 //! * [`Ppgi`]: particle policy graph improvement (Pajarinen & Kyrki 2017; tech report
 //!   arXiv:2009.02164): a layered policy graph improved by forward/backward Monte-Carlo passes.
 //! * [`ParticleBelief`]: the belief both solvers plan from, with a filter that never runs dry.
@@ -17,6 +18,7 @@ pub mod belief;
 pub mod evaluate;
 pub mod model;
 pub mod models;
+pub mod parallel;
 pub mod pomcp;
 pub mod ppgi;
 pub mod suite;
@@ -53,6 +55,7 @@ pub use evaluate::{
     evaluate,
 };
 pub use model::{PomdpModel, Rollout, SimRng, Transition};
+pub use parallel::{MAX_SEARCH_THREADS, MERGE_RESERVE, ParallelPomcp};
 pub use pomcp::{Pomcp, PomcpConfig};
 pub use ppgi::{Ppgi, PpgiConfig};
 

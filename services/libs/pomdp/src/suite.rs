@@ -7,7 +7,8 @@ use std::str::FromStr;
 use crate::evaluate::{EpisodeReport, EvalConfig, EvalError, EvalReport, ExactFilter, evaluate};
 use crate::models::rocksample::{RockSample, RockSampleError};
 use crate::models::tiger::Tiger;
-use crate::pomcp::{Pomcp, PomcpConfig};
+use crate::parallel::ParallelPomcp;
+use crate::pomcp::PomcpConfig;
 use crate::ppgi::{Ppgi, PpgiConfig};
 
 /// A benchmark problem.
@@ -36,6 +37,19 @@ pub enum SuiteError {
     /// Invalid RockSample parameters.
     #[error(transparent)]
     RockSample(#[from] RockSampleError),
+    /// Search threads the solver cannot use.
+    #[error(
+        "{threads} search threads asked for {solver}: only POMCP searches on several threads \
+         (1..={max}); PPGI improves its graph on one"
+    )]
+    SearchThreads {
+        /// The solver asked for.
+        solver: SolverKind,
+        /// The threads asked for.
+        threads: usize,
+        /// The most threads any solver takes.
+        max: usize,
+    },
 }
 
 impl FromStr for Problem {
@@ -170,6 +184,8 @@ pub struct Overrides {
     pub leaf_rollout_steps: Option<usize>,
     /// Both solvers' rollout policy (the model's by default).
     pub rollout: crate::Rollout,
+    /// Threads one search runs on (`None`: one). POMCP only, by root parallelisation.
+    pub search_threads: Option<usize>,
 }
 
 /// Runs `solver` on `problem` with the default settings changed by `overrides`. RockSample
@@ -197,10 +213,24 @@ pub fn run(
     ppgi.leaf_rollout_steps = overrides
         .leaf_rollout_steps
         .unwrap_or(ppgi.leaf_rollout_steps);
+    let search_threads = overrides.search_threads.unwrap_or(1);
+    let usable = match solver {
+        SolverKind::Pomcp => 1..=crate::MAX_SEARCH_THREADS,
+        SolverKind::Ppgi => 1..=1,
+    };
+    if !usable.contains(&search_threads) {
+        return Err(SuiteError::SearchThreads {
+            solver,
+            threads: search_threads,
+            max: crate::MAX_SEARCH_THREADS,
+        }
+        .into());
+    }
     let settings = Settings {
         solver,
         pomcp,
         ppgi,
+        search_threads,
     };
     match problem {
         Problem::Tiger => {
@@ -218,6 +248,7 @@ struct Settings {
     solver: SolverKind,
     pomcp: PomcpConfig,
     ppgi: PpgiConfig,
+    search_threads: usize,
 }
 
 fn run_model<M>(
@@ -229,6 +260,9 @@ fn run_model<M>(
 ) -> Result<EvalReport, SuiteRunError>
 where
     M: crate::PomdpModel + Sync,
+    M::State: Send + Sync,
+    M::Action: Send,
+    M::Observation: Send,
 {
     let report = match settings.solver {
         SolverKind::Pomcp => {
@@ -237,12 +271,13 @@ where
                 model,
                 config,
                 |seed| {
-                    Pomcp::new(
+                    ParallelPomcp::new(
                         model,
                         PomcpConfig {
                             seed,
                             ..base.clone()
                         },
+                        settings.search_threads,
                     )
                 },
                 exact,
@@ -332,5 +367,24 @@ mod tests {
             result,
             Err(SuiteRunError::Suite(SuiteError::RockSample(_)))
         ));
+        let threads = |solver, threads| {
+            let overrides = Overrides {
+                search_threads: Some(threads),
+                ..Overrides::default()
+            };
+            run(Problem::Tiger, solver, overrides, &config, &|_, _| {})
+        };
+        assert!(threads(SolverKind::Pomcp, 2).is_ok());
+        for (solver, n) in [
+            (SolverKind::Ppgi, 2),
+            (SolverKind::Pomcp, 0),
+            (SolverKind::Pomcp, 65),
+        ] {
+            let err = threads(solver, n).expect_err("refused");
+            assert!(
+                matches!(err, SuiteRunError::Suite(SuiteError::SearchThreads { .. })),
+                "{solver} with {n}: {err}"
+            );
+        }
     }
 }

@@ -11,7 +11,8 @@ use jumble_grasp::{
     GraspHistory, GraspModel, GraspModelConfig, PatchBorder, PatchCloud, hypothesis_occlusion,
 };
 use jumble_pomdp::{
-    OnlineSolver, ParticleBelief, PlanStats, Planned, Pomcp, PomcpConfig, Ppgi, PpgiConfig, SimRng,
+    OnlineSolver, ParallelPomcp, ParticleBelief, PlanStats, Planned, PomcpConfig, Ppgi, PpgiConfig,
+    SimRng,
 };
 use jumble_types::belief::BeliefView;
 use jumble_types::messages::{ACTION_GRASP, ACTION_STOP, Grasp, HistoryEntry, PolicyKind};
@@ -85,6 +86,9 @@ pub struct PomdpPolicyConfig {
     pub max_iterations: Option<u64>,
     /// Seed of the solver's random stream (mixed with the frame id).
     pub seed: u64,
+    /// Threads one search runs on: POMCP splits its search over this many trees (root
+    /// parallelisation); PPGI takes only 1. Give each a core of its own.
+    pub search_threads: usize,
 }
 
 impl Default for PomdpPolicyConfig {
@@ -100,6 +104,7 @@ impl Default for PomdpPolicyConfig {
             reserve_ms: 2.0,
             max_iterations: None,
             seed: 0,
+            search_threads: 1,
         }
     }
 }
@@ -892,13 +897,14 @@ fn solve(
             },
         )
         .plan(&belief, until),
-        SolverChoice::Pomcp => Pomcp::new(
+        SolverChoice::Pomcp => ParallelPomcp::new(
             pomdp,
             PomcpConfig {
                 max_simulations: settings.max_iterations,
                 seed,
                 ..PomcpConfig::default()
             },
+            settings.search_threads,
         )
         .plan(&belief, until),
     }
