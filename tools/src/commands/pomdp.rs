@@ -69,6 +69,14 @@ pub struct Args {
     /// PPGI rollout steps that value the particles leaving the last layer.
     #[arg(long)]
     leaf_rollout_steps: Option<usize>,
+    /// PPGI particles pushed through the graph in each forward pass (not the agent's belief:
+    /// that is --particles).
+    #[arg(long)]
+    graph_particles: Option<usize>,
+    /// PPGI changes a node only when the gain exceeds this many standard errors of the paired
+    /// per-sample difference [default: 1].
+    #[arg(long)]
+    acceptance_z: Option<f64>,
     /// The policy where the solver does not search (POMCP's rollouts; PPGI's first action at a
     /// node and its leaf rollouts): `model`, the model's domain knowledge (for Tiger the
     /// closed-form optimal policy, for RockSample its preferred actions), or `random`, uniform
@@ -115,6 +123,7 @@ pub fn run(args: Args) -> CliResult {
         problem,
         solver,
         rollout: overrides.rollout,
+        settings: suite::configs(problem, &overrides),
         search_threads: args.search_threads,
         budget_ms: args.budget_ms,
         config: &config,
@@ -163,6 +172,12 @@ fn overrides(args: &Args) -> Result<Overrides, CliError> {
             "--exploration must be a finite number >= 0, got {c}"
         );
     }
+    if let Some(z) = args.acceptance_z {
+        ensure_input!(
+            z.is_finite() && z >= 0.0,
+            "--acceptance-z must be a finite number >= 0, got {z}"
+        );
+    }
     ensure_input!(
         args.prior_value.is_finite(),
         "--prior-value must be finite, got {}",
@@ -172,6 +187,7 @@ fn overrides(args: &Args) -> Result<Overrides, CliError> {
         ("--width", args.width),
         ("--depth", args.depth),
         ("--samples-per-node", args.samples_per_node),
+        ("--graph-particles", args.graph_particles),
     ] {
         ensure_input!(value != Some(0), "{flag} must be at least 1");
     }
@@ -181,6 +197,8 @@ fn overrides(args: &Args) -> Result<Overrides, CliError> {
         width: args.width,
         depth: args.depth,
         samples_per_node: args.samples_per_node,
+        graph_particles: args.graph_particles,
+        acceptance_z: args.acceptance_z,
         leaf_rollout_steps: args.leaf_rollout_steps,
         rollout: args.rollout.into(),
         search_threads: Some(args.search_threads),
@@ -207,6 +225,7 @@ struct Run<'a> {
     problem: Problem,
     solver: SolverKind,
     rollout: jumble_pomdp::Rollout,
+    settings: (jumble_pomdp::PomcpConfig, jumble_pomdp::PpgiConfig),
     search_threads: usize,
     budget_ms: u64,
     config: &'a EvalConfig,
@@ -224,6 +243,7 @@ impl Run<'_> {
             "max_steps": self.config.max_steps,
             "threads": self.config.threads,
             "search_threads": self.search_threads,
+            "settings": self.settings_json(),
             "seed": self.config.seed,
             "mean_return": report.mean_return,
             "stderr": report.stderr,
@@ -243,6 +263,28 @@ impl Run<'_> {
             "deprived_updates": report.deprived_updates,
             "terminated_episodes": report.terminated_episodes,
         })
+    }
+
+    /// The solver's effective settings (defaults and flags).
+    fn settings_json(&self) -> serde_json::Value {
+        let (pomcp, ppgi) = &self.settings;
+        match self.solver {
+            SolverKind::Pomcp => serde_json::json!({
+                "exploration": pomcp.exploration,
+                "max_depth": pomcp.max_depth,
+                "preferred_prior": pomcp.preferred_prior,
+            }),
+            SolverKind::Ppgi => serde_json::json!({
+                "width": ppgi.width,
+                "depth": ppgi.depth,
+                "graph_particles": ppgi.particles,
+                "samples_per_node": ppgi.samples_per_node,
+                "root_samples": ppgi.root_samples,
+                "leaf_rollout_steps": ppgi.leaf_rollout_steps,
+                "max_observation_edges": ppgi.max_observation_edges,
+                "acceptance_z": ppgi.acceptance_z,
+            }),
+        }
     }
 
     fn print(&self) {
@@ -314,6 +356,28 @@ mod tests {
         }
         let err = overrides(&args(&["--budget-ms", "5", "--width", "0"])).expect_err("refused");
         assert_eq!(err.exit, Exit::BadInput);
+    }
+
+    #[test]
+    fn the_graph_flags_reach_ppgi_and_the_rest_keep_the_problems_defaults() {
+        let problem: Problem = "rocksample:7:8".parse().expect("problem");
+        let flags = [
+            "--budget-ms",
+            "5",
+            "--width",
+            "8",
+            "--graph-particles",
+            "50",
+        ];
+        let (_, ppgi) = suite::configs(problem, &overrides(&args(&flags)).expect("valid"));
+        let defaults = suite::ppgi_config(problem);
+        assert_eq!((ppgi.width, ppgi.particles), (8, 50));
+        assert_eq!(ppgi.depth, defaults.depth);
+        assert_eq!(ppgi.samples_per_node, defaults.samples_per_node);
+        let zero = overrides(&args(&["--budget-ms", "5", "--graph-particles", "0"]));
+        assert!(zero.is_err(), "no particles to push through the graph");
+        let negative = overrides(&args(&["--budget-ms", "5", "--acceptance-z=-1"]));
+        assert!(negative.is_err(), "a negative threshold");
     }
 
     #[test]

@@ -180,6 +180,10 @@ pub struct Overrides {
     pub depth: Option<usize>,
     /// PPGI samples per node.
     pub samples_per_node: Option<usize>,
+    /// PPGI particles pushed through the graph in the forward pass.
+    pub graph_particles: Option<usize>,
+    /// PPGI's acceptance threshold, in standard errors of the paired gain.
+    pub acceptance_z: Option<f64>,
     /// PPGI leaf rollout steps.
     pub leaf_rollout_steps: Option<usize>,
     /// Both solvers' rollout policy (the model's by default).
@@ -188,15 +192,8 @@ pub struct Overrides {
     pub search_threads: Option<usize>,
 }
 
-/// Runs `solver` on `problem` with the default settings changed by `overrides`. RockSample
-/// layouts that are not fixed are drawn from `config.seed`.
-pub fn run(
-    problem: Problem,
-    solver: SolverKind,
-    overrides: Overrides,
-    config: &EvalConfig,
-    on_episode: &(dyn Fn(usize, &EpisodeReport) + Sync),
-) -> Result<EvalReport, SuiteRunError> {
+/// The POMCP and PPGI settings `run` uses for `problem`: the defaults changed by `overrides`.
+pub fn configs(problem: Problem, overrides: &Overrides) -> (PomcpConfig, PpgiConfig) {
     let mut pomcp = pomcp_config(problem);
     if overrides.exploration.is_some() {
         pomcp.exploration = overrides.exploration;
@@ -210,9 +207,24 @@ pub fn run(
     ppgi.width = overrides.width.unwrap_or(ppgi.width);
     ppgi.depth = overrides.depth.unwrap_or(ppgi.depth);
     ppgi.samples_per_node = overrides.samples_per_node.unwrap_or(ppgi.samples_per_node);
+    ppgi.particles = overrides.graph_particles.unwrap_or(ppgi.particles);
+    ppgi.acceptance_z = overrides.acceptance_z.unwrap_or(ppgi.acceptance_z);
     ppgi.leaf_rollout_steps = overrides
         .leaf_rollout_steps
         .unwrap_or(ppgi.leaf_rollout_steps);
+    (pomcp, ppgi)
+}
+
+/// Runs `solver` on `problem` with the default settings changed by `overrides`. RockSample
+/// layouts that are not fixed are drawn from `config.seed`.
+pub fn run(
+    problem: Problem,
+    solver: SolverKind,
+    overrides: Overrides,
+    config: &EvalConfig,
+    on_episode: &(dyn Fn(usize, &EpisodeReport) + Sync),
+) -> Result<EvalReport, SuiteRunError> {
+    let (pomcp, ppgi) = configs(problem, &overrides);
     let search_threads = overrides.search_threads.unwrap_or(1);
     let usable = match solver {
         SolverKind::Pomcp => 1..=crate::MAX_SEARCH_THREADS,
