@@ -130,9 +130,17 @@ where
         }
         let deadline = deadline.checked_sub(MERGE_RESERVE).unwrap_or(deadline);
         let results: Vec<Result<PlanStats, PlanError>> = std::thread::scope(|scope| {
+            // A thread the system refuses (its thread limit) leaves that tree as it was: its root
+            // still describes this belief (or is empty), so the merge stays sound with fewer
+            // simulations.
             let handles: Vec<_> = rest
                 .iter_mut()
-                .map(|worker| scope.spawn(move || worker.plan(belief, deadline).map(|(_, s)| s)))
+                .filter_map(|worker| {
+                    std::thread::Builder::new()
+                        .name("pomcp-search".into())
+                        .spawn_scoped(scope, move || worker.plan(belief, deadline).map(|(_, s)| s))
+                        .ok()
+                })
                 .collect();
             let mut results = vec![first.plan(belief, deadline).map(|(_, s)| s)];
             for handle in handles {
