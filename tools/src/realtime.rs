@@ -33,8 +33,8 @@ const MMAP_THRESHOLD: i32 = 32 << 20;
 /// cycle. Measured on the planner with POMCP (`jumble bench-deadlines` with `[planner.pomdp]
 /// solver = "pomcp"`): freeing a search tree took 0.1-3.3 ms between the solver's answer and
 /// the published action, and 70 of 200 plans ended past the 200 ms budget (max 202.4 ms);
-/// with this, none of 60 did. The price is that a process's heap stays at its high-water mark
-/// (flat in the soak). Every jumble command does this first; a no-op off glibc.
+/// with this, none of 200 did. The price is that a process's heap stays at its high-water
+/// mark. Every jumble command does this first; a no-op off glibc.
 pub fn keep_freed_heap() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt takes two integers and changes allocator tuning only; it is called at
