@@ -252,10 +252,7 @@ impl JumbleConfig {
              until the budget ends)"
         );
         let pomdp = &self.planner.pomdp;
-        let most = match pomdp.solver {
-            jumble_planner::policy::SolverChoice::Pomcp => jumble_pomdp::MAX_SEARCH_THREADS,
-            jumble_planner::policy::SolverChoice::Ppgi => 1,
-        };
+        let most = jumble_pomdp::suite::SolverKind::from(pomdp.solver).max_search_threads();
         anyhow::ensure!(
             (1..=most).contains(&pomdp.search_threads),
             "config [planner.pomdp] search_threads = {} must be 1 to {most} for solver {:?} \

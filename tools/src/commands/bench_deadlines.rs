@@ -158,23 +158,15 @@ struct SolverRow {
 
 impl SolverRow {
     fn of(iterations: &[u32]) -> SolverRow {
-        let mut sorted = iterations.to_vec();
-        sorted.sort_unstable();
-        let median = match sorted.len() {
-            0 => 0.0,
-            n if n % 2 == 1 => f64::from(sorted[n / 2]),
-            n => (f64::from(sorted[n / 2 - 1]) + f64::from(sorted[n / 2])) / 2.0,
-        };
-        let total: f64 = sorted.iter().map(|&n| f64::from(n)).sum();
+        let values: Vec<f64> = iterations.iter().map(|&n| f64::from(n)).collect();
+        let summary = jumble_stats::describe(&values);
+        // No action measured: 0 rather than describe's NaN.
+        let or_zero = |x: f64| if values.is_empty() { 0.0 } else { x };
         SolverRow {
-            actions: sorted.len(),
-            solved: sorted.iter().filter(|&&n| n > 0).count(),
-            mean_iterations: if sorted.is_empty() {
-                0.0
-            } else {
-                total / sorted.len() as f64
-            },
-            median_iterations: median,
+            actions: values.len(),
+            solved: iterations.iter().filter(|&&n| n > 0).count(),
+            mean_iterations: or_zero(summary.mean),
+            median_iterations: or_zero(summary.median),
         }
     }
 }
@@ -775,4 +767,22 @@ fn format_report(r: &Report) -> String {
         );
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::SolverRow;
+
+    #[test]
+    fn the_solver_row_counts_planned_actions_and_summarises_their_iterations() {
+        let row = SolverRow::of(&[0, 10, 30, 20]);
+        assert_eq!((row.actions, row.solved), (4, 3));
+        assert_eq!(row.mean_iterations, 15.0);
+        assert_eq!(row.median_iterations, 15.0);
+        let none = SolverRow::of(&[]);
+        assert_eq!(
+            (none.actions, none.mean_iterations, none.median_iterations),
+            (0, 0.0, 0.0)
+        );
+    }
 }

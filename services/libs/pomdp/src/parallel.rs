@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 
 use crate::belief::ParticleBelief;
 use crate::model::PomdpModel;
-use crate::pomcp::{Pomcp, PomcpConfig};
+use crate::pomcp::{Pomcp, PomcpConfig, best_by_value};
 use crate::{OnlineSolver, PlanError, PlanStats, Planned};
 
 /// Search threads above this are refused: more trees than cores only splits the budget.
@@ -98,16 +98,9 @@ impl<'m, M: PomdpModel> ParallelPomcp<'m, M> {
         merged
     }
 
-    /// The merged root's best action: the highest merged value among visited actions, else the
-    /// first action (as one tree chooses).
+    /// The merged root's best action, chosen as one tree chooses ([`best_by_value`]).
     fn best_merged_action(&self) -> Option<M::Action> {
-        let merged = self.root_action_values();
-        merged
-            .iter()
-            .filter(|(_, visits, _)| *visits > 0)
-            .max_by(|a, b| a.2.total_cmp(&b.2))
-            .or(merged.first())
-            .map(|(action, _, _)| *action)
+        best_by_value(self.root_action_values().into_iter())
     }
 }
 

@@ -346,12 +346,21 @@ impl<'m, M: PomdpModel> Pomcp<'m, M> {
         let run = self
             .action_nodes
             .run(node.first_action, node.action_count as usize);
-        run.iter()
-            .filter(|q| q.visits > 0)
-            .max_by(|a, b| a.value.total_cmp(&b.value))
-            .or(run.first())
-            .map(|q| q.action)
+        best_by_value(run.iter().map(|q| (q.action, q.visits, q.value)))
     }
+}
+
+/// The root action to take from (action, visits, mean value) statistics: the highest value
+/// among visited actions, else the first action.
+pub(crate) fn best_by_value<A: Copy>(
+    stats: impl Iterator<Item = (A, u32, f64)> + Clone,
+) -> Option<A> {
+    stats
+        .clone()
+        .filter(|&(_, visits, _)| visits > 0)
+        .max_by(|a, b| a.2.total_cmp(&b.2))
+        .or(stats.clone().next())
+        .map(|(action, _, _)| action)
 }
 
 impl<M: PomdpModel> Pomcp<'_, M> {

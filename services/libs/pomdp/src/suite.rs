@@ -116,6 +116,17 @@ impl FromStr for SolverKind {
     }
 }
 
+impl SolverKind {
+    /// The most threads one search of this solver runs on: POMCP by root parallelisation,
+    /// PPGI on one.
+    pub fn max_search_threads(self) -> usize {
+        match self {
+            SolverKind::Pomcp => crate::MAX_SEARCH_THREADS,
+            SolverKind::Ppgi => 1,
+        }
+    }
+}
+
 impl fmt::Display for SolverKind {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
@@ -226,11 +237,7 @@ pub fn run(
 ) -> Result<EvalReport, SuiteRunError> {
     let (pomcp, ppgi) = configs(problem, &overrides);
     let search_threads = overrides.search_threads.unwrap_or(1);
-    let usable = match solver {
-        SolverKind::Pomcp => 1..=crate::MAX_SEARCH_THREADS,
-        SolverKind::Ppgi => 1..=1,
-    };
-    if !usable.contains(&search_threads) {
+    if !(1..=solver.max_search_threads()).contains(&search_threads) {
         return Err(SuiteError::SearchThreads {
             solver,
             threads: search_threads,

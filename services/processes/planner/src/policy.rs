@@ -59,6 +59,15 @@ pub enum SolverChoice {
     Pomcp,
 }
 
+impl From<SolverChoice> for jumble_pomdp::suite::SolverKind {
+    fn from(choice: SolverChoice) -> Self {
+        match choice {
+            SolverChoice::Ppgi => Self::Ppgi,
+            SolverChoice::Pomcp => Self::Pomcp,
+        }
+    }
+}
+
 /// Settings of the POMDP policies.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
