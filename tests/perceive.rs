@@ -330,7 +330,7 @@ fn the_kinect_config_joins_the_real_frames_slivers_and_a_model_of_another_segmen
     std::fs::write(&mismatched, "[sampler]\npair_model = \"kinect\"\n").expect("write");
     let (_, err) = run("mismatched", &["--config", mismatched.to_str().unwrap()]);
     assert!(
-        err.contains("warning") && err.contains("thin_patch_width = 0.0 (trained with 6.0)"),
+        err.contains("warning") && err.contains("thin_patch_width = 0 (trained with 6)"),
         "{err}"
     );
 }

@@ -3,6 +3,9 @@
 //!
 //! Pipeline ([`Perception::process`]), single-threaded, scratch buffers reused across frames:
 //!
+//! 0. [`decimate`] (when `decimation` > 1): the frame in k x k blocks, each the mean of its
+//!    returns on one surface; the stages below run on that coarse frame, and the patch map is
+//!    carried back to every full-resolution return on its block's surface at the end.
 //! 1. [`preprocess`]: drop invalid returns, crop to the workspace box, remove the support plane
 //!    (known table height, or RANSAC when it is unknown, e.g. for replayed real frames).
 //! 2. [`normals`]: per-pixel normals and curvature on the organized cloud.
@@ -17,6 +20,7 @@
 //! ground-truth labels ([`truth`]). Where the labelled frames come from (simulated scenes) is
 //! jumble-lab's business, so this crate links no simulator.
 
+pub mod decimate;
 pub mod eval;
 pub mod features;
 pub mod graph;
@@ -107,6 +111,21 @@ pub struct PerceptionConfig {
     /// structured-light depth smears the edges of objects into slivers a few pixels wide along
     /// them, whatever the distance; the simulated camera does not, so its default is off.
     pub thin_patch_width: f32,
+    /// What becomes of a thin fragment that has no colour-compatible neighbour to join:
+    /// `"keep"` it as a patch (the default), `"drop"` it (its pixels get no patch; counted), or
+    /// join the neighbour on its surface and plane (mean normals within
+    /// `region_normal_angle_deg`) with the longest border, whatever its colour, `"coplanar"`. A
+    /// real camera's colour image is registered to its depth to a pixel or two, so the sliver
+    /// along a depth edge has the depth and plane of the object in front and the colour of what
+    /// lies behind; a thin face of a small object seen edge-on meets its neighbours at an angle.
+    pub thin_patch_fallback: ThinFallback,
+    /// Neighbouring patches whose common border is a seam inside one surface are joined: the
+    /// mean colour difference a few pixels either side of the border at most this (RGB
+    /// distance, channels in [0, 1]), the normals across it within `region_normal_angle_deg`
+    /// (0: off). Region growing against the patch's mean colour cuts a large face under a
+    /// brightness gradient into bands; their borders are such seams. Off by default: the
+    /// simulated camera lights its scenes evenly.
+    pub seam_colour_distance: f32,
     /// Runs of up to this many invalid pixels are bridged when looking for a neighbour across a
     /// border (grazing-angle dropouts at brick edges).
     pub gap_pixels: u32,
@@ -121,6 +140,28 @@ pub struct PerceptionConfig {
     /// The pair model does not extrapolate: each standardised feature is clamped to this many
     /// standard deviations of its training data before the score (0: no clamp).
     pub pair_feature_limit_sd: f32,
+    /// Perceive the frame in blocks of this many pixels squared (1: off, at most 4): each block
+    /// the mean of its returns on one surface, the pixel-valued fields scaled to the coarse
+    /// focal length, the patches carried back to every full-resolution return on their
+    /// block's surface ([`decimate`]). Real 640 x 480 frames of a metre-distant scene have
+    /// several times the points a grasp needs; 2 cuts the work to about a quarter and
+    /// averages the sensor's per-pixel noise.
+    pub decimation: u32,
+}
+
+/// What becomes of a thin fragment without a colour-compatible neighbour
+/// ([`PerceptionConfig::thin_patch_fallback`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ThinFallback {
+    /// It stays a patch of its own.
+    #[default]
+    Keep,
+    /// It is dropped: its pixels get no patch.
+    Drop,
+    /// It joins the neighbour on its surface and plane with the longest border, whatever the
+    /// colour.
+    Coplanar,
 }
 
 impl Default for PerceptionConfig {
@@ -142,11 +183,14 @@ impl Default for PerceptionConfig {
             colour_distance: 0.12,
             min_patch_pixels: 30,
             thin_patch_width: 0.0,
+            thin_patch_fallback: ThinFallback::Keep,
+            seam_colour_distance: 0.0,
             gap_pixels: 3,
             occlusion_step: 0.005,
             neighbour_step: 0.01,
             min_occluding_pixels: 3,
             pair_feature_limit_sd: 0.0,
+            decimation: 1,
         }
     }
 }
@@ -190,6 +234,12 @@ impl PerceptionConfig {
                 reason: "must be finite and >= 0 (0: no clamp)",
             });
         }
+        if !(self.seam_colour_distance.is_finite() && self.seam_colour_distance >= 0.0) {
+            return Err(PerceptionError::Config {
+                field: "seam_colour_distance",
+                reason: "must be finite and >= 0 (0: off)",
+            });
+        }
         if !(self.depth_step_pixels.is_finite() && self.depth_step_pixels >= 0.0) {
             return Err(PerceptionError::Config {
                 field: "depth_step_pixels",
@@ -224,6 +274,12 @@ impl PerceptionConfig {
             return Err(PerceptionError::Config {
                 field: "thin_patch_width",
                 reason: "must be in [0, 64] pixels (0: off)",
+            });
+        }
+        if !(1..=decimate::MAX_DECIMATION).contains(&self.decimation) {
+            return Err(PerceptionError::Config {
+                field: "decimation",
+                reason: "must be in 1..=4 (1: off)",
             });
         }
         if self.gap_pixels > MAX_WINDOW_RADIUS {
@@ -303,6 +359,7 @@ pub struct StageTimings {
 /// One patch of the output (world frame).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PatchInfo {
+    /// Pixels of the patch in the output's patch map (full resolution, also when decimated).
     pub pixel_count: u32,
     pub centroid: [f32; 3],
     /// Least-squares plane normal, oriented towards the camera.
@@ -352,6 +409,8 @@ pub struct PerceptionOutput {
     pub truncated: bool,
     /// Patches dropped for [`MAX_PATCHES`] (smallest first).
     pub dropped_patches: usize,
+    /// Thin fragments dropped by `thin_patch_fallback = "drop"` (not a truncation).
+    pub dropped_thin: usize,
     /// Connections dropped for [`MAX_EDGES`].
     pub dropped_connections: usize,
     pub timings: StageTimings,
@@ -377,6 +436,10 @@ pub struct Perception {
     seg: segment::SegmentScratch,
     graph: PatchGraph,
     features: Vec<f32>,
+    /// The coarse frame and its patch map when `decimation` is on.
+    decimated: decimate::Decimated,
+    coarse_map: Vec<u16>,
+    counts: Vec<u32>,
 }
 
 impl Perception {
@@ -395,6 +458,9 @@ impl Perception {
             seg: segment::SegmentScratch::default(),
             graph: PatchGraph::default(),
             features: Vec::new(),
+            decimated: decimate::Decimated::default(),
+            coarse_map: Vec::new(),
+            counts: Vec::new(),
         })
     }
 
@@ -413,7 +479,12 @@ impl Perception {
     /// was 16 ms of its normals, most of the sampler's MCMC time). A larger frame later grows
     /// the buffers again, once.
     pub fn reserve(&mut self, width: usize, height: usize) {
-        let n = width.saturating_mul(height);
+        let k = self.config.decimation as usize;
+        let n = width.div_ceil(k).saturating_mul(height.div_ceil(k));
+        if k > 1 {
+            self.decimated.reserve(n);
+            prefault(&mut self.coarse_map, n, NO_PATCH);
+        }
         self.pre.reserve(n);
         self.normals.reserve(n);
         self.seg.reserve(n);
@@ -449,22 +520,97 @@ impl Perception {
     ) -> Result<(), PerceptionError> {
         check_frame(frame)?;
         let start = Instant::now();
-        let frame_config = self.config.at_focal_length(frame.intrinsics.fx);
-        let cfg = &frame_config;
+        let k = self.config.decimation as usize;
+        let decimated = if k > 1 {
+            self.process_decimated(frame, k, out, start)
+        } else {
+            None
+        };
+        let t = match decimated {
+            Some(t) => t,
+            None => {
+                let cfg = self.config.at_focal_length(frame.intrinsics.fx);
+                let mut map = std::mem::take(&mut out.patch_of_pixel);
+                let t = self.stages(&cfg, frame, out, &mut map, start);
+                out.patch_of_pixel = map;
+                t
+            }
+        };
+        out.width = frame.width;
+        out.height = frame.height;
+        out.timings = t;
+        Ok(())
+    }
 
+    /// The stages on `frame` decimated by `k`, the patches carried back to the full frame;
+    /// `None` when a patch kept no full-resolution return (see [`decimate::upsample`]).
+    fn process_decimated(
+        &mut self,
+        frame: &CameraFrame<'_>,
+        k: usize,
+        out: &mut PerceptionOutput,
+        start: Instant,
+    ) -> Option<StageTimings> {
+        let cfg = self.config.at_focal_length(frame.intrinsics.fx / k as f32);
+        let mut d = std::mem::take(&mut self.decimated);
+        let mut coarse_map = std::mem::take(&mut self.coarse_map);
+        decimate::decimate(&cfg, frame, k, &mut d);
+        let mut t = self.stages(&cfg, &d.frame(frame), out, &mut coarse_map, start);
+        let t_up = Instant::now();
+        let up = decimate::Upsampling {
+            coarse: &cfg,
+            full: frame,
+            decimated: &d,
+            coarse_map: &coarse_map,
+            plane: self.pre.plane,
+            k,
+        };
+        let complete = decimate::upsample(
+            &up,
+            out.patches.len(),
+            &mut self.counts,
+            &mut out.patch_of_pixel,
+        );
+        for (patch, &count) in out.patches.iter_mut().zip(&self.counts) {
+            patch.pixel_count = count;
+        }
+        // The decimation and the upsampling are preprocessing, of the frame and back to it.
+        t.preprocess_ms += t_up.elapsed().as_secs_f64() * 1e3;
+        t.total_ms = start.elapsed().as_secs_f64() * 1e3;
+        self.decimated = d;
+        self.coarse_map = coarse_map;
+        if !complete {
+            tracing::debug!("a decimated patch kept no full-resolution return; full resolution");
+            return None;
+        }
+        Some(t)
+    }
+
+    /// Preprocessing to pair probabilities on `frame` (the full frame or its decimation), the
+    /// patch map into `map`, everything else into `out`; stage times counted from `start`.
+    fn stages(
+        &mut self,
+        cfg: &PerceptionConfig,
+        frame: &CameraFrame<'_>,
+        out: &mut PerceptionOutput,
+        map: &mut Vec<u16>,
+        start: Instant,
+    ) -> StageTimings {
         preprocess::preprocess(cfg, frame, &mut self.pre);
         let t_pre = Instant::now();
 
         normals::compute(cfg, frame.points, &self.pre, &mut self.normals);
         let t_normals = Instant::now();
 
+        let pixel_scale = frame.intrinsics.fx / self.config.focal_px;
         let seg = segment::segment(
             cfg,
+            pixel_scale,
             frame.points,
             &self.pre,
             &self.normals,
             &mut self.seg,
-            &mut out.patch_of_pixel,
+            map,
         );
         let t_seg = Instant::now();
 
@@ -473,9 +619,9 @@ impl Perception {
             frame,
             pre: &self.pre,
             ns: &self.normals,
-            patch_of_pixel: &out.patch_of_pixel,
+            patch_of_pixel: map,
             n: seg.n_patches,
-            pixel_scale: frame.intrinsics.fx / self.config.focal_px,
+            pixel_scale,
         };
         graph::build(&input, &mut self.graph);
         let t_graph = Instant::now();
@@ -483,20 +629,18 @@ impl Perception {
         self.pair_probabilities(&mut out.pair_probabilities);
         let t_pairs = Instant::now();
 
-        out.width = frame.width;
-        out.height = frame.height;
         out.plane = self.pre.plane;
         out.copy_graph(&self.graph, seg.dropped);
+        out.dropped_thin = seg.dropped_thin;
         let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
-        out.timings = StageTimings {
+        StageTimings {
             preprocess_ms: ms(start, t_pre),
             normals_ms: ms(t_pre, t_normals),
             segment_ms: ms(t_normals, t_seg),
             graph_ms: ms(t_seg, t_graph),
             pairs_ms: ms(t_graph, t_pairs),
             total_ms: ms(start, t_pairs),
-        };
-        Ok(())
+        }
     }
 
     /// P(same object) of every pair of the last graph, upper triangle row-major.
@@ -772,6 +916,76 @@ mod tests {
     }
 
     #[test]
+    fn a_decimated_frame_gives_the_same_patches_at_full_resolution() {
+        let pts = boxes();
+        let config = PerceptionConfig {
+            decimation: 2,
+            ..PerceptionConfig::default()
+        };
+        let mut p = Perception::new(config, PairModel::embedded().unwrap()).unwrap();
+        p.reserve(W, H);
+        let out = p.process(&view(&pts, 0.0)).expect("valid frame");
+        check_invariants(&out);
+        let full = run(&pts, 0.0);
+        assert_eq!(out.patches.len(), full.patches.len());
+        // The map agrees with the full-resolution one on every pixel: the block edges fall on
+        // the boxes' (even) edges, so no block mixes two surfaces.
+        assert_eq!(out.patch_of_pixel, full.patch_of_pixel);
+        let edges = |o: &PerceptionOutput| -> Vec<(u16, u16)> {
+            o.connections.iter().map(|e| (e.a, e.b)).collect()
+        };
+        assert_eq!(edges(&out), edges(&full));
+        assert_eq!(out.occluders, full.occluders);
+        for (a, b) in out.patches.iter().zip(&full.patches) {
+            for k in 0..3 {
+                assert!((a.centroid[k] - b.centroid[k]).abs() < 2e-3, "{a:?} {b:?}");
+            }
+        }
+        // The pair probabilities are of the same patches, seen coarser: close, not equal.
+        for (a, b) in out.pair_probabilities.iter().zip(&full.pair_probabilities) {
+            assert!((a - b).abs() < 0.2, "{a} {b}");
+        }
+    }
+
+    #[test]
+    fn a_face_under_a_brightness_gradient_is_one_patch_when_seams_are_joined() {
+        // A box top whose red fades from 230 to 70 left to right (more than twice the colour
+        // limit), beside a blue one and under a green one as in `boxes`.
+        let pts = frame(|u, v| {
+            Some(if inside(u, v, 250, 320, 300, 330) {
+                (0.44, GREEN)
+            } else if inside(u, v, 100, 200, 200, 300) {
+                let red = 230.0 - 160.0 * (u - 100) as f32 / 99.0;
+                (0.46, [red as u8, 20, 20])
+            } else if inside(u, v, 200, 300, 200, 300) {
+                (0.46, BLUE)
+            } else {
+                (0.5, TABLE)
+            })
+        });
+        let segment = |seam_colour_distance: f32| {
+            let config = PerceptionConfig {
+                seam_colour_distance,
+                ..PerceptionConfig::default()
+            };
+            let mut p = Perception::new(config, PairModel::embedded().unwrap()).unwrap();
+            let out = p.process(&view(&pts, 0.0)).expect("valid frame");
+            check_invariants(&out);
+            let id = |u: usize, v: usize| out.patch_of_pixel[v * W + u];
+            (
+                out.patches.len(),
+                id(105, 250) == id(195, 250),
+                id(195, 250) == id(250, 250),
+            )
+        };
+        let (bands, joined, into_blue) = segment(0.0);
+        assert!(bands >= 4 && !joined && !into_blue, "{bands} patches");
+        // Joined: the red face, the blue and the green top; the colour step to the blue top
+        // and the depth step to the green one are edges, not seams.
+        assert_eq!(segment(0.05), (3, true, false));
+    }
+
+    #[test]
     fn thin_fragments_merge_into_their_compatible_neighbour_only_when_asked() {
         // A red box top with a 3-pixel strip of darker red along its lower edge (a smeared
         // edge), a compact darker-red square inside it, and a blue strip along its upper edge.
@@ -816,6 +1030,51 @@ mod tests {
             ..PerceptionConfig::default()
         };
         assert!(negative.validate().is_err());
+
+        // The blue strip without a colour-compatible neighbour: kept, dropped, or joined to
+        // the box it is coplanar with. (patches, the strip's patch, dropped thin fragments)
+        let fallback = |thin_patch_fallback: ThinFallback| {
+            let config = PerceptionConfig {
+                thin_patch_width: 6.0,
+                thin_patch_fallback,
+                ..PerceptionConfig::default()
+            };
+            let mut p = Perception::new(config, PairModel::embedded().unwrap()).unwrap();
+            let out = p.process(&view(&pts, 0.0)).expect("valid frame");
+            check_invariants(&out);
+            let id = |u: usize, v: usize| out.patch_of_pixel[v * W + u];
+            let strip = match id(150, 198) {
+                NO_PATCH => None,
+                s => Some(s == id(120, 250)),
+            };
+            (out.patches.len(), strip, out.dropped_thin)
+        };
+        assert_eq!(fallback(ThinFallback::Keep), (3, Some(false), 0));
+        assert_eq!(fallback(ThinFallback::Drop), (2, None, 1));
+        assert_eq!(fallback(ThinFallback::Coplanar), (2, Some(true), 0));
+        // A strip on the box's plane but facing another way (a face seen edge-on) stays.
+        let tilted = frame(|u, v| {
+            Some(if inside(u, v, 100, 200, 197, 200) {
+                (0.46 - 0.004 * (200 - v) as f32, BLUE)
+            } else if inside(u, v, 100, 200, 200, 300) {
+                (0.46, RED)
+            } else {
+                (0.5, TABLE)
+            })
+        });
+        let config = PerceptionConfig {
+            thin_patch_width: 6.0,
+            thin_patch_fallback: ThinFallback::Coplanar,
+            ..PerceptionConfig::default()
+        };
+        let mut p = Perception::new(config, PairModel::embedded().unwrap()).unwrap();
+        let out = p.process(&view(&tilted, 0.0)).expect("valid frame");
+        let id = |u: usize, v: usize| out.patch_of_pixel[v * W + u];
+        assert_ne!(
+            id(150, 198),
+            id(120, 250),
+            "the tilted strip joined the box"
+        );
     }
 
     #[test]
@@ -984,5 +1243,39 @@ mod tests {
             ..PerceptionConfig::default()
         };
         assert!(Perception::new(bad, PairModel::neutral()).is_err());
+        for (bad, field) in [
+            (
+                PerceptionConfig {
+                    decimation: 0,
+                    ..PerceptionConfig::default()
+                },
+                "decimation",
+            ),
+            (
+                PerceptionConfig {
+                    decimation: 5,
+                    ..PerceptionConfig::default()
+                },
+                "decimation",
+            ),
+            (
+                PerceptionConfig {
+                    seam_colour_distance: -0.1,
+                    ..PerceptionConfig::default()
+                },
+                "seam_colour_distance",
+            ),
+        ] {
+            assert!(
+                matches!(bad.validate(), Err(PerceptionError::Config { field: f, .. }) if f == field),
+                "{field}"
+            );
+        }
+        let text = r#"{"thin_patch_fallback": "coplanar", "decimation": 2}"#;
+        let parsed: PerceptionConfig = serde_json::from_str(text).expect("the new fields parse");
+        assert_eq!(parsed.thin_patch_fallback, ThinFallback::Coplanar);
+        assert!(
+            serde_json::from_str::<PerceptionConfig>(r#"{"thin_patch_fallback": "x"}"#).is_err()
+        );
     }
 }

@@ -203,9 +203,17 @@ impl TrainingInfo {
             let mut c = c.clone();
             c.pair_feature_limit_sd = 0.0;
             match serde_json::to_value(&c) {
-                Ok(serde_json::Value::Object(m)) => {
-                    m.into_iter().map(|(k, v)| (k, v.to_string())).collect()
-                }
+                Ok(serde_json::Value::Object(m)) => m
+                    .into_iter()
+                    .map(|(k, v)| {
+                        // The fields are f32: 0.05, not the f64 0.05000000074505806.
+                        let text = match v.as_f64() {
+                            Some(x) if v.is_f64() => (x as f32).to_string(),
+                            _ => v.to_string(),
+                        };
+                        (k, text)
+                    })
+                    .collect(),
                 _ => Vec::new(),
             }
         };
@@ -961,13 +969,15 @@ mod tests {
         let other = crate::PerceptionConfig {
             thin_patch_width: 6.0,
             min_patch_pixels: 50,
+            seam_colour_distance: 0.05,
             ..config
         };
         assert_eq!(
             training.segmentation_differences(&other),
             vec![
                 "min_patch_pixels = 50 (trained with 30)".to_string(),
-                "thin_patch_width = 6.0 (trained with 0.0)".to_string()
+                "seam_colour_distance = 0.05 (trained with 0)".to_string(),
+                "thin_patch_width = 6 (trained with 0)".to_string()
             ]
         );
     }

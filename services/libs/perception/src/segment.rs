@@ -16,7 +16,7 @@ use jumble_types::belief::MAX_PATCHES;
 
 use crate::normals::NormalScratch;
 use crate::preprocess::{Preprocessed, dot};
-use crate::{NO_PATCH, PerceptionConfig};
+use crate::{NO_PATCH, PerceptionConfig, ThinFallback};
 
 const UNSET: u32 = u32::MAX;
 
@@ -37,6 +37,19 @@ pub struct SegmentScratch {
     border: Vec<u32>,
     thin: Vec<bool>,
     dense: Vec<u16>,
+    /// Border pixel pairs between regions for the continuity merge.
+    seams: Vec<Seam>,
+}
+
+/// One border pixel pair between regions `a` < `b` (continuity merge): the colour difference
+/// b - a a few pixels either side of the border, and the dot of the two pixels' normals (NaN
+/// when either has none).
+#[derive(Clone, Copy, Debug)]
+struct Seam {
+    a: u32,
+    b: u32,
+    colour: [f32; 3],
+    normal_dot: f32,
 }
 
 /// How many patches were made and how many were dropped for the message cap.
@@ -44,6 +57,8 @@ pub struct SegmentScratch {
 pub struct SegmentResult {
     pub n_patches: usize,
     pub dropped: usize,
+    /// Thin fragments dropped (`thin_patch_fallback = "drop"`).
+    pub dropped_thin: usize,
 }
 
 #[inline]
@@ -130,6 +145,7 @@ struct Growth<'a> {
     cos_pixel: f32,
     cos_region: f32,
     colour2: f32,
+    pixel_scale: f32,
 }
 
 impl Growth<'_> {
@@ -171,9 +187,12 @@ impl SegmentScratch {
 }
 
 /// Segment the foreground into patches and write the full-image patch map (`NO_PATCH` where
-/// there is none, dense ids 0..n in raster order of each patch's first pixel).
+/// there is none, dense ids 0..n in raster order of each patch's first pixel). `cfg` is the
+/// config at the frame's focal length, `pixel_scale` that focal length over the config's
+/// reference one (see `PerceptionConfig::at_focal_length`).
 pub fn segment(
     cfg: &PerceptionConfig,
+    pixel_scale: f32,
     points: &[PointXYZRGB],
     pre: &Preprocessed,
     ns: &NormalScratch,
@@ -199,10 +218,16 @@ pub fn segment(
         cos_pixel: cfg.pixel_normal_angle_deg.to_radians().cos(),
         cos_region: cfg.region_normal_angle_deg.to_radians().cos(),
         colour2: cfg.colour_distance * cfg.colour_distance,
+        pixel_scale,
     };
     s.reset(ns.rw * ns.rh);
     grow_regions(&growth, ns, s);
     attach_pixels_without_normal(&growth, pre, s);
+    s.parent.clear();
+    s.parent.extend(0..s.count.len() as u32);
+    if cfg.seam_colour_distance > 0.0 {
+        merge_continuous_seams(&growth, ns, s);
+    }
     merge_fragments(&growth, s);
     write_patch_map(&growth, s, patch_of_pixel)
 }
@@ -303,14 +328,138 @@ fn attach_pixels_without_normal(g: &Growth, pre: &Preprocessed, s: &mut SegmentS
 /// neighbour with the longest border, in up to three rounds (a merged fragment can still be
 /// small).
 fn merge_fragments(g: &Growth, s: &mut SegmentScratch) {
-    s.parent.clear();
-    s.parent.extend(0..s.count.len() as u32);
     for _round in 0..3 {
         cache_roots(s);
         mark_thin_regions(g, s);
         collect_small_borders(g, s);
         if s.links.is_empty() || !merge_small_regions(g, s) {
             break;
+        }
+    }
+    // What is still thin now found no neighbour to join: measured once more for the drop.
+    s.thin.clear();
+    if g.cfg.thin_patch_fallback == ThinFallback::Drop {
+        cache_roots(s);
+        mark_thin_regions(g, s);
+    }
+}
+
+/// How far either side of a border the continuity merge reads the colours (pixels at the
+/// reference focal length): past the pixels the camera's blur mixes across the border.
+const SEAM_OFFSET: f32 = 2.0;
+/// A seam shorter than this many pixel pairs (at the reference focal length) does not merge.
+const MIN_SEAM_PAIRS: f32 = 8.0;
+
+/// Join neighbouring regions whose common border is a seam inside one surface rather than an
+/// edge between two: the colours just either side of it agree (mean difference within
+/// `seam_colour_distance`), and so do the normals across it (mean dot within the region normal
+/// angle). Region growing compares each pixel with its region's mean colour, so that it cannot
+/// drift across a gradual colour change; that cuts a large face under a brightness gradient (a
+/// real camera's vignetting, a lamp) into bands whose borders are such seams. Two objects of
+/// different colour side by side meet at a colour step, and two faces of one object at a
+/// normal step, so neither is a seam. Seams are joined from the most continuous one, in one
+/// round.
+fn merge_continuous_seams(g: &Growth, ns: &NormalScratch, s: &mut SegmentScratch) {
+    let scale = g.pixel_scale;
+    let offset = (SEAM_OFFSET * scale).round().max(1.0) as usize;
+    let min_pairs = (MIN_SEAM_PAIRS * scale).max(2.0);
+    s.seams.clear();
+    let (rw, rh) = (g.grid.rw, g.grid.rh);
+    let label = &s.label;
+    for i in 0..label.len() {
+        let ra = label[i];
+        if ra == UNSET {
+            continue;
+        }
+        let (x, y) = (i % rw, i / rw);
+        // Right and lower neighbour, with the pixels `offset` further out on either side.
+        let steps = [
+            (x + 1 < rw).then(|| (i + 1, x >= offset && x + 1 + offset < rw, 1usize)),
+            (y + 1 < rh).then(|| (i + rw, y >= offset && y + 1 + offset < rh, rw)),
+        ];
+        for (j, room, step) in steps.into_iter().flatten() {
+            let rb = label[j];
+            if rb == UNSET || rb == ra || !g.same_surface(i, j) {
+                continue;
+            }
+            let (oi, oj) = if room {
+                (i - offset * step, j + offset * step)
+            } else {
+                (i, j)
+            };
+            let (oi, oj) = if label[oi] == ra && label[oj] == rb {
+                (oi, oj)
+            } else {
+                (i, j)
+            };
+            let (ci, cj) = (rgb(&g.point(oi)), rgb(&g.point(oj)));
+            let normal_dot = if ns.valid[i] && ns.valid[j] {
+                dot(ns.normal[i], ns.normal[j])
+            } else {
+                f32::NAN
+            };
+            let (a, b, d) = if ra < rb {
+                (ra, rb, [cj[0] - ci[0], cj[1] - ci[1], cj[2] - ci[2]])
+            } else {
+                (rb, ra, [ci[0] - cj[0], ci[1] - cj[1], ci[2] - cj[2]])
+            };
+            s.seams.push(Seam {
+                a,
+                b,
+                colour: d,
+                normal_dot,
+            });
+        }
+    }
+    s.seams.sort_unstable_by_key(|m| (m.a, m.b));
+    // Per region pair: (mean colour difference, a, b) of the seams that qualify.
+    let mut joins: Vec<(f32, u32, u32)> = Vec::new();
+    let limit = g.cfg.seam_colour_distance;
+    let mut k = 0;
+    while k < s.seams.len() {
+        let (a, b) = (s.seams[k].a, s.seams[k].b);
+        let end = k + s.seams[k..].partition_point(|m| (m.a, m.b) == (a, b));
+        let run = &s.seams[k..end];
+        k = end;
+        let n = run.len() as f32;
+        if n < min_pairs {
+            continue;
+        }
+        let mut colour = [0.0f32; 3];
+        let (mut normal_sum, mut normals) = (0.0f32, 0u32);
+        for m in run {
+            for (sum, c) in colour.iter_mut().zip(m.colour) {
+                *sum += c;
+            }
+            if !m.normal_dot.is_nan() {
+                normal_sum += m.normal_dot;
+                normals += 1;
+            }
+        }
+        let difference = dot(colour, colour).sqrt() / n;
+        let normals_agree = normals > 0 && normal_sum / normals as f32 >= g.cos_region;
+        if difference <= limit && normals_agree {
+            joins.push((difference, a, b));
+        }
+    }
+    joins.sort_by(|x, y| x.0.total_cmp(&y.0));
+    for (_, a, b) in joins {
+        let (ra, rb) = (find(&mut s.parent, a), find(&mut s.parent, b));
+        if ra == rb {
+            continue;
+        }
+        let (keep, gone) = if s.count[ra as usize] >= s.count[rb as usize] {
+            (ra, rb)
+        } else {
+            (rb, ra)
+        };
+        s.parent[gone as usize] = keep;
+        s.count[keep as usize] += s.count[gone as usize];
+        for c in 0..3 {
+            let add = s.colour_sum[gone as usize][c];
+            s.colour_sum[keep as usize][c] += add;
+            let add = s.normal_sum[gone as usize][c];
+            s.normal_sum[keep as usize][c] += add;
         }
     }
 }
@@ -400,7 +549,13 @@ fn merge_small_regions(g: &Growth, s: &mut SegmentScratch) -> bool {
     while k < s.links.len() {
         let small = s.links[k].0;
         let end = k + s.links[k..].partition_point(|l| l.0 == small);
-        let best = best_neighbour(s, k..end, 2.25 * g.colour2);
+        let mut best = best_neighbour(s, k..end, Compatible::Colour(2.25 * g.colour2));
+        if best.is_none()
+            && s.thin[small as usize]
+            && g.cfg.thin_patch_fallback == ThinFallback::Coplanar
+        {
+            best = best_neighbour(s, k..end, Compatible::Plane(g.cos_region));
+        }
         k = end;
         let Some(other) = best else { continue };
         let (rs, ro) = (find(&mut s.parent, small), find(&mut s.parent, other));
@@ -420,15 +575,30 @@ fn merge_small_regions(g: &Growth, s: &mut SegmentScratch) -> bool {
         for c in 0..3 {
             let add = s.colour_sum[gone as usize][c];
             s.colour_sum[keep as usize][c] += add;
+            let add = s.normal_sum[gone as usize][c];
+            s.normal_sum[keep as usize][c] += add;
         }
         merged_any = true;
     }
     merged_any
 }
 
-/// Among the links `range` of one small region (sorted by the other region), the
-/// colour-compatible neighbour with the longest shared border, then the larger one.
-fn best_neighbour(s: &SegmentScratch, range: std::ops::Range<usize>, colour2: f32) -> Option<u32> {
+/// What a neighbour must share with a fragment to take it in.
+#[derive(Clone, Copy)]
+enum Compatible {
+    /// A mean colour within this squared distance.
+    Colour(f32),
+    /// A mean normal within this cosine, whatever the colour.
+    Plane(f32),
+}
+
+/// Among the links `range` of one small region (sorted by the other region), the compatible
+/// neighbour with the longest shared border, then the larger one.
+fn best_neighbour(
+    s: &SegmentScratch,
+    range: std::ops::Range<usize>,
+    compatible: Compatible,
+) -> Option<u32> {
     let small = s.links[range.start].0 as usize;
     let mut best: Option<(u32, usize, u32)> = None;
     let mut k = range.start;
@@ -436,7 +606,17 @@ fn best_neighbour(s: &SegmentScratch, range: std::ops::Range<usize>, colour2: f3
         let other = s.links[k].1;
         let run = s.links[k..range.end].partition_point(|l| l.1 == other);
         k += run;
-        if dist2(s.mean_colour(small), s.mean_colour(other as usize)) > colour2 {
+        let fits = match compatible {
+            Compatible::Colour(colour2) => {
+                dist2(s.mean_colour(small), s.mean_colour(other as usize)) <= colour2
+            }
+            Compatible::Plane(cos) => {
+                let (a, b) = (s.normal_sum[small], s.normal_sum[other as usize]);
+                let len = (dot(a, a) * dot(b, b)).sqrt();
+                len > 0.0 && dot(a, b) >= cos * len
+            }
+        };
+        if !fits {
             continue;
         }
         let size = s.count[other as usize];
@@ -461,6 +641,7 @@ fn write_patch_map(
     let min = g.cfg.min_patch_pixels;
     let n = s.label.len();
     let mut roots: Vec<(u32, u32)> = Vec::new(); // (root, size) in raster order of first pixel
+    let mut dropped_thin = 0;
     s.dense.clear();
     s.dense.resize(s.count.len(), NO_PATCH);
     const SEEN: u16 = NO_PATCH - 1;
@@ -472,7 +653,9 @@ fn write_patch_map(
         let r = find(&mut s.parent, a);
         if s.dense[r as usize] == NO_PATCH {
             s.dense[r as usize] = SEEN;
-            if s.count[r as usize] >= min {
+            if s.thin.get(r as usize).copied().unwrap_or(false) {
+                dropped_thin += 1;
+            } else if s.count[r as usize] >= min {
                 roots.push((r, s.count[r as usize]));
             }
         }
@@ -498,6 +681,7 @@ fn write_patch_map(
     SegmentResult {
         n_patches: roots.len(),
         dropped,
+        dropped_thin,
     }
 }
 
