@@ -23,6 +23,7 @@ use rapier3d::math::{Pose as Iso, Rotation, Vector};
 use rayon::prelude::*;
 
 use crate::SimError;
+use crate::catalogue::Colour;
 use crate::config::{CameraConfig, NoiseConfig, SimConfig};
 use crate::snapshot::{WorldSnapshot, iso_to_pose};
 
@@ -126,6 +127,8 @@ struct CameraPart {
     /// Index of the object in the snapshot (the table has `usize::MAX`).
     object: usize,
     albedo: [f32; 3],
+    /// A printed rectangle on every face: its albedo and its share of each side of the face.
+    print: Option<([f32; 3], f32)>,
     /// Inclusive pixel rectangle [u0, u1] x [v0, v1] (in the image being rendered).
     u0: i32,
     u1: i32,
@@ -142,6 +145,74 @@ impl CameraPart {
             .cast_local_ray_and_get_normal(&ray, max_depth, true)
             .map(|hit| (hit.time_of_impact, self.camera_from_part * hit.normal))
     }
+
+    /// The albedo where ray `dir` hits this part at `depth` with camera-frame `normal`: the
+    /// print's inside its rectangle on the face hit, the part's own elsewhere.
+    #[inline]
+    fn albedo_at(&self, dir: Vector, depth: f32, normal: Vector) -> [f32; 3] {
+        let Some((print, share)) = self.print else {
+            return self.albedo;
+        };
+        let hit = (self.origin_in_part + self.part_from_camera * dir * depth).to_array();
+        let n = (self.part_from_camera * normal).abs().to_array();
+        let half = self.cuboid.half_extents.to_array();
+        let face = if n[0] >= n[1] && n[0] >= n[2] {
+            0
+        } else if n[1] >= n[2] {
+            1
+        } else {
+            2
+        };
+        let inside = (0..3)
+            .filter(|&k| k != face)
+            .all(|k| hit[k].abs() < share * half[k]);
+        if inside { print } else { self.albedo }
+    }
+}
+
+/// Whether part `part` of the object labelled `label` with these half extents is printed, and
+/// how (see `NoiseConfig::print_fraction`): a hash of the three, so fixed for the object.
+fn print_of(
+    fraction: f32,
+    label: InstanceLabel,
+    part: usize,
+    half_extents: Vector,
+    colour: Colour,
+) -> Option<([f32; 3], f32)> {
+    if fraction <= 0.0 {
+        return None;
+    }
+    let mut h = u64::from(label) << 32 ^ part as u64;
+    for v in half_extents.to_array() {
+        h = splitmix(h ^ u64::from(v.to_bits()));
+    }
+    let unit = |bits: u64| (bits & 0xff_ffff) as f32 / 16_777_216.0;
+    if unit(h) >= fraction {
+        return None;
+    }
+    let choices: Vec<Colour> = Colour::ALL.into_iter().filter(|&c| c != colour).collect();
+    let print = choices[(h >> 24) as usize % choices.len()];
+    Some((print.albedo(), 0.4 + 0.4 * unit(h >> 40)))
+}
+
+/// Every pixel of the row-major `points` (`width` wide) takes the colour of the pixel
+/// `offset` away from it (clamped to the image): the colour camera's registration error.
+fn shift_colours(points: &mut [PointXYZRGB], width: usize, offset: [i32; 2]) {
+    let height = points.len() / width.max(1);
+    let colours: Vec<[u8; 4]> = points.iter().map(|p| p.rgba).collect();
+    let at = |i: usize, d: i32, n: usize| (i as i64 + i64::from(d)).clamp(0, n as i64 - 1) as usize;
+    for (i, p) in points.iter_mut().enumerate() {
+        let (u, v) = (i % width, i / width);
+        p.rgba = colours[at(v, offset[1], height) * width + at(u, offset[0], width)];
+    }
+}
+
+/// SplitMix64's finaliser: a well-mixed 64-bit hash step.
+fn splitmix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -286,6 +357,10 @@ impl Camera {
                 self.render_row(v as u32, &scene, &mut row_rng, row_points, row_labels)
             })
             .reduce(RenderStats::default, RenderStats::add);
+        let [dx, dy] = self.noise.colour_offset_px;
+        if dx != 0 || dy != 0 {
+            shift_colours(points, width, [dx, dy]);
+        }
         Ok(stats)
     }
 
@@ -366,6 +441,7 @@ impl Camera {
                     &self.config.intrinsics,
                     [self.config.width, self.config.height],
                 );
+            let albedo = part.albedo_at(dir, depth, normal);
             let mut rgb = [0.0f32; 3];
             for (c, out) in rgb.iter_mut().enumerate() {
                 let n: f32 = if noise.colour_sigma > 0.0 {
@@ -373,7 +449,7 @@ impl Camera {
                 } else {
                     0.0
                 };
-                *out = part.albedo[c] * shade + noise.colour_sigma * n;
+                *out = albedo[c] * shade + noise.colour_sigma * n;
             }
             let rgba = to_rgba(rgb);
             if depth < self.config.min_range || depth > self.config.max_range {
@@ -494,16 +570,23 @@ impl Camera {
             if object.location() != jumble_types::Location::OnTable {
                 continue;
             }
-            for part in &object.parts {
-                let albedo = part.colour.albedo();
-                parts.push(self.camera_part(
+            for (k, part) in object.parts.iter().enumerate() {
+                let mut camera_part = self.camera_part(
                     &part.world_from_part,
                     part.half_extents,
                     object.id(),
                     index,
-                    albedo,
+                    part.colour.albedo(),
                     geometry,
-                ));
+                );
+                camera_part.print = print_of(
+                    self.noise.print_fraction,
+                    object.id(),
+                    k,
+                    part.half_extents,
+                    part.colour,
+                );
+                parts.push(camera_part);
             }
         }
         if with_table {
@@ -574,6 +657,7 @@ impl Camera {
             label,
             object,
             albedo,
+            print: None,
             u0: u0.max(0),
             u1: u1.min(w - 1),
             v0: v0.max(0),
@@ -843,6 +927,87 @@ mod tests {
             "{inside} of {} inside",
             valid.len()
         );
+    }
+
+    #[test]
+    fn a_printed_part_shows_its_print_inside_each_face_and_the_same_print_every_frame() {
+        let cat = Catalogue::embedded().unwrap();
+        let config = SimConfig::default();
+        let printed = NoiseConfig {
+            print_fraction: 1.0,
+            ..NoiseConfig::noiseless()
+        };
+        let states = [brick(&cat, 1, "duplo_2x4/blue", [0.0, 0.0, 0.0096], 0.3)];
+        let snapshot = snapshot_of(&states);
+        // (pixels of the brick, of them not the plain render's colour)
+        let render = |noise: &NoiseConfig, seed: u64| {
+            let camera = Camera::new(&config.camera, noise).unwrap();
+            camera.render_frame(&snapshot, &mut Xoshiro256PlusPlus::seed_from_u64(seed))
+        };
+        let plain = render(&NoiseConfig::noiseless(), 1);
+        let (a, b) = (render(&printed, 1), render(&printed, 2));
+        let same = a
+            .points
+            .iter()
+            .zip(&b.points)
+            .all(|(p, q)| p.rgba == q.rgba && p.z.to_bits() == q.z.to_bits());
+        assert!(same, "the print is fixed, not drawn per frame");
+        let (mut brick_pixels, mut print_pixels) = (0, 0);
+        for ((p, q), &label) in plain.points.iter().zip(&a.points).zip(&plain.labels) {
+            if label == 1 {
+                brick_pixels += 1;
+                print_pixels += usize::from(p.rgba != q.rgba);
+            } else {
+                assert_eq!(p.rgba, q.rgba, "only object parts are printed");
+            }
+        }
+        // The print covers 16-64 % of each face, so of the brick's pixels about as much.
+        let share = print_pixels as f32 / brick_pixels as f32;
+        assert!(
+            (0.1..0.7).contains(&share),
+            "{print_pixels} of {brick_pixels}"
+        );
+        let none = print_of(0.0, 1, 0, Vector::new(0.01, 0.02, 0.03), Colour::Blue);
+        assert!(none.is_none());
+        let (albedo, extent) =
+            print_of(1.0, 1, 0, Vector::new(0.01, 0.02, 0.03), Colour::Blue).unwrap();
+        assert!(albedo != Colour::Blue.albedo() && (0.4..=0.8).contains(&extent));
+    }
+
+    #[test]
+    fn a_colour_offset_moves_the_colours_and_not_the_depth() {
+        let cat = Catalogue::embedded().unwrap();
+        let config = SimConfig::default();
+        let states = [brick(&cat, 1, "duplo_2x4/blue", [0.0, 0.0, 0.0096], 0.3)];
+        let snapshot = snapshot_of(&states);
+        let render = |colour_offset_px: [i32; 2]| {
+            let noise = NoiseConfig {
+                colour_offset_px,
+                ..NoiseConfig::noiseless()
+            };
+            let camera = Camera::new(&config.camera, &noise).unwrap();
+            camera.render_frame(&snapshot, &mut Xoshiro256PlusPlus::seed_from_u64(1))
+        };
+        let (exact, shifted) = (render([0, 0]), render([2, -1]));
+        let w = config.camera.width as usize;
+        let h = config.camera.height as usize;
+        for v in 1..h {
+            for u in 0..w - 2 {
+                let (p, q) = (
+                    &shifted.points[v * w + u],
+                    &exact.points[(v - 1) * w + u + 2],
+                );
+                assert_eq!(p.rgba, q.rgba, "pixel ({u}, {v})");
+                let own = &exact.points[v * w + u];
+                assert_eq!(p.z.to_bits(), own.z.to_bits(), "the depth stays");
+            }
+        }
+        assert_eq!(shifted.labels, exact.labels);
+        let bad = NoiseConfig {
+            colour_offset_px: [9, 0],
+            ..NoiseConfig::default()
+        };
+        assert!(Camera::new(&config.camera, &bad).is_err());
     }
 
     #[test]

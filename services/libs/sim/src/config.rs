@@ -153,6 +153,17 @@ pub struct NoiseConfig {
     /// from the principal point over half the image diagonal (lens vignetting and an uneven
     /// light: a large flat face is not one colour). 0: uniform; must be below 1.
     pub vignetting: f32,
+    /// Fraction of object parts that are printed (0: every part one plain colour): a printed
+    /// part carries a rectangle of another colour centred on each face, over 40-80 % of the
+    /// face's sides, as packaging print, a label or a logo does. Which parts, which colour and
+    /// how large are fixed per object and part, so an object looks the same in every frame.
+    pub print_fraction: f32,
+    /// The colour image's registration error against the depth, in pixels (x right, y down):
+    /// the colour a pixel reports is the one seen at (u + dx, v + dy). A Kinect v1's colour
+    /// camera sits beside its depth camera and is registered to it to a pixel or two, so along a
+    /// depth edge a strip of the object in front gets the colour of what lies behind it. [0, 0]:
+    /// exact.
+    pub colour_offset_px: [i32; 2],
     /// Dropout probability ramps linearly from 0 at this angle between the ray and the surface
     /// normal ...
     pub dropout_start_deg: f32,
@@ -175,6 +186,8 @@ impl Default for NoiseConfig {
             depth_unit: 0.0,
             colour_sigma: 6.0 / 255.0,
             vignetting: 0.0,
+            print_fraction: 0.0,
+            colour_offset_px: [0, 0],
             dropout_start_deg: 70.0,
             dropout_full_deg: 85.0,
             ambient: 0.45,
@@ -603,6 +616,20 @@ impl NoiseConfig {
                 Holds(
                     self.vignetting.is_finite() && (0.0..1.0).contains(&self.vignetting),
                     "must be in [0, 1)",
+                ),
+            ),
+            (
+                "noise.print_fraction",
+                Holds(
+                    (0.0..=1.0).contains(&self.print_fraction),
+                    "must be in [0, 1]",
+                ),
+            ),
+            (
+                "noise.colour_offset_px",
+                Holds(
+                    self.colour_offset_px.iter().all(|d| d.abs() <= 8),
+                    "each must be in -8..=8 pixels",
                 ),
             ),
             ("noise.depth_sigma_z0", Finite(&[self.depth_sigma_z0])),
