@@ -57,7 +57,7 @@ pub fn run(args: Args) -> CliResult {
         inputs.sim.validate().bad_input()?;
     }
     let seed = args.seed.unwrap_or(match inputs.sim.catalogue {
-        CatalogueChoice::Household => DEFAULT_HOUSEHOLD_TRAIN_SEED,
+        CatalogueChoice::Household | CatalogueChoice::HouseholdRoom => DEFAULT_HOUSEHOLD_TRAIN_SEED,
         _ => DEFAULT_TRAIN_SEED,
     });
     // Refuse an output in a missing directory before training rather than after.

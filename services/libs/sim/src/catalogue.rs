@@ -18,6 +18,8 @@ pub const DEFAULT_CATALOGUE_TOML: &str = include_str!("../data/catalogue.toml");
 
 /// The embedded household catalogue file.
 pub const HOUSEHOLD_CATALOGUE_TOML: &str = include_str!("../data/household.toml");
+/// The room-scale objects the "household-room" catalogue adds to the household ones.
+pub const HOUSEHOLD_ROOM_TOML: &str = include_str!("../data/household_room.toml");
 
 /// Parts fused into one compound object, at most: a cup is a bottom and four walls, a labelled
 /// can two bands of three slabs.
@@ -210,6 +212,12 @@ impl Catalogue {
         Catalogue::from_toml_str(HOUSEHOLD_CATALOGUE_TOML, "embedded household catalogue")
     }
 
+    /// The embedded household catalogue with the room-scale objects (laptops, boxes of 20-30 cm).
+    pub fn household_room() -> Result<Catalogue, SimError> {
+        let text = format!("{HOUSEHOLD_CATALOGUE_TOML}\n{HOUSEHOLD_ROOM_TOML}");
+        Catalogue::from_toml_str(&text, "embedded household-room catalogue")
+    }
+
     /// Load a catalogue file.
     pub fn load(path: &Path) -> Result<Catalogue, SimError> {
         let text = std::fs::read_to_string(path).map_err(|e| SimError::Io {
@@ -324,7 +332,8 @@ impl Catalogue {
 }
 
 /// Which catalogue scenes are built from: an embedded one by name, or a file. In a config it is
-/// one string: `"bricks"` (the default), `"household"`, or a path to a catalogue TOML file (a
+/// one string: `"bricks"` (the default), `"household"`, `"household-room"`, or a path to a
+/// catalogue TOML file (a
 /// path ends in `.toml` or contains a `/`, so that a misspelt name is an error, not a missing
 /// file). A relative path is relative to the working directory.
 #[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize, Deserialize)]
@@ -335,18 +344,21 @@ pub enum CatalogueChoice {
     Bricks,
     /// `data/household.toml`: the transfer model's training objects.
     Household,
+    /// `data/household.toml` and `data/household_room.toml`: the kinect model's, at room scale.
+    HouseholdRoom,
     File(PathBuf),
 }
 
 impl CatalogueChoice {
     /// The names of the embedded catalogues.
-    pub const NAMES: [&'static str; 2] = ["bricks", "household"];
+    pub const NAMES: [&'static str; 3] = ["bricks", "household", "household-room"];
 
     /// Parse a config or command-line value; the error lists the choices.
     pub fn parse(value: &str) -> Result<CatalogueChoice, String> {
         match value {
             "bricks" => Ok(CatalogueChoice::Bricks),
             "household" => Ok(CatalogueChoice::Household),
+            "household-room" => Ok(CatalogueChoice::HouseholdRoom),
             path if path.ends_with(".toml") || path.contains('/') => {
                 Ok(CatalogueChoice::File(PathBuf::from(path)))
             }
@@ -363,6 +375,7 @@ impl CatalogueChoice {
         match self {
             CatalogueChoice::Bricks => "bricks".into(),
             CatalogueChoice::Household => "household".into(),
+            CatalogueChoice::HouseholdRoom => "household-room".into(),
             CatalogueChoice::File(path) => path.display().to_string(),
         }
     }
@@ -376,6 +389,7 @@ impl CatalogueChoice {
         match self {
             CatalogueChoice::Bricks => Catalogue::embedded(),
             CatalogueChoice::Household => Catalogue::household(),
+            CatalogueChoice::HouseholdRoom => Catalogue::household_room(),
             CatalogueChoice::File(path) => Catalogue::load(path),
         }
     }
@@ -641,6 +655,7 @@ mod tests {
         for (text, choice) in [
             ("bricks", CatalogueChoice::Bricks),
             ("household", CatalogueChoice::Household),
+            ("household-room", CatalogueChoice::HouseholdRoom),
             ("my.toml", CatalogueChoice::File("my.toml".into())),
             ("data/objects", CatalogueChoice::File("data/objects".into())),
         ] {
@@ -661,6 +676,11 @@ mod tests {
             CatalogueChoice::Household.load().unwrap(),
             Catalogue::embedded().unwrap()
         );
+        // The room catalogue is the household one and five objects of 20-30 cm more.
+        let household = CatalogueChoice::Household.load().unwrap();
+        let room = CatalogueChoice::HouseholdRoom.load().unwrap();
+        assert_eq!(room.len(), household.len() + 16);
+        assert!(room.find("laptop/grey").is_some() && household.find("laptop/grey").is_none());
         let missing = CatalogueChoice::File("/nonexistent/objects.toml".into()).load();
         assert!(matches!(missing, Err(SimError::Io { .. })));
     }
