@@ -197,7 +197,7 @@ mod tests {
     fn a_deployment_config_gives_its_sim_and_segmentation_as_the_kinect_model_was_trained() {
         let kinect = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/kinect-v1.toml");
         let inputs = load(&["--deployment", kinect]).expect("the shipped kinect config");
-        assert_eq!(inputs.sim.catalogue.name(), "household");
+        assert_eq!(inputs.sim.catalogue.name(), "household-room");
         assert!(inputs.sim.noise.disparity_quantum > 0.0 && inputs.sim.noise.vignetting > 0.0);
         // The shipped model was trained on exactly this segmentation and catalogue.
         let model = jumble_perception::PairModelChoice::Kinect

@@ -920,7 +920,7 @@ mod tests {
         assert_eq!(in_domain, PairModel::embedded().unwrap());
         assert_eq!(in_domain.training.catalogue, "bricks");
         assert_eq!(transfer.training.catalogue, "household");
-        assert_eq!(kinect.training.catalogue, "household");
+        assert_eq!(kinect.training.catalogue, "household-room");
         assert_ne!(in_domain.connected, transfer.connected);
         assert_ne!(transfer.connected, kinect.connected);
         let seeds = |t: &TrainingInfo| t.seed..t.seed + u64::from(t.scenes);
