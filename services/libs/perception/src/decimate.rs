@@ -242,15 +242,19 @@ mod tests {
         );
     }
 
-    #[test]
-    fn a_block_averages_its_surface_and_ignores_a_flying_pixel() {
-        // 2 x 2 frame: three returns near 1 m, one far behind (an edge's flying pixel).
-        let pts = vec![
+    /// A 2 x 2 frame: three returns near 1 m, one far behind (an edge's flying pixel).
+    fn edge_block() -> Vec<PointXYZRGB> {
+        vec![
             point(0, 0, 1.000, 100),
             point(1, 0, 1.002, 110),
             point(0, 1, 1.004, 120),
             point(1, 1, 1.600, 250),
-        ];
+        ]
+    }
+
+    #[test]
+    fn a_block_averages_its_surface_and_ignores_a_flying_pixel() {
+        let pts = edge_block();
         let cfg = PerceptionConfig::default().at_focal_length(525.0 / 2.0);
         let mut d = Decimated::default();
         decimate(&cfg, &frame(&pts, 2, 2), 2, &mut d);
@@ -281,12 +285,7 @@ mod tests {
 
     #[test]
     fn upsampling_keeps_the_blocks_surface_only() {
-        let pts = vec![
-            point(0, 0, 1.000, 100),
-            point(1, 0, 1.002, 110),
-            point(0, 1, 1.004, 120),
-            point(1, 1, 1.600, 250),
-        ];
+        let pts = edge_block();
         let full = frame(&pts, 2, 2);
         let cfg = PerceptionConfig::default().at_focal_length(525.0 / 2.0);
         let mut d = Decimated::default();

@@ -124,7 +124,7 @@ pub struct PerceptionConfig {
     /// distance, channels in [0, 1]), the normals across it within `region_normal_angle_deg`
     /// (0: off). Region growing against the patch's mean colour cuts a large face under a
     /// brightness gradient into bands; their borders are such seams. Off by default: the
-    /// simulated camera lights its scenes evenly.
+    /// default simulated camera lights its scenes evenly.
     pub seam_colour_distance: f32,
     /// Runs of up to this many invalid pixels are bridged when looking for a neighbour across a
     /// border (grazing-angle dropouts at brick edges).
@@ -144,8 +144,9 @@ pub struct PerceptionConfig {
     /// the mean of its returns on one surface, the pixel-valued fields scaled to the coarse
     /// focal length, the patches carried back to every full-resolution return on their
     /// block's surface ([`decimate`]). Real 640 x 480 frames of a metre-distant scene have
-    /// several times the points a grasp needs; 2 cuts the work to about a quarter and
-    /// averages the sensor's per-pixel noise.
+    /// several times the points a grasp needs; 2 cuts the normals, the segmentation and the
+    /// patch graph to about a quarter and averages the sensor's per-pixel noise, at a cost in
+    /// purity where touching objects share a block.
     pub decimation: u32,
 }
 
@@ -812,6 +813,15 @@ mod tests {
         p.process(&view(pts, table_z)).expect("valid frame")
     }
 
+    /// `pts` on a table at height 0 through a pipeline with `config` and the shipped model,
+    /// its invariants checked.
+    fn run_with(config: PerceptionConfig, pts: &[PointXYZRGB]) -> PerceptionOutput {
+        let mut p = Perception::new(config, PairModel::embedded().unwrap()).unwrap();
+        let out = p.process(&view(pts, 0.0)).expect("valid frame");
+        check_invariants(&out);
+        out
+    }
+
     fn check_invariants(out: &PerceptionOutput) {
         let n = out.patches.len();
         assert!(n <= MAX_PATCHES);
@@ -968,9 +978,7 @@ mod tests {
                 seam_colour_distance,
                 ..PerceptionConfig::default()
             };
-            let mut p = Perception::new(config, PairModel::embedded().unwrap()).unwrap();
-            let out = p.process(&view(&pts, 0.0)).expect("valid frame");
-            check_invariants(&out);
+            let out = run_with(config, &pts);
             let id = |u: usize, v: usize| out.patch_of_pixel[v * W + u];
             (
                 out.patches.len(),
@@ -1007,9 +1015,7 @@ mod tests {
                 thin_patch_width,
                 ..PerceptionConfig::default()
             };
-            let mut p = Perception::new(config, PairModel::embedded().unwrap()).unwrap();
-            let out = p.process(&view(&pts, 0.0)).expect("valid frame");
-            check_invariants(&out);
+            let out = run_with(config, &pts);
             let id = |u: usize, v: usize| out.patch_of_pixel[v * W + u];
             let pixels = |u: usize, v: usize| out.patches[id(u, v) as usize].pixel_count;
             let joined = id(120, 250) == id(150, 301);
@@ -1039,9 +1045,7 @@ mod tests {
                 thin_patch_fallback,
                 ..PerceptionConfig::default()
             };
-            let mut p = Perception::new(config, PairModel::embedded().unwrap()).unwrap();
-            let out = p.process(&view(&pts, 0.0)).expect("valid frame");
-            check_invariants(&out);
+            let out = run_with(config, &pts);
             let id = |u: usize, v: usize| out.patch_of_pixel[v * W + u];
             let strip = match id(150, 198) {
                 NO_PATCH => None,

@@ -37,8 +37,10 @@ pub struct SegmentScratch {
     border: Vec<u32>,
     thin: Vec<bool>,
     dense: Vec<u16>,
-    /// Border pixel pairs between regions for the continuity merge.
+    /// Border pixel pairs between regions for the continuity merge, and the region pairs it
+    /// joins (mean colour difference, a, b).
     seams: Vec<Seam>,
+    joins: Vec<(f32, u32, u32)>,
 }
 
 /// One border pixel pair between regions `a` < `b` (continuity merge): the colour difference
@@ -413,7 +415,7 @@ fn merge_continuous_seams(g: &Growth, ns: &NormalScratch, s: &mut SegmentScratch
     }
     s.seams.sort_unstable_by_key(|m| (m.a, m.b));
     // Per region pair: (mean colour difference, a, b) of the seams that qualify.
-    let mut joins: Vec<(f32, u32, u32)> = Vec::new();
+    s.joins.clear();
     let limit = g.cfg.seam_colour_distance;
     let mut k = 0;
     while k < s.seams.len() {
@@ -439,29 +441,36 @@ fn merge_continuous_seams(g: &Growth, ns: &NormalScratch, s: &mut SegmentScratch
         let difference = dot(colour, colour).sqrt() / n;
         let normals_agree = normals > 0 && normal_sum / normals as f32 >= g.cos_region;
         if difference <= limit && normals_agree {
-            joins.push((difference, a, b));
+            s.joins.push((difference, a, b));
         }
     }
-    joins.sort_by(|x, y| x.0.total_cmp(&y.0));
-    for (_, a, b) in joins {
+    s.joins.sort_by(|x, y| x.0.total_cmp(&y.0));
+    for k in 0..s.joins.len() {
+        let (_, a, b) = s.joins[k];
         let (ra, rb) = (find(&mut s.parent, a), find(&mut s.parent, b));
-        if ra == rb {
-            continue;
-        }
-        let (keep, gone) = if s.count[ra as usize] >= s.count[rb as usize] {
-            (ra, rb)
-        } else {
-            (rb, ra)
-        };
-        s.parent[gone as usize] = keep;
-        s.count[keep as usize] += s.count[gone as usize];
-        for c in 0..3 {
-            let add = s.colour_sum[gone as usize][c];
-            s.colour_sum[keep as usize][c] += add;
-            let add = s.normal_sum[gone as usize][c];
-            s.normal_sum[keep as usize][c] += add;
+        if ra != rb {
+            join_roots(s, ra, rb);
         }
     }
+}
+
+/// Union region roots `ra` != `rb` into the larger one, so that its statistics stay the
+/// representative ones; the root kept.
+fn join_roots(s: &mut SegmentScratch, ra: u32, rb: u32) -> u32 {
+    let (keep, gone) = if s.count[ra as usize] >= s.count[rb as usize] {
+        (ra as usize, rb as usize)
+    } else {
+        (rb as usize, ra as usize)
+    };
+    s.parent[gone] = keep as u32;
+    s.count[keep] += s.count[gone];
+    for c in 0..3 {
+        let add = s.colour_sum[gone][c];
+        s.colour_sum[keep][c] += add;
+        let add = s.normal_sum[gone][c];
+        s.normal_sum[keep][c] += add;
+    }
+    keep as u32
 }
 
 /// `s.root`: every pixel's region root, fixed until the round's merging starts.
@@ -562,22 +571,9 @@ fn merge_small_regions(g: &Growth, s: &mut SegmentScratch) -> bool {
         if rs == ro || !is_fragment(g, s, rs) {
             continue;
         }
-        // Union into the larger root so that its statistics stay the representative ones.
-        let (keep, gone) = if s.count[ro as usize] >= s.count[rs as usize] {
-            (ro, rs)
-        } else {
-            (rs, ro)
-        };
-        s.parent[gone as usize] = keep;
-        s.count[keep as usize] += s.count[gone as usize];
+        let keep = join_roots(s, ro, rs);
         // A merged thin fragment is measured again next round, not merged twice in this one.
         s.thin[keep as usize] = false;
-        for c in 0..3 {
-            let add = s.colour_sum[gone as usize][c];
-            s.colour_sum[keep as usize][c] += add;
-            let add = s.normal_sum[gone as usize][c];
-            s.normal_sum[keep as usize][c] += add;
-        }
         merged_any = true;
     }
     merged_any

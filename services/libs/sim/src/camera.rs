@@ -190,9 +190,13 @@ fn print_of(
     if unit(h) >= fraction {
         return None;
     }
-    let choices: Vec<Colour> = Colour::ALL.into_iter().filter(|&c| c != colour).collect();
-    let print = choices[(h >> 24) as usize % choices.len()];
-    Some((print.albedo(), 0.4 + 0.4 * unit(h >> 40)))
+    // One of the other colours: an index over all but the part's own.
+    let own = Colour::ALL.iter().position(|&c| c == colour).unwrap_or(0);
+    let mut k = (h >> 24) as usize % (Colour::ALL.len() - 1);
+    if k >= own {
+        k += 1;
+    }
+    Some((Colour::ALL[k].albedo(), 0.4 + 0.4 * unit(h >> 40)))
 }
 
 /// Every pixel of the row-major `points` (`width` wide) takes the colour of the pixel
