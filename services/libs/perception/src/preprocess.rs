@@ -27,7 +27,8 @@ pub struct Plane {
     pub normal: [f32; 3],
     pub offset: f32,
     pub source: PlaneSource,
-    /// Points within the inlier distance (RANSAC) or the margin (known plane).
+    /// Points within the inlier distance (RANSAC) or the margin (known plane), of the frame
+    /// perceived: with `decimation` on, blocks.
     pub inliers: u32,
 }
 
