@@ -325,6 +325,27 @@ fn the_kinect_config_joins_the_real_frames_slivers_and_a_model_of_another_segmen
         "{joined} patches with the kinect config, {default} without"
     );
     assert!(!err.contains("warning"), "{err}");
+    // Dropping the slivers that find no neighbour: fewer patches, the drop counted.
+    let dropping = tmp.path().join("dropping.toml");
+    let profile = std::fs::read_to_string(kinect).expect("the profile");
+    // [sampler.segmentation] is the profile's last section.
+    std::fs::write(
+        &dropping,
+        format!("{profile}\nthin_patch_fallback = \"drop\"\n"),
+    )
+    .expect("write");
+    let (dropped, _) = run("dropping", &["--config", dropping.to_str().unwrap()]);
+    let stem = frame.file_stem().unwrap();
+    let written: Value = serde_json::from_str(
+        &std::fs::read_to_string(tmp.path().join("dropping").join(stem).join("perceive.json"))
+            .expect("perceive.json"),
+    )
+    .expect("json");
+    let thin = count(&written["counts"], "dropped_thin_fragments");
+    assert!(
+        thin > 0 && dropped < joined,
+        "{thin} dropped, {dropped} patches against {joined}"
+    );
     // The kinect model with the default segmentation: the difference is named.
     let mismatched = tmp.path().join("mismatched.toml");
     std::fs::write(&mismatched, "[sampler]\npair_model = \"kinect\"\n").expect("write");

@@ -6,7 +6,8 @@
 //! edge with what lies behind it. The coarse frame has the intrinsics of a camera with 1/k the
 //! focal length, so every pixel-valued parameter is scaled by
 //! [`PerceptionConfig::at_focal_length`] as for any other camera: one config segments a scene
-//! alike whatever the decimation, at about 1/k^2 of the cost.
+//! alike whatever the decimation, the stages after this one at about 1/k^2 of their cost (the
+//! decimation and the carrying back are passes over the full frame).
 //!
 //! [`upsample`] gives every full-resolution return the patch of its block when it lies on that
 //! block's surface and in the foreground (inside the workspace, above the support plane); the

@@ -416,6 +416,12 @@ pub fn learned_belief_of(
             "frame exceeds the belief message caps; the smallest patches were dropped"
         );
     }
+    if out.dropped_thin > 0 {
+        tracing::debug!(
+            fragments = out.dropped_thin,
+            "thin fragments without a colour-compatible neighbour dropped (thin_patch_fallback)"
+        );
+    }
     let mut set = build_patches(frame, &out.patch_of_pixel, 1);
     warn_thinned(&set);
     if set.patches.len() != out.n_patches() {

@@ -238,6 +238,7 @@ impl FrameJob<'_> {
             .bad_input()?;
         let (timings, plane) = (out.timings, out.plane);
         let (truncated, dropped_connections) = (out.truncated, out.dropped_connections);
+        let dropped_thin = out.dropped_thin;
         let request = LearnedRequest {
             history: &[],
             seed: self.seed.unwrap_or(frame.header.frame_id),
@@ -301,6 +302,7 @@ impl FrameJob<'_> {
                 "particles": view.particles.len(),
                 "dropped_patches": belief.set.dropped,
                 "dropped_connections": dropped_connections,
+                "dropped_thin_fragments": dropped_thin,
             },
             "mcmc": {
                 "samples_drawn": belief.report.samples_drawn,
