@@ -36,6 +36,7 @@
 //! layer's nodes only read the layers below), and each node takes its best in the actions'
 //! order; the graph a number of passes builds is the same on any number of threads.
 
+use std::ops::ControlFlow;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -139,13 +140,6 @@ pub struct PassOutcome {
 /// one thread: sharing it out costs a wake-up of the other threads (microseconds), and late in
 /// an episode, when simulations end within a step or two, most layers are that cheap.
 pub const PARALLEL_MIN_WORK: Duration = Duration::from_micros(50);
-
-/// What the time left allows at a layer of the backward pass ([`Ppgi::time_left`]).
-enum TimeLeft {
-    None,
-    ForTheRoot,
-    ForThisLayer,
-}
 
 /// An anytime PPGI planner bound to one model.
 pub struct Ppgi<'m, M: PomdpModel> {
@@ -353,13 +347,10 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
         let nodes = if layer == 0 { 1 } else { self.config.width };
         for slot in 0..nodes {
             let node = if layer == 0 { self.root as usize } else { slot };
-            match self.time_left(layer, deadline, Duration::ZERO) {
-                TimeLeft::None => return false,
-                TimeLeft::ForTheRoot => {
-                    *skipped = true;
-                    return true;
-                }
-                TimeLeft::ForThisLayer => {}
+            if let ControlFlow::Break(in_time) =
+                self.may_start(layer, deadline, Duration::ZERO, skipped)
+            {
+                return in_time;
             }
             if self.particles[layer][node].is_empty() {
                 continue;
@@ -393,13 +384,8 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
         let started = Instant::now();
         let last_cost = self.evaluation_cost[layer];
         let share = last_cost.unwrap_or_default() / self.search_threads() as u32;
-        match self.time_left(layer, deadline, share) {
-            TimeLeft::None => return false,
-            TimeLeft::ForTheRoot => {
-                *skipped = true;
-                return true;
-            }
-            TimeLeft::ForThisLayer => {}
+        if let ControlFlow::Break(in_time) = self.may_start(layer, deadline, share, skipped) {
+            return in_time;
         }
         let mut nodes = std::mem::take(&mut self.layer_nodes);
         nodes.clear();
@@ -422,18 +408,26 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
         true
     }
 
-    /// What the time left before `deadline` allows at `layer` of the backward pass, for work
-    /// expected to take `work`: nothing (the safety margin is reached), only the root (anytime:
-    /// the root decides the action, so when the time left would only cover it, the rest of the
-    /// pass is skipped and the root improved on the graph as it is), or this layer.
-    fn time_left(&self, layer: usize, deadline: Instant, work: Duration) -> TimeLeft {
+    /// Whether work expected to take `work` may start at `layer` of the backward pass before
+    /// `deadline`: `Continue`, or `Break` with what the layer loop returns: false when the
+    /// safety margin is reached; true, with `skipped` set, when the time left would only cover
+    /// the root (anytime: the root decides the action, so the rest of the pass is skipped and
+    /// the root improved on the graph as it is).
+    fn may_start(
+        &self,
+        layer: usize,
+        deadline: Instant,
+        work: Duration,
+        skipped: &mut bool,
+    ) -> ControlFlow<bool> {
         let now = Instant::now() + self.config.safety_margin;
         if now >= deadline {
-            TimeLeft::None
+            ControlFlow::Break(false)
         } else if layer > 0 && now + self.root_cost.mul_f64(1.5) + work >= deadline {
-            TimeLeft::ForTheRoot
+            *skipped = true;
+            ControlFlow::Break(true)
         } else {
-            TimeLeft::ForThisLayer
+            ControlFlow::Continue(())
         }
     }
 
