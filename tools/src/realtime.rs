@@ -4,7 +4,7 @@
 //! services, so its later allocations and mappings are locked too.
 //!
 //! Everything is off by default. An option the machine does not grant (a CPU that does not
-//! exist or is not in the process's mask, `EPERM` for `SCHED_FIFO` without root or
+//! exist or is outside the process's cpuset, `EPERM` for `SCHED_FIFO` without root or
 //! `RLIMIT_RTPRIO`, `mlockall` over `RLIMIT_MEMLOCK`) is a warning naming the process and what
 //! it did not get, and the process runs without it; with `required = true` it is an error and
 //! the process does not start.
@@ -390,24 +390,53 @@ pub fn probe_mlockall() -> Result<(), String> {
     Ok(())
 }
 
-/// The CPUs of `cpus` that this thread may not run on (absent, offline, or outside its mask).
-fn missing_cpus(cpus: &[usize], allowed: &[usize]) -> Vec<usize> {
+/// The CPUs of `cpus` that are not in `granted`.
+fn missing_cpus(cpus: &[usize], granted: &[usize]) -> Vec<usize> {
     cpus.iter()
         .copied()
-        .filter(|c| !allowed.contains(c))
+        .filter(|c| !granted.contains(c))
         .collect()
 }
 
-fn cpu_refusal(missing: &[usize], allowed: &[usize]) -> String {
+fn cpu_refusal(missing: &[usize]) -> String {
     let which = missing
         .iter()
         .map(|c| format!("CPU {c}"))
         .collect::<Vec<_>>()
         .join(", ");
     format!(
-        "{which}: not on this machine or not in this process's mask (it may run on CPUs {})",
-        format_cpu_list(allowed)
+        "{which}: not on this machine or outside the CPUs its cgroup allows this process \
+         (`jumble doctor` lists the CPUs here)"
     )
+}
+
+/// Runs the calling thread on `cpus` and reads the mask back, which is the kernel's answer:
+/// it keeps the CPUs the process's cpuset allows, and refuses a mask with none (`EINVAL`). The
+/// mask the process inherited does not limit what it may ask for, so processes started by a
+/// launcher under `taskset` still get their own sections. On a shortfall the previous mask is
+/// restored and the error names the CPUs missing; `keep = false` restores it in any case
+/// (a probe).
+fn pin(cpus: &[usize], keep: bool) -> Result<(), String> {
+    let before = affinity().map_err(|e| format!("CPU affinity: {e}"))?;
+    let got = match set_affinity(cpus) {
+        Ok(()) => affinity().map_err(|e| format!("CPU affinity: {e}"))?,
+        Err(e) if e.raw_os_error() == Some(libc::EINVAL) => Vec::new(),
+        Err(e) => {
+            return Err(format!(
+                "CPUs {}: sched_setaffinity: {e}",
+                format_cpu_list(cpus)
+            ));
+        }
+    };
+    let missing = missing_cpus(cpus, &got);
+    if !missing.is_empty() || !keep {
+        let _ = set_affinity(&before);
+    }
+    if missing.is_empty() {
+        Ok(())
+    } else {
+        Err(cpu_refusal(&missing))
+    }
 }
 
 /// What `request` would get here, without applying it: the same checks as [`apply`], with
@@ -415,17 +444,11 @@ fn cpu_refusal(missing: &[usize], allowed: &[usize]) -> String {
 pub fn predict(request: &Request) -> Outcome {
     let mut out = Outcome::default();
     if !request.cpus.is_empty() {
-        match affinity() {
-            Ok(allowed) => {
-                let missing = missing_cpus(&request.cpus, &allowed);
-                if missing.is_empty() {
-                    out.granted
-                        .push(format!("CPUs {}", format_cpu_list(&request.cpus)));
-                } else {
-                    out.refused.push(cpu_refusal(&missing, &allowed));
-                }
-            }
-            Err(e) => out.refused.push(format!("CPU affinity: {e}")),
+        match pin(&request.cpus, false) {
+            Ok(()) => out
+                .granted
+                .push(format!("CPUs {}", format_cpu_list(&request.cpus))),
+            Err(why) => out.refused.push(why),
         }
     }
     if let Some(p) = request.priority {
@@ -452,20 +475,11 @@ pub fn apply(request: &Request) -> anyhow::Result<Outcome> {
         return Ok(out);
     }
     if !request.cpus.is_empty() {
-        let allowed = affinity().unwrap_or_default();
-        let missing = missing_cpus(&request.cpus, &allowed);
-        if !missing.is_empty() {
-            out.refused.push(cpu_refusal(&missing, &allowed));
-        } else {
-            match set_affinity(&request.cpus) {
-                Ok(()) => out
-                    .granted
-                    .push(format!("CPUs {}", format_cpu_list(&request.cpus))),
-                Err(e) => out.refused.push(format!(
-                    "CPUs {}: sched_setaffinity: {e}",
-                    format_cpu_list(&request.cpus)
-                )),
-            }
+        match pin(&request.cpus, true) {
+            Ok(()) => out
+                .granted
+                .push(format!("CPUs {}", format_cpu_list(&request.cpus))),
+            Err(why) => out.refused.push(why),
         }
     }
     if let Some(p) = request.priority {
@@ -630,6 +644,22 @@ mod tests {
         assert!(outcome.granted.is_empty());
         assert!(outcome.refused[0].contains("CPU 1023"), "{outcome:?}");
         assert!(mask, "the mask is left as it was");
+    }
+
+    #[test]
+    fn a_narrow_inherited_mask_does_not_limit_what_a_section_gets() {
+        let all = affinity().expect("mask");
+        let (Some(&first), Some(&last)) = (all.first(), all.last()) else {
+            panic!("no CPU in the mask");
+        };
+        let (outcome, mask) = on_thread(move || {
+            // As under `taskset -c FIRST`: the thread starts narrowed, then asks for LAST.
+            set_affinity(&[first]).expect("narrow");
+            let outcome = apply(&request(vec![last], None, true)).expect("LAST is allowed");
+            (outcome, affinity().expect("mask"))
+        });
+        assert_eq!(outcome.granted, [format!("CPUs {last}")]);
+        assert_eq!(mask, [last]);
     }
 
     /// As root (or with CAP_SYS_NICE / RLIMIT_RTPRIO) the thread runs SCHED_FIFO afterwards;

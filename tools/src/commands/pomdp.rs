@@ -79,6 +79,11 @@ pub struct Args {
     /// per-sample difference [default: 1].
     #[arg(long)]
     acceptance_z: Option<f64>,
+    /// PPGI's threshold for the best of a node's k candidate actions: `none`, --acceptance-z
+    /// whatever k, or `sidak`, raised so that the best of k equal candidates passes it by noise
+    /// as often as one would pass --acceptance-z [default: none].
+    #[arg(long, value_enum)]
+    acceptance_correction: Option<CorrectionArg>,
     /// The policy where the solver does not search (POMCP's rollouts; PPGI's first action at a
     /// node and its leaf rollouts): `model`, the model's domain knowledge (for Tiger the
     /// closed-form optimal policy, for RockSample its preferred actions), or `random`, uniform
@@ -201,6 +206,7 @@ fn overrides(args: &Args) -> Result<Overrides, CliError> {
         samples_per_node: args.samples_per_node,
         graph_particles: args.graph_particles,
         acceptance_z: args.acceptance_z,
+        acceptance_correction: args.acceptance_correction.map(Into::into),
         leaf_rollout_steps: args.leaf_rollout_steps,
         rollout: args.rollout.into(),
         search_threads: Some(args.search_threads),
@@ -211,6 +217,21 @@ fn overrides(args: &Args) -> Result<Overrides, CliError> {
 enum RolloutArg {
     Model,
     Random,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum CorrectionArg {
+    None,
+    Sidak,
+}
+
+impl From<CorrectionArg> for jumble_pomdp::AcceptanceCorrection {
+    fn from(c: CorrectionArg) -> Self {
+        match c {
+            CorrectionArg::None => jumble_pomdp::AcceptanceCorrection::None,
+            CorrectionArg::Sidak => jumble_pomdp::AcceptanceCorrection::Sidak,
+        }
+    }
 }
 
 impl From<RolloutArg> for jumble_pomdp::Rollout {
@@ -308,6 +329,7 @@ impl Run<'_> {
                 "leaf_rollout_steps": ppgi.leaf_rollout_steps,
                 "max_observation_edges": ppgi.max_observation_edges,
                 "acceptance_z": ppgi.acceptance_z,
+                "acceptance_correction": ppgi.acceptance_correction.name(),
             }),
         }
     }

@@ -1,5 +1,5 @@
 //! How PPGI's graph changes over many improvement passes on RockSample(7,8)'s initial belief, for
-//! several acceptance thresholds: nodes changed per pass, and the graph's Monte-Carlo value from
+//! several acceptance thresholds (and z = 1 with Šidák's correction for the 13 candidates): nodes changed per pass, and the graph's Monte-Carlo value from
 //! the belief (the same simulations for every graph, so values are comparable).
 //!
 //! `cargo run --release -p jumble-pomdp --example ppgi_churn -- [PASSES] [SEED]`
@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use jumble_pomdp::models::rocksample::RockSample;
 use jumble_pomdp::suite::{Problem, ppgi_config};
-use jumble_pomdp::{ParticleBelief, Ppgi, PpgiConfig, SimRng};
+use jumble_pomdp::{AcceptanceCorrection, ParticleBelief, Ppgi, PpgiConfig, SimRng};
 use rand::SeedableRng;
 
 fn main() {
@@ -24,13 +24,16 @@ fn main() {
     let base = ppgi_config(Problem::RockSample { size: 7, rocks: 8 });
     let window = (passes / 8).max(1);
     println!(
-        "acceptance z | passes | nodes changed per pass (mean over the last {window}) | graph value"
+        "acceptance z | correction | passes | nodes changed per pass (mean over the last {window}) | graph value"
     );
-    for z in [0.0, 1.0, 3.0] {
+    let sidak = AcceptanceCorrection::Sidak;
+    let none = AcceptanceCorrection::None;
+    for (z, correction) in [(0.0, none), (1.0, none), (3.0, none), (1.0, sidak)] {
         let mut ppgi = Ppgi::new(
             &model,
             PpgiConfig {
                 acceptance_z: z,
+                acceptance_correction: correction,
                 seed,
                 ..base.clone()
             },
@@ -42,7 +45,8 @@ fn main() {
             if pass % window == 0 || pass == 1 {
                 let per_pass = changed as f64 / (pass - since) as f64;
                 let value = ppgi.policy_value(&belief, 4000, 99);
-                println!("{z:>12} | {pass:>6} | {per_pass:>8.2} | {value:.3}");
+                let name = correction.name();
+                println!("{z:>12} | {name:>10} | {pass:>6} | {per_pass:>8.2} | {value:.3}");
                 (changed, since) = (0, pass);
             }
         }

@@ -42,6 +42,7 @@ use std::time::{Duration, Instant};
 
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
+use statrs::distribution::{ContinuousCDF, Normal};
 
 use crate::belief::ParticleBelief;
 use crate::model::{DiscountedReturn, PomdpModel, Rollout, SharedModel, SimRng, rollout_return};
@@ -69,6 +70,8 @@ pub struct PpgiConfig {
     /// A node changes only if its gain exceeds this many standard errors of the paired
     /// per-sample difference (0: any in-sample gain).
     pub acceptance_z: f64,
+    /// Whether that threshold allows for the number of candidates the node compared.
+    pub acceptance_correction: AcceptanceCorrection,
     /// Time kept in reserve before the deadline for returning the answer.
     pub safety_margin: Duration,
     /// Stop after this many complete passes even if time is left (`None`: until the deadline).
@@ -97,11 +100,55 @@ impl Default for PpgiConfig {
             max_observation_edges: 8,
             leaf_rollout_steps: 0,
             acceptance_z: 1.0,
+            acceptance_correction: AcceptanceCorrection::None,
             safety_margin: Duration::from_micros(150),
             max_passes: None,
             rollout: Rollout::Model,
             seed: 0,
             search_threads: 1,
+        }
+    }
+}
+
+/// How a node's acceptance threshold allows for the candidates it compares.
+///
+/// A node values each of its k candidate actions (with the edges chosen for it) and takes the
+/// best when it beats the current configuration by `acceptance_z` standard errors. With k
+/// candidates of equal true value, the best of k noisy gains passes a threshold meant for one
+/// far more often than 1 - Φ(z): for z = 1 and RockSample's 13 actions, most of the time were
+/// the gains independent. Over hundreds of passes a step those false changes random-walk the
+/// graph (README, "The PPGI sweep").
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum AcceptanceCorrection {
+    /// `acceptance_z` whatever the number of candidates.
+    #[default]
+    None,
+    /// Šidák's correction: the threshold z_k with Φ(z_k)^k = Φ(z), so that the chance of any
+    /// of k independent null gains passing it is the chance, 1 - Φ(z), of one passing z
+    /// (z = 1: 1.59 for Tiger's 3 actions, 2.22 for RockSample(7,8)'s 13).
+    Sidak,
+}
+
+impl AcceptanceCorrection {
+    /// The name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            AcceptanceCorrection::None => "none",
+            AcceptanceCorrection::Sidak => "sidak",
+        }
+    }
+
+    /// The threshold, in standard errors, for the best of `candidates` gains when one gain
+    /// alone would need `z`.
+    pub fn threshold(self, z: f64, candidates: usize) -> f64 {
+        match self {
+            AcceptanceCorrection::None => z,
+            AcceptanceCorrection::Sidak if candidates <= 1 || z <= 0.0 => z,
+            AcceptanceCorrection::Sidak => {
+                let normal = Normal::standard();
+                let per_candidate = normal.cdf(z).powf(1.0 / candidates as f64);
+                normal.inverse_cdf(per_candidate)
+            }
         }
     }
 }
@@ -674,7 +721,7 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
             return false;
         };
         let chosen = &evaluations[best];
-        if !self.is_significant_gain(chosen, current) {
+        if !self.is_significant_gain(chosen, current, evaluations.len()) {
             return false;
         }
         let target = &mut self.layers[layer][node];
@@ -738,13 +785,14 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
         }
     }
 
-    /// Replace only on an in-sample improvement of `chosen` over the node's current
-    /// configuration (valued in `current`) that is also significant on their paired per-sample
-    /// differences: never worse on the node's own samples.
+    /// Replace only on an in-sample improvement of `chosen`, the best of `candidates`, over the
+    /// node's current configuration (valued in `current`) that is also significant on their
+    /// paired per-sample differences: never worse on the node's own samples.
     fn is_significant_gain(
         &self,
         chosen: &Evaluation<M::Action, M::Observation>,
         current: &Evaluation<M::Action, M::Observation>,
+        candidates: usize,
     ) -> bool {
         let count = chosen.per_sample.len();
         let gain = chosen.value - current.current_value;
@@ -756,7 +804,11 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
                 sum_sq += (b - c - gain).powi(2);
             }
             let standard_error = (sum_sq / (count - 1) as f64 / count as f64).sqrt();
-            accept = gain > self.config.acceptance_z * standard_error;
+            let z = self
+                .config
+                .acceptance_correction
+                .threshold(self.config.acceptance_z, candidates);
+            accept = gain > z * standard_error;
         }
         accept
     }
@@ -1307,6 +1359,55 @@ mod tests {
         assert!(
             previous > optimum - 0.6,
             "stuck far from the optimum: {previous} vs {optimum}"
+        );
+    }
+
+    #[test]
+    fn the_sidak_threshold_grows_with_the_candidates_compared() {
+        let sidak = AcceptanceCorrection::Sidak;
+        assert_eq!(AcceptanceCorrection::None.threshold(1.0, 13), 1.0);
+        assert_eq!(sidak.threshold(1.0, 1), 1.0);
+        assert_eq!(sidak.threshold(0.0, 13), 0.0);
+        assert!((sidak.threshold(1.0, 3) - 1.59).abs() < 0.01);
+        assert!((sidak.threshold(1.0, 13) - 2.22).abs() < 0.01);
+        // Φ(z_k)^k = Φ(z): the best of k independent null gains passes as often as one.
+        let normal = Normal::standard();
+        for k in [2, 5, 13, 40] {
+            let z_k = sidak.threshold(1.0, k);
+            assert!((normal.cdf(z_k).powi(k as i32) - normal.cdf(1.0)).abs() < 1e-9);
+            assert!(z_k > sidak.threshold(1.0, k - 1));
+        }
+    }
+
+    #[test]
+    fn the_corrected_threshold_changes_fewer_nodes() {
+        let model = RockSample::new(7, 8, 0).expect("valid");
+        let mut rng = SimRng::seed_from_u64(9);
+        let belief = ParticleBelief::from_initial(&model, 500, &mut rng);
+        let changes = |correction| {
+            let mut ppgi = Ppgi::new(
+                &model,
+                PpgiConfig {
+                    acceptance_correction: correction,
+                    seed: 5,
+                    ..crate::suite::ppgi_config(crate::suite::Problem::RockSample {
+                        size: 7,
+                        rocks: 8,
+                    })
+                },
+            );
+            (0..20)
+                .map(|_| ppgi.improve(&belief, far()).expect("a pass").nodes_changed)
+                .sum::<usize>()
+        };
+        let (plain, corrected) = (
+            changes(AcceptanceCorrection::None),
+            changes(AcceptanceCorrection::Sidak),
+        );
+        assert!(corrected > 0, "the corrected graph never changed");
+        assert!(
+            corrected < plain,
+            "Šidák changed {corrected} nodes, the plain threshold {plain}"
         );
     }
 

@@ -191,6 +191,8 @@ pub struct Overrides {
     pub graph_particles: Option<usize>,
     /// PPGI's acceptance threshold, in standard errors of the paired gain.
     pub acceptance_z: Option<f64>,
+    /// PPGI's correction of that threshold for the candidates compared (`None`: the default).
+    pub acceptance_correction: Option<crate::AcceptanceCorrection>,
     /// Rollout steps: PPGI's beyond the last layer, POMCP's from a new leaf (POMCP's default:
     /// down to its depth limit).
     pub leaf_rollout_steps: Option<usize>,
@@ -217,6 +219,9 @@ pub fn configs(problem: Problem, overrides: &Overrides) -> (PomcpConfig, PpgiCon
     ppgi.samples_per_node = overrides.samples_per_node.unwrap_or(ppgi.samples_per_node);
     ppgi.particles = overrides.graph_particles.unwrap_or(ppgi.particles);
     ppgi.acceptance_z = overrides.acceptance_z.unwrap_or(ppgi.acceptance_z);
+    ppgi.acceptance_correction = overrides
+        .acceptance_correction
+        .unwrap_or(ppgi.acceptance_correction);
     ppgi.leaf_rollout_steps = overrides
         .leaf_rollout_steps
         .unwrap_or(ppgi.leaf_rollout_steps);
