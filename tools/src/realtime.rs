@@ -294,6 +294,65 @@ pub fn online_cpus() -> Vec<usize> {
     (0..usize::try_from(n).unwrap_or(1).max(1)).collect()
 }
 
+/// A device interrupt as `/proc/interrupts` counts it.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Interrupt {
+    pub irq: u32,
+    /// What raises it (the line's last column: the device or driver).
+    pub device: String,
+    /// (CPU, interrupts served there since boot), one per column of the header.
+    pub per_cpu: Vec<(usize, u64)>,
+}
+
+/// The numbered (device) interrupts of a `/proc/interrupts` text. The per-CPU lines without a
+/// number (LOC, RES, TLB ...) are left out: they cannot be routed elsewhere. A line that does
+/// not parse is skipped.
+pub fn parse_interrupts(text: &str) -> Vec<Interrupt> {
+    let mut lines = text.lines();
+    let Some(header) = lines.next() else {
+        return Vec::new();
+    };
+    let cpus: Vec<usize> = header
+        .split_whitespace()
+        .filter_map(|c| c.strip_prefix("CPU")?.parse().ok())
+        .collect();
+    lines
+        .filter_map(|line| {
+            let (irq, rest) = line.trim_start().split_once(':')?;
+            let irq = irq.parse().ok()?;
+            let mut fields = rest.split_whitespace();
+            let per_cpu = cpus
+                .iter()
+                .map(|&cpu| Some((cpu, fields.next()?.parse().ok()?)))
+                .collect::<Option<Vec<_>>>()?;
+            let device = fields.next_back().unwrap_or_default().to_string();
+            Some(Interrupt {
+                irq,
+                device,
+                per_cpu,
+            })
+        })
+        .collect()
+}
+
+/// The machine's device interrupts (none when `/proc/interrupts` cannot be read).
+pub fn interrupts() -> Vec<Interrupt> {
+    std::fs::read_to_string("/proc/interrupts")
+        .map(|text| parse_interrupts(&text))
+        .unwrap_or_default()
+}
+
+/// The CPUs interrupt `irq` is delivered to now: its `effective_affinity_list`, else the
+/// `smp_affinity_list` it may use.
+pub fn interrupt_cpus(irq: u32) -> Option<Vec<usize>> {
+    ["effective_affinity_list", "smp_affinity_list"]
+        .iter()
+        .find_map(|file| {
+            let text = std::fs::read_to_string(format!("/proc/irq/{irq}/{file}")).ok()?;
+            parse_cpu_list(text.trim())
+        })
+}
+
 /// A kernel CPU list ("0-3,5") as indices; `None` when malformed.
 pub fn parse_cpu_list(text: &str) -> Option<Vec<usize>> {
     let mut cpus = Vec::new();
@@ -603,6 +662,33 @@ mod tests {
         assert!(toml::from_str::<RealtimeConfig>("[planner]\ncpu = [1]\n").is_err());
         assert!(toml::from_str::<RealtimeConfig>("[viewer]\npriority = 3\n").is_err());
         assert!(toml::from_str::<RealtimeConfig>("[planner]\npriority = -3\n").is_err());
+    }
+
+    #[test]
+    fn device_interrupts_parse_from_proc_interrupts_and_the_rest_is_skipped() {
+        let text = "            CPU0       CPU1       \n\
+                    \x20 36:          0      86582  PCI-MSIX-0000:00:02.0    1-edge      virtio1-req.0\n\
+                    \x20  1:         9          0   IO-APIC   1-edge      i8042\n\
+                    \x20 LOC:     296160     294530  Local timer interrupts\n\
+                    \x20 ERR:          0\n\
+                    \x20 40:         12\n";
+        let irqs = parse_interrupts(text);
+        assert_eq!(
+            irqs,
+            [
+                Interrupt {
+                    irq: 36,
+                    device: "virtio1-req.0".into(),
+                    per_cpu: vec![(0, 0), (1, 86582)],
+                },
+                Interrupt {
+                    irq: 1,
+                    device: "i8042".into(),
+                    per_cpu: vec![(0, 9), (1, 0)],
+                },
+            ]
+        );
+        assert!(parse_interrupts("").is_empty());
     }
 
     #[test]

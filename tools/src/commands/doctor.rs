@@ -74,6 +74,19 @@ struct ProcessReport {
     granted: Vec<String>,
     refused: Vec<String>,
     verdict: String,
+    /// Device interrupts delivered to the CPUs it is pinned to: they preempt every thread
+    /// there, `SCHED_FIFO` 99 included.
+    interrupts: Vec<PinnedInterrupt>,
+}
+
+#[derive(Debug, Serialize)]
+struct PinnedInterrupt {
+    irq: u32,
+    device: String,
+    /// Delivered to these CPUs now.
+    cpus: Vec<usize>,
+    /// Served on the process's CPUs since boot.
+    served: u64,
 }
 
 #[derive(Debug, Serialize)]
@@ -239,6 +252,11 @@ fn other_iceoryx2_files() -> usize {
 }
 
 fn processes(config: &JumbleConfig) -> Vec<ProcessReport> {
+    let irqs: Vec<(realtime::Interrupt, Vec<usize>)> = realtime::interrupts()
+        .into_iter()
+        .filter_map(|irq| Some((realtime::interrupt_cpus(irq.irq)?, irq)))
+        .map(|(cpus, irq)| (irq, cpus))
+        .collect();
     config
         .realtime
         .sections()
@@ -255,7 +273,9 @@ fn processes(config: &JumbleConfig) -> Vec<ProcessReport> {
             } else {
                 "starts with a warning, without what was refused".to_string()
             };
+            let interrupts = pinned_interrupts(&irqs, &request.cpus);
             ProcessReport {
+                interrupts,
                 process: name.to_string(),
                 cpus: request.cpus.clone(),
                 priority: request.priority,
@@ -265,6 +285,30 @@ fn processes(config: &JumbleConfig) -> Vec<ProcessReport> {
                 refused: outcome.refused,
                 verdict,
             }
+        })
+        .collect()
+}
+
+/// The interrupts delivered to any of `cpus` that were served there at least once.
+fn pinned_interrupts(
+    irqs: &[(realtime::Interrupt, Vec<usize>)],
+    cpus: &[usize],
+) -> Vec<PinnedInterrupt> {
+    irqs.iter()
+        .filter(|(_, to)| to.iter().any(|c| cpus.contains(c)))
+        .filter_map(|(irq, to)| {
+            let served = irq
+                .per_cpu
+                .iter()
+                .filter(|(cpu, _)| cpus.contains(cpu))
+                .map(|&(_, n)| n)
+                .sum();
+            (served > 0).then(|| PinnedInterrupt {
+                irq: irq.irq,
+                device: irq.device.clone(),
+                cpus: to.clone(),
+                served,
+            })
         })
         .collect()
 }
@@ -446,12 +490,68 @@ fn format_processes(out: &mut String, processes: &[ProcessReport]) {
         for why in &p.refused {
             let _ = writeln!(out, "  {:<46}   - {why}", "");
         }
+        for irq in &p.interrupts {
+            let _ = writeln!(
+                out,
+                "  {:<46}   ! IRQ {} ({}) is delivered to CPUs {}: {} served on this process's \
+                 CPUs since boot",
+                "",
+                irq.irq,
+                irq.device,
+                format_cpu_list(&irq.cpus),
+                irq.served
+            );
+        }
+    }
+    let pinned: Vec<usize> = processes.iter().flat_map(|p| p.cpus.clone()).collect();
+    if processes.iter().any(|p| !p.interrupts.is_empty()) {
+        let others: Vec<usize> = realtime::online_cpus()
+            .into_iter()
+            .filter(|c| !pinned.contains(c))
+            .collect();
+        let _ = writeln!(
+            out,
+            "  (an interrupt preempts every thread on its CPU, SCHED_FIFO 99 included; as root \
+             `echo {} > /proc/irq/N/smp_affinity_list` moves IRQ N {}; irqbalance, if it runs, \
+             may move it back)",
+            if others.is_empty() {
+                "CPUS".to_string()
+            } else {
+                format_cpu_list(&others)
+            },
+            if others.is_empty() {
+                "to other CPUs"
+            } else {
+                "off the pinned CPUs"
+            }
+        );
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn only_interrupts_served_on_a_pinned_cpu_are_reported() {
+        let irq = |irq, device: &str, per_cpu: [u64; 2]| realtime::Interrupt {
+            irq,
+            device: device.into(),
+            per_cpu: vec![(0, per_cpu[0]), (1, per_cpu[1])],
+        };
+        let irqs = [
+            (irq(36, "virtio1-req.0", [0, 86582]), vec![1]),
+            (irq(38, "virtio2-input.0", [3197, 0]), vec![0]),
+            (irq(42, "never-fired", [0, 0]), vec![1]),
+            (irq(44, "moved-away", [0, 17]), vec![0]),
+        ];
+        let on_1 = pinned_interrupts(&irqs, &[1]);
+        assert_eq!(on_1.len(), 1, "{on_1:?}");
+        assert_eq!((on_1[0].irq, on_1[0].served), (36, 86582));
+        assert_eq!(on_1[0].device, "virtio1-req.0");
+        assert!(pinned_interrupts(&irqs, &[]).is_empty());
+        assert_eq!(pinned_interrupts(&irqs, &[0])[0].irq, 38);
+    }
 
     #[test]
     fn a_file_names_its_deployment_even_with_underscores() {
