@@ -59,19 +59,32 @@ impl ConnectionTraces {
         self.len += 1;
     }
 
+    #[cfg(test)]
     pub(crate) fn min_ess(&self) -> MinEss {
+        self.min_ess_before(None)
+            .expect("without a deadline the evaluation runs to the end")
+    }
+
+    /// [`Self::min_ess`], given up (`None`) when `deadline` passes: the cost of a trace's ESS
+    /// grows with its autocorrelation time as well as its length, so no reserve kept from the
+    /// previous evaluation bounds it. The clock is read before each trace and every
+    /// [`LAG_CHECK`] lags of one.
+    pub(crate) fn min_ess_before(&self, deadline: Option<std::time::Instant>) -> Option<MinEss> {
         let mut min: Option<f64> = None;
         let mut constant = 0;
         for trace in &self.traces {
-            match binary_ess(trace, self.len) {
+            if deadline.is_some_and(|d| std::time::Instant::now() >= d) {
+                return None;
+            }
+            match binary_ess_before(trace, self.len, deadline).ok()? {
                 Some(ess) => min = Some(min.map_or(ess, |m: f64| m.min(ess))),
                 None => constant += 1,
             }
         }
-        MinEss {
+        Some(MinEss {
             min_over_varying: min,
             constant,
-        }
+        })
     }
 }
 
@@ -100,36 +113,65 @@ fn xor_count(bits: &[u64], len: usize, lag: usize) -> u64 {
     count
 }
 
+/// Lags of one trace between reads of the clock (a lag is one XOR and popcount per 64 states:
+/// at most a few microseconds on the longest chains).
+const LAG_CHECK: usize = 16;
+
+/// The deadline passed during an evaluation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Expired;
+
 /// Gelman et al.'s ESS of the 0/1 trace `bits[..len]`; `None` for a constant trace (zero
 /// variance: the autocorrelation is undefined). Capped at `len`: for a stopping rule that is
 /// meant as a lower bound, an antithetic trace is not credited with more samples than it has.
+#[cfg(test)]
 pub(crate) fn binary_ess(bits: &[u64], len: usize) -> Option<f64> {
+    binary_ess_before(bits, len, None).expect("no deadline")
+}
+
+/// [`binary_ess`], given up when `deadline` passes.
+fn binary_ess_before(
+    bits: &[u64],
+    len: usize,
+    deadline: Option<std::time::Instant>,
+) -> Result<Option<f64>, Expired> {
     if len < 2 {
-        return None;
+        return Ok(None);
     }
     let ones: u64 = bits.iter().map(|w| u64::from(w.count_ones())).sum();
     if ones == 0 || ones as usize == len {
-        return None;
+        return Ok(None);
     }
     let mean = ones as f64 / len as f64;
     let two_var = 2.0 * mean * (1.0 - mean);
     let rho = |lag: usize| 1.0 - xor_count(bits, len, lag) as f64 / (len - lag) as f64 / two_var;
-    let tau = 1.0 + 2.0 * truncated_autocorrelation_sum(len, rho);
+    let tau = 1.0 + 2.0 * truncated_autocorrelation_sum(len, rho, deadline)?;
     let ess = if tau > 0.0 {
         len as f64 / tau
     } else {
         len as f64
     };
-    Some(ess.min(len as f64))
+    Ok(Some(ess.min(len as f64)))
 }
 
 /// Gelman et al.'s truncated sum of the autocorrelations `rho(1..)` of a trace of `len`
 /// states: rho(1), then the pairs rho(t + 1) + rho(t + 2) for odd t up to the first negative
-/// pair.
-fn truncated_autocorrelation_sum(len: usize, rho: impl Fn(usize) -> f64) -> f64 {
+/// pair; given up when `deadline` passes (read every [`LAG_CHECK`] lags).
+fn truncated_autocorrelation_sum(
+    len: usize,
+    rho: impl Fn(usize) -> f64,
+    deadline: Option<std::time::Instant>,
+) -> Result<f64, Expired> {
     let mut sum = rho(1);
     let mut t = 1;
     while t + 2 < len {
+        // Two lags a pair: t - 1 lags done.
+        if let Some(d) = deadline
+            && (t - 1).is_multiple_of(LAG_CHECK)
+            && std::time::Instant::now() >= d
+        {
+            return Err(Expired);
+        }
         let pair = rho(t + 1) + rho(t + 2);
         if pair < 0.0 {
             break;
@@ -137,7 +179,7 @@ fn truncated_autocorrelation_sum(len: usize, rho: impl Fn(usize) -> f64) -> f64 
         sum += pair;
         t += 2;
     }
-    sum
+    Ok(sum)
 }
 
 #[cfg(test)]
@@ -171,7 +213,7 @@ mod tests {
                 (0..n - t).map(|i| (x[i + t] - x[i]).powi(2)).sum::<f64>() / (n - t) as f64;
             1.0 - v / (2.0 * var)
         };
-        let sum = truncated_autocorrelation_sum(n, rho);
+        let sum = truncated_autocorrelation_sum(n, rho, None).expect("no deadline");
         Some((n as f64 / (1.0 + 2.0 * sum)).min(n as f64))
     }
 
@@ -245,5 +287,45 @@ mod tests {
         // Edge 0 always on, edge 2 always off: both constant; edge 1 alternates.
         assert_eq!(min.constant, 2);
         assert!(min.min_over_varying.is_some());
+    }
+
+    #[test]
+    fn a_long_sticky_trace_gives_up_inside_its_lags_at_the_deadline() {
+        // Flips with probability 0.001: positive autocorrelations for thousands of lags.
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(11);
+        let mut x = false;
+        let sticky: Vec<bool> = (0..100_000)
+            .map(|_| {
+                if rng.random::<f64>() < 0.001 {
+                    x = !x;
+                }
+                x
+            })
+            .collect();
+        let bits = pack(&sticky);
+        let past = std::time::Instant::now();
+        assert_eq!(
+            binary_ess_before(&bits, sticky.len(), Some(past)),
+            Err(Expired)
+        );
+        assert_eq!(
+            binary_ess_before(&bits, sticky.len(), None),
+            Ok(binary_ess(&bits, sticky.len()))
+        );
+    }
+
+    #[test]
+    fn an_evaluation_past_its_deadline_gives_up_and_one_before_it_is_the_full_one() {
+        let mut traces = ConnectionTraces::new(2);
+        for t in 0..500u64 {
+            traces.push(&[((t % 3) & 1) | (((t % 5) & 1) << 1)]);
+        }
+        let full = traces.min_ess();
+        assert!(full.min_over_varying.is_some());
+        let now = std::time::Instant::now();
+        assert_eq!(traces.min_ess_before(Some(now)), None);
+        let later = now + std::time::Duration::from_secs(60);
+        assert_eq!(traces.min_ess_before(Some(later)), Some(full));
+        assert_eq!(traces.min_ess_before(None), Some(full));
     }
 }

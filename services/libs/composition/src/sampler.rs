@@ -133,7 +133,10 @@ pub struct SamplerStats {
     /// Minimum over the non-constant connections of Gelman et al.'s ESS of the returned chain.
     /// Connections that never changed in the chain are left out (their variance is zero, so
     /// their autocorrelation is undefined); if every connection was constant the chain is one
-    /// composition repeated and this is `samples_drawn`.
+    /// composition repeated and this is `samples_drawn`. When the deadline stopped the
+    /// sampling this is the ESS of the chain at its last evaluation before it, which the
+    /// returned chain extends (evaluating the longer chain could take milliseconds past the
+    /// deadline).
     pub min_ess: f64,
     /// How many connections never changed in the chain.
     pub constant_connections: usize,
@@ -280,6 +283,12 @@ impl WorkClock {
     /// one took `ess_time`), and the final pruning.
     fn reserve_for_ess(&mut self, ess_time: Duration) {
         self.reserve = self.prune_estimate + ess_time * 2;
+    }
+
+    /// When an ESS evaluation must give up: the time of the final pruning before the deadline.
+    fn ess_deadline(&self) -> Option<Instant> {
+        self.deadline
+            .map(|d| d.checked_sub(self.prune_estimate).unwrap_or(d))
     }
 
     fn expired(&self) -> bool {
@@ -560,12 +569,31 @@ fn sample_on<const W: usize>(
     let mut horizon = cftp.horizon.max(2);
     // CFTP may have been stopped by its share of the budget only: sample on if time is left.
     let mut interrupted = cftp.interrupted && clock.expired();
+    // The chain's ESS at its last evaluation.
+    let mut last: Option<(f64, usize)> = None;
     loop {
+        // Once the deadline stopped the chain it is not evaluated again: the ESS reported is
+        // then that of the chain at its last check (the chain returned is longer). The first
+        // evaluation, of the state CFTP returned, always runs; it costs nothing.
+        let deadline = last.is_some().then(|| clock.ess_deadline()).flatten();
         let ess_started = Instant::now();
-        let ess = chain.traces.min_ess();
+        let ess = if interrupted && last.is_some() {
+            None
+        } else {
+            chain.traces.min_ess_before(deadline)
+        };
         let ess_time = ess_started.elapsed();
         time.ess_ms += ms(ess_time);
+        let Some(ess) = ess else {
+            let (min_ess, constant_connections) = last.unwrap_or((0.0, 0));
+            return SamplingOutcome {
+                stop_reason: StopReason::Deadline,
+                min_ess,
+                constant_connections,
+            };
+        };
         let min_ess = ess.min_over_varying.unwrap_or(chain.len as f64);
+        last = Some((min_ess, ess.constant));
         clock.reserve_for_ess(ess_time);
         let stop_reason = if interrupted {
             Some(StopReason::Deadline)

@@ -44,6 +44,10 @@ impl Default for BeliefConfig {
 #[derive(Clone, Debug, Default)]
 pub struct BeliefTimings {
     pub mcmc_ms: f64,
+    /// The MCMC's own split (CFTP, sampling, ESS, pruning) and how far it ran past its
+    /// deadline (0 when it did not).
+    pub mcmc_split: jumble_composition::TimeSplit,
+    pub mcmc_overrun_ms: f64,
     pub condition_ms: f64,
     pub hallucinate_ms: f64,
 }
@@ -99,6 +103,8 @@ pub fn sample_belief(
     };
     let result = CompositionSampler::sample(&problem, &mcmc, Some(request.deadline))?;
     timings.mcmc_ms = started.elapsed().as_secs_f64() * 1e3;
+    timings.mcmc_split = result.stats.time;
+    timings.mcmc_overrun_ms = result.stats.overrun_ms;
     let mut compositions: Vec<Composition> = merge_duplicates(&result.compositions);
 
     let t = Instant::now();

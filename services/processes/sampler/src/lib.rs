@@ -375,8 +375,14 @@ fn learned_belief(
         deadline,
     };
     let (mut belief, timings) = learned_belief_of(work.frame, out, config, grasp, &request)?;
+    let split = &timings.mcmc_split;
     for (stage, ms) in [
         ("mcmc", timings.mcmc_ms),
+        ("mcmc_cftp", split.cftp_ms),
+        ("mcmc_sampling", split.sampling_ms),
+        ("mcmc_ess", split.ess_ms),
+        ("mcmc_prune", split.prune_ms),
+        ("mcmc_overrun", timings.mcmc_overrun_ms),
         ("conditioning", timings.condition_ms),
         ("hallucination", timings.hallucinate_ms),
     ] {
