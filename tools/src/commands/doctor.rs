@@ -254,8 +254,7 @@ fn other_iceoryx2_files() -> usize {
 fn processes(config: &JumbleConfig) -> Vec<ProcessReport> {
     let irqs: Vec<(realtime::Interrupt, Vec<usize>)> = realtime::interrupts()
         .into_iter()
-        .filter_map(|irq| Some((realtime::interrupt_cpus(irq.irq)?, irq)))
-        .map(|(cpus, irq)| (irq, cpus))
+        .filter_map(|irq| realtime::interrupt_cpus(irq.irq).map(|cpus| (irq, cpus)))
         .collect();
     config
         .realtime
@@ -515,12 +514,12 @@ fn format_processes(out: &mut String, processes: &[ProcessReport]) {
              `echo {} > /proc/irq/N/smp_affinity_list` moves IRQ N {}; irqbalance, if it runs, \
              may move it back)",
             if others.is_empty() {
-                "CPUS".to_string()
+                "<CPUs>".to_string()
             } else {
                 format_cpu_list(&others)
             },
             if others.is_empty() {
-                "to other CPUs"
+                "to <CPUs> (every CPU here is pinned)"
             } else {
                 "off the pinned CPUs"
             }

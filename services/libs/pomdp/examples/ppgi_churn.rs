@@ -1,6 +1,7 @@
 //! How PPGI's graph changes over many improvement passes on RockSample(7,8)'s initial belief, for
-//! several acceptance thresholds (and z = 1 with Šidák's correction for the 13 candidates): nodes changed per pass, and the graph's Monte-Carlo value from
-//! the belief (the same simulations for every graph, so values are comparable).
+//! several acceptance thresholds (and z = 1 with Šidák's correction for the 13 candidates):
+//! nodes changed per pass, and the graph's Monte-Carlo value from the belief (the same
+//! simulations for every graph, so values are comparable).
 //!
 //! `cargo run --release -p jumble-pomdp --example ppgi_churn -- [PASSES] [SEED]`
 use std::time::{Duration, Instant};
