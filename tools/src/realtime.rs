@@ -498,17 +498,20 @@ fn pin(cpus: &[usize], keep: bool) -> Result<(), String> {
     }
 }
 
+/// [`pin`], its answer recorded in `out`.
+fn pin_into(out: &mut Outcome, cpus: &[usize], keep: bool) {
+    match pin(cpus, keep) {
+        Ok(()) => out.granted.push(format!("CPUs {}", format_cpu_list(cpus))),
+        Err(why) => out.refused.push(why),
+    }
+}
+
 /// What `request` would get here, without applying it: the same checks as [`apply`], with
 /// `SCHED_FIFO` and `mlockall` tried and undone (`jumble doctor`).
 pub fn predict(request: &Request) -> Outcome {
     let mut out = Outcome::default();
     if !request.cpus.is_empty() {
-        match pin(&request.cpus, false) {
-            Ok(()) => out
-                .granted
-                .push(format!("CPUs {}", format_cpu_list(&request.cpus))),
-            Err(why) => out.refused.push(why),
-        }
+        pin_into(&mut out, &request.cpus, false);
     }
     if let Some(p) = request.priority {
         match probe_fifo(p) {
@@ -534,12 +537,7 @@ pub fn apply(request: &Request) -> anyhow::Result<Outcome> {
         return Ok(out);
     }
     if !request.cpus.is_empty() {
-        match pin(&request.cpus, true) {
-            Ok(()) => out
-                .granted
-                .push(format!("CPUs {}", format_cpu_list(&request.cpus))),
-            Err(why) => out.refused.push(why),
-        }
+        pin_into(&mut out, &request.cpus, true);
     }
     if let Some(p) = request.priority {
         match set_scheduler(libc::SCHED_FIFO, p as i32) {

@@ -502,8 +502,8 @@ fn format_processes(out: &mut String, processes: &[ProcessReport]) {
             );
         }
     }
-    let pinned: Vec<usize> = processes.iter().flat_map(|p| p.cpus.clone()).collect();
     if processes.iter().any(|p| !p.interrupts.is_empty()) {
+        let pinned: Vec<usize> = processes.iter().flat_map(|p| p.cpus.clone()).collect();
         let others: Vec<usize> = realtime::online_cpus()
             .into_iter()
             .filter(|c| !pinned.contains(c))

@@ -67,15 +67,12 @@ impl ConnectionTraces {
 
     /// [`Self::min_ess`], given up (`None`) when `deadline` passes: the cost of a trace's ESS
     /// grows with its autocorrelation time as well as its length, so no reserve kept from the
-    /// previous evaluation bounds it. The clock is read before each trace and every
-    /// [`LAG_CHECK`] lags of one.
+    /// previous evaluation bounds it. The clock is read every [`LAG_CHECK`] lags of a trace,
+    /// from its first.
     pub(crate) fn min_ess_before(&self, deadline: Option<std::time::Instant>) -> Option<MinEss> {
         let mut min: Option<f64> = None;
         let mut constant = 0;
         for trace in &self.traces {
-            if deadline.is_some_and(|d| std::time::Instant::now() >= d) {
-                return None;
-            }
             match binary_ess_before(trace, self.len, deadline).ok()? {
                 Some(ess) => min = Some(min.map_or(ess, |m: f64| m.min(ess))),
                 None => constant += 1,
