@@ -100,6 +100,23 @@ fn a_short_bench_counts_every_cycle_per_stage_and_the_processes_run_as_configure
         stage("sampler.patches")["misses"].is_null(),
         "unbudgeted stages count no misses"
     );
+    // Every frame over a budget is in misses.jsonl with the stages both processes reported.
+    let by_scene: Vec<u64> = report["missed_by_scene"]
+        .as_array()
+        .expect("missed_by_scene")
+        .iter()
+        .map(|n| n.as_u64().expect("a count"))
+        .collect();
+    assert_eq!(by_scene.len(), 2, "one count per scene");
+    let misses = std::fs::read_to_string(out.join("misses.jsonl")).expect("misses.jsonl");
+    assert_eq!(misses.lines().count() as u64, by_scene.iter().sum::<u64>());
+    for line in misses.lines() {
+        let frame: Value = serde_json::from_str(line).expect("a JSON line");
+        assert!(frame["cycle"].as_u64().expect("cycle") < cycles, "{frame}");
+        assert!(frame["scene"].as_u64().expect("scene") < 2, "{frame}");
+        assert!(!frame["missed"].as_array().expect("missed").is_empty());
+        assert!(frame["stages_ms"]["sampler.total"].is_number(), "{frame}");
+    }
 
     let observed = report["observed"].as_array().expect("observed");
     assert_eq!(observed.len(), 2, "{observed:?}");

@@ -29,7 +29,7 @@ use jumble_types::services;
 use jumble_types::time::monotonic_ns;
 use jumble_types::{PointXYZRGB, Task};
 use serde::Serialize;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -143,6 +143,22 @@ struct Report {
     wall_s: f64,
     stages: Vec<StageRow>,
     solver: SolverRow,
+    /// Frames with at least one stage over its budget, by scene (index into the played scenes);
+    /// each one's stages are in `misses.jsonl`.
+    missed_by_scene: Vec<u64>,
+}
+
+/// One measured frame that missed a budget: every stage either process reported for it, so
+/// that what took the time can be read (one line of `misses.jsonl`).
+#[derive(Debug, Serialize)]
+struct MissedFrame {
+    /// Measured cycle (0: the first after the warm-up).
+    cycle: u64,
+    /// The scene played (index into the `--scenes` played in turn).
+    scene: usize,
+    /// The stages over their budget.
+    missed: Vec<String>,
+    stages_ms: BTreeMap<String, f64>,
 }
 
 /// The solver's work per measured action (PPGI passes or POMCP simulations; 0 when the
@@ -211,7 +227,13 @@ pub fn run(args: Args) -> CliResult {
     if stop.load(Ordering::SeqCst) {
         return Err(CliError::interrupted("no report written"));
     }
+    write_misses(&args.out, &m.missed_frames)?;
+    let mut missed_by_scene = vec![0u64; frames.len()];
+    for f in &m.missed_frames {
+        missed_by_scene[f.scene] += 1;
+    }
     let report = Report {
+        missed_by_scene,
         cycles: args.cycles,
         lost_cycles: m.lost_cycles,
         observed: m.observed,
@@ -242,6 +264,17 @@ pub fn run(args: Args) -> CliResult {
     };
     super::print_stdout(&text)?;
     Ok(())
+}
+
+/// `DIR/misses.jsonl`: one line per frame that missed a budget, in cycle order.
+fn write_misses(out: &std::path::Path, missed: &[MissedFrame]) -> anyhow::Result<()> {
+    let path = out.join("misses.jsonl");
+    let mut text = String::new();
+    for f in missed {
+        text += &serde_json::to_string(f)?;
+        text.push('\n');
+    }
+    std::fs::write(&path, text).with_context(|| format!("write {}", path.display()))
 }
 
 /// The config file with the flags applied, a deployment of its own, validated.
@@ -457,10 +490,13 @@ impl Ports {
     }
 }
 
-/// Stage name to its latencies and misses.
+/// Stage name to its latencies and misses; and each frame's stages, to explain its misses.
 struct Stages {
     tolerance_ns: u64,
     by_name: BTreeMap<String, (StageAccumulator, u64, u64)>,
+    by_frame: HashMap<u64, BTreeMap<String, f64>>,
+    /// Frame id to the stages it missed.
+    missed: BTreeMap<u64, Vec<String>>,
 }
 
 impl Stages {
@@ -470,13 +506,42 @@ impl Stages {
             .by_name
             .entry(name.to_string())
             .or_insert_with(|| (StageAccumulator::new(), 0, 0));
-        acc.record(st.duration_ns as f64 / 1e6);
+        let ms = st.duration_ns as f64 / 1e6;
+        acc.record(ms);
+        self.by_frame
+            .entry(st.frame_id)
+            .or_default()
+            .insert(name.to_string(), ms);
         if st.budget_ns > 0 {
             *budget_ns = st.budget_ns;
             if st.duration_ns > st.budget_ns.saturating_add(self.tolerance_ns) {
                 *misses += 1;
+                self.missed
+                    .entry(st.frame_id)
+                    .or_default()
+                    .push(name.to_string());
             }
         }
+    }
+
+    /// The frames that missed a budget, in cycle order; `cycles` maps a frame id to its
+    /// measured cycle and scene.
+    fn missed_frames(&self, cycles: &HashMap<u64, (u64, usize)>) -> Vec<MissedFrame> {
+        let mut frames: Vec<MissedFrame> = self
+            .missed
+            .iter()
+            .filter_map(|(id, missed)| {
+                let &(cycle, scene) = cycles.get(id)?;
+                Some(MissedFrame {
+                    cycle,
+                    scene,
+                    missed: missed.clone(),
+                    stages_ms: self.by_frame.get(id).cloned().unwrap_or_default(),
+                })
+            })
+            .collect();
+        frames.sort_by_key(|f| f.cycle);
+        frames
     }
 
     fn rows(&self) -> Vec<StageRow> {
@@ -592,6 +657,7 @@ struct Measured {
     loadavg_after: String,
     wall_s: f64,
     stages: Vec<StageRow>,
+    missed_frames: Vec<MissedFrame>,
 }
 
 /// Waits for the first action (the processes start, load their models and connect), then plays
@@ -606,7 +672,10 @@ fn drive(
     let mut stages = Stages {
         tolerance_ns: (args.tolerance_ms * 1e6) as u64,
         by_name: BTreeMap::new(),
+        by_frame: HashMap::new(),
+        missed: BTreeMap::new(),
     };
+    let mut cycles = HashMap::with_capacity(args.cycles as usize);
     let started = Instant::now();
     loop {
         anyhow::ensure!(
@@ -653,7 +722,11 @@ fn drive(
             loadavg_before = loadavg();
             measured_since = Instant::now();
         }
-        ports.publish(&frames[cycle as usize % frames.len()], id)?;
+        let scene = cycle as usize % frames.len();
+        if cycle >= args.warmup {
+            cycles.insert(id, (cycle - args.warmup, scene));
+        }
+        ports.publish(&frames[scene], id)?;
         if let Some(n) = ports.await_action(id, timeout, from, &mut stages)? {
             lost_in_a_row = 0;
             if cycle >= args.warmup {
@@ -688,6 +761,7 @@ fn drive(
         loadavg_after: loadavg(),
         wall_s: measured_since.elapsed().as_secs_f64(),
         stages: stages.rows(),
+        missed_frames: stages.missed_frames(&cycles),
         solver: SolverRow::of(&iterations),
     })
 }
@@ -732,6 +806,13 @@ fn format_report(r: &Report) -> String {
         "  solver: {} of {} actions planned, iterations per action mean {:.1}, median {:.1}",
         r.solver.solved, r.solver.actions, r.solver.mean_iterations, r.solver.median_iterations
     );
+    if r.missed_by_scene.iter().any(|&n| n > 0) {
+        let _ = writeln!(
+            out,
+            "  frames over a budget, by scene: {:?} (their stages: misses.jsonl)",
+            r.missed_by_scene
+        );
+    }
     let restarted: u32 = r.restarts.values().sum();
     if restarted > 0 {
         let _ = writeln!(out, "  restarts: {:?}", r.restarts);
@@ -771,7 +852,34 @@ fn format_report(r: &Report) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::SolverRow;
+    use super::{SolverRow, Stages};
+    use jumble_types::messages::StageSample;
+    use std::collections::{BTreeMap, HashMap};
+
+    #[test]
+    fn a_frame_over_its_budget_is_listed_with_every_stage_it_reported() {
+        let mut stages = Stages {
+            tolerance_ns: 1_000,
+            by_name: BTreeMap::new(),
+            by_frame: HashMap::new(),
+            missed: BTreeMap::new(),
+        };
+        let budget = 20_000_000;
+        for (frame, total) in [(7u64, 19_000_000u64), (8, 20_000_500), (9, 25_000_000)] {
+            stages.record(&StageSample::new(frame, "sampler.preprocess", 4_000_000, 0));
+            stages.record(&StageSample::new(frame, "sampler.total", total, budget));
+        }
+        // Frame 10 missed but was not measured (a warm-up frame): not listed.
+        stages.record(&StageSample::new(10, "sampler.total", 30_000_000, budget));
+        let cycles = HashMap::from([(7, (0, 0)), (8, (1, 1)), (9, (2, 2))]);
+        let missed = stages.missed_frames(&cycles);
+        assert_eq!(missed.len(), 1, "within the tolerance is no miss");
+        let f = &missed[0];
+        assert_eq!((f.cycle, f.scene), (2, 2));
+        assert_eq!(f.missed, ["sampler.total"]);
+        assert_eq!(f.stages_ms["sampler.preprocess"], 4.0);
+        assert_eq!(f.stages_ms["sampler.total"], 25.0);
+    }
 
     #[test]
     fn the_solver_row_counts_planned_actions_and_summarises_their_iterations() {

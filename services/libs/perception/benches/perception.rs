@@ -1,9 +1,11 @@
 //! Per-frame pipeline on recorded 640x480 simulator frames (rendered once in the setup):
 //! preprocessing + normals + oversegmentation + patch graph + all pair probabilities, with the
-//! shipped model, single-threaded.
+//! shipped model, single-threaded; and the belief's patch set built from its patch map, with
+//! and without the border scan.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use jumble_perception::Perception;
+use jumble_perception::patches::{build_patch_points, build_patches};
 use jumble_sim::{Catalogue, Frame, Scene, SimConfig};
 use jumble_types::Task;
 use rand::SeedableRng;
@@ -51,6 +53,25 @@ fn bench(c: &mut Criterion) {
                 })
             });
         }
+    }
+    group.finish();
+
+    // The belief's patch set from the oversegmentation's patch map: with the border scan (the
+    // oracle's and the model arm's) and without it (the learned sampler, which has the borders
+    // from the oversegmentation).
+    let mut group = c.benchmark_group("patch_set");
+    for (k, (frame, task)) in recorded.iter().enumerate() {
+        let view = frame.view(workspace, 0.0);
+        perception
+            .process_into(&view, &mut out)
+            .expect("valid frame");
+        let map = out.patch_of_pixel.clone();
+        group.bench_function(format!("{task:?}_{k}_with_borders"), |b| {
+            b.iter(|| std::hint::black_box(build_patches(&view, &map, 1).patches.len()))
+        });
+        group.bench_function(format!("{task:?}_{k}_points_only"), |b| {
+            b.iter(|| std::hint::black_box(build_patch_points(&view, &map, 1).patches.len()))
+        });
     }
     group.finish();
 }

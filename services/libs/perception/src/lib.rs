@@ -354,6 +354,7 @@ pub struct StageTimings {
     pub segment_ms: f64,
     pub graph_ms: f64,
     pub pairs_ms: f64,
+    /// The whole: the stages and the copy of the patch graph into the output.
     pub total_ms: f64,
 }
 
@@ -640,7 +641,7 @@ impl Perception {
             segment_ms: ms(t_normals, t_seg),
             graph_ms: ms(t_seg, t_graph),
             pairs_ms: ms(t_graph, t_pairs),
-            total_ms: ms(start, t_pairs),
+            total_ms: ms(start, Instant::now()),
         }
     }
 

@@ -39,26 +39,49 @@ pub fn is_red(rgba: [u8; 4]) -> bool {
 /// Points outside the workspace or without a return are left out. Patches with fewer than
 /// `min_points` points are dropped, and beyond [`MAX_PATCHES`] the smallest.
 pub fn build_patches(frame: &CameraFrame, patch_of_pixel: &[u16], min_points: usize) -> PatchSet {
+    patch_set(frame, patch_of_pixel, min_points, true)
+}
+
+/// [`build_patches`] without the borders: every patch's border counts and occluders are left
+/// empty, and so are the edges. For a caller that has them already, as the learned perception's
+/// oversegmentation does (it measures them on the frame as it segments it); the border scan
+/// is the larger part of the work.
+pub fn build_patch_points(
+    frame: &CameraFrame,
+    patch_of_pixel: &[u16],
+    min_points: usize,
+) -> PatchSet {
+    patch_set(frame, patch_of_pixel, min_points, false)
+}
+
+fn patch_set(
+    frame: &CameraFrame,
+    patch_of_pixel: &[u16],
+    min_points: usize,
+    with_borders: bool,
+) -> PatchSet {
     let n_pixels = frame.points.len().min(patch_of_pixel.len());
     let map = PatchMap::new(frame, &patch_of_pixel[..n_pixels], min_points);
     let (starts, points) = map.group_points();
-    let borders = map.borders(frame.points);
+    let borders = with_borders.then(|| map.borders(frame.points));
     let patches = (0..map.n)
         .map(|k| {
             let range = starts[k] as usize..starts[k + 1] as usize;
             let mut record = patch_record(&points[range], frame.points);
             record.point_start = starts[k];
             record.point_count = starts[k + 1] - starts[k];
-            record.border_total = borders.total[k];
-            record.border_occluded = borders.occluded[k];
-            record.occluders = borders.occluders[k];
+            if let Some(borders) = &borders {
+                record.border_total = borders.total[k];
+                record.border_occluded = borders.occluded[k];
+                record.occluders = borders.occluders[k];
+            }
             record
         })
         .collect();
     let mut set = PatchSet {
         patches,
         points,
-        edges: borders.edges,
+        edges: borders.map(|b| b.edges).unwrap_or_default(),
         dropped: map.dropped,
         thinned_points: 0,
     };
@@ -390,6 +413,27 @@ mod tests {
         assert!(left.occluders[1..].iter().all(OccluderRecord::is_none));
         assert!(right.occluders.iter().all(OccluderRecord::is_none));
         assert!(left.normal[2] > 0.99 || left.normal[2] < -0.99 || left.normal == [0.0, 0.0, 1.0]);
+    }
+
+    #[test]
+    fn the_points_alone_are_the_full_set_less_its_borders() {
+        let (pts, ids) = scene();
+        let full = build_patches(&frame(&pts, 6), &ids, 1);
+        let points = build_patch_points(&frame(&pts, 6), &ids, 1);
+        assert!(points.edges.is_empty());
+        assert_eq!(points.points, full.points);
+        assert_eq!(points.patches.len(), full.patches.len());
+        for (p, f) in points.patches.iter().zip(&full.patches) {
+            assert_eq!((p.border_total, p.border_occluded), (0, 0));
+            assert!(p.occluders.iter().all(OccluderRecord::is_none));
+            let without_borders = PatchRecord {
+                border_total: 0,
+                border_occluded: 0,
+                occluders: p.occluders,
+                ..*f
+            };
+            assert_eq!(*p, without_borders);
+        }
     }
 
     #[test]

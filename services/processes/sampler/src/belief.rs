@@ -43,6 +43,10 @@ impl Default for BeliefConfig {
 /// What went into and came out of one belief update, for the stage timings.
 #[derive(Clone, Debug, Default)]
 pub struct BeliefTimings {
+    /// The patch set built from the oversegmentation's patch map (its points and patch
+    /// statistics; the borders and connections copied from the oversegmentation), before the
+    /// MCMC; set by the learned belief, 0 in [`sample_belief`] itself.
+    pub patches_ms: f64,
     pub mcmc_ms: f64,
     /// The MCMC's own split (CFTP, sampling, ESS, pruning) and how far it ran past its
     /// deadline (0 when it did not).

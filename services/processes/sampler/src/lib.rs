@@ -14,7 +14,7 @@ use jumble_types::CameraFrame;
 use jumble_types::belief::{HiddenRecord, PerceptionMode, pair_index};
 use jumble_types::messages::{CameraHeader, HistoryEntry};
 use jumble_types::services::Deployment;
-use patches::{NO_PATCH, PatchSet, build_patches};
+use patches::{NO_PATCH, PatchSet, build_patch_points, build_patches};
 pub use publish::{EncodedBelief, encode_belief, publish_belief};
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
@@ -203,6 +203,7 @@ pub fn run(args: SamplerArgs) -> anyhow::Result<()> {
             }
         };
         drop(sample);
+        let published = std::time::Instant::now();
         match publish_belief(&beliefs.publisher, &header, &belief)? {
             Ok(()) => beliefs.notify()?,
             Err(e) => {
@@ -210,6 +211,9 @@ pub fn run(args: SamplerArgs) -> anyhow::Result<()> {
                 continue;
             }
         }
+        process
+            .stats
+            .record(header.frame_id, "publish", published, 0.0);
         process
             .stats
             .record(header.frame_id, "total", budget.started, config.budget_ms);
@@ -353,6 +357,8 @@ fn record_perception(
         ("segmentation", t.segment_ms),
         ("graph", t.graph_ms),
         ("pairs", t.pairs_ms),
+        // The five above and the copy of their graph into the output.
+        ("perception", t.total_ms),
     ] {
         stats.record_ns(frame_id, stage, (ms * 1e6) as u64, 0.0);
     }
@@ -377,6 +383,7 @@ fn learned_belief(
     let (mut belief, timings) = learned_belief_of(work.frame, out, config, grasp, &request)?;
     let split = &timings.mcmc_split;
     for (stage, ms) in [
+        ("patches", timings.patches_ms),
         ("mcmc", timings.mcmc_ms),
         ("mcmc_cftp", split.cftp_ms),
         ("mcmc_sampling", split.sampling_ms),
@@ -428,7 +435,9 @@ pub fn learned_belief_of(
             "thin fragments without a colour-compatible neighbour dropped (thin_patch_fallback)"
         );
     }
-    let mut set = build_patches(frame, &out.patch_of_pixel, 1);
+    let started = std::time::Instant::now();
+    // The oversegmentation measured the borders; the patch set takes them from it below.
+    let mut set = build_patch_points(frame, &out.patch_of_pixel, 1);
     warn_thinned(&set);
     if set.patches.len() != out.n_patches() {
         return Err(format!(
@@ -454,6 +463,7 @@ pub fn learned_belief_of(
     }
     set.edges = out.connections.clone();
     set.dropped = out.dropped_patches;
+    let patches_ms = started.elapsed().as_secs_f64() * 1e3;
     let belief_request = belief::BeliefRequest {
         frame,
         set: &set,
@@ -462,9 +472,10 @@ pub fn learned_belief_of(
         seed: request.seed,
         deadline: request.deadline,
     };
-    let (particles, report, timings) =
+    let (particles, report, mut timings) =
         belief::sample_belief(&belief_request, &config.belief, grasp)
             .map_err(|e| format!("belief sampling failed: {e:#}"))?;
+    timings.patches_ms = patches_ms;
     let belief = Belief {
         set,
         pairs: out.pair_probabilities,
