@@ -80,8 +80,9 @@ pub struct Args {
     #[arg(long)]
     acceptance_z: Option<f64>,
     /// PPGI's threshold for the best of a node's k candidate actions: `none`, --acceptance-z
-    /// whatever k, or `sidak`, raised so that the best of k equal candidates passes it by noise
-    /// as often as one would pass --acceptance-z [default: none].
+    /// whatever k; `sidak`, raised so that the best of k equal candidates passes it by noise
+    /// as often as one would pass --acceptance-z; or `holdout`, the best judged against
+    /// --acceptance-z on a fresh sample that played no part in choosing it [default: none].
     #[arg(long, value_enum)]
     acceptance_correction: Option<CorrectionArg>,
     /// The policy where the solver does not search (POMCP's rollouts; PPGI's first action at a
@@ -223,6 +224,7 @@ enum RolloutArg {
 enum CorrectionArg {
     None,
     Sidak,
+    Holdout,
 }
 
 impl From<CorrectionArg> for jumble_pomdp::AcceptanceCorrection {
@@ -230,6 +232,7 @@ impl From<CorrectionArg> for jumble_pomdp::AcceptanceCorrection {
         match c {
             CorrectionArg::None => jumble_pomdp::AcceptanceCorrection::None,
             CorrectionArg::Sidak => jumble_pomdp::AcceptanceCorrection::Sidak,
+            CorrectionArg::Holdout => jumble_pomdp::AcceptanceCorrection::Holdout,
         }
     }
 }

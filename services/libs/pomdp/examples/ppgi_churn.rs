@@ -1,5 +1,6 @@
 //! How PPGI's graph changes over many improvement passes on RockSample(7,8)'s initial belief, for
-//! several acceptance thresholds (and z = 1 with Šidák's correction for the 13 candidates):
+//! several acceptance thresholds (and z = 1 with Šidák's correction for the 13 candidates, and
+//! z = 1 judged on a fresh sample, the holdout):
 //! nodes changed per pass, and the graph's Monte-Carlo value from the belief (the same
 //! simulations for every graph, so values are comparable).
 //!
@@ -29,7 +30,14 @@ fn main() {
     );
     let sidak = AcceptanceCorrection::Sidak;
     let none = AcceptanceCorrection::None;
-    for (z, correction) in [(0.0, none), (1.0, none), (3.0, none), (1.0, sidak)] {
+    let holdout = AcceptanceCorrection::Holdout;
+    for (z, correction) in [
+        (0.0, none),
+        (1.0, none),
+        (3.0, none),
+        (1.0, sidak),
+        (1.0, holdout),
+    ] {
         let mut ppgi = Ppgi::new(
             &model,
             PpgiConfig {

@@ -127,6 +127,16 @@ pub enum AcceptanceCorrection {
     /// of k independent null gains passing it is the chance, 1 - Φ(z), of one passing z
     /// (z = 1: 1.59 for Tiger's 3 actions, 2.22 for RockSample(7,8)'s 13).
     Sidak,
+    /// Choose on one sample, judge on another: the best candidate on the node's sample (any
+    /// in-sample gain) is valued again, with the current configuration, on a fresh sample
+    /// (states drawn anew from the node's particles, new random streams), and replaces it only
+    /// if its gain there exceeds `acceptance_z` standard errors. The fresh sample played no
+    /// part in the choice, so the gain measured on it carries no selection bias (the winner's
+    /// curse is removed rather than outweighed), whatever the number of candidates; the edges
+    /// chosen per observation are judged with the action. It costs one or two evaluations more
+    /// per node that would change. With few particles at a node the fresh draw repeats some of
+    /// the same states; only the random streams are then new.
+    Holdout,
 }
 
 impl AcceptanceCorrection {
@@ -135,14 +145,17 @@ impl AcceptanceCorrection {
         match self {
             AcceptanceCorrection::None => "none",
             AcceptanceCorrection::Sidak => "sidak",
+            AcceptanceCorrection::Holdout => "holdout",
         }
     }
 
-    /// The threshold, in standard errors, for the best of `candidates` gains when one gain
-    /// alone would need `z`.
+    /// The threshold, in standard errors, for the best of `candidates` gains on the sample
+    /// that chose it, when one gain alone would need `z` (0 for [`AcceptanceCorrection::Holdout`],
+    /// which tests `z` on its fresh sample instead).
     pub fn threshold(self, z: f64, candidates: usize) -> f64 {
         match self {
             AcceptanceCorrection::None => z,
+            AcceptanceCorrection::Holdout => 0.0,
             AcceptanceCorrection::Sidak if candidates <= 1 || z <= 0.0 => z,
             AcceptanceCorrection::Sidak => {
                 let normal = Normal::standard();
@@ -214,7 +227,16 @@ pub struct Ppgi<'m, M: PomdpModel> {
     evaluation_cost: Vec<Option<Duration>>,
     /// Nodes whose candidate actions were evaluated on the pool.
     parallel_nodes: u64,
+    /// The fresh sample and evaluations of [`AcceptanceCorrection::Holdout`].
+    holdout: Holdout<M::State, M::Action, M::Observation>,
+    /// The holdouts' own random stream: a layer's nodes draw their samples before (on the
+    /// pool) or between (node by node) the holdouts, so one stream would make the graph
+    /// depend on the number of threads.
+    holdout_rng: SimRng,
 }
+
+/// Mixed into the seed of the holdouts' random stream.
+const HOLDOUT_STREAM: u64 = 0x6a09_e667_f3bc_c908;
 
 impl<'m, M: SharedModel> Ppgi<'m, M> {
     /// A planner; the graph is built on the first `plan`. Width, depth, particle and sample
@@ -242,6 +264,7 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
         Self {
             model,
             rng: SimRng::seed_from_u64(config.seed),
+            holdout_rng: SimRng::seed_from_u64(config.seed ^ HOLDOUT_STREAM),
             config,
             layers: Vec::new(),
             root: 0,
@@ -254,6 +277,7 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
             pool,
             evaluation_cost: Vec::new(),
             parallel_nodes: 0,
+            holdout: Holdout::default(),
         }
     }
 
@@ -683,17 +707,25 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
             }
         };
         let outcome = in_time.then(|| {
-            let cost = work_used
+            let mut cost: Duration = work_used
                 .iter()
                 .flat_map(|slot| slot.evaluations[..slot.actions.len()].iter())
                 .map(|e| e.cost)
                 .sum();
-            self.evaluation_cost[layer] = Some(cost);
             let mut changed = 0;
             for slot in work_used.iter() {
                 let evaluated = &slot.evaluations[..slot.actions.len()];
-                changed += usize::from(self.apply_best(layer, slot.node, &slot.actions, evaluated));
+                let started = Instant::now();
+                let applied = self.apply_best(layer, slot.node, &slot.actions, evaluated, deadline);
+                cost += started.elapsed();
+                match applied {
+                    Some(true) => changed += 1,
+                    Some(false) => {}
+                    // The deadline came in a holdout: the nodes left keep their configuration.
+                    None => break,
+                }
             }
+            self.evaluation_cost[layer] = Some(cost);
             changed
         });
         self.work = work;
@@ -702,14 +734,16 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
 
     /// Takes the best of the evaluated `actions` (the first of equal values, in order) in place
     /// of node (`layer`, `node`)'s configuration if the gain over the current one is
-    /// significant; true if it did.
+    /// significant (with [`AcceptanceCorrection::Holdout`], on a fresh sample too); whether it
+    /// did, or `None` if the deadline passed in the holdout (the node then keeps its own).
     fn apply_best(
         &mut self,
         layer: usize,
         node: usize,
         actions: &[M::Action],
         evaluations: &[Evaluation<M::Action, M::Observation>],
-    ) -> bool {
+        deadline: Instant,
+    ) -> Option<bool> {
         let mut best: Option<usize> = None;
         for (index, evaluation) in evaluations.iter().enumerate() {
             if evaluation.value > best.map_or(f64::NEG_INFINITY, |b| evaluations[b].value) {
@@ -718,11 +752,16 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
         }
         let current = evaluations.iter().find(|e| e.is_current);
         let (Some(best), Some(current)) = (best, current) else {
-            return false;
+            return Some(false);
         };
         let chosen = &evaluations[best];
         if !self.is_significant_gain(chosen, current, evaluations.len()) {
-            return false;
+            return Some(false);
+        }
+        if self.config.acceptance_correction == AcceptanceCorrection::Holdout
+            && !self.holds_out(layer, node, actions[best], chosen, deadline)?
+        {
+            return Some(false);
         }
         let target = &mut self.layers[layer][node];
         target.fresh = false;
@@ -730,7 +769,82 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
         target.edges.clear();
         target.edges.extend(chosen.edges.iter().copied());
         target.default_next = chosen.default_next;
-        true
+        Some(true)
+    }
+
+    /// Whether `action` with `chosen`'s edges, the best configuration on node (`layer`,
+    /// `node`)'s own sample, also beats the node's current configuration on a fresh sample by
+    /// `acceptance_z` standard errors of the paired difference (the two compared on common
+    /// random numbers); `None` if the deadline passed.
+    fn holds_out(
+        &mut self,
+        layer: usize,
+        node: usize,
+        action: M::Action,
+        chosen: &Evaluation<M::Action, M::Observation>,
+        deadline: Instant,
+    ) -> Option<bool> {
+        let mut h = std::mem::take(&mut self.holdout);
+        let states = &self.particles[layer][node];
+        h.samples.clear();
+        h.streams.clear();
+        for _ in 0..self.sample_size(layer) {
+            let rng = &mut self.holdout_rng;
+            h.samples
+                .push(states[rng.random_range(0..states.len())].clone());
+            h.streams.push(rng.random::<u64>());
+        }
+        let verdict = {
+            let has_next = layer + 1 < self.config.depth;
+            let current = &self.layers[layer][node];
+            let context = NodeContext {
+                states: &h.samples,
+                streams: &h.streams,
+                next_layer: has_next.then_some(layer + 1),
+                width: if has_next { self.config.width } else { 1 },
+                gamma: self.model.discount(),
+                max_observation_edges: self.config.max_observation_edges,
+                current_action: current.action,
+                current_edges: &current.edges,
+                current_default: current.default_next,
+                deadline,
+            };
+            let continuation = self.continuation();
+            let [new, old] = &mut h.evaluations;
+            let (new_values, old_values) = (&mut h.new_values, &mut h.old_values);
+            let mut judge = || {
+                continuation
+                    .step_samples(&context, action, new)
+                    .then_some(())?;
+                let follow =
+                    |j| context.next_by(&chosen.edges, chosen.default_next, new.observations[j]);
+                new.sample_values(&context, follow, new_values);
+                let old_stepped = if action == context.current_action {
+                    &*new
+                } else {
+                    continuation
+                        .step_samples(&context, context.current_action, old)
+                        .then_some(())?;
+                    &*old
+                };
+                let follow = |j| context.current_next(old_stepped.observations[j]);
+                old_stepped.sample_values(&context, follow, old_values);
+                Some(self.is_gain(new_values, old_values, self.config.acceptance_z))
+            };
+            judge()
+        };
+        self.holdout = h;
+        verdict
+    }
+
+    /// The evaluation sample's size at `layer`: the root, which decides the executed action,
+    /// gets the larger one.
+    fn sample_size(&self, layer: usize) -> usize {
+        if layer == 0 {
+            self.config.root_samples.max(self.config.samples_per_node)
+        } else {
+            self.config.samples_per_node
+        }
     }
 
     /// Running the graph (and the leaf rollout beyond it) from a state.
@@ -754,13 +868,8 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
     ) {
         slot.node = node;
         slot.samples.clear();
+        let wanted = self.sample_size(layer);
         let states = &self.particles[layer][node];
-        // The root decides the action actually executed: it gets the larger sample.
-        let wanted = if layer == 0 {
-            self.config.root_samples.max(self.config.samples_per_node)
-        } else {
-            self.config.samples_per_node
-        };
         if states.len() <= wanted {
             slot.samples.extend(states.iter().cloned());
         } else {
@@ -794,20 +903,26 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
         current: &Evaluation<M::Action, M::Observation>,
         candidates: usize,
     ) -> bool {
-        let count = chosen.per_sample.len();
-        let gain = chosen.value - current.current_value;
-        let tolerance = 1e-9 * (1.0 + current.current_value.abs());
+        let z = self
+            .config
+            .acceptance_correction
+            .threshold(self.config.acceptance_z, candidates);
+        self.is_gain(&chosen.per_sample, &current.current_per_sample, z)
+    }
+
+    /// Whether the per-sample values `new` beat `old` (paired: the same samples, common random
+    /// numbers) in the mean, and by more than `z` standard errors of the paired difference.
+    fn is_gain(&self, new: &[f64], old: &[f64], z: f64) -> bool {
+        let count = new.len();
+        let gain = mean(new) - mean(old);
+        let tolerance = 1e-9 * (1.0 + mean(old).abs());
         let mut accept = gain > tolerance;
-        if accept && count > 1 && self.config.acceptance_z > 0.0 {
+        if accept && count > 1 && z > 0.0 {
             let mut sum_sq = 0.0;
-            for (b, c) in chosen.per_sample.iter().zip(&current.current_per_sample) {
+            for (b, c) in new.iter().zip(old) {
                 sum_sq += (b - c - gain).powi(2);
             }
             let standard_error = (sum_sq / (count - 1) as f64 / count as f64).sqrt();
-            let z = self
-                .config
-                .acceptance_correction
-                .threshold(self.config.acceptance_z, candidates);
             accept = gain > z * standard_error;
         }
         accept
@@ -913,6 +1028,29 @@ impl<S, A, O> Default for NodeWork<S, A, O> {
     }
 }
 
+/// The fresh sample a change is judged on ([`AcceptanceCorrection::Holdout`]): states, one
+/// random stream each, the chosen and the current action stepped on them, and the two
+/// configurations' values per sample.
+struct Holdout<S, A, O> {
+    samples: Vec<S>,
+    streams: Vec<u64>,
+    evaluations: [Evaluation<A, O>; 2],
+    new_values: Vec<f64>,
+    old_values: Vec<f64>,
+}
+
+impl<S, A, O> Default for Holdout<S, A, O> {
+    fn default() -> Self {
+        Self {
+            samples: Vec::new(),
+            streams: Vec::new(),
+            evaluations: [Evaluation::default(), Evaluation::default()],
+            new_values: Vec::new(),
+            old_values: Vec::new(),
+        }
+    }
+}
+
 /// What a node's candidate actions are evaluated against: its sample (state `j` stepped on its
 /// own stream `streams[j]`), the `width` nodes of `next_layer` (or the leaf rollout when there
 /// is none), and its current configuration; all read-only, so actions can be evaluated on any
@@ -933,11 +1071,16 @@ struct NodeContext<'a, S, A, O> {
 impl<S, A, O: Copy + Eq> NodeContext<'_, S, A, O> {
     /// The next-layer node the current configuration follows after observation `o`.
     fn current_next(&self, o: O) -> usize {
+        self.next_by(self.current_edges, self.current_default, o)
+    }
+
+    /// The next-layer node a configuration with `edges` and `default` follows after `o`.
+    fn next_by(&self, edges: &[(O, u32)], default: u32, o: O) -> usize {
         let q = if self.next_layer.is_some() {
-            self.current_edges
+            edges
                 .iter()
                 .find(|&&(eo, _)| eo == o)
-                .map_or(self.current_default, |&(_, q)| q) as usize
+                .map_or(default, |&(_, q)| q) as usize
         } else {
             0
         };
@@ -1412,6 +1555,59 @@ mod tests {
     }
 
     #[test]
+    fn the_holdout_changes_fewer_nodes_and_still_finds_what_is_better() {
+        let holdout = AcceptanceCorrection::Holdout;
+        assert_eq!(holdout.threshold(1.0, 13), 0.0, "in-sample: any gain");
+        let model = Bandit::three_arms();
+        let mut ppgi = Ppgi::new(
+            &model,
+            PpgiConfig {
+                seed: 1,
+                acceptance_correction: holdout,
+                ..Default::default()
+            },
+        );
+        assert_eq!(best_arm(&mut ppgi).0, 1);
+
+        let model = RockSample::new(7, 8, 0).expect("valid");
+        let mut rng = SimRng::seed_from_u64(9);
+        let belief = ParticleBelief::from_initial(&model, 500, &mut rng);
+        let run = |correction| {
+            let mut ppgi = Ppgi::new(
+                &model,
+                PpgiConfig {
+                    acceptance_correction: correction,
+                    seed: 5,
+                    ..crate::suite::ppgi_config(crate::suite::Problem::RockSample {
+                        size: 7,
+                        rocks: 8,
+                    })
+                },
+            );
+            let initial = {
+                ppgi.improve(&belief, Instant::now()).expect("builds");
+                ppgi.policy_value(&belief, 4000, 99)
+            };
+            let changed: usize = (0..20)
+                .map(|_| ppgi.improve(&belief, far()).expect("a pass").nodes_changed)
+                .sum();
+            (changed, initial, ppgi.policy_value(&belief, 4000, 99))
+        };
+        let (plain, _, _) = run(AcceptanceCorrection::None);
+        let (held_out, initial, value) = run(holdout);
+        assert!(held_out > 0, "the held-out graph never changed");
+        assert!(
+            held_out < plain,
+            "the holdout changed {held_out} nodes, the plain threshold {plain}"
+        );
+        // 4,000 common simulations: a standard error of about 0.1 on RockSample's returns.
+        assert!(
+            value > initial + 0.5,
+            "20 passes gained nothing: {initial} -> {value}"
+        );
+    }
+
+    #[test]
     fn a_pass_cap_makes_the_answer_a_function_of_the_seed_alone() {
         let model = RockSample::new(7, 8, 0).expect("valid");
         let mut rng = SimRng::seed_from_u64(9);
@@ -1443,31 +1639,45 @@ mod tests {
         let model = RockSample::new(7, 8, 0).expect("valid");
         let mut rng = SimRng::seed_from_u64(9);
         let belief = ParticleBelief::from_initial(&model, 500, &mut rng);
-        let config = |search_threads| PpgiConfig {
-            width: 4,
-            depth: 8,
-            max_passes: Some(5),
-            leaf_rollout_steps: 10,
-            seed: 4,
-            search_threads,
-            ..Default::default()
-        };
-        let mut one = Ppgi::new(&model, config(1));
-        let mut two = Ppgi::new(&model, config(2));
+        for correction in [AcceptanceCorrection::None, AcceptanceCorrection::Holdout] {
+            let mut rng = SimRng::seed_from_u64(10);
+            let config = |search_threads| PpgiConfig {
+                width: 4,
+                depth: 8,
+                max_passes: Some(5),
+                leaf_rollout_steps: 10,
+                seed: 4,
+                search_threads,
+                acceptance_correction: correction,
+                ..Default::default()
+            };
+            one_and_two_threads_agree(&model, &belief, config, &mut rng);
+        }
+    }
+
+    /// Plans two steps with `config(1)` and `config(2)` and checks they choose the same.
+    fn one_and_two_threads_agree(
+        model: &RockSample,
+        belief: &ParticleBelief<<RockSample as PomdpModel>::State>,
+        config: impl Fn(usize) -> PpgiConfig,
+        rng: &mut SimRng,
+    ) {
+        let mut one = Ppgi::new(model, config(1));
+        let mut two = Ppgi::new(model, config(2));
         assert_eq!((one.search_threads(), two.search_threads()), (1, 2));
         let mut parallel_nodes = 0;
         // Two steps, so the second plans on a shifted graph.
         for _ in 0..2 {
-            let (a, a_stats) = one.plan(&belief, far()).expect("plans");
-            let (b, b_stats) = two.plan(&belief, far()).expect("plans");
+            let (a, a_stats) = one.plan(belief, far()).expect("plans");
+            let (b, b_stats) = two.plan(belief, far()).expect("plans");
             assert_eq!(a, b);
             assert_eq!(a_stats.iterations, b_stats.iterations);
             assert_eq!(
-                one.policy_value(&belief, 300, 5).to_bits(),
-                two.policy_value(&belief, 300, 5).to_bits(),
+                one.policy_value(belief, 300, 5).to_bits(),
+                two.policy_value(belief, 300, 5).to_bits(),
                 "the same graph, valued on the same random numbers"
             );
-            let observation = model.step(&mut belief.particles()[0].clone(), a, &mut rng);
+            let observation = model.step(&mut belief.particles()[0].clone(), a, rng);
             one.advance(a, observation.observation);
             two.advance(a, observation.observation);
             assert!(
