@@ -100,6 +100,15 @@ fn a_short_bench_counts_every_cycle_per_stage_and_the_processes_run_as_configure
         stage("sampler.patches")["misses"].is_null(),
         "unbudgeted stages count no misses"
     );
+    // The parts of each budget are timed on every cycle their whole is.
+    for (part, whole) in [
+        ("planner.parse", "planner.total"),
+        ("planner.plan", "planner.total"),
+        ("planner.publish", "planner.total"),
+        ("sampler.publish", "sampler.total"),
+    ] {
+        assert_eq!(stage(part)["cycles"], stage(whole)["cycles"], "{part}");
+    }
     // Every frame over a budget is in misses.jsonl with the stages both processes reported.
     let by_scene: Vec<u64> = report["missed_by_scene"]
         .as_array()

@@ -14,7 +14,7 @@ use jumble_types::messages::{ACTION_STOP, PlanAction, WIRE_VERSION};
 use jumble_types::services::Deployment;
 use jumble_types::time::monotonic_ns;
 use policy::{Decision, PlannerConfig, plan};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 pub struct PlannerArgs {
     pub deployment: Deployment,
@@ -47,6 +47,7 @@ pub fn run(args: PlannerArgs) -> anyhow::Result<()> {
                 continue;
             }
         };
+        let parsed = Instant::now();
         let episode_history = history.for_episode(view.header.episode);
         let decision = plan(
             &view,
@@ -55,6 +56,7 @@ pub fn run(args: PlannerArgs) -> anyhow::Result<()> {
             &config,
             budget.deadline(0.0, 0.0),
         );
+        let planned = Instant::now();
         let action = action_message(&decision, &config, &view, &budget);
         drop(sample);
         actions
@@ -62,6 +64,7 @@ pub fn run(args: PlannerArgs) -> anyhow::Result<()> {
             .send_copy(action)
             .ctx(|| "send action".into())?;
         actions.notify()?;
+        let published = Instant::now();
         let frame_id = action.frame_id;
         if decision.kind == ACTION_STOP {
             tracing::info!(frame = frame_id, reason = %decision.reason, "stop");
@@ -69,6 +72,15 @@ pub fn run(args: PlannerArgs) -> anyhow::Result<()> {
             tracing::debug!(frame = frame_id, reason = %decision.reason, "planned");
         }
         let stats = &mut process.stats;
+        // The budget's parts: the belief's validation, the policy (the solver's share of it
+        // below), the action's publication.
+        for (stage, from, to) in [
+            ("parse", budget.started, parsed),
+            ("plan", parsed, planned),
+            ("publish", planned, published),
+        ] {
+            stats.record_ns(frame_id, stage, (to - from).as_nanos() as u64, 0.0);
+        }
         if decision.solver_ms > 0.0 {
             stats.record_ns(
                 frame_id,
