@@ -1522,23 +1522,30 @@ mod tests {
         }
     }
 
+    /// PPGI with the suite's RockSample(7,8) settings, seed 5 and `correction`.
+    fn suite_rocksample_ppgi(
+        model: &RockSample,
+        correction: AcceptanceCorrection,
+    ) -> Ppgi<'_, RockSample> {
+        let settings =
+            crate::suite::ppgi_config(crate::suite::Problem::RockSample { size: 7, rocks: 8 });
+        Ppgi::new(
+            model,
+            PpgiConfig {
+                acceptance_correction: correction,
+                seed: 5,
+                ..settings
+            },
+        )
+    }
+
     #[test]
     fn the_corrected_threshold_changes_fewer_nodes() {
         let model = RockSample::new(7, 8, 0).expect("valid");
         let mut rng = SimRng::seed_from_u64(9);
         let belief = ParticleBelief::from_initial(&model, 500, &mut rng);
         let changes = |correction| {
-            let mut ppgi = Ppgi::new(
-                &model,
-                PpgiConfig {
-                    acceptance_correction: correction,
-                    seed: 5,
-                    ..crate::suite::ppgi_config(crate::suite::Problem::RockSample {
-                        size: 7,
-                        rocks: 8,
-                    })
-                },
-            );
+            let mut ppgi = suite_rocksample_ppgi(&model, correction);
             (0..20)
                 .map(|_| ppgi.improve(&belief, far()).expect("a pass").nodes_changed)
                 .sum::<usize>()
@@ -1573,17 +1580,7 @@ mod tests {
         let mut rng = SimRng::seed_from_u64(9);
         let belief = ParticleBelief::from_initial(&model, 500, &mut rng);
         let run = |correction| {
-            let mut ppgi = Ppgi::new(
-                &model,
-                PpgiConfig {
-                    acceptance_correction: correction,
-                    seed: 5,
-                    ..crate::suite::ppgi_config(crate::suite::Problem::RockSample {
-                        size: 7,
-                        rocks: 8,
-                    })
-                },
-            );
+            let mut ppgi = suite_rocksample_ppgi(&model, correction);
             let initial = {
                 ppgi.improve(&belief, Instant::now()).expect("builds");
                 ppgi.policy_value(&belief, 4000, 99)
