@@ -44,8 +44,9 @@ pub fn build_patches(frame: &CameraFrame, patch_of_pixel: &[u16], min_points: us
 
 /// [`build_patches`] without the borders: every patch's border counts and occluders are left
 /// empty, and so are the edges. For a caller that has them already, as the learned perception's
-/// oversegmentation does (it measures them on the frame as it segments it); the border scan
-/// is the larger part of the work.
+/// oversegmentation does (it measures them on the frame as it segments it); the border scan it
+/// saves is 0.1–0.6 ms of a simulated 640×480 frame (`cargo bench -p jumble-perception --bench
+/// perception -- patch_set`).
 pub fn build_patch_points(
     frame: &CameraFrame,
     patch_of_pixel: &[u16],
