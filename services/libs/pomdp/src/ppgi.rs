@@ -661,7 +661,6 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
             self.parallel_nodes += nodes.len() as u64;
         }
         let in_time = {
-            let has_next = layer + 1 < self.config.depth;
             let continuation = self.continuation();
             let (layers, config) = (&self.layers, &self.config);
             let gamma = self.model.discount();
@@ -674,18 +673,8 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
                     evaluations,
                 } = slot;
                 let current = &layers[layer][*node];
-                let context = NodeContext {
-                    states: samples,
-                    streams,
-                    next_layer: has_next.then_some(layer + 1),
-                    width: if has_next { config.width } else { 1 },
-                    gamma,
-                    max_observation_edges: config.max_observation_edges,
-                    current_action: current.action,
-                    current_edges: &current.edges,
-                    current_default: current.default_next,
-                    deadline,
-                };
+                let sample = (&samples[..], &streams[..]);
+                let context = NodeContext::new(config, gamma, layer, current, sample, deadline);
                 let evaluate = |(out, &action): (&mut Evaluation<_, _>, &M::Action)| {
                     continuation.evaluate(&context, action, out)
                 };
@@ -795,20 +784,14 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
             h.streams.push(rng.random::<u64>());
         }
         let verdict = {
-            let has_next = layer + 1 < self.config.depth;
-            let current = &self.layers[layer][node];
-            let context = NodeContext {
-                states: &h.samples,
-                streams: &h.streams,
-                next_layer: has_next.then_some(layer + 1),
-                width: if has_next { self.config.width } else { 1 },
-                gamma: self.model.discount(),
-                max_observation_edges: self.config.max_observation_edges,
-                current_action: current.action,
-                current_edges: &current.edges,
-                current_default: current.default_next,
+            let context = NodeContext::new(
+                &self.config,
+                self.model.discount(),
+                layer,
+                &self.layers[layer][node],
+                (&h.samples, &h.streams),
                 deadline,
-            };
+            );
             let continuation = self.continuation();
             let [new, old] = &mut h.evaluations;
             let (new_values, old_values) = (&mut h.new_values, &mut h.old_values);
@@ -1066,6 +1049,33 @@ struct NodeContext<'a, S, A, O> {
     current_edges: &'a [(O, u32)],
     current_default: u32,
     deadline: Instant,
+}
+
+impl<'a, S, A: Copy, O> NodeContext<'a, S, A, O> {
+    /// The context of node `current` at `layer` of a graph of `config`'s shape (`gamma` the
+    /// model's discount), evaluated on `sample`'s states, each stepped on its stream.
+    fn new(
+        config: &PpgiConfig,
+        gamma: f64,
+        layer: usize,
+        current: &'a GraphNode<A, O>,
+        (states, streams): (&'a [S], &'a [u64]),
+        deadline: Instant,
+    ) -> Self {
+        let has_next = layer + 1 < config.depth;
+        NodeContext {
+            states,
+            streams,
+            next_layer: has_next.then_some(layer + 1),
+            width: if has_next { config.width } else { 1 },
+            gamma,
+            max_observation_edges: config.max_observation_edges,
+            current_action: current.action,
+            current_edges: &current.edges,
+            current_default: current.default_next,
+            deadline,
+        }
+    }
 }
 
 impl<S, A, O: Copy + Eq> NodeContext<'_, S, A, O> {
