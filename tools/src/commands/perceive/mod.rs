@@ -9,9 +9,10 @@
 //! where there is no return), `patches.png`, `connections.png`, `compositions.png` (the five
 //! most likely compositions, particles that are the same composition aggregated) and
 //! `perceive.json` (the frame's `--json` line and more: calibration source, counts, MCMC report,
-//! the connections with their pair probabilities). The perception is always the learned one
-//! (`[sampler] perception = "oracle"` is ignored: the oracle reads ground truth, it does not
-//! perceive), and the grasp history is empty.
+//! the connections with their pair probabilities, and a table of the patches: points, mean
+//! pixel, world centroid, lowest and highest z, size, normal, colour, occluded border). The
+//! perception is always the learned one (`[sampler] perception = "oracle"` is ignored: the
+//! oracle reads ground truth, it does not perceive), and the grasp history is empty.
 //!
 //! stdout is a table, a line per frame and the medians; with `--json` it is JSON Lines instead:
 //! one compact object per frame, in the order of the files, written as each frame is done
@@ -312,6 +313,7 @@ impl FrameJob<'_> {
                 "budget_ms": sampler.budget_ms,
             },
             "edges": edges_json(&view),
+            "patch_table": patch_table_json(&view, frame.header.width),
             "pictures_ms": ms_since(t),
         });
         if let (Value::Object(s), Value::Object(d)) = (&mut summary, details) {
@@ -397,6 +399,50 @@ fn edges_json(view: &BeliefView) -> Value {
             .map(|e| {
                 let p = view.pairs.get(pair_index(n, e.a.into(), e.b.into()));
                 json!({"a": e.a, "b": e.b, "p": p})
+            })
+            .collect::<Vec<_>>()
+    )
+}
+
+/// Per patch what a person checking the segmentation asks of it: its points, where it is in
+/// the image (the mean pixel) and in the world (its centroid and its lowest and highest world
+/// z: heights above the plane when the world is the support plane's), its size, normal and
+/// colour, and how much of its border a nearer patch hides.
+fn patch_table_json(view: &BeliefView, width: u32) -> Value {
+    let width = width.max(1);
+    let round = |v: [f32; 3], scale: f32| v.map(|x| (x * scale).round() / scale);
+    json!(
+        view.patches
+            .iter()
+            .enumerate()
+            .map(|(id, p)| {
+                let start = p.point_start as usize;
+                let points = view
+                    .points
+                    .get(start..start + p.point_count as usize)
+                    .unwrap_or(&[]);
+                let (mut u, mut v) = (0.0f64, 0.0f64);
+                for q in points {
+                    u += f64::from(q.pixel % width);
+                    v += f64::from(q.pixel / width);
+                }
+                let n = points.len().max(1) as f64;
+                let size = [0, 1, 2].map(|k| p.bbox_max[k] - p.bbox_min[k]);
+                json!({
+                    "id": id,
+                    "points": p.point_count,
+                    "pixel": [(u / n).round(), (v / n).round()],
+                    "centroid_m": round(p.centroid, 1000.0),
+                    "z_range_m": [round(p.bbox_min, 1000.0)[2], round(p.bbox_max, 1000.0)[2]],
+                    "size_m": round(size, 1000.0),
+                    "normal": round(p.normal, 100.0),
+                    "rgb": round(p.mean_rgb, 100.0),
+                    "border_occluded": if p.border_total == 0 {
+                        0.0
+                    } else {
+                        f64::from(p.border_occluded) / f64::from(p.border_total)
+                    },
+                })
             })
             .collect::<Vec<_>>()
     )
