@@ -97,6 +97,61 @@ fn doctor_says_when_the_config_asks_for_a_cpu_that_does_not_exist() {
 }
 
 #[test]
+fn doctor_measures_the_wake_up_latency_of_each_section_and_checks_the_reserves() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("rt.toml");
+    // The planner's reserve far above any wake-up (covered), the sampler's on CPU 0 alone.
+    std::fs::write(
+        &config,
+        "[realtime.sampler]\ncpus = [0]\n[planner.pomdp]\nreserve_ms = 150.0\n",
+    )
+    .expect("write config");
+    let path = config.to_str().expect("utf-8 path");
+    let out = doctor(&["--config", path, "--latency", "0.3", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let threads = report["latency"]["threads"].as_array().expect("threads");
+    // The sampler's CPUs, and any CPU for the four that ask for nothing.
+    assert_eq!(threads.len(), 2, "{threads:?}");
+    let sampler = threads
+        .iter()
+        .find(|t| t["processes"] == serde_json::json!(["sampler"]))
+        .expect("the sampler's thread");
+    assert_eq!(sampler["cpus"], serde_json::json!([0]));
+    for t in threads {
+        let wakeups = t["measured"]["wakeups"].as_u64().expect("measured");
+        assert!((30..=300).contains(&wakeups), "{t}");
+        assert!(
+            t["measured"]["max_ms"].as_f64().unwrap() >= t["measured"]["p50_ms"].as_f64().unwrap()
+        );
+    }
+    let reserves = report["latency"]["reserves"].as_array().expect("reserves");
+    let planner = reserves
+        .iter()
+        .find(|r| r["process"] == "planner")
+        .expect("the planner's reserve");
+    assert_eq!(planner["reserve_ms"], 150.0);
+    assert_eq!(planner["covered"], true, "{planner}");
+    assert_eq!(reserves.len(), 2);
+
+    let out = doctor(&["--config", path, "--latency", "0.3"]);
+    let text = stdout(&out);
+    assert!(text.contains("wake-up latency"), "{text}");
+    assert!(
+        text.contains("[planner.pomdp] reserve_ms = 150 covers the worst wake-up measured"),
+        "{text}"
+    );
+
+    let out = doctor(&["--latency", "0"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("give 0.01 to 86400 seconds"));
+}
+
+#[test]
 fn a_realtime_value_out_of_range_is_bad_input_naming_it() {
     let dir = tempfile::tempdir().expect("tempdir");
     let config = dir.path().join("rt.toml");

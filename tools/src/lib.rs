@@ -11,6 +11,7 @@ pub mod error;
 mod fuzz;
 pub mod realtime;
 pub mod telemetry;
+pub mod wakeup;
 
 pub use error::{BadInput, CliError, CliResult, Exit};
 

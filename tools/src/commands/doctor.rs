@@ -1,15 +1,19 @@
 //! `jumble doctor`: what this machine allows a realtime deployment (cores, the RT limits,
 //! `SCHED_FIFO`, `mlockall`, the kernel's RT throttling, `/dev/shm`), what iceoryx2 left behind
-//! in shared memory, and what each process of the config asks for against what it will get.
+//! in shared memory, and what each process of the config asks for against what it will get;
+//! with `--latency`, how late a thread with each section's CPUs and priority wakes
+//! ([`crate::wakeup`]), against the sampler's and the planner's reserves.
 
 use crate::config::JumbleConfig;
 use crate::error::CliResult;
 use crate::realtime::{self, Limit, format_cpu_list};
+use crate::wakeup;
 use jumble_types::services::Deployment;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::PathBuf;
+use std::time::Duration;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -22,6 +26,20 @@ pub struct Args {
     /// Remove the shared-memory files of jumble deployments none of whose processes runs.
     #[arg(long)]
     pub clean: bool,
+    /// Also measure, for this many seconds, how late a thread wakes on the CPUs and at the
+    /// priority of each process's `[realtime]` section (one thread per distinct pair, waking
+    /// every millisecond, as cyclictest does), and check the sampler's and the planner's
+    /// reserves against the worst. Run it beside the load the robot PC usually carries.
+    #[arg(long, value_name = "SECONDS", value_parser = latency_seconds)]
+    pub latency: Option<f64>,
+}
+
+fn latency_seconds(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(s) if s.is_finite() && (0.01..=86_400.0).contains(&s) => Ok(s),
+        Ok(s) => Err(format!("{s} s: give 0.01 to 86400 seconds")),
+        Err(e) => Err(format!("{text:?}: {e}")),
+    }
 }
 
 #[derive(Debug, Serialize)]
@@ -98,6 +116,40 @@ struct Report {
     /// iceoryx2 files that are not jumble's (another prefix).
     other_iceoryx2_files: usize,
     processes: Vec<ProcessReport>,
+    /// With `--latency`: the wake-up latency per distinct CPUs and priority of the sections.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    latency: Option<LatencyReport>,
+}
+
+#[derive(Debug, Serialize)]
+struct LatencyReport {
+    seconds: f64,
+    interval_ms: f64,
+    threads: Vec<LatencyThread>,
+    reserves: Vec<ReserveCheck>,
+}
+
+#[derive(Debug, Serialize)]
+struct LatencyThread {
+    cpus: Vec<usize>,
+    priority: Option<u32>,
+    /// The processes whose sections ask for these CPUs and this priority.
+    processes: Vec<String>,
+    /// `None` when the thread could not get them (`refused` says why).
+    measured: Option<wakeup::WakeupLatency>,
+    refused: Option<String>,
+}
+
+/// A process's reserve against the worst wake-up its thread measured.
+#[derive(Debug, Serialize)]
+struct ReserveCheck {
+    process: String,
+    setting: &'static str,
+    reserve_ms: f64,
+    worst_wakeup_ms: f64,
+    covered: bool,
+    /// The whole number of milliseconds that covers the worst wake-up measured.
+    covering_ms: f64,
 }
 
 pub fn run(args: Args) -> CliResult {
@@ -112,6 +164,7 @@ pub fn run(args: Args) -> CliResult {
         deployments: deployments(args.clean),
         other_iceoryx2_files: other_iceoryx2_files(),
         processes: processes(&config),
+        latency: args.latency.map(|seconds| latency(&config, seconds)),
     };
     let text = if args.json {
         serde_json::to_string_pretty(&report).map_err(anyhow::Error::from)? + "\n"
@@ -312,6 +365,155 @@ fn pinned_interrupts(
         .collect()
 }
 
+/// Wake-up latency per distinct (CPUs, priority) of the config's sections, measured at the
+/// same time (one thread each), and the two reserves checked against their thread's worst.
+fn latency(config: &JumbleConfig, seconds: f64) -> LatencyReport {
+    const INTERVAL: Duration = Duration::from_millis(1);
+    let mut groups: Vec<(Vec<usize>, Option<u32>, Vec<String>)> = Vec::new();
+    for (name, _) in config.realtime.sections() {
+        let request = config.realtime.request(name);
+        match groups
+            .iter_mut()
+            .find(|(c, p, _)| *c == request.cpus && *p == request.priority)
+        {
+            Some(group) => group.2.push(name.to_string()),
+            None => groups.push((request.cpus, request.priority, vec![name.to_string()])),
+        }
+    }
+    let duration = Duration::from_secs_f64(seconds);
+    let measured: Vec<Result<wakeup::WakeupLatency, String>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = groups
+            .iter()
+            .map(|(cpus, priority, _)| {
+                let schedule = wakeup::Schedule {
+                    cpus: cpus.clone(),
+                    priority: *priority,
+                    interval: INTERVAL,
+                    duration,
+                };
+                scope.spawn(move || wakeup::measure(&schedule))
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err("the thread panicked".into()))
+            })
+            .collect()
+    });
+    let threads: Vec<LatencyThread> = groups
+        .into_iter()
+        .zip(measured)
+        .map(|((cpus, priority, processes), m)| LatencyThread {
+            cpus,
+            priority,
+            processes,
+            refused: m.as_ref().err().cloned(),
+            measured: m.ok(),
+        })
+        .collect();
+    let reserves = [
+        (
+            "sampler",
+            "[sampler] publish_reserve_ms",
+            config.sampler.publish_reserve_ms,
+        ),
+        (
+            "planner",
+            "[planner.pomdp] reserve_ms",
+            config.planner.pomdp.reserve_ms,
+        ),
+    ]
+    .into_iter()
+    .filter_map(|(process, setting, reserve_ms)| {
+        let worst = threads
+            .iter()
+            .find(|t| t.processes.iter().any(|p| p == process))?
+            .measured
+            .as_ref()?
+            .max_ms;
+        let (covered, covering_ms) = wakeup::reserve_covers(reserve_ms, worst);
+        Some(ReserveCheck {
+            process: process.to_string(),
+            setting,
+            reserve_ms,
+            worst_wakeup_ms: worst,
+            covered,
+            covering_ms,
+        })
+    })
+    .collect();
+    LatencyReport {
+        seconds,
+        interval_ms: INTERVAL.as_secs_f64() * 1e3,
+        threads,
+        reserves,
+    }
+}
+
+fn format_latency(out: &mut String, r: &LatencyReport) {
+    let _ = writeln!(
+        out,
+        "
+wake-up latency ({} s, a thread per CPUs and priority below waking every {} ms; \
+         beside whatever else runs now)",
+        r.seconds, r.interval_ms
+    );
+    for t in &r.threads {
+        let cpus = if t.cpus.is_empty() {
+            "any CPU".to_string()
+        } else {
+            format!("CPUs {}", format_cpu_list(&t.cpus))
+        };
+        let priority = t
+            .priority
+            .map_or("the normal scheduler".into(), |p| format!("SCHED_FIFO {p}"));
+        let _ = writeln!(out, "  {cpus}, {priority} ({})", t.processes.join(", "));
+        match (&t.measured, &t.refused) {
+            (Some(m), _) => {
+                let _ = writeln!(
+                    out,
+                    "    {} wake-ups, late by p50 {:.3} ms, p99 {:.3}, p99.9 {:.3}, p99.99 {:.3}, \
+                     max {:.3} ms; {} over 1 ms, {} over 2 ms, {} over 5 ms",
+                    m.wakeups,
+                    m.p50_ms,
+                    m.p99_ms,
+                    m.p999_ms,
+                    m.p9999_ms,
+                    m.max_ms,
+                    m.over_1_ms,
+                    m.over_2_ms,
+                    m.over_5_ms
+                );
+            }
+            (None, why) => {
+                let _ = writeln!(
+                    out,
+                    "    not measured: {}",
+                    why.as_deref().unwrap_or("no answer")
+                );
+            }
+        }
+    }
+    for c in &r.reserves {
+        if c.covered {
+            let _ = writeln!(
+                out,
+                "  {}: {} = {} covers the worst wake-up measured ({:.2} ms)",
+                c.process, c.setting, c.reserve_ms, c.worst_wakeup_ms
+            );
+        } else {
+            let _ = writeln!(
+                out,
+                "  ! {}: {} = {} is below the worst wake-up measured ({:.2} ms): a stall after \
+                 its work's deadline can take it past its budget; {} covers what was measured",
+                c.process, c.setting, c.reserve_ms, c.worst_wakeup_ms, c.covering_ms
+            );
+        }
+    }
+}
+
 fn bytes(b: u64) -> String {
     const GIB: f64 = (1u64 << 30) as f64;
     const MIB: f64 = (1u64 << 20) as f64;
@@ -357,6 +559,9 @@ fn format_report(r: &Report) -> String {
     format_machine(&mut out, &r.machine, &r.shm);
     format_shm_files(&mut out, r);
     format_processes(&mut out, &r.processes);
+    if let Some(latency) = &r.latency {
+        format_latency(&mut out, latency);
+    }
     out
 }
 
@@ -511,8 +716,9 @@ fn format_processes(out: &mut String, processes: &[ProcessReport]) {
         let _ = writeln!(
             out,
             "  (an interrupt preempts every thread on its CPU, SCHED_FIFO 99 included; as root \
-             `echo {} > /proc/irq/N/smp_affinity_list` moves IRQ N {}; irqbalance, if it runs, \
-             may move it back)",
+             `echo {} > /proc/irq/N/smp_affinity_list` moves IRQ N {}, unless the kernel manages \
+             it (a multi-queue device's queue interrupt: the write is refused); irqbalance, if \
+             it runs, may move it back)",
             if others.is_empty() {
                 "<CPUs>".to_string()
             } else {
