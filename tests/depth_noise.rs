@@ -1,6 +1,7 @@
 //! `jumble depth-noise` as a user runs it: a real Kinect frame shows its quantized depth, the
-//! default simulated camera does not, the Kinect model of the simulated camera does; bad input is
-//! refused with exit code 2.
+//! default simulated camera does not, the Kinect model of the simulated camera does; the real
+//! frame's depth spills past object outlines along the rows, the simulated camera's does when
+//! told to; bad input is refused with exit code 2.
 
 mod common;
 
@@ -34,6 +35,52 @@ fn measured(out: &Output) -> Vec<Value> {
             serde_json::from_str::<Value>(l).expect("one JSON object per line")["noise"].clone()
         })
         .collect()
+}
+
+/// The half-way offsets of the colour from the depth outline (rows, columns) of each line.
+fn edge_offsets(out: &Output) -> Vec<(f64, f64)> {
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| {
+            let line: Value = serde_json::from_str(l).expect("one JSON object per line");
+            let half = &line["edge_colour"]["half_way_px"];
+            let px = |k: usize| half[k].as_f64().unwrap_or_else(|| panic!("{line}"));
+            (px(0), px(1))
+        })
+        .collect()
+}
+
+#[test]
+fn the_real_kinect_spills_depth_along_its_rows_and_the_simulated_camera_only_when_told() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let spill = dir.path().join("spill.toml");
+    std::fs::write(&spill, "[sim.noise]\ndepth_spill_px = 2\n").expect("config");
+    let real = real_frame();
+    let args = [
+        real.as_os_str(),
+        "--simulated".as_ref(),
+        "1".as_ref(),
+        "--json".as_ref(),
+    ];
+    let out = depth_noise(&args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let offsets = edge_offsets(&out);
+    let ((real_rows, real_columns), (sim_rows, sim_columns)) = (offsets[0], offsets[1]);
+    assert!(real_rows - real_columns > 1.0, "{offsets:?}");
+    assert!((sim_rows - sim_columns).abs() < 0.5, "{offsets:?}");
+    let out = depth_noise(&[
+        "--simulated".as_ref(),
+        "1".as_ref(),
+        "--config".as_ref(),
+        spill.as_os_str(),
+        "--json".as_ref(),
+    ]);
+    let (rows, columns) = edge_offsets(&out)[0];
+    assert!(rows - columns > 1.0, "{rows} {columns}");
 }
 
 fn share(noise: &Value, key: &str) -> f64 {

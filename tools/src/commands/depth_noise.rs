@@ -6,15 +6,19 @@
 //! does) and [`jumble_perception::noise::measure_depth_noise`] reports, over the neighbouring
 //! pixel pairs on it: the share with exactly equal depth (disparity quantization), the noise
 //! scale sigma / z^2, the share of whole-millimetre depths, the share of pixels without a return,
-//! and the histogram of |depth step| / z^2. `--simulated N` renders N scenes with the config's
-//! camera and noise (`[sim.camera]`, `[sim.noise]`; seeds from `--seed`) and measures them the
-//! same way, so one command shows real and simulated noise together. A file that cannot be
-//! read or has no support plane exits 2 naming it.
+//! and the histogram of |depth step| / z^2; and over the whole frame, where the colour outline
+//! of objects lies against their depth outline along the rows and the columns
+//! ([`jumble_perception::noise::measure_edge_colour`]). `--simulated N` renders N scenes with
+//! the config's camera and noise (`[sim.camera]`, `[sim.noise]`; seeds from `--seed`) and
+//! measures them the same way, so one command shows real and simulated noise together. A file
+//! that cannot be read or has no support plane exits 2 naming it.
 
 use crate::config::JumbleConfig;
 use crate::error::{BadInput, CliError, CliResult};
 use jumble_lab::scene::Scenes;
-use jumble_perception::noise::{DepthNoise, STEP_BIN, STEP_BINS, measure_depth_noise};
+use jumble_perception::noise::{
+    DepthNoise, EdgeColour, STEP_BIN, STEP_BINS, measure_depth_noise, measure_edge_colour,
+};
 use jumble_perception::{SupportPlaneConfig, find_support_plane};
 use jumble_sensor::pcd::{ReplayDefaults, read_frame_without_sidecar};
 use jumble_types::{PointXYZRGB, Task};
@@ -47,6 +51,7 @@ pub struct Args {
 struct Measured {
     name: String,
     noise: DepthNoise,
+    edges: EdgeColour,
 }
 
 pub fn run(args: Args) -> CliResult {
@@ -60,11 +65,12 @@ pub fn run(args: Args) -> CliResult {
     for path in &args.files {
         let frame = read_frame_without_sidecar(path, &ReplayDefaults::fixed()).bad_input()?;
         let (w, h) = (frame.header.width as usize, frame.header.height as usize);
-        let noise = measure(&frame.points, w, h, &cfg)
+        let (noise, edges) = measure(&frame.points, w, h, &cfg)
             .map_err(|why| CliError::bad_input(anyhow::anyhow!("{}: {why}", path.display())))?;
         measured.push(Measured {
             name: path.display().to_string(),
             noise,
+            edges,
         });
     }
     if args.simulated > 0 {
@@ -76,19 +82,29 @@ pub fn run(args: Args) -> CliResult {
             })?;
             let frame = scenes.render(Task::Search, seed).bad_input()?;
             let (w, h) = (frame.width as usize, frame.height as usize);
-            let noise = measure(&frame.points, w, h, &cfg).map_err(|why| {
+            let (noise, edges) = measure(&frame.points, w, h, &cfg).map_err(|why| {
                 CliError::bad_input(anyhow::anyhow!("simulated scene {seed}: {why}"))
             })?;
             measured.push(Measured {
                 name: format!("simulated scene {seed}"),
                 noise,
+                edges,
             });
         }
     }
     let text = if args.json {
         let mut text = String::new();
         for m in &measured {
-            let line = json!({"frame": m.name, "step_bin": STEP_BIN, "noise": m.noise});
+            let line = json!({
+                "frame": m.name,
+                "step_bin": STEP_BIN,
+                "noise": m.noise,
+                "edge_colour": {
+                    "rows": m.edges.rows,
+                    "columns": m.edges.columns,
+                    "half_way_px": [m.edges.rows.half_way_px(), m.edges.columns.half_way_px()],
+                },
+            });
             text += &(serde_json::to_string(&line)? + "\n");
         }
         text
@@ -104,18 +120,28 @@ fn measure(
     width: usize,
     height: usize,
     cfg: &SupportPlaneConfig,
-) -> Result<DepthNoise, String> {
+) -> Result<(DepthNoise, EdgeColour), String> {
     let plane = find_support_plane(points, cfg).ok_or("no support plane")?;
-    measure_depth_noise(points, width, height, &plane, cfg)
-        .ok_or_else(|| "not an organized cloud, or no neighbouring pixels on its plane".into())
+    let noise = measure_depth_noise(points, width, height, &plane, cfg)
+        .ok_or("not an organized cloud, or no neighbouring pixels on its plane")?;
+    let edges = measure_edge_colour(points, width, height).ok_or("not an organized cloud")?;
+    Ok((noise, edges))
 }
 
 fn table(measured: &[Measured]) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "{:<44} {:>6} {:>8} {:>7} {:>7} {:>9} {:>8}  |step| / z^2 histogram (% per {} / m bin)",
-        "frame", "z (m)", "pairs", "equal%", "mm%", "sigma/z^2", "missing%", STEP_BIN
+        "{:<44} {:>6} {:>8} {:>7} {:>7} {:>9} {:>8} {:>11}  |step| / z^2 histogram (% per {} / m bin)",
+        "frame",
+        "z (m)",
+        "pairs",
+        "equal%",
+        "mm%",
+        "sigma/z^2",
+        "missing%",
+        "edge px r/c",
+        STEP_BIN
     );
     for m in measured {
         let n = &m.noise;
@@ -133,9 +159,14 @@ fn table(measured: &[Measured]) -> String {
         } else {
             m.name.clone()
         };
+        let half = |p: &jumble_perception::noise::EdgeProfile| {
+            p.half_way_px()
+                .map_or("-".to_string(), |x| format!("{x:.1}"))
+        };
+        let edge = format!("{}/{}", half(&m.edges.rows), half(&m.edges.columns));
         let _ = writeln!(
             out,
-            "{name:<44} {:>6.2} {:>8} {:>7.1} {:>7.1} {:>9.4} {:>8.1}  {}",
+            "{name:<44} {:>6.2} {:>8} {:>7.1} {:>7.1} {:>9.4} {:>8.1} {edge:>11}  {}",
             n.mean_depth,
             n.plane_pairs,
             100.0 * n.equal_depth_share,
@@ -148,8 +179,11 @@ fn table(measured: &[Measured]) -> String {
     let _ = writeln!(
         out,
         "equal%: neighbouring plane pixels of equal depth; mm%: depths in whole millimetres; \
-         sigma/z^2: depth noise per squared metre (m / m^2); the last of the {STEP_BINS} bins \
-         holds every larger step"
+         sigma/z^2: depth noise per squared metre (m / m^2); edge px r/c: how far into an \
+         object from its depth outline its colour is half-way from the background's to its own, \
+         along the rows and along the columns (pixels; a depth spill along the camera's \
+         baseline makes the first larger); the last of the {STEP_BINS} bins holds every larger \
+         step"
     );
     out
 }

@@ -126,6 +126,12 @@ pub struct PerceptionConfig {
     /// brightness gradient into bands; their borders are such seams. Off by default: the
     /// default simulated camera lights its scenes evenly.
     pub seam_colour_distance: f32,
+    /// Returns this many pixels wide on the near side of a depth edge along the image rows are
+    /// not foreground (pixels; 0: off): where a camera's depth spills past object outlines
+    /// along its baseline ([`crate::noise::EdgeColour`]), those returns have the near depth
+    /// and the far colour. Off by default: the simulated camera renders exact edges unless
+    /// `[sim.noise] depth_spill_px` says otherwise.
+    pub depth_edge_erosion_px: f32,
     /// Runs of up to this many invalid pixels are bridged when looking for a neighbour across a
     /// border (grazing-angle dropouts at brick edges).
     pub gap_pixels: u32,
@@ -186,6 +192,7 @@ impl Default for PerceptionConfig {
             thin_patch_width: 0.0,
             thin_patch_fallback: ThinFallback::Keep,
             seam_colour_distance: 0.0,
+            depth_edge_erosion_px: 0.0,
             gap_pixels: 3,
             occlusion_step: 0.005,
             neighbour_step: 0.01,
@@ -277,6 +284,14 @@ impl PerceptionConfig {
                 reason: "must be in [0, 64] pixels (0: off)",
             });
         }
+        if !(self.depth_edge_erosion_px.is_finite()
+            && (0.0..=MAX_WINDOW_RADIUS as f32).contains(&self.depth_edge_erosion_px))
+        {
+            return Err(PerceptionError::Config {
+                field: "depth_edge_erosion_px",
+                reason: "must be in [0, 16] pixels (0: off)",
+            });
+        }
         if !(1..=decimate::MAX_DECIMATION).contains(&self.decimation) {
             return Err(PerceptionError::Config {
                 field: "decimation",
@@ -306,6 +321,7 @@ impl PerceptionConfig {
             normal_radius: length(self.normal_radius).clamp(1, MAX_WINDOW_RADIUS),
             min_patch_pixels: ((self.min_patch_pixels as f32 * s * s).round() as u32).max(1),
             thin_patch_width: self.thin_patch_width * s,
+            depth_edge_erosion_px: self.depth_edge_erosion_px * s,
             gap_pixels: length(self.gap_pixels).min(MAX_WINDOW_RADIUS),
             min_occluding_pixels: length(self.min_occluding_pixels).max(1),
             ..self.clone()

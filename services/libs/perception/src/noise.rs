@@ -147,6 +147,137 @@ fn robust_sigma(values: &mut [f32]) -> f32 {
     1.4826 * median(values)
 }
 
+/// Offsets from a depth edge into its near side at which [`EdgeColour`] reads the colour.
+pub const EDGE_OFFSETS: usize = 7;
+/// A depth edge for [`measure_edge_colour`]: neighbours this much apart in depth (m).
+const EDGE_STEP: f32 = 0.04;
+/// Pixels of the near side that must be on one surface beyond the edge (the reference for its
+/// own colour is read at the last three of them), and of the far side before it.
+const EDGE_NEAR_RUN: usize = 10;
+const EDGE_FAR_RUN: usize = 3;
+/// The near surface within this depth of its edge pixel, the far one of its own (m).
+const EDGE_NEAR_DEPTH: f32 = 0.02;
+const EDGE_FAR_DEPTH: f32 = 0.03;
+/// Edges whose two sides differ by less than this in grey (0-255) say nothing of the colour.
+const EDGE_MIN_CONTRAST: f32 = 40.0;
+
+/// Where a camera's colour outline of an object lies against its depth outline, along the
+/// image rows and along the columns.
+///
+/// At each depth edge (neighbours [`EDGE_STEP`] apart, a clean run of surface either side,
+/// enough contrast) the grey of the near side's pixels at offsets 0, 1, ... from the edge is
+/// read as a fraction from the far side's grey (0) to the near surface's own further in (1).
+/// With registered colour and exact depth the fraction is near 1 from offset 0 on (less the
+/// colour image's blur). A structured-light or stereo camera, which matches windows along its
+/// baseline (the rows), spills the near depth past the object's outline along the rows: the
+/// first near-depth pixels there have the far colour, the fraction starts near 0 and rises
+/// over the spill's width, while along the columns it does not.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EdgeColour {
+    pub rows: EdgeProfile,
+    pub columns: EdgeProfile,
+}
+
+/// The mean colour fraction at each offset of the edges found in one direction.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EdgeProfile {
+    pub edges: u32,
+    pub fraction: [f64; EDGE_OFFSETS],
+}
+
+impl EdgeProfile {
+    /// The offset (pixels from the edge, interpolated between the fraction 0 at the edge and
+    /// each pixel's at its centre, k + 0.5) where the colour is half-way to the near
+    /// surface's: a quarter of a pixel with the colour where the depth is, more by the width of
+    /// a spill. `None` without edges or when it never gets there.
+    pub fn half_way_px(&self) -> Option<f64> {
+        if self.edges == 0 {
+            return None;
+        }
+        let f = &self.fraction;
+        if f[0] >= 0.5 {
+            return Some(0.25 / f[0]);
+        }
+        (1..EDGE_OFFSETS).find(|&k| f[k] >= 0.5).map(|k| {
+            let (a, b) = (f[k - 1], f[k]);
+            (k - 1) as f64 + (0.5 - a) / (b - a) + 0.5
+        })
+    }
+}
+
+fn grey(p: &PointXYZRGB) -> f32 {
+    (f32::from(p.rgba[0]) + f32::from(p.rgba[1]) + f32::from(p.rgba[2])) / 3.0
+}
+
+/// [`EdgeColour`] of an organized `width` x `height` cloud (`None` when it is not organized).
+pub fn measure_edge_colour(
+    points: &[PointXYZRGB],
+    width: usize,
+    height: usize,
+) -> Option<EdgeColour> {
+    if width < 2 || height < 2 || points.len() != width * height {
+        return None;
+    }
+    let rows = edge_profile(width, height, |line, t| points[line * width + t]);
+    let columns = edge_profile(height, width, |line, t| points[t * width + line]);
+    Some(EdgeColour { rows, columns })
+}
+
+/// The profile over `lines` lines of `len` pixels each, `at(line, t)` the t-th of a line.
+fn edge_profile(len: usize, lines: usize, at: impl Fn(usize, usize) -> PointXYZRGB) -> EdgeProfile {
+    let mut sum = [0.0f64; EDGE_OFFSETS];
+    let mut edges = 0u32;
+    let margin = EDGE_NEAR_RUN.max(EDGE_FAR_RUN + 1);
+    for line in 0..lines {
+        for t in margin..len.saturating_sub(margin + 1) {
+            let (a, b) = (at(line, t), at(line, t + 1));
+            if !(a.is_valid() && b.is_valid()) || (a.z - b.z).abs() < EDGE_STEP {
+                continue;
+            }
+            // From the edge into the near side (d) and into the far side (-d).
+            let (near0, far0, d): (usize, usize, isize) = if a.z < b.z {
+                (t, t + 1, -1)
+            } else {
+                (t + 1, t, 1)
+            };
+            let step = |from: usize, k: usize, dir: isize| {
+                at(line, from.wrapping_add_signed(dir * k as isize))
+            };
+            let z_near = at(line, near0).z;
+            let z_far = at(line, far0).z;
+            let near_ok = (0..EDGE_NEAR_RUN).all(|k| {
+                let p = step(near0, k, d);
+                p.is_valid() && (p.z - z_near).abs() <= EDGE_NEAR_DEPTH
+            });
+            let far_ok = (0..EDGE_FAR_RUN).all(|k| {
+                let p = step(far0, k, -d);
+                p.is_valid() && (p.z - z_far).abs() <= EDGE_FAR_DEPTH
+            });
+            if !(near_ok && far_ok) {
+                continue;
+            }
+            let mean = |ks: std::ops::Range<usize>, from: usize, dir: isize| {
+                let n = ks.len() as f32;
+                ks.map(|k| grey(&step(from, k, dir))).sum::<f32>() / n
+            };
+            let g_far = mean(0..EDGE_FAR_RUN, far0, -d);
+            let g_near = mean(EDGE_NEAR_RUN - 3..EDGE_NEAR_RUN, near0, d);
+            if (g_near - g_far).abs() < EDGE_MIN_CONTRAST {
+                continue;
+            }
+            edges += 1;
+            for (k, s) in sum.iter_mut().enumerate() {
+                *s += f64::from((grey(&step(near0, k, d)) - g_far) / (g_near - g_far));
+            }
+        }
+    }
+    let n = f64::from(edges.max(1));
+    EdgeProfile {
+        edges,
+        fraction: sum.map(|s| s / n),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -235,5 +366,50 @@ mod tests {
             ..plane
         };
         assert!(measure_depth_noise(&points, W, H, &far, &cfg).is_none());
+    }
+
+    /// A grey background 1 m away with a bright box 0.8 m away in columns 40..80, rows 30..70;
+    /// the box's depth spills `spill` pixels past its left and right outline.
+    fn box_on_wall(spill: usize) -> Vec<PointXYZRGB> {
+        let (w, h) = (120usize, 100usize);
+        let mut points = Vec::with_capacity(w * h);
+        for v in 0..h {
+            for u in 0..w {
+                let on_box = (30..70).contains(&v) && (40..80).contains(&u);
+                let spilt = (30..70).contains(&v) && (40 - spill..80 + spill).contains(&u);
+                let z = if spilt { 0.8 } else { 1.0 };
+                let g = if on_box { 200 } else { 50 };
+                let ray = [(u as f32 - 60.0) / F, (v as f32 - 50.0) / F];
+                points.push(PointXYZRGB {
+                    x: ray[0] * z,
+                    y: ray[1] * z,
+                    z,
+                    rgba: [g, g, g, 255],
+                });
+            }
+        }
+        points
+    }
+
+    #[test]
+    fn a_depth_spill_along_the_rows_moves_the_colour_outline_inward_there_only() {
+        let exact = measure_edge_colour(&box_on_wall(0), 120, 100).expect("organized");
+        // Both side edges of 40 rows, the top and bottom edges of 40 columns.
+        assert_eq!((exact.rows.edges, exact.columns.edges), (80, 80));
+        for profile in [&exact.rows, &exact.columns] {
+            assert!(
+                profile.fraction.iter().all(|&f| (f - 1.0).abs() < 1e-6),
+                "{exact:?}"
+            );
+            assert!(profile.half_way_px().unwrap() < 0.5);
+        }
+        let spilt = measure_edge_colour(&box_on_wall(2), 120, 100).expect("organized");
+        assert_eq!(spilt.rows.fraction[..3], [0.0, 0.0, 1.0]);
+        assert!(
+            (spilt.rows.half_way_px().unwrap() - 2.0).abs() < 1e-9,
+            "{spilt:?}"
+        );
+        assert!(spilt.columns.half_way_px().unwrap() < 0.5, "{spilt:?}");
+        assert!(measure_edge_colour(&box_on_wall(0), 119, 100).is_none());
     }
 }

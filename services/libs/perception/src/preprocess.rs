@@ -140,8 +140,60 @@ pub fn preprocess(cfg: &PerceptionConfig, frame: &CameraFrame<'_>, out: &mut Pre
     {
         pl.inliers = inliers;
     }
+    n_fg -= erode_depth_edges(cfg, frame, &mut out.foreground);
     out.n_foreground = n_fg;
+    // After an erosion the rectangle may be a little larger than the foreground: it still
+    // holds every foreground pixel, which is what the later stages need.
     out.roi = (n_fg > 0).then_some(Roi { u0, u1, v0, v1 });
+}
+
+/// A depth edge for the erosion: neighbours whose depths differ by more than this share of the
+/// nearer one (and by more than the surface-continuity limit).
+const EROSION_EDGE: f32 = 0.02;
+
+/// Clear the foreground flag of the returns `depth_edge_erosion_px` wide on the near side of
+/// every depth edge along the image rows (see [`PerceptionConfig::depth_edge_erosion_px`]);
+/// how many foreground pixels it cleared. Only the near surface is eroded, up to where it
+/// ends; the depths read are the frame's, so an eroded pixel makes no new edge.
+fn erode_depth_edges(cfg: &PerceptionConfig, frame: &CameraFrame<'_>, fg: &mut [bool]) -> usize {
+    let k = cfg.depth_edge_erosion_px.round() as usize;
+    if k == 0 || frame.width < 2 {
+        return 0;
+    }
+    let mut cleared = 0;
+    let rows = frame.points.chunks_exact(frame.width);
+    for (row, fg) in rows.zip(fg.chunks_exact_mut(frame.width)) {
+        for u in 0..row.len() - 1 {
+            let (a, b) = (&row[u], &row[u + 1]);
+            if !(a.is_valid() && b.is_valid()) {
+                continue;
+            }
+            let near_z = a.z.min(b.z);
+            let limit = cfg.depth_step_limit(near_z);
+            if (a.z - b.z).abs() <= limit.max(EROSION_EDGE * near_z) {
+                continue;
+            }
+            // The near side's pixels, from the edge inward.
+            let (edge, inward) = if a.z < b.z { (u, -1) } else { (u + 1, 1) };
+            for step in 0..k as isize {
+                let Some(t) = edge
+                    .checked_add_signed(inward * step)
+                    .filter(|&t| t < row.len())
+                else {
+                    break;
+                };
+                let p = &row[t];
+                if !(p.is_valid() && (p.z - near_z).abs() <= limit) {
+                    break;
+                }
+                if fg[t] {
+                    fg[t] = false;
+                    cleared += 1;
+                }
+            }
+        }
+    }
+    cleared
 }
 
 /// RANSAC for a near-horizontal plane, refined by least squares on its inliers. Deterministic
@@ -345,6 +397,37 @@ mod tests {
         assert_eq!(out2.foreground, out.foreground);
         let roi = out.roi.expect("foreground");
         assert_eq!((roi.u0, roi.u1, roi.v0, roi.v1), (26, 34, 16, 24));
+    }
+
+    #[test]
+    fn depth_edges_along_the_rows_erode_the_near_side_only() {
+        // The 9 x 9 box (columns 26..=34, rows 16..=24) stands 2 cm nearer than the table.
+        let (pts, pose) = table_frame(60, 40, 0.1);
+        let ws = Aabb::new([-1.0, -1.0, 0.1], [1.0, 1.0, 0.3]);
+        let cfg = PerceptionConfig {
+            depth_edge_erosion_px: 2.0,
+            ..PerceptionConfig::default()
+        };
+        let mut out = Preprocessed::default();
+        preprocess(&cfg, &frame(&pts, (60, 40), pose, ws, 0.1), &mut out);
+        // Two columns off each side edge of every row; the top and bottom rows keep the rest.
+        assert_eq!(out.n_foreground, 81 - 2 * 2 * 9);
+        for v in 16..=24 {
+            let kept: Vec<usize> = (0..60).filter(|&u| out.foreground[v * 60 + u]).collect();
+            assert_eq!(kept, (28..=32).collect::<Vec<_>>(), "row {v}");
+        }
+        assert_eq!(
+            out.foreground.iter().filter(|&&f| f).count(),
+            out.n_foreground
+        );
+        // Wider than half the box: nothing of it is left, and no rectangle either.
+        let cfg = PerceptionConfig {
+            depth_edge_erosion_px: 5.0,
+            ..cfg
+        };
+        preprocess(&cfg, &frame(&pts, (60, 40), pose, ws, 0.1), &mut out);
+        assert_eq!(out.n_foreground, 0);
+        assert!(out.roi.is_none());
     }
 
     #[test]

@@ -211,6 +211,53 @@ fn shift_colours(points: &mut [PointXYZRGB], width: usize, offset: [i32; 2]) {
     }
 }
 
+/// A depth edge for [`spill_depth_along_rows`]: neighbours whose depths differ by more than
+/// this share of the nearer one.
+const SPILL_EDGE: f32 = 0.02;
+
+/// The `spill` pixels of the far side next to each depth edge along the rows report the near
+/// surface's depth, moved along their own rays; their colour and label stay the far side's
+/// (see `NoiseConfig::depth_spill_px`). The edges are found on the depths as rendered, and a
+/// pixel only ever moves nearer, so two edges spilling onto one pixel leave the nearer depth.
+fn spill_depth_along_rows(points: &mut [PointXYZRGB], width: usize, spill: usize) {
+    if width < 2 {
+        return;
+    }
+    let depth: Vec<f32> = points
+        .iter()
+        .map(|p| if p.is_valid() { p.z } else { f32::NAN })
+        .collect();
+    for (row, d) in points
+        .chunks_exact_mut(width)
+        .zip(depth.chunks_exact(width))
+    {
+        for u in 0..width - 1 {
+            let (a, b) = (d[u], d[u + 1]);
+            let near = a.min(b);
+            if !(a.is_finite() && b.is_finite()) || (a - b).abs() <= SPILL_EDGE * near {
+                continue;
+            }
+            let (edge, outward) = if a < b { (u + 1, 1) } else { (u, -1) };
+            for k in 0..spill as isize {
+                let Some(t) = edge.checked_add_signed(outward * k).filter(|&t| t < width) else {
+                    break;
+                };
+                // The far surface only: the spill ends where it does.
+                if !(d[t].is_finite() && d[t] > near * (1.0 + SPILL_EDGE)) {
+                    break;
+                }
+                let p = &mut row[t];
+                if near < p.z {
+                    let s = near / p.z;
+                    p.x *= s;
+                    p.y *= s;
+                    p.z = near;
+                }
+            }
+        }
+    }
+}
+
 /// SplitMix64's finaliser: a well-mixed 64-bit hash step.
 fn splitmix(mut z: u64) -> u64 {
     z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
@@ -364,6 +411,9 @@ impl Camera {
         let [dx, dy] = self.noise.colour_offset_px;
         if dx != 0 || dy != 0 {
             shift_colours(points, width, [dx, dy]);
+        }
+        if self.noise.depth_spill_px > 0 {
+            spill_depth_along_rows(points, width, self.noise.depth_spill_px as usize);
         }
         Ok(stats)
     }
@@ -930,6 +980,53 @@ mod tests {
             inside as f32 > 0.5 * valid.len() as f32,
             "{inside} of {} inside",
             valid.len()
+        );
+    }
+
+    #[test]
+    fn a_depth_spill_moves_the_background_beside_an_object_to_its_depth_along_the_rows() {
+        let cat = Catalogue::embedded().unwrap();
+        let config = SimConfig::default();
+        let states = [brick(&cat, 1, "duplo_2x4/blue", [0.0, 0.0, 0.0096], 0.3)];
+        let snapshot = snapshot_of(&states);
+        let render = |noise: &NoiseConfig| {
+            let camera = Camera::new(&config.camera, noise).unwrap();
+            camera.render_frame(&snapshot, &mut Xoshiro256PlusPlus::seed_from_u64(1))
+        };
+        let plain = render(&NoiseConfig::noiseless());
+        let spilt = render(&NoiseConfig {
+            depth_spill_px: 2,
+            ..NoiseConfig::noiseless()
+        });
+        let width = plain.width as usize;
+        let mut moved = 0;
+        for (i, (p, q)) in plain.points.iter().zip(&spilt.points).enumerate() {
+            assert_eq!(p.rgba, q.rgba, "colours stay");
+            assert_eq!(plain.labels[i], spilt.labels[i], "labels stay");
+            if p.z.to_bits() == q.z.to_bits() {
+                continue;
+            }
+            // A pixel moved nearer, along its own ray, to the depth of a pixel at most 2
+            // pixels away in its row.
+            assert!(q.z < p.z);
+            assert!((q.x / q.z - p.x / p.z).abs() < 1e-5 && (q.y / q.z - p.y / p.z).abs() < 1e-5);
+            let (u, row) = (i % width, i - i % width);
+            let window = || (u.saturating_sub(2)..=(u + 2).min(width - 1)).map(|t| row + t);
+            let source = window().find(|&j| plain.points[j].z.to_bits() == q.z.to_bits());
+            assert!(source.is_some(), "pixel {i} got no neighbour's depth");
+            // Background beside the brick (the brick's own studs spill onto its top too).
+            if plain.labels[i] != 1 && window().any(|j| plain.labels[j] == 1) {
+                moved += 1;
+            }
+        }
+        // Beside the brick's side edges: at most two pixels at each of every row it covers,
+        // and on most rows some.
+        let rows = (0..plain.labels.len() / width)
+            .filter(|&v| plain.labels[v * width..(v + 1) * width].contains(&1))
+            .count();
+        assert!(
+            moved >= rows && moved <= 4 * rows,
+            "{moved} moved, {rows} rows"
         );
     }
 

@@ -164,6 +164,13 @@ pub struct NoiseConfig {
     /// depth edge a strip of the object in front gets the colour of what lies behind it. [0, 0]:
     /// exact.
     pub colour_offset_px: [i32; 2],
+    /// Pixels the near depth spills past a depth edge along the image rows (0: none). A
+    /// structured-light or stereo camera matches windows along its baseline, and a window
+    /// straddling a depth edge takes the near surface's depth, so the first pixels of what
+    /// lies behind an object's left and right outline report the object's depth with the
+    /// background's colour. `jumble depth-noise` measures it on recordings (the colour
+    /// outline lies further inside objects along the rows than along the columns).
+    pub depth_spill_px: u32,
     /// Dropout probability ramps linearly from 0 at this angle between the ray and the surface
     /// normal ...
     pub dropout_start_deg: f32,
@@ -188,6 +195,7 @@ impl Default for NoiseConfig {
             vignetting: 0.0,
             print_fraction: 0.0,
             colour_offset_px: [0, 0],
+            depth_spill_px: 0,
             dropout_start_deg: 70.0,
             dropout_full_deg: 85.0,
             ambient: 0.45,
@@ -631,6 +639,10 @@ impl NoiseConfig {
                     self.colour_offset_px.iter().all(|d| d.abs() <= 8),
                     "each must be in -8..=8 pixels",
                 ),
+            ),
+            (
+                "noise.depth_spill_px",
+                Holds(self.depth_spill_px <= 8, "must be in 0..=8 pixels"),
             ),
             ("noise.depth_sigma_z0", Finite(&[self.depth_sigma_z0])),
             (
