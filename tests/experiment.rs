@@ -187,6 +187,34 @@ fn an_experiment_killed_halfway_and_restarted_plays_every_scene_once() {
     );
     let played: Vec<u64> = lines.keys().map(|(scene, _)| *scene).collect();
     assert_eq!(played, (0..u64::from(scenes)).collect::<Vec<_>>());
+    // No shared memory is left of either run: the killed one's is removed by the resumed one.
+    let systems = deployments_of(&dir);
+    assert_eq!(systems.len(), 2, "{systems:?}");
+    for name in systems {
+        let prefix = format!("jmb_{name}_");
+        let left: Vec<String> = std::fs::read_dir("/dev/shm")
+            .expect("/dev/shm")
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|f| f.starts_with(&prefix))
+            .collect();
+        assert!(left.is_empty(), "{name} left {left:?}");
+    }
+}
+
+/// The deployment names of an experiment directory's systems (`runs/*/config.toml`).
+fn deployments_of(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir.join("runs"))
+        .expect("runs/")
+        .flatten()
+        .filter_map(|run| std::fs::read_to_string(run.path().join("config.toml")).ok())
+        .filter_map(|text| {
+            let line = text.lines().find(|l| l.starts_with("name = "))?;
+            Some(line["name = ".len()..].trim_matches('"').to_string())
+        })
+        .collect();
+    names.sort();
+    names
 }
 
 #[test]

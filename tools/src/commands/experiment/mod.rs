@@ -262,10 +262,45 @@ fn prepare_dir(experiment: &Experiment) -> Result<DirLock, CliError> {
     Ok(lock)
 }
 
+/// The shared memory of this directory's earlier systems none of whose processes runs: what an
+/// experiment killed with `kill -9` leaves (its launcher could not remove it, and the next run
+/// names its systems after its own pid). Each earlier system's deployment is the one in its
+/// `runs/<system>/config.toml`; with the directory's lock held no other experiment plays into
+/// it, and a deployment with a live node is left alone. How many files were removed.
+fn remove_earlier_systems_leftovers(dir: &std::path::Path) -> usize {
+    let Ok(runs) = std::fs::read_dir(dir.join("runs")) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for run in runs.flatten() {
+        let Ok(text) = std::fs::read_to_string(run.path().join("config.toml")) else {
+            continue;
+        };
+        let Some(name) = toml::from_str::<toml::Table>(&text).ok().and_then(|t| {
+            let name = t.get("deployment")?.get("name")?.as_str()?.to_string();
+            Some(name)
+        }) else {
+            continue;
+        };
+        let Ok(d) = jumble_types::services::Deployment::new(name) else {
+            continue;
+        };
+        if matches!(jumble_ipc::node_census(&d), Ok((0, _))) {
+            let _ = jumble_ipc::cleanup_dead_nodes(&d);
+            removed += jumble_ipc::remove_leftover_files(&d);
+        }
+    }
+    removed
+}
+
 fn play(args: PlayArgs) -> CliResult {
     let _t = crate::telemetry::init_at("experiment", None, "warn")?;
     let experiment = Experiment::from_args(&args)?;
     let _lock = prepare_dir(&experiment)?;
+    let leftovers = remove_earlier_systems_leftovers(&experiment.out);
+    if leftovers > 0 {
+        tracing::info!(leftovers, "removed an earlier run's shared memory");
+    }
     let results_path = experiment.out.join("results.jsonl");
     let existing = results::read(&results_path, results::Tail::Repair)?;
     if let Some(message) = &existing.recovered {
