@@ -396,7 +396,7 @@ pub fn format_cpu_list(cpus: &[usize]) -> String {
 }
 
 /// Why `SCHED_FIFO` at `priority` was refused, in words.
-fn fifo_refusal(priority: u32, err: &std::io::Error) -> String {
+pub(crate) fn fifo_refusal(priority: u32, err: &std::io::Error) -> String {
     let rtprio = limit(libc::RLIMIT_RTPRIO)
         .ok()
         .and_then(|l| l.soft)
@@ -475,7 +475,7 @@ fn cpu_refusal(missing: &[usize]) -> String {
 /// launcher under `taskset` still get their own sections. On a shortfall the previous mask is
 /// restored and the error names the CPUs missing; `keep = false` restores it in any case
 /// (a probe).
-fn pin(cpus: &[usize], keep: bool) -> Result<(), String> {
+pub(crate) fn pin(cpus: &[usize], keep: bool) -> Result<(), String> {
     let before = affinity().map_err(|e| format!("CPU affinity: {e}"))?;
     let got = match set_affinity(cpus) {
         Ok(()) => affinity().map_err(|e| format!("CPU affinity: {e}"))?,

@@ -74,22 +74,13 @@ fn sleep_until_ns(ns: i128) {
 pub fn measure(schedule: &Schedule) -> Result<WakeupLatency, String> {
     let schedule = schedule.clone();
     std::thread::spawn(move || {
+        // What a process's own start-up does (`realtime::apply`), with its messages.
         if !schedule.cpus.is_empty() {
-            let cpus = realtime::format_cpu_list(&schedule.cpus);
-            realtime::set_affinity(&schedule.cpus)
-                .map_err(|e| format!("CPUs {cpus}: sched_setaffinity: {e}"))?;
-            // The kernel keeps what the cpuset allows: the mask read back is what was granted.
-            let got = realtime::affinity().map_err(|e| format!("CPU affinity: {e}"))?;
-            if schedule.cpus.iter().any(|c| !got.contains(c)) {
-                return Err(format!(
-                    "CPUs {cpus}: granted only {}",
-                    realtime::format_cpu_list(&got)
-                ));
-            }
+            realtime::pin(&schedule.cpus, true)?;
         }
         if let Some(p) = schedule.priority {
             realtime::set_scheduler(libc::SCHED_FIFO, p as i32)
-                .map_err(|e| format!("SCHED_FIFO {p}: {e}"))?;
+                .map_err(|e| realtime::fifo_refusal(p, &e))?;
         }
         Ok(wake_repeatedly(&schedule))
     })
@@ -173,7 +164,7 @@ mod tests {
         };
         let err = measure(&schedule).expect_err("no machine here has that CPU");
         assert!(
-            err.contains(&format!("CPUs {}", realtime::MAX_CPU)),
+            err.contains(&format!("CPU {}: not on this machine", realtime::MAX_CPU)),
             "{err}"
         );
     }
