@@ -30,6 +30,13 @@ fn a_short_bench_counts_every_cycle_per_stage_and_the_processes_run_as_configure
     .expect("write config");
     let out = tmp.path().join("bench");
     let cycles = 30;
+    let fifo = fifo_permitted();
+    // The wake-up probe needs SCHED_FIFO; with threshold 0 it records every wake-up.
+    let probe: &[&str] = if fifo {
+        &["--probe-cpu", "0", "--probe-priority", "20"]
+    } else {
+        &[]
+    };
     let status = jumble()
         .args(["bench-deadlines", "--config", config.to_str().unwrap()])
         .args([
@@ -43,6 +50,8 @@ fn a_short_bench_counts_every_cycle_per_stage_and_the_processes_run_as_configure
         .args(["--perception", "oracle", "--policy", "pomdp"])
         .args(["--sampler-budget-ms", "50", "--planner-budget-ms", "20"])
         .args(["--load", "1", "--json", "--out", out.to_str().unwrap()])
+        .args(probe)
+        .args(["--probe-threshold-ms", "0"])
         .output()
         .expect("run jumble bench-deadlines");
     let stderr = String::from_utf8_lossy(&status.stderr);
@@ -125,11 +134,46 @@ fn a_short_bench_counts_every_cycle_per_stage_and_the_processes_run_as_configure
         assert!(frame["scene"].as_u64().expect("scene") < 2, "{frame}");
         assert!(!frame["missed"].as_array().expect("missed").is_empty());
         assert!(frame["stages_ms"]["sampler.total"].is_number(), "{frame}");
+        if fifo {
+            // The probe stalled (a little) in every window: each miss says how much.
+            for process in ["sampler", "planner"] {
+                let w = &frame["stalled_ms"][process];
+                assert!(w["total"].as_f64().expect("stalled") > 0.0, "{frame}");
+            }
+        }
     }
+    if fifo {
+        let p = &report["probe"];
+        assert_eq!(
+            (p["cpu"].as_u64(), p["priority"].as_u64()),
+            (Some(0), Some(20))
+        );
+        let wakeups = p["latency"]["wakeups"].as_u64().expect("wake-ups");
+        assert!(wakeups > 100, "{p}");
+        // Threshold 0: every wake-up is a stall, and each is a line of stalls.jsonl.
+        let stalls = std::fs::read_to_string(out.join("stalls.jsonl")).expect("stalls.jsonl");
+        assert_eq!(stalls.lines().count() as u64, wakeups);
+        assert_eq!(p["stalls"].as_u64(), Some(wakeups));
+        for (process, total) in [("sampler", "sampler.total"), ("planner", "planner.total")] {
+            let m = &p["misses"][process];
+            let missed = m["missed"].as_u64().expect("missed");
+            assert_eq!(Some(missed), stage(total)["misses"].as_u64(), "{p}");
+            assert!(
+                m["within_budget_without_stalls"].as_u64() <= Some(missed),
+                "{p}"
+            );
+        }
+    } else {
+        assert!(report["probe"].is_null());
+    }
+    assert!(
+        report["steal_ms"]
+            .as_object()
+            .is_some_and(|s| !s.is_empty())
+    );
 
     let observed = report["observed"].as_array().expect("observed");
     assert_eq!(observed.len(), 2, "{observed:?}");
-    let fifo = fifo_permitted();
     for o in observed {
         assert_eq!(o["cpus"], "0", "{o}");
         if fifo {
@@ -150,6 +194,8 @@ fn bad_bench_flags_are_bad_input() {
         &["--cycles", "0"][..],
         &["--load-cpus", "1000"][..],
         &["--gap-ms", "-1"][..],
+        &["--probe-cpu", "0", "--probe-priority", "0"][..],
+        &["--probe-threshold-ms", "-1"][..],
     ] {
         let out = jumble()
             .arg("bench-deadlines")

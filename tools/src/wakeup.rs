@@ -9,6 +9,8 @@
 use crate::realtime;
 use hdrhistogram::Histogram;
 use serde::Serialize;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 /// One thread's schedule: where it runs and how often it wakes.
@@ -23,7 +25,7 @@ pub struct Schedule {
 }
 
 /// What a thread on a [`Schedule`] measured (times in ms).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct WakeupLatency {
     pub wakeups: u64,
     pub p50_ms: f64,
@@ -74,57 +76,223 @@ fn sleep_until_ns(ns: i128) {
 pub fn measure(schedule: &Schedule) -> Result<WakeupLatency, String> {
     let schedule = schedule.clone();
     std::thread::spawn(move || {
-        // What a process's own start-up does (`realtime::apply`), with its messages.
-        if !schedule.cpus.is_empty() {
-            realtime::pin(&schedule.cpus, true)?;
-        }
-        if let Some(p) = schedule.priority {
-            realtime::set_scheduler(libc::SCHED_FIFO, p as i32)
-                .map_err(|e| realtime::fifo_refusal(p, &e))?;
-        }
-        Ok(wake_repeatedly(&schedule))
+        take_schedule(&schedule.cpus, schedule.priority)?;
+        let end = monotonic_ns() + schedule.duration.as_nanos() as i128;
+        let mut recorder = Recorder::new(u64::MAX, 0);
+        wake_repeatedly(schedule.interval, |next| next <= end, &mut recorder);
+        Ok(recorder.latency())
     })
     .join()
     .unwrap_or_else(|_| Err("the measuring thread panicked".into()))
 }
 
-fn wake_repeatedly(schedule: &Schedule) -> WakeupLatency {
-    let mut histogram = Histogram::<u64>::new_with_bounds(1, MAX_RECORDED_US, 3)
-        .expect("constant histogram bounds are valid");
-    let interval = schedule.interval.as_nanos().max(1) as i128;
-    let start = monotonic_ns();
-    let end = start + schedule.duration.as_nanos() as i128;
-    let mut next = start + interval;
-    while next <= end {
+/// What a process's own start-up does (`realtime::apply`), with its messages.
+fn take_schedule(cpus: &[usize], priority: Option<u32>) -> Result<(), String> {
+    if !cpus.is_empty() {
+        realtime::pin(cpus, true)?;
+    }
+    if let Some(p) = priority {
+        realtime::set_scheduler(libc::SCHED_FIFO, p as i32)
+            .map_err(|e| realtime::fifo_refusal(p, &e))?;
+    }
+    Ok(())
+}
+
+/// A wake-up later than a [`Probe`]'s threshold: the thread could not run from `due_ns` (on
+/// CLOCK_MONOTONIC, `jumble_types::time::monotonic_ns`) until `due_ns + late_ns`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct Stall {
+    pub due_ns: u64,
+    pub late_ns: u64,
+}
+
+/// What a [`Probe`] recorded: its latencies, and every wake-up over its threshold in time order.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ProbeRecord {
+    pub latency: WakeupLatency,
+    pub threshold_ms: f64,
+    pub stalls: Vec<Stall>,
+    /// Stalls over the threshold not kept (the record is bounded).
+    pub stalls_not_kept: u64,
+}
+
+impl ProbeRecord {
+    /// How long the probe could not run within `[from_ns, to_ns]` (the stalls' overlap with it,
+    /// summed) and the longest single stall overlapping it, in ms.
+    pub fn stalled_within(&self, from_ns: u64, to_ns: u64) -> (f64, f64) {
+        // Stalls are in time order and do not overlap: the first that may reach `from_ns`
+        // starts after the last that ended before it.
+        let first = self
+            .stalls
+            .partition_point(|s| s.due_ns.saturating_add(s.late_ns) <= from_ns);
+        let (mut total, mut longest) = (0u64, 0u64);
+        for s in self.stalls[first..].iter().take_while(|s| s.due_ns < to_ns) {
+            let overlap = s
+                .due_ns
+                .saturating_add(s.late_ns)
+                .min(to_ns)
+                .saturating_sub(s.due_ns.max(from_ns));
+            total += overlap;
+            longest = longest.max(s.late_ns);
+        }
+        (total as f64 / 1e6, longest as f64 / 1e6)
+    }
+}
+
+/// A thread that wakes every interval on given CPUs at a given priority until it is finished,
+/// recording every wake-up later than a threshold with its time: beside a run, it says when
+/// the machine did not let a thread of that priority run, so that a missed deadline can be
+/// told from a stall of the machine (a thread of the highest priority on its CPU is held back
+/// only by the kernel, interrupts or the hypervisor).
+pub struct Probe {
+    stop: Arc<AtomicBool>,
+    /// `None` once finished.
+    thread: Option<std::thread::JoinHandle<ProbeRecord>>,
+}
+
+/// Stalls a probe keeps (16 bytes each, reserved at its start so that recording never
+/// allocates).
+const MAX_STALLS: usize = 1 << 20;
+
+impl Probe {
+    /// Start the probe; an error names the CPUs or the priority it could not get.
+    pub fn start(
+        cpus: &[usize],
+        priority: Option<u32>,
+        interval: Duration,
+        threshold: Duration,
+    ) -> Result<Probe, String> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let (cpus, flag) = (cpus.to_vec(), stop.clone());
+        let threshold_ns = threshold.as_nanos() as u64;
+        let thread = std::thread::spawn(move || {
+            let mut recorder = Recorder::new(threshold_ns, MAX_STALLS);
+            let taken = take_schedule(&cpus, priority);
+            let refused = taken.is_err();
+            let _ = ready_tx.send(taken);
+            if !refused {
+                wake_repeatedly(interval, |_| !flag.load(Ordering::Relaxed), &mut recorder);
+            }
+            recorder.finish()
+        });
+        match ready_rx.recv() {
+            Ok(Ok(())) => Ok(Probe {
+                stop,
+                thread: Some(thread),
+            }),
+            Ok(Err(why)) => {
+                let _ = thread.join();
+                Err(why)
+            }
+            Err(_) => Err("the probe thread ended before it started".into()),
+        }
+    }
+
+    /// Stop the probe and return what it recorded.
+    pub fn finish(mut self) -> Result<ProbeRecord, String> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread
+            .take()
+            .ok_or_else(|| "the probe was finished before".to_string())?
+            .join()
+            .map_err(|_| "the probe thread panicked".to_string())
+    }
+}
+
+impl Drop for Probe {
+    /// A probe dropped unfinished (an error on the way) stops too.
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+/// The histogram of wake-up latencies and the stalls over a threshold.
+struct Recorder {
+    histogram: Histogram<u64>,
+    threshold_ns: u64,
+    stalls: Vec<Stall>,
+    capacity: usize,
+    not_kept: u64,
+}
+
+impl Recorder {
+    fn new(threshold_ns: u64, capacity: usize) -> Recorder {
+        Recorder {
+            histogram: Histogram::<u64>::new_with_bounds(1, MAX_RECORDED_US, 3)
+                .expect("constant histogram bounds are valid"),
+            threshold_ns,
+            stalls: Vec::with_capacity(capacity),
+            capacity,
+            not_kept: 0,
+        }
+    }
+
+    #[inline]
+    fn record(&mut self, due_ns: i128, late_ns: u64) {
+        self.histogram.saturating_record((late_ns / 1000).max(1));
+        if late_ns > self.threshold_ns {
+            if self.stalls.len() < self.capacity {
+                self.stalls.push(Stall {
+                    due_ns: due_ns.max(0) as u64,
+                    late_ns,
+                });
+            } else {
+                self.not_kept += 1;
+            }
+        }
+    }
+
+    fn latency(&self) -> WakeupLatency {
+        let h = &self.histogram;
+        let ms = |us: u64| us as f64 / 1000.0;
+        let at = |q: f64| ms(h.value_at_quantile(q));
+        let over = |threshold_us: u64| {
+            h.iter_recorded()
+                .filter(|v| v.value_iterated_to() > threshold_us)
+                .map(|v| v.count_at_value())
+                .sum()
+        };
+        WakeupLatency {
+            wakeups: h.len(),
+            p50_ms: at(0.5),
+            p99_ms: at(0.99),
+            p999_ms: at(0.999),
+            p9999_ms: at(0.9999),
+            max_ms: ms(h.max()),
+            over_1_ms: over(1000),
+            over_2_ms: over(2000),
+            over_5_ms: over(5000),
+        }
+    }
+
+    fn finish(self) -> ProbeRecord {
+        ProbeRecord {
+            latency: self.latency(),
+            threshold_ms: self.threshold_ns as f64 / 1e6,
+            stalls: self.stalls,
+            stalls_not_kept: self.not_kept,
+        }
+    }
+}
+
+/// Sleep to each next wake-up (absolute, one `interval` apart) while `go_on(next)`, recording
+/// how late each came.
+fn wake_repeatedly(interval: Duration, mut go_on: impl FnMut(i128) -> bool, r: &mut Recorder) {
+    let interval = interval.as_nanos().max(1) as i128;
+    let mut next = monotonic_ns() + interval;
+    while go_on(next) {
         sleep_until_ns(next);
         let now = monotonic_ns();
-        let late_us = ((now - next).max(0) / 1000) as u64;
-        histogram.saturating_record(late_us.max(1));
+        r.record(next, (now - next).max(0) as u64);
         next += interval;
         if next < now {
             // Fell behind by more than an interval: the missed wake-ups are not wake-ups.
             next = now + interval;
         }
-    }
-    let ms = |us: u64| us as f64 / 1000.0;
-    let at = |q: f64| ms(histogram.value_at_quantile(q));
-    let over = |threshold_us: u64| {
-        histogram
-            .iter_recorded()
-            .filter(|v| v.value_iterated_to() > threshold_us)
-            .map(|v| v.count_at_value())
-            .sum()
-    };
-    WakeupLatency {
-        wakeups: histogram.len(),
-        p50_ms: at(0.5),
-        p99_ms: at(0.99),
-        p999_ms: at(0.999),
-        p9999_ms: at(0.9999),
-        max_ms: ms(histogram.max()),
-        over_1_ms: over(1000),
-        over_2_ms: over(2000),
-        over_5_ms: over(5000),
     }
 }
 
@@ -167,6 +335,83 @@ mod tests {
             err.contains(&format!("CPU {}: not on this machine", realtime::MAX_CPU)),
             "{err}"
         );
+    }
+
+    #[test]
+    fn a_probe_records_every_wake_up_over_its_threshold_in_time_order_until_finished() {
+        // Threshold 0: every wake-up is recorded (none comes at the very nanosecond).
+        let probe = Probe::start(&[], None, Duration::from_millis(1), Duration::ZERO)
+            .expect("the normal scheduler on any CPU is always granted");
+        std::thread::sleep(Duration::from_millis(100));
+        let record = probe.finish().expect("the probe ends when finished");
+        let l = &record.latency;
+        assert!((10..=120).contains(&l.wakeups), "{l:?}");
+        assert_eq!(record.stalls.len() as u64, l.wakeups);
+        assert_eq!(record.stalls_not_kept, 0);
+        for pair in record.stalls.windows(2) {
+            // The next wake-up is due after the last one came.
+            assert!(
+                pair[0].due_ns + pair[0].late_ns <= pair[1].due_ns,
+                "{pair:?}"
+            );
+        }
+        // The whole run's window holds every stall.
+        let (first, last) = (record.stalls[0], *record.stalls.last().unwrap());
+        let (total, longest) = record.stalled_within(first.due_ns, last.due_ns + last.late_ns);
+        let sum: u64 = record.stalls.iter().map(|s| s.late_ns).sum();
+        assert!(
+            (total - sum as f64 / 1e6).abs() < 1e-9,
+            "{total} vs {sum} ns"
+        );
+        // The histogram keeps microseconds to three significant digits.
+        assert!(
+            (longest - l.max_ms).abs() <= 0.002 + 0.01 * longest,
+            "{longest} vs {}",
+            l.max_ms
+        );
+    }
+
+    #[test]
+    fn a_probe_refused_its_cpu_says_so_at_start() {
+        let err = Probe::start(
+            &[realtime::MAX_CPU],
+            None,
+            Duration::from_millis(1),
+            Duration::ZERO,
+        )
+        .err()
+        .expect("no machine here has that CPU");
+        assert!(err.contains("not on this machine"), "{err}");
+    }
+
+    #[test]
+    fn the_stall_in_a_window_is_its_overlap_with_the_stalls() {
+        let record = ProbeRecord {
+            latency: WakeupLatency::default(),
+            threshold_ms: 0.1,
+            stalls: vec![
+                Stall {
+                    due_ns: 1_000_000,
+                    late_ns: 2_000_000,
+                },
+                Stall {
+                    due_ns: 10_000_000,
+                    late_ns: 500_000,
+                },
+                Stall {
+                    due_ns: 20_000_000,
+                    late_ns: 5_000_000,
+                },
+            ],
+            stalls_not_kept: 0,
+        };
+        // Half of the first stall, all of the second.
+        assert_eq!(record.stalled_within(2_000_000, 15_000_000), (1.5, 2.0));
+        // The third's first 3 ms; the first and second end before.
+        assert_eq!(record.stalled_within(10_500_000, 23_000_000), (3.0, 5.0));
+        // Between stalls: none.
+        assert_eq!(record.stalled_within(3_000_000, 10_000_000), (0.0, 0.0));
+        assert_eq!(record.stalled_within(30_000_000, 40_000_000), (0.0, 0.0));
     }
 
     #[test]

@@ -14,7 +14,7 @@ use super::run::launcher::{Spawn, Supervisor, stop_on_ctrl_c};
 use super::run::{PerceptionArg, PolicyArg, refuse_training_scenes, settle};
 use crate::config::JumbleConfig;
 use crate::error::{CliError, CliResult};
-use crate::realtime;
+use crate::{realtime, wakeup};
 use anyhow::Context;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::publisher::Publisher;
@@ -87,6 +87,18 @@ pub struct Args {
     /// A cycle without an action after this long (s) is counted lost and the next one starts.
     #[arg(long, default_value_t = 10.0)]
     pub cycle_timeout_s: f64,
+    /// Run a wake-up probe on this CPU meanwhile: a thread waking every millisecond at
+    /// `--probe-priority` that records when it could not run, so that each missed frame says
+    /// how long the machine stalled in it (put it on the CPU of the realtime processes).
+    #[arg(long)]
+    pub probe_cpu: Option<usize>,
+    /// `SCHED_FIFO` priority of the probe: above the processes', so that only the kernel,
+    /// interrupts or the hypervisor hold it back.
+    #[arg(long, default_value_t = 99)]
+    pub probe_priority: u32,
+    /// The probe records wake-ups later than this (ms).
+    #[arg(long, default_value_t = 0.1)]
+    pub probe_threshold_ms: f64,
     /// Directory for the effective config, the processes' logs and report.json (created).
     #[arg(long)]
     pub out: PathBuf,
@@ -146,12 +158,42 @@ struct Report {
     /// Frames with at least one stage over its budget, by scene (index into the played scenes);
     /// each one's stages are in `misses.jsonl`.
     missed_by_scene: Vec<u64>,
+    /// CPU time the hypervisor took from each CPU over the measured cycles (`steal` of
+    /// /proc/stat, 10 ms resolution), by CPU.
+    steal_ms: BTreeMap<usize, f64>,
+    /// The wake-up probe's record (`--probe-cpu`).
+    probe: Option<ProbeReport>,
+}
+
+/// What the wake-up probe saw, and how much of the misses it explains.
+#[derive(Debug, Serialize)]
+struct ProbeReport {
+    cpu: usize,
+    priority: u32,
+    threshold_ms: f64,
+    latency: wakeup::WakeupLatency,
+    stalls: usize,
+    stalls_not_kept: u64,
+    /// Per process: measured frames over its total budget, and how many of them would have
+    /// met it without the time the probe could not run in the frame's window.
+    misses: BTreeMap<String, MissesExplained>,
+}
+
+#[derive(Debug, Default, Serialize)]
+struct MissesExplained {
+    missed: u64,
+    within_budget_without_stalls: u64,
+    /// Frames (missed or not) whose window held a stall of at least 1 ms: what the budget
+    /// absorbed.
+    frames_with_a_stall_over_1_ms: u64,
 }
 
 /// One measured frame that missed a budget: every stage either process reported for it, so
 /// that what took the time can be read (one line of `misses.jsonl`).
 #[derive(Debug, Serialize)]
 struct MissedFrame {
+    #[serde(skip)]
+    frame_id: u64,
     /// Measured cycle (0: the first after the warm-up).
     cycle: u64,
     /// The scene played (index into the `--scenes` played in turn).
@@ -159,6 +201,19 @@ struct MissedFrame {
     /// The stages over their budget.
     missed: Vec<String>,
     stages_ms: BTreeMap<String, f64>,
+    /// Per process (`sampler`, `planner`): how long the probe could not run in its window of
+    /// this frame, and its longest stall there (ms; `--probe-cpu`).
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    stalled_ms: BTreeMap<String, StallInWindow>,
+}
+
+/// (frame id, process) to the stall in that window.
+type StallsByWindow = HashMap<(u64, &'static str), StallInWindow>;
+
+#[derive(Clone, Copy, Debug, Serialize)]
+struct StallInWindow {
+    total: f64,
+    longest: f64,
 }
 
 /// The solver's work per measured action (PPGI passes or POMCP simulations; 0 when the
@@ -202,6 +257,8 @@ pub fn run(args: Args) -> CliResult {
     let stop = stop_on_ctrl_c()?;
     let d = config.deployment.clone();
     let result = (|| {
+        // Before the processes, so that a probe refused stops the bench before they start.
+        let probe = start_probe(&args)?;
         let ports = Ports::open(&d)?;
         let mut supervisor = Supervisor::start(
             Spawn {
@@ -217,16 +274,45 @@ pub fn run(args: Args) -> CliResult {
         let load = Load::start(args.load, &args.load_cpus);
         let outcome = drive(&args, &frames, &ports, &mut supervisor, &stop);
         load.stop();
+        let probe = probe
+            .map(|p| {
+                p.finish()
+                    .map_err(|e| anyhow::anyhow!("the wake-up probe: {e}"))
+            })
+            .transpose()?;
+        let outcome = outcome.map(|o| (o, probe));
         let restarts = supervisor.restarts();
         supervisor.shutdown();
         outcome.map(|o| (o, restarts))
     })();
     let _ = ipc::cleanup_dead_nodes(&d);
     ipc::remove_leftover_files(&d);
-    let (m, restarts) = result?;
+    let ((mut m, probe), restarts) = result?;
     if stop.load(Ordering::SeqCst) {
         return Err(CliError::interrupted("no report written"));
     }
+    if let Some(record) = &probe {
+        write_stalls(&args.out, record)?;
+    }
+    let probe = probe.map(|record| {
+        let (misses, stalled) = explain(&record, &m.windows);
+        for f in &mut m.missed_frames {
+            for process in ["sampler", "planner"] {
+                if let Some(&w) = stalled.get(&(f.frame_id, process)) {
+                    f.stalled_ms.insert(process.to_string(), w);
+                }
+            }
+        }
+        ProbeReport {
+            cpu: args.probe_cpu.unwrap_or_default(),
+            priority: args.probe_priority,
+            threshold_ms: record.threshold_ms,
+            latency: record.latency.clone(),
+            stalls: record.stalls.len(),
+            stalls_not_kept: record.stalls_not_kept,
+            misses,
+        }
+    });
     write_misses(&args.out, &m.missed_frames)?;
     let mut missed_by_scene = vec![0u64; frames.len()];
     for f in &m.missed_frames {
@@ -234,6 +320,8 @@ pub fn run(args: Args) -> CliResult {
     }
     let report = Report {
         missed_by_scene,
+        steal_ms: m.steal_ms,
+        probe,
         cycles: args.cycles,
         lost_cycles: m.lost_cycles,
         observed: m.observed,
@@ -264,6 +352,80 @@ pub fn run(args: Args) -> CliResult {
     };
     super::print_stdout(&text)?;
     Ok(())
+}
+
+/// The wake-up probe of `--probe-cpu`, started; an error when it cannot have its CPU or
+/// priority (a probe elsewhere would explain nothing).
+fn start_probe(args: &Args) -> anyhow::Result<Option<wakeup::Probe>> {
+    let Some(cpu) = args.probe_cpu else {
+        return Ok(None);
+    };
+    let threshold = Duration::from_secs_f64(args.probe_threshold_ms / 1e3);
+    wakeup::Probe::start(
+        &[cpu],
+        Some(args.probe_priority),
+        Duration::from_millis(1),
+        threshold,
+    )
+    .map(Some)
+    .map_err(|e| anyhow::anyhow!("--probe-cpu {cpu}: {e}"))
+}
+
+/// Per process, its misses and how many of them the probe's stalls explain (the frame would
+/// have met its budget without the time the probe could not run in its window); and per
+/// window (frame id, process) the stall in it.
+fn explain(
+    record: &wakeup::ProbeRecord,
+    windows: &[Window],
+) -> (BTreeMap<String, MissesExplained>, StallsByWindow) {
+    let mut misses: BTreeMap<String, MissesExplained> = BTreeMap::new();
+    let mut stalled = HashMap::new();
+    for w in windows {
+        let (total, longest) = record.stalled_within(w.from_ns, w.to_ns);
+        let m = misses.entry(w.process.to_string()).or_default();
+        m.frames_with_a_stall_over_1_ms += u64::from(longest >= 1.0);
+        if let Some(over) = w.over_ms {
+            m.missed += 1;
+            m.within_budget_without_stalls += u64::from(total >= over);
+        }
+        stalled.insert((w.frame_id, w.process), StallInWindow { total, longest });
+    }
+    (misses, stalled)
+}
+
+/// `DIR/stalls.jsonl`: the probe's late wake-ups, one `{"due_ns", "late_ns"}` per line in time
+/// order (CLOCK_MONOTONIC, the clock of the frame ids).
+fn write_stalls(out: &std::path::Path, record: &wakeup::ProbeRecord) -> anyhow::Result<()> {
+    let path = out.join("stalls.jsonl");
+    let mut text = String::with_capacity(record.stalls.len() * 48);
+    for s in &record.stalls {
+        let _ = writeln!(text, "{}", serde_json::to_string(s)?);
+    }
+    std::fs::write(&path, text).with_context(|| format!("write {}", path.display()))
+}
+
+/// Per CPU, the `steal` column of /proc/stat in ms (empty when unreadable).
+fn steal_ms_by_cpu() -> BTreeMap<usize, f64> {
+    let text = std::fs::read_to_string("/proc/stat").unwrap_or_default();
+    parse_steal_ms(&text, ticks_per_second())
+}
+
+fn ticks_per_second() -> f64 {
+    // SAFETY: sysconf only reads a constant of the system.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    if hz > 0 { hz as f64 } else { 100.0 }
+}
+
+/// The `steal` column (the 8th number) of each `cpuN` line of /proc/stat, in ms.
+fn parse_steal_ms(stat: &str, ticks_per_second: f64) -> BTreeMap<usize, f64> {
+    stat.lines()
+        .filter_map(|line| {
+            let mut fields = line.split_whitespace();
+            let cpu = fields.next()?.strip_prefix("cpu")?.parse::<usize>().ok()?;
+            let steal = fields.nth(7)?.parse::<f64>().ok()?;
+            Some((cpu, steal * 1e3 / ticks_per_second))
+        })
+        .collect()
 }
 
 /// `DIR/misses.jsonl`: one line per frame that missed a budget, in cycle order.
@@ -297,6 +459,16 @@ fn effective_config(args: &Args) -> Result<JumbleConfig, CliError> {
     crate::ensure_input!(
         args.cycle_timeout_s.is_finite() && args.cycle_timeout_s > 0.0,
         "--cycle-timeout-s must be a positive number of seconds"
+    );
+    crate::ensure_input!(
+        (1..=99).contains(&args.probe_priority),
+        "--probe-priority must be a SCHED_FIFO priority in 1..=99, got {}",
+        args.probe_priority
+    );
+    crate::ensure_input!(
+        args.probe_threshold_ms.is_finite() && (0.0..=1000.0).contains(&args.probe_threshold_ms),
+        "--probe-threshold-ms must be a number of milliseconds in 0..=1000, got {}",
+        args.probe_threshold_ms
     );
     let mut config = JumbleConfig::load(args.config.as_deref())?;
     if let Some(ms) = args.sampler_budget_ms {
@@ -461,7 +633,8 @@ impl Ports {
     }
 
     /// Waits up to `timeout` for the action on `frame_id`, collecting stage timings meanwhile;
-    /// the action's solver iterations, or `None` when it did not come.
+    /// the action's solver iterations (its publication time into `stages`), or `None` when it
+    /// did not come.
     fn await_action(
         &self,
         frame_id: u64,
@@ -473,8 +646,10 @@ impl Ports {
         loop {
             self.drain_stats(from, stages)?;
             while let Some(a) = self.actions.receive().ctx(|| "receive action".into())? {
-                if a.payload().frame_id == frame_id {
-                    return Ok(Some(a.payload().solver_iterations));
+                let action = a.payload();
+                if action.frame_id == frame_id {
+                    stages.answered.insert(frame_id, action.published_ns);
+                    return Ok(Some(action.solver_iterations));
                 }
             }
             let left = deadline.saturating_duration_since(Instant::now());
@@ -497,6 +672,19 @@ struct Stages {
     by_frame: HashMap<u64, BTreeMap<String, f64>>,
     /// Frame id to the stages it missed.
     missed: BTreeMap<u64, Vec<String>>,
+    /// Frame id to when its action was published (CLOCK_MONOTONIC ns).
+    answered: HashMap<u64, u64>,
+}
+
+/// When one process worked on a measured frame, on CLOCK_MONOTONIC, and by how much its
+/// total was over its budget (`None`: within it).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Window {
+    frame_id: u64,
+    process: &'static str,
+    from_ns: u64,
+    to_ns: u64,
+    over_ms: Option<f64>,
 }
 
 impl Stages {
@@ -533,15 +721,57 @@ impl Stages {
             .filter_map(|(id, missed)| {
                 let &(cycle, scene) = cycles.get(id)?;
                 Some(MissedFrame {
+                    frame_id: *id,
                     cycle,
                     scene,
                     missed: missed.clone(),
                     stages_ms: self.by_frame.get(id).cloned().unwrap_or_default(),
+                    stalled_ms: BTreeMap::new(),
                 })
             })
             .collect();
         frames.sort_by_key(|f| f.cycle);
         frames
+    }
+
+    /// Each answered measured frame's windows: the planner's is its total up to its action's
+    /// publication, the sampler's from the frame's publication (its id) to the planner's start.
+    fn windows(&self, cycles: &HashMap<u64, (u64, usize)>) -> Vec<Window> {
+        let budget_ms = |stage: &str| {
+            self.by_name
+                .get(stage)
+                .map_or(0.0, |(_, budget_ns, _)| *budget_ns as f64 / 1e6)
+        };
+        let mut out = Vec::new();
+        for &id in cycles.keys() {
+            let (Some(&published), Some(stages)) = (self.answered.get(&id), self.by_frame.get(&id))
+            else {
+                continue;
+            };
+            let Some(&planner_ms) = stages.get("planner.total") else {
+                continue;
+            };
+            let planner_from = published.saturating_sub((planner_ms * 1e6) as u64).max(id);
+            for (process, from_ns, to_ns) in [
+                ("sampler", id, planner_from),
+                ("planner", planner_from, published),
+            ] {
+                let total = format!("{process}.total");
+                let missed = self.missed.get(&id).is_some_and(|m| m.contains(&total));
+                let over_ms = missed
+                    .then(|| stages.get(&total).map(|ms| ms - budget_ms(&total)))
+                    .flatten();
+                out.push(Window {
+                    frame_id: id,
+                    process,
+                    from_ns,
+                    to_ns,
+                    over_ms,
+                });
+            }
+        }
+        out.sort_by_key(|w| (w.from_ns, w.process));
+        out
     }
 
     fn rows(&self) -> Vec<StageRow> {
@@ -658,6 +888,8 @@ struct Measured {
     wall_s: f64,
     stages: Vec<StageRow>,
     missed_frames: Vec<MissedFrame>,
+    windows: Vec<Window>,
+    steal_ms: BTreeMap<usize, f64>,
 }
 
 /// Waits for the first action (the processes start, load their models and connect), then plays
@@ -674,6 +906,7 @@ fn drive(
         by_name: BTreeMap::new(),
         by_frame: HashMap::new(),
         missed: BTreeMap::new(),
+        answered: HashMap::new(),
     };
     let mut cycles = HashMap::with_capacity(args.cycles as usize);
     let started = Instant::now();
@@ -708,6 +941,7 @@ fn drive(
     let (mut from, mut lost, mut lost_in_a_row) = (u64::MAX, 0u64, 0u32);
     let mut observed = Vec::new();
     let mut loadavg_before = String::new();
+    let mut steal_before = BTreeMap::new();
     let mut measured_since = Instant::now();
     let mut iterations = Vec::with_capacity(args.cycles as usize);
     for cycle in 0..args.warmup + args.cycles {
@@ -720,6 +954,7 @@ fn drive(
             from = id;
             observed = observe(supervisor);
             loadavg_before = loadavg();
+            steal_before = steal_ms_by_cpu();
             measured_since = Instant::now();
         }
         let scene = cycle as usize % frames.len();
@@ -762,6 +997,11 @@ fn drive(
         wall_s: measured_since.elapsed().as_secs_f64(),
         stages: stages.rows(),
         missed_frames: stages.missed_frames(&cycles),
+        windows: stages.windows(&cycles),
+        steal_ms: steal_ms_by_cpu()
+            .into_iter()
+            .map(|(cpu, ms)| (cpu, ms - steal_before.get(&cpu).copied().unwrap_or(ms)))
+            .collect(),
         solver: SolverRow::of(&iterations),
     })
 }
@@ -813,6 +1053,39 @@ fn format_report(r: &Report) -> String {
             r.missed_by_scene
         );
     }
+    if let Some(p) = &r.probe {
+        let l = &p.latency;
+        let _ = writeln!(
+            out,
+            "  probe on CPU {} (FIFO {}): {} wake-ups, p50 {:.3} / p99 {:.3} / p99.99 {:.3} / max \
+             {:.3} ms late; {} stalls over {} ms",
+            p.cpu,
+            p.priority,
+            l.wakeups,
+            l.p50_ms,
+            l.p99_ms,
+            l.p9999_ms,
+            l.max_ms,
+            p.stalls,
+            p.threshold_ms
+        );
+        for (process, m) in &p.misses {
+            let _ = writeln!(
+                out,
+                "    {process}: {} frames over budget, {} of them within it without the \
+                 machine's stalls; {} frames held a stall of 1 ms or more",
+                m.missed, m.within_budget_without_stalls, m.frames_with_a_stall_over_1_ms
+            );
+        }
+    }
+    if !r.steal_ms.is_empty() {
+        let steal: Vec<String> = r
+            .steal_ms
+            .iter()
+            .map(|(cpu, ms)| format!("CPU {cpu} {ms:.0} ms"))
+            .collect();
+        let _ = writeln!(out, "  stolen by the hypervisor: {}", steal.join(", "));
+    }
     let restarted: u32 = r.restarts.values().sum();
     if restarted > 0 {
         let _ = writeln!(out, "  restarts: {:?}", r.restarts);
@@ -852,7 +1125,8 @@ fn format_report(r: &Report) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::{SolverRow, Stages};
+    use super::{SolverRow, Stages, explain, parse_steal_ms};
+    use crate::wakeup;
     use jumble_types::messages::StageSample;
     use std::collections::{BTreeMap, HashMap};
 
@@ -863,6 +1137,7 @@ mod tests {
             by_name: BTreeMap::new(),
             by_frame: HashMap::new(),
             missed: BTreeMap::new(),
+            answered: HashMap::new(),
         };
         let budget = 20_000_000;
         for (frame, total) in [(7u64, 19_000_000u64), (8, 20_000_500), (9, 25_000_000)] {
@@ -879,6 +1154,82 @@ mod tests {
         assert_eq!(f.missed, ["sampler.total"]);
         assert_eq!(f.stages_ms["sampler.preprocess"], 4.0);
         assert_eq!(f.stages_ms["sampler.total"], 25.0);
+    }
+
+    #[test]
+    fn each_answered_frame_has_a_sampler_and_a_planner_window_and_its_overrun() {
+        let mut stages = Stages {
+            tolerance_ns: 0,
+            by_name: BTreeMap::new(),
+            by_frame: HashMap::new(),
+            missed: BTreeMap::new(),
+            answered: HashMap::new(),
+        };
+        // Frame 100 ms: sampler 30 ms, planner 210 ms of a 200 ms budget, action at 400 ms.
+        let (ms, budget) = (1_000_000u64, 200_000_000u64);
+        let id = 100 * ms;
+        stages.record(&StageSample::new(id, "sampler.total", 30 * ms, 100 * ms));
+        stages.record(&StageSample::new(id, "planner.total", 210 * ms, budget));
+        stages.answered.insert(id, 400 * ms);
+        // Frame 500 ms: not answered, so no window.
+        stages.record(&StageSample::new(
+            500 * ms,
+            "planner.total",
+            10 * ms,
+            budget,
+        ));
+        let cycles = HashMap::from([(id, (0, 0)), (500 * ms, (1, 1))]);
+        let windows = stages.windows(&cycles);
+        assert_eq!(windows.len(), 2, "{windows:?}");
+        let (sampler, planner) = (windows[0], windows[1]);
+        assert_eq!(
+            (sampler.process, sampler.from_ns, sampler.to_ns),
+            ("sampler", 100 * ms, 190 * ms)
+        );
+        assert_eq!(sampler.over_ms, None);
+        assert_eq!(
+            (planner.process, planner.from_ns, planner.to_ns),
+            ("planner", 190 * ms, 400 * ms)
+        );
+        assert!((planner.over_ms.expect("missed") - 10.0).abs() < 1e-9);
+
+        // A probe that stalled 12 ms in the planner's window explains its miss; 8 ms would not.
+        for (late_ms, explained) in [(12u64, 1u64), (8, 0)] {
+            let record = wakeup::ProbeRecord {
+                latency: wakeup::WakeupLatency::default(),
+                threshold_ms: 0.1,
+                stalls: vec![wakeup::Stall {
+                    due_ns: 300 * ms,
+                    late_ns: late_ms * ms,
+                }],
+                stalls_not_kept: 0,
+            };
+            let (misses, stalled) = explain(&record, &windows);
+            let planner = &misses["planner"];
+            assert_eq!(planner.missed, 1);
+            assert_eq!(
+                planner.within_budget_without_stalls, explained,
+                "{late_ms} ms"
+            );
+            assert_eq!(planner.frames_with_a_stall_over_1_ms, 1);
+            assert_eq!(misses["sampler"].missed, 0);
+            assert_eq!(misses["sampler"].frames_with_a_stall_over_1_ms, 0);
+            assert_eq!(stalled[&(id, "planner")].total, late_ms as f64);
+        }
+    }
+
+    #[test]
+    fn steal_is_read_per_cpu_from_proc_stat() {
+        let stat = "cpu  10 0 5 100 0 0 0 7 0 0\n\
+                    cpu0 5 0 2 50 0 0 0 3 0 0\n\
+                    cpu1 5 0 3 50 0 0 0 4 0 0\n\
+                    intr 12345\n";
+        let steal = parse_steal_ms(stat, 100.0);
+        assert_eq!(steal, BTreeMap::from([(0, 30.0), (1, 40.0)]));
+        assert!(
+            parse_steal_ms("cpu0 1 2\n", 100.0).is_empty(),
+            "a short line"
+        );
     }
 
     #[test]
