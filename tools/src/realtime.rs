@@ -15,9 +15,12 @@
 //! The options are set on the process's main thread (Linux scheduling and affinity are per
 //! thread), so the threads it starts afterwards inherit them; the trace writer, started before,
 //! stays at normal priority on every CPU. The loops of the five processes sleep on events with
-//! timeouts and their solvers stop at their deadlines, so no thread spins at FIFO priority; the
-//! kernel's RT throttling (`/proc/sys/kernel/sched_rt_runtime_us`) is the backstop, and
-//! [`apply`] warns when it is off.
+//! timeouts and their solvers stop at their deadlines, so no thread spins at FIFO priority. The
+//! backstop is the kernel's: since Linux 6.12 its fair server runs the normal tasks waiting on a
+//! CPU ahead of every FIFO thread there, 50 ms of every second by default, and before it RT
+//! throttling (`/proc/sys/kernel/sched_rt_runtime_us`) did. [`apply`] warns of both: of the fair
+//! server when the process's CPUs are not isolated (those 50 ms are a stall of its deadlines),
+//! and of a kernel without one whose RT throttling is off.
 
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -282,6 +285,57 @@ pub fn rt_period_us() -> Option<i64> {
         .ok()
 }
 
+/// The kernel's release (`/proc/sys/kernel/osrelease`, "6.12.8-rt" ...), if readable.
+pub fn kernel_release() -> Option<String> {
+    std::fs::read_to_string("/proc/sys/kernel/osrelease")
+        .ok()
+        .map(|s| s.trim().to_string())
+}
+
+/// Whether a kernel of `release` has the fair server (Linux 6.12 and later): a deadline
+/// reservation per CPU that runs the normal tasks waiting there ahead of every `SCHED_FIFO`
+/// thread when they would starve, 50 ms of every second unless changed (it replaced RT
+/// throttling, which `sched_rt_runtime_us` set before). `None` when the release does not parse.
+pub fn has_fair_server(release: &str) -> Option<bool> {
+    let mut numbers = release
+        .split(|c: char| !c.is_ascii_digit())
+        .map(str::parse::<u32>);
+    let (major, minor) = (numbers.next()?.ok()?, numbers.next()?.ok()?);
+    Some((major, minor) >= (6, 12))
+}
+
+/// The fair server's runtime and period on `cpu`, in ns, from debugfs; an error says why
+/// they cannot be read (debugfs not mounted, or closed by the kernel's lockdown).
+pub fn fair_server(cpu: usize) -> Result<(u64, u64), String> {
+    let dir = format!("/sys/kernel/debug/sched/fair_server/cpu{cpu}");
+    let read = |name: &str| -> Result<u64, String> {
+        let path = format!("{dir}/{name}");
+        let text = std::fs::read_to_string(&path).map_err(|e| match e.raw_os_error() {
+            Some(libc::EPERM) => format!("{path}: not readable (the kernel's lockdown)"),
+            _ => format!("{path}: {e} (is debugfs mounted?)"),
+        })?;
+        text.trim()
+            .parse()
+            .map_err(|_| format!("{path}: not a number: {:?}", text.trim()))
+    };
+    Ok((read("runtime")?, read("period")?))
+}
+
+/// The CPUs the kernel keeps normal tasks off (`isolcpus=`, `/sys/devices/system/cpu/isolated`).
+pub fn isolated_cpus() -> Vec<usize> {
+    std::fs::read_to_string("/sys/devices/system/cpu/isolated")
+        .ok()
+        .and_then(|text| {
+            let text = text.trim();
+            if text.is_empty() {
+                Some(Vec::new())
+            } else {
+                parse_cpu_list(text)
+            }
+        })
+        .unwrap_or_default()
+}
+
 /// The CPUs online, from `/sys/devices/system/cpu/online` ("0-3,5"), else `sysconf`.
 pub fn online_cpus() -> Vec<usize> {
     if let Ok(text) = std::fs::read_to_string("/sys/devices/system/cpu/online")
@@ -498,6 +552,37 @@ pub(crate) fn pin(cpus: &[usize], keep: bool) -> Result<(), String> {
     }
 }
 
+/// The kernel's guard against FIFO threads that never sleep, as it bears on `request`'s
+/// process: the fair server's stalls where normal tasks may wait on its CPUs, or no guard.
+fn warn_of_the_backstop(request: &Request) {
+    match kernel_release().as_deref().and_then(has_fair_server) {
+        Some(true) => {
+            let cpus = if request.cpus.is_empty() {
+                online_cpus()
+            } else {
+                request.cpus.clone()
+            };
+            let isolated = isolated_cpus();
+            let shared: Vec<usize> = cpus.into_iter().filter(|c| !isolated.contains(c)).collect();
+            if !shared.is_empty() {
+                tracing::warn!(
+                    process = %request.process,
+                    "realtime: normal tasks waiting on CPUs {} run ahead of this process, 50 ms of \
+                     every second by default (the kernel's fair server, Linux 6.12+): keep other \
+                     work off them (isolcpus=, a cpuset, taskset) or its deadlines stall",
+                    format_cpu_list(&shared)
+                );
+            }
+        }
+        _ if rt_runtime_us() == Some(-1) => tracing::warn!(
+            process = %request.process,
+            "realtime: the kernel's RT throttling is off (sched_rt_runtime_us = -1): a FIFO \
+             thread that never sleeps would starve the other tasks"
+        ),
+        _ => {}
+    }
+}
+
 /// [`pin`], its answer recorded in `out`.
 fn pin_into(out: &mut Outcome, cpus: &[usize], keep: bool) {
     match pin(cpus, keep) {
@@ -543,13 +628,7 @@ pub fn apply(request: &Request) -> anyhow::Result<Outcome> {
         match set_scheduler(libc::SCHED_FIFO, p as i32) {
             Ok(()) => {
                 out.granted.push(format!("SCHED_FIFO {p}"));
-                if rt_runtime_us() == Some(-1) {
-                    tracing::warn!(
-                        process = %request.process,
-                        "realtime: the kernel's RT throttling is off (sched_rt_runtime_us = -1): \
-                         a FIFO thread that never sleeps would starve the other tasks"
-                    );
-                }
+                warn_of_the_backstop(request);
             }
             Err(e) => out.refused.push(fifo_refusal(p, &e)),
         }
@@ -617,6 +696,21 @@ mod tests {
     /// Runs `f` on a thread of its own, so a test's scheduling changes never outlive it.
     fn on_thread<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> T {
         std::thread::spawn(f).join().expect("test thread")
+    }
+
+    #[test]
+    fn the_fair_server_came_with_linux_6_12() {
+        for (release, has) in [
+            ("6.12.0", Some(true)),
+            ("6.12.8-rt", Some(true)),
+            ("7.3.0-fc-v793", Some(true)),
+            ("6.11.9", Some(false)),
+            ("5.15.0-91-generic", Some(false)),
+            ("6", None),
+            ("weird", None),
+        ] {
+            assert_eq!(has_fair_server(release), has, "{release}");
+        }
     }
 
     #[test]

@@ -57,6 +57,14 @@ struct Machine {
     mlockall_detail: String,
     sched_rt_runtime_us: Option<i64>,
     sched_rt_period_us: Option<i64>,
+    kernel_release: Option<String>,
+    /// Whether the kernel has the fair server (Linux 6.12+; `None`: the release does not
+    /// tell), and its runtime and period on the first CPU when debugfs lets them be read.
+    fair_server: Option<bool>,
+    fair_server_ns: Option<(u64, u64)>,
+    fair_server_detail: String,
+    /// CPUs the kernel keeps normal tasks off (`isolcpus=`).
+    isolated_cpus: Vec<usize>,
 }
 
 #[derive(Debug, Serialize)]
@@ -95,6 +103,9 @@ struct ProcessReport {
     /// Device interrupts delivered to the CPUs it is pinned to: they preempt every thread
     /// there, `SCHED_FIFO` 99 included.
     interrupts: Vec<PinnedInterrupt>,
+    /// The CPUs it runs at `SCHED_FIFO` on where normal tasks may wait too, which the fair
+    /// server runs ahead of it (empty without the fair server, or when they are isolated).
+    shared_with_normal_tasks: Vec<usize>,
 }
 
 #[derive(Debug, Serialize)]
@@ -154,16 +165,17 @@ struct ReserveCheck {
 
 pub fn run(args: Args) -> CliResult {
     let config = JumbleConfig::load(args.config.as_deref())?;
+    let machine = machine();
     let report = Report {
         config: args
             .config
             .as_ref()
             .map_or("the defaults".into(), |p| p.display().to_string()),
-        machine: machine(),
+        processes: processes(&config, &machine),
+        machine,
         shm: shm(),
         deployments: deployments(args.clean),
         other_iceoryx2_files: other_iceoryx2_files(),
-        processes: processes(&config),
         latency: args.latency.map(|seconds| latency(&config, seconds)),
     };
     let text = if args.json {
@@ -197,7 +209,21 @@ fn machine() -> Machine {
         Ok(()) => (true, "permitted".to_string()),
         Err(why) => (false, why),
     };
+    let kernel_release = realtime::kernel_release();
+    let fair_server = kernel_release
+        .as_deref()
+        .and_then(realtime::has_fair_server);
+    let first_cpu = realtime::online_cpus().first().copied().unwrap_or(0);
+    let (fair_server_ns, fair_server_detail) = match realtime::fair_server(first_cpu) {
+        Ok(ns) => (Some(ns), format!("CPU {first_cpu}")),
+        Err(why) => (None, why),
+    };
     Machine {
+        kernel_release,
+        fair_server,
+        fair_server_ns,
+        fair_server_detail,
+        isolated_cpus: realtime::isolated_cpus(),
         cpus_online: realtime::online_cpus(),
         affinity: realtime::affinity().unwrap_or_default(),
         // SAFETY: geteuid has no preconditions.
@@ -304,7 +330,7 @@ fn other_iceoryx2_files() -> usize {
         .count()
 }
 
-fn processes(config: &JumbleConfig) -> Vec<ProcessReport> {
+fn processes(config: &JumbleConfig, machine: &Machine) -> Vec<ProcessReport> {
     let irqs: Vec<(realtime::Interrupt, Vec<usize>)> = realtime::interrupts()
         .into_iter()
         .filter_map(|irq| realtime::interrupt_cpus(irq.irq).map(|cpus| (irq, cpus)))
@@ -326,7 +352,21 @@ fn processes(config: &JumbleConfig) -> Vec<ProcessReport> {
                 "starts with a warning, without what was refused".to_string()
             };
             let interrupts = pinned_interrupts(&irqs, &request.cpus);
+            let shared_with_normal_tasks =
+                if request.priority.is_some() && machine.fair_server == Some(true) {
+                    let cpus = if request.cpus.is_empty() {
+                        machine.cpus_online.clone()
+                    } else {
+                        request.cpus.clone()
+                    };
+                    cpus.into_iter()
+                        .filter(|c| !machine.isolated_cpus.contains(c))
+                        .collect()
+                } else {
+                    Vec::new()
+                };
             ProcessReport {
+                shared_with_normal_tasks,
                 interrupts,
                 process: name.to_string(),
                 cpus: request.cpus.clone(),
@@ -553,6 +593,27 @@ fn throttling_text(runtime: Option<i64>, period: Option<i64>) -> String {
     }
 }
 
+/// The fair server's share in words: how long normal tasks may run ahead of `SCHED_FIFO`.
+fn fair_server_text(m: &Machine) -> String {
+    let release = m.kernel_release.as_deref().unwrap_or("?");
+    match (m.fair_server, m.fair_server_ns) {
+        (Some(true), Some((runtime, period))) => format!(
+            "Linux {release}: normal tasks waiting on a CPU run ahead of SCHED_FIFO there for up \
+             to {:.0} ms of every {:.0} ms ({})",
+            runtime as f64 / 1e6,
+            period as f64 / 1e6,
+            m.fair_server_detail
+        ),
+        (Some(true), None) => format!(
+            "Linux {release}: normal tasks waiting on a CPU run ahead of SCHED_FIFO there for up \
+             to 50 ms of every second by default ({})",
+            m.fair_server_detail
+        ),
+        (Some(false), _) => format!("none (Linux {release}: RT throttling above is the limit)"),
+        (None, _) => format!("unknown (kernel release {release})"),
+    }
+}
+
 fn format_report(r: &Report) -> String {
     let mut out = String::new();
     let _ = writeln!(out, "jumble doctor (config: {})\n\nmachine", r.config);
@@ -610,7 +671,25 @@ fn format_machine(out: &mut String, m: &Machine, shm: &Shm) {
     );
     row(
         "RT throttling",
-        throttling_text(m.sched_rt_runtime_us, m.sched_rt_period_us),
+        if m.fair_server == Some(true) {
+            format!(
+                "none: the fair server below replaced it (sched_rt_runtime_us {} of \
+                 sched_rt_period_us {} only bounds what SCHED_DEADLINE may reserve)",
+                m.sched_rt_runtime_us.map_or("?".into(), |v| v.to_string()),
+                m.sched_rt_period_us.map_or("?".into(), |v| v.to_string())
+            )
+        } else {
+            throttling_text(m.sched_rt_runtime_us, m.sched_rt_period_us)
+        },
+    );
+    row("fair server", fair_server_text(m));
+    row(
+        "isolated CPUs",
+        if m.isolated_cpus.is_empty() {
+            "none (the kernel's `isolcpus=` keeps normal tasks off CPUs)".into()
+        } else {
+            format_cpu_list(&m.isolated_cpus)
+        },
     );
     row(
         "/dev/shm",
@@ -694,6 +773,16 @@ fn format_processes(out: &mut String, processes: &[ProcessReport]) {
         for why in &p.refused {
             let _ = writeln!(out, "  {:<46}   - {why}", "");
         }
+        if !p.shared_with_normal_tasks.is_empty() {
+            let _ = writeln!(
+                out,
+                "  {:<46}   ! normal tasks waiting on CPUs {} run ahead of it (the fair server \
+                 above): keep other work off them (`isolcpus=`, a cpuset, or `taskset` / \
+                 systemd `CPUAffinity=` for the other services)",
+                "",
+                format_cpu_list(&p.shared_with_normal_tasks)
+            );
+        }
         for irq in &p.interrupts {
             let _ = writeln!(
                 out,
@@ -771,6 +860,26 @@ mod tests {
         );
         assert_eq!(deployment_of("jmb_nohash_here"), None);
         assert_eq!(deployment_of(&format!("iox2_{hash}")), None);
+    }
+
+    #[test]
+    fn the_fair_server_is_named_with_its_share_or_why_it_is_unread() {
+        let mut m = machine();
+        m.kernel_release = Some("6.12.8".into());
+        m.fair_server = Some(true);
+        m.fair_server_ns = Some((50_000_000, 1_000_000_000));
+        m.fair_server_detail = "CPU 0".into();
+        assert!(
+            fair_server_text(&m).contains("up to 50 ms of every 1000 ms (CPU 0)"),
+            "{}",
+            fair_server_text(&m)
+        );
+        m.fair_server_ns = None;
+        m.fair_server_detail = "not readable (the kernel's lockdown)".into();
+        assert!(fair_server_text(&m).contains("by default (not readable"));
+        m.fair_server = Some(false);
+        m.kernel_release = Some("6.6.1".into());
+        assert!(fair_server_text(&m).starts_with("none (Linux 6.6.1"));
     }
 
     #[test]
