@@ -118,7 +118,38 @@ fn a_short_bench_counts_every_cycle_per_stage_and_the_processes_run_as_configure
     ] {
         assert_eq!(stage(part)["cycles"], stage(whole)["cycles"], "{part}");
     }
-    // Every frame over a budget is in misses.jsonl with the stages both processes reported.
+    check_misses_and_probe(&report, &out, cycles, fifo);
+    assert!(
+        report["steal_ms"]
+            .as_object()
+            .is_some_and(|s| !s.is_empty())
+    );
+
+    let observed = report["observed"].as_array().expect("observed");
+    assert_eq!(observed.len(), 2, "{observed:?}");
+    for o in observed {
+        assert_eq!(o["cpus"], "0", "{o}");
+        if fifo {
+            assert_eq!(o["policy"], "SCHED_FIFO", "{o}");
+            assert_eq!(o["priority"], 10, "{o}");
+        } else {
+            assert_eq!(o["policy"], "SCHED_OTHER", "{o}");
+        }
+    }
+    let logs = std::fs::read_to_string(out.join("logs/planner.log")).expect("planner log");
+    assert!(logs.contains("realtime: applied"), "{logs}");
+}
+
+/// Every frame over a budget is in misses.jsonl with the stages both processes reported and,
+/// with the probe (`fifo`), how long it stalled; the probe's record matches the stages' misses.
+fn check_misses_and_probe(report: &Value, out: &std::path::Path, cycles: u64, fifo: bool) {
+    let stages = report["stages"].as_array().expect("stages");
+    let stage = |name: &str| {
+        stages
+            .iter()
+            .find(|s| s["stage"] == name)
+            .unwrap_or_else(|| panic!("no {name} in {stages:?}"))
+    };
     let by_scene: Vec<u64> = report["missed_by_scene"]
         .as_array()
         .expect("missed_by_scene")
@@ -166,25 +197,6 @@ fn a_short_bench_counts_every_cycle_per_stage_and_the_processes_run_as_configure
     } else {
         assert!(report["probe"].is_null());
     }
-    assert!(
-        report["steal_ms"]
-            .as_object()
-            .is_some_and(|s| !s.is_empty())
-    );
-
-    let observed = report["observed"].as_array().expect("observed");
-    assert_eq!(observed.len(), 2, "{observed:?}");
-    for o in observed {
-        assert_eq!(o["cpus"], "0", "{o}");
-        if fifo {
-            assert_eq!(o["policy"], "SCHED_FIFO", "{o}");
-            assert_eq!(o["priority"], 10, "{o}");
-        } else {
-            assert_eq!(o["policy"], "SCHED_OTHER", "{o}");
-        }
-    }
-    let logs = std::fs::read_to_string(out.join("logs/planner.log")).expect("planner log");
-    assert!(logs.contains("realtime: applied"), "{logs}");
 }
 
 #[test]
