@@ -4,7 +4,10 @@
 //! (the time its anytime work stops before the budget ends) must cover it. rt-tests'
 //! `cyclictest` measures the same; `jumble doctor --latency SECONDS` measures it for the
 //! CPUs and priorities of a config's `[realtime]` sections, so that the reserves can be checked
-//! against the machine they run on.
+//! against the machine they run on. A thread that sleeps most of the time does not see every
+//! stall a busy realtime process does (the kernel's fair server runs the normal tasks that
+//! process keeps waiting), so `jumble bench-deadlines --probe-cpu` runs a [`Probe`] beside the
+//! real processes, under their load, and places each stall in the frames it hit.
 
 use crate::realtime;
 use hdrhistogram::Histogram;

@@ -7,7 +7,9 @@
 //! before the next (the robot's pipeline: one frame, one belief, one plan). The processes report
 //! their stage timings on `stats/<process>`; a stage with a budget missed its deadline when it
 //! took longer than the budget plus `--tolerance-ms` (0 by default: the same test as the
-//! `deadline_missed` flags). Optional busy-loop threads load the machine meanwhile.
+//! `deadline_missed` flags). Optional busy-loop threads load the machine meanwhile, and an
+//! optional wake-up probe ([`wakeup::Probe`]) on the realtime CPU records when the machine let
+//! nothing run there, so that each missed frame says how much of it was a stall.
 
 use super::run::episode::scene_seed;
 use super::run::launcher::{Spawn, Supervisor, stop_on_ctrl_c};
