@@ -71,13 +71,7 @@ fn a_short_bench_counts_every_cycle_per_stage_and_the_processes_run_as_configure
 
     assert_eq!(report["cycles"], cycles);
     assert_eq!(report["load_threads"], 1);
-    let stages = report["stages"].as_array().expect("stages");
-    let stage = |name: &str| {
-        stages
-            .iter()
-            .find(|s| s["stage"] == name)
-            .unwrap_or_else(|| panic!("no {name} in {stages:?}"))
-    };
+    let stage = |name: &str| stage_of(&report, name);
     for (name, budget) in [("sampler.total", 50.0), ("planner.total", 20.0)] {
         let s = stage(name);
         assert_eq!(s["budget_ms"], budget);
@@ -140,16 +134,19 @@ fn a_short_bench_counts_every_cycle_per_stage_and_the_processes_run_as_configure
     assert!(logs.contains("realtime: applied"), "{logs}");
 }
 
+/// The report's row of stage `name`.
+fn stage_of<'a>(report: &'a Value, name: &str) -> &'a Value {
+    let stages = report["stages"].as_array().expect("stages");
+    stages
+        .iter()
+        .find(|s| s["stage"] == name)
+        .unwrap_or_else(|| panic!("no {name} in {stages:?}"))
+}
+
 /// Every frame over a budget is in misses.jsonl with the stages both processes reported and,
 /// with the probe (`fifo`), how long it stalled; the probe's record matches the stages' misses.
 fn check_misses_and_probe(report: &Value, out: &std::path::Path, cycles: u64, fifo: bool) {
-    let stages = report["stages"].as_array().expect("stages");
-    let stage = |name: &str| {
-        stages
-            .iter()
-            .find(|s| s["stage"] == name)
-            .unwrap_or_else(|| panic!("no {name} in {stages:?}"))
-    };
+    let stage = |name: &str| stage_of(report, name);
     let by_scene: Vec<u64> = report["missed_by_scene"]
         .as_array()
         .expect("missed_by_scene")
