@@ -486,6 +486,14 @@ pub fn cleanup_dead_nodes(deployment: &Deployment) -> Result<usize, IpcError> {
     Ok(cleaned)
 }
 
+/// Everything a deployment whose processes have stopped left in shared memory: its dead nodes'
+/// resources ([`cleanup_dead_nodes`], an error counted as none) and then its files
+/// ([`remove_leftover_files`]); how many nodes were cleaned and files removed.
+pub fn remove_stopped_deployment(deployment: &Deployment) -> (usize, usize) {
+    let cleaned = cleanup_dead_nodes(deployment).unwrap_or(0);
+    (cleaned, remove_leftover_files(deployment))
+}
+
 /// How many nodes of a deployment are alive and how many are dead (their process is gone, its
 /// resources are still there); `jumble doctor` tells a running deployment from leftovers so.
 pub fn node_census(deployment: &Deployment) -> Result<(usize, usize), IpcError> {

@@ -287,8 +287,7 @@ pub fn run(args: Args) -> CliResult {
         supervisor.shutdown();
         outcome.map(|o| (o, restarts))
     })();
-    let _ = ipc::cleanup_dead_nodes(&d);
-    ipc::remove_leftover_files(&d);
+    ipc::remove_stopped_deployment(&d);
     let ((mut m, probe), restarts) = result?;
     if stop.load(Ordering::SeqCst) {
         return Err(CliError::interrupted("no report written"));

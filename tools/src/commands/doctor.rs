@@ -300,10 +300,7 @@ fn deployments(clean: bool) -> Vec<DeploymentFiles> {
             let (alive_nodes, dead_nodes) = census.unwrap_or((1, 0));
             let leftover = census.is_some() && alive_nodes == 0;
             let removed = match (&d, clean && leftover) {
-                (Some(d), true) => {
-                    let _ = jumble_ipc::cleanup_dead_nodes(d);
-                    jumble_ipc::remove_leftover_files(d)
-                }
+                (Some(d), true) => jumble_ipc::remove_stopped_deployment(d).1,
                 _ => 0,
             };
             DeploymentFiles {

@@ -286,8 +286,7 @@ fn remove_earlier_systems_leftovers(dir: &std::path::Path) -> usize {
             continue;
         };
         if matches!(jumble_ipc::node_census(&d), Ok((0, _))) {
-            let _ = jumble_ipc::cleanup_dead_nodes(&d);
-            removed += jumble_ipc::remove_leftover_files(&d);
+            removed += jumble_ipc::remove_stopped_deployment(&d).1;
         }
     }
     removed

@@ -74,8 +74,7 @@ impl Launch {
     pub fn finish(&mut self) -> BTreeMap<String, u32> {
         let restarts = self.supervisor.restarts();
         self.supervisor.shutdown();
-        let cleaned = ipc::cleanup_dead_nodes(&self.deployment).unwrap_or(0);
-        let leftovers = ipc::remove_leftover_files(&self.deployment);
+        let (cleaned, leftovers) = ipc::remove_stopped_deployment(&self.deployment);
         if cleaned > 0 || leftovers > 0 {
             tracing::info!(cleaned, leftovers, "cleaned up shared memory");
         }
