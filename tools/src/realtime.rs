@@ -336,6 +336,20 @@ pub fn isolated_cpus() -> Vec<usize> {
         .unwrap_or_default()
 }
 
+/// The CPUs a process pinned to `cpus` (empty: any of `online`) shares with the normal tasks:
+/// all of them but the `isolated` ones.
+pub fn shared_with_normal_tasks(
+    cpus: &[usize],
+    online: &[usize],
+    isolated: &[usize],
+) -> Vec<usize> {
+    let cpus = if cpus.is_empty() { online } else { cpus };
+    cpus.iter()
+        .copied()
+        .filter(|c| !isolated.contains(c))
+        .collect()
+}
+
 /// The CPUs online, from `/sys/devices/system/cpu/online` ("0-3,5"), else `sysconf`.
 pub fn online_cpus() -> Vec<usize> {
     if let Ok(text) = std::fs::read_to_string("/sys/devices/system/cpu/online")
@@ -557,13 +571,7 @@ pub(crate) fn pin(cpus: &[usize], keep: bool) -> Result<(), String> {
 fn warn_of_the_backstop(request: &Request) {
     match kernel_release().as_deref().and_then(has_fair_server) {
         Some(true) => {
-            let cpus = if request.cpus.is_empty() {
-                online_cpus()
-            } else {
-                request.cpus.clone()
-            };
-            let isolated = isolated_cpus();
-            let shared: Vec<usize> = cpus.into_iter().filter(|c| !isolated.contains(c)).collect();
+            let shared = shared_with_normal_tasks(&request.cpus, &online_cpus(), &isolated_cpus());
             if !shared.is_empty() {
                 tracing::warn!(
                     process = %request.process,
@@ -696,6 +704,16 @@ mod tests {
     /// Runs `f` on a thread of its own, so a test's scheduling changes never outlive it.
     fn on_thread<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> T {
         std::thread::spawn(f).join().expect("test thread")
+    }
+
+    #[test]
+    fn a_pinned_or_floating_process_shares_its_cpus_but_the_isolated_ones() {
+        let online = [0, 1, 2, 3];
+        assert_eq!(shared_with_normal_tasks(&[1], &online, &[]), [1]);
+        assert_eq!(shared_with_normal_tasks(&[1, 2], &online, &[2, 3]), [1]);
+        assert!(shared_with_normal_tasks(&[3], &online, &[2, 3]).is_empty());
+        // Unpinned: every online CPU the kernel does not keep normal tasks off.
+        assert_eq!(shared_with_normal_tasks(&[], &online, &[3]), [0, 1, 2]);
     }
 
     #[test]

@@ -351,14 +351,11 @@ fn processes(config: &JumbleConfig, machine: &Machine) -> Vec<ProcessReport> {
             let interrupts = pinned_interrupts(&irqs, &request.cpus);
             let shared_with_normal_tasks =
                 if request.priority.is_some() && machine.fair_server == Some(true) {
-                    let cpus = if request.cpus.is_empty() {
-                        machine.cpus_online.clone()
-                    } else {
-                        request.cpus.clone()
-                    };
-                    cpus.into_iter()
-                        .filter(|c| !machine.isolated_cpus.contains(c))
-                        .collect()
+                    realtime::shared_with_normal_tasks(
+                        &request.cpus,
+                        &machine.cpus_online,
+                        &machine.isolated_cpus,
+                    )
                 } else {
                     Vec::new()
                 };
