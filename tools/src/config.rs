@@ -203,9 +203,8 @@ impl JumbleConfig {
             .map_err(|e| anyhow::anyhow!("config [sampler.segmentation]: {e}"))?;
         self.sampler
             .belief
-            .mcmc
             .validate()
-            .map_err(|e| anyhow::anyhow!("config [sampler.belief.mcmc]: {e}"))?;
+            .map_err(|e| anyhow::anyhow!("config {e}"))?;
         self.supervisor.validate()?;
         self.realtime.validate()?;
         let [width, height] = self.sampler.frame_size;
@@ -371,6 +370,14 @@ mod tests {
         refused(
             |c| c.sampler.belief.mcmc.samples = 0,
             "[sampler.belief.mcmc]",
+        );
+        refused(
+            |c| c.sampler.belief.probability_epsilon = 0.5,
+            "[sampler.belief]: probability_epsilon",
+        );
+        refused(
+            |c| c.sampler.belief.indirect_pair_weight = f64::NAN,
+            "[sampler.belief]: indirect_pair_weight",
         );
         let mut c = JumbleConfig::default();
         // Half a day's planning, on frames that may be a day old by the time it acts.

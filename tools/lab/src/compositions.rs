@@ -7,17 +7,14 @@
 //! scene had a most likely composition of probability 0.271).
 
 use jumble_composition::{
-    CompositionProblem, CompositionSampler, SamplerConfig, canonical_labels, merge_duplicates,
+    CompositionProblem, CompositionSampler, PairEvidence, SamplerConfig, canonical_labels,
+    merge_duplicates,
 };
 use jumble_perception::PerceptionOutput;
 use jumble_perception::truth::patch_majorities;
-use jumble_types::belief::pair_index;
 use serde::Serialize;
 
 use crate::LabError;
-
-/// Pair probabilities are clamped into [EPS, 1 - EPS], as the sampler process does.
-const EPS: f64 = 1e-4;
 
 /// The composition statistics of a set of frames, added up frame by frame.
 #[derive(Clone, Debug, Default)]
@@ -30,6 +27,9 @@ pub struct CompositionTally {
     map_is_truth: u32,
     /// Sum over frames of the number of distinct compositions sampled.
     distinct: u64,
+    /// Sums over frames of the objects of the most likely composition and of the true one.
+    map_objects: u64,
+    true_objects: u64,
 }
 
 /// The composition statistics, over the frames that had patches.
@@ -46,29 +46,26 @@ pub struct CompositionMetrics {
     pub truth_probability_mean: f64,
     /// Mean number of distinct compositions sampled per frame.
     pub compositions_mean: f64,
+    /// Mean objects per frame of the most likely composition, and of the true composition
+    /// (the objects that have a patch).
+    pub map_objects_mean: f64,
+    pub true_objects_mean: f64,
 }
 
 impl CompositionTally {
     /// Sample the compositions of one perceived frame (`labels`: its ground-truth instance
-    /// labels) with `seed`, and count them. A frame without patches is skipped.
+    /// labels) with `seed`, its pair probabilities weighed as the sampler process weighs them
+    /// (`evidence`), and count them. A frame without patches is skipped.
     pub fn add_frame(
         &mut self,
         out: &PerceptionOutput,
         labels: &[u16],
         seed: u64,
+        evidence: &PairEvidence,
     ) -> Result<(), LabError> {
         let n = out.patches.len();
         if n == 0 {
             return Ok(());
-        }
-        let mut p_same = vec![0.5f64; n * n];
-        for i in 0..n {
-            for j in i + 1..n {
-                let p =
-                    f64::from(out.pair_probabilities[pair_index(n, i, j)]).clamp(EPS, 1.0 - EPS);
-                p_same[i * n + j] = p;
-                p_same[j * n + i] = p;
-            }
         }
         let edges: Vec<[i64; 2]> = out
             .connections
@@ -77,7 +74,8 @@ impl CompositionTally {
             .collect();
         let failed = |e: String| LabError::Compositions { seed, message: e };
         let problem =
-            CompositionProblem::new(n, p_same, &edges).map_err(|e| failed(e.to_string()))?;
+            CompositionProblem::from_packed_pairs(n, &out.pair_probabilities, &edges, evidence)
+                .map_err(|e| failed(e.to_string()))?;
         let config = SamplerConfig {
             seed,
             ..SamplerConfig::default()
@@ -105,6 +103,8 @@ impl CompositionTally {
             self.map_is_truth += 1;
         }
         self.distinct += merged.len() as u64;
+        self.map_objects += object_count(&map.labels);
+        self.true_objects += object_count(&truth);
         Ok(())
     }
 
@@ -113,6 +113,8 @@ impl CompositionTally {
         self.truth_probability += other.truth_probability;
         self.map_is_truth += other.map_is_truth;
         self.distinct += other.distinct;
+        self.map_objects += other.map_objects;
+        self.true_objects += other.true_objects;
     }
 
     pub fn metrics(&self) -> CompositionMetrics {
@@ -138,8 +140,18 @@ impl CompositionTally {
             map_is_truth: per_frame(f64::from(self.map_is_truth)),
             truth_probability_mean: per_frame(self.truth_probability),
             compositions_mean: per_frame(self.distinct as f64),
+            map_objects_mean: per_frame(self.map_objects as f64),
+            true_objects_mean: per_frame(self.true_objects as f64),
         }
     }
+}
+
+/// The hypotheses of a composition (its distinct labels).
+fn object_count(labels: &[u32]) -> u64 {
+    let mut distinct = labels.to_vec();
+    distinct.sort_unstable();
+    distinct.dedup();
+    distinct.len() as u64
 }
 
 #[cfg(test)]
@@ -156,6 +168,8 @@ mod tests {
             truth_probability: 1.2,
             map_is_truth: 2,
             distinct: 30,
+            map_objects: 12,
+            true_objects: 9,
         };
         let m = tally.metrics();
         assert_eq!(m.frames, 3);
@@ -163,6 +177,9 @@ mod tests {
         assert!((m.map_probability_mean - 0.5).abs() < 1e-12);
         assert!((m.map_is_truth - 2.0 / 3.0).abs() < 1e-12);
         assert!((m.truth_probability_mean - 0.4).abs() < 1e-12);
+        assert!((m.map_objects_mean - 4.0).abs() < 1e-12);
+        assert!((m.true_objects_mean - 3.0).abs() < 1e-12);
+        assert_eq!(object_count(&[3, 0, 3, 7]), 3);
         tally.merge(&CompositionTally {
             map_probability: vec![1.0],
             ..CompositionTally::default()

@@ -3,6 +3,7 @@
 //! [`jumble_perception::eval`] (whose docs define the metrics), and the belief over
 //! compositions sampled from them ([`crate::compositions`]), pooled per task and over all.
 
+use jumble_composition::PairEvidence;
 use jumble_perception::{EvalMetrics, Evaluation, PairModel, Perception, PerceptionConfig};
 use jumble_sim::SimConfig;
 use jumble_types::Task;
@@ -27,6 +28,8 @@ pub struct EvalOptions {
     pub model_name: String,
     pub perception: PerceptionConfig,
     pub sim: SimConfig,
+    /// How the MCMC weighs the pair probabilities (the deployment's `[sampler.belief]`).
+    pub evidence: PairEvidence,
 }
 
 impl Default for EvalOptions {
@@ -39,6 +42,7 @@ impl Default for EvalOptions {
             model_name: "in-domain".into(),
             perception: PerceptionConfig::default(),
             sim: SimConfig::default(),
+            evidence: PairEvidence::default(),
         }
     }
 }
@@ -90,6 +94,8 @@ pub struct EvalReport {
     pub model_training_catalogue: String,
     pub model_training_seed: u64,
     pub model_training_scenes: u32,
+    /// The MCMC's weight of the pairs that cannot be directly connected (1 = the paper's).
+    pub indirect_pair_weight: f64,
     #[serde(flatten)]
     pub overall: EvalMetrics,
     pub compositions: CompositionMetrics,
@@ -116,7 +122,7 @@ pub fn evaluate(
             let seed = opts.seed + i as u64;
             let (frame, out) = scenes.perceive(&mut perception, task, seed, opts.unknown_table)?;
             evaluation.add_frame(&out, &frame.labels, opts.perception.min_patch_pixels);
-            compositions.add_frame(&out, &frame.labels, seed)?;
+            compositions.add_frame(&out, &frame.labels, seed, &opts.evidence)?;
             progress(&format!(
                 "{task:?} scene {}/{} seed {seed}: {}",
                 i + 1,
@@ -141,6 +147,7 @@ pub fn evaluate(
         model_training_catalogue: model.training.catalogue.clone(),
         model_training_seed: model.training.seed,
         model_training_scenes: model.training.scenes,
+        indirect_pair_weight: opts.evidence.indirect_pair_weight,
         overall: overall.metrics(),
         compositions: overall_compositions.metrics(),
         by_task,

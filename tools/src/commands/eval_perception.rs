@@ -39,6 +39,10 @@ pub struct Args {
     /// Hide the table height from the pipeline (RANSAC plane, as for replayed real frames).
     #[arg(long)]
     unknown_table: bool,
+    /// The MCMC's weight in [0, 1] of the pairs that cannot be directly connected (overrides
+    /// the deployment's `[sampler.belief] indirect_pair_weight`; 1 is the paper's chain).
+    #[arg(long)]
+    indirect_pair_weight: Option<f64>,
     /// One JSON object on standard output.
     #[arg(long)]
     json: bool,
@@ -81,12 +85,14 @@ fn print_metrics(name: &str, m: &EvalMetrics, c: &CompositionMetrics) {
         m.best_precision, m.best_recall, m.objects_split, m.objects_merged, m.objects
     );
     println!(
-        "  compositions (MCMC, the paper's settings): most likely p mean {:.3} median {:.3}; it is the true one in {:.1}% of frames; true composition p mean {:.3}; {:.1} distinct per frame",
+        "  compositions (MCMC, the paper's settings but the pairs' weight above): most likely p mean {:.3} median {:.3}; it is the true one in {:.1}% of frames; true composition p mean {:.3}; {:.1} distinct per frame; objects per frame {:.2} in the most likely, {:.2} true",
         c.map_probability_mean,
         c.map_probability_median,
         100.0 * c.map_is_truth,
         c.truth_probability_mean,
-        c.compositions_mean
+        c.compositions_mean,
+        c.map_objects_mean,
+        c.true_objects_mean
     );
     let s = &m.stage_ms_p50;
     println!(
@@ -113,6 +119,14 @@ pub fn run(args: Args) -> CliResult {
         inputs.sim.catalogue = catalogue.clone();
         inputs.sim.validate().bad_input()?;
     }
+    if let Some(weight) = args.indirect_pair_weight {
+        inputs.evidence.indirect_pair_weight = weight;
+        inputs
+            .evidence
+            .validate()
+            .map_err(|e| anyhow::anyhow!("--indirect-pair-weight: {e}"))
+            .bad_input()?;
+    }
     let opts = EvalOptions {
         scenes: args.scenes,
         seed: args.seed,
@@ -121,6 +135,7 @@ pub fn run(args: Args) -> CliResult {
         model_name: args.model.name(),
         perception: inputs.perception,
         sim: inputs.sim,
+        evidence: inputs.evidence,
     };
     let report = evaluate(&model, &opts, &mut progress(args.quiet))
         .map_err(|e| lab_failure(e, "evaluating perception"))?;
@@ -142,6 +157,10 @@ fn print_text(report: &EvalReport) {
         } else {
             ""
         }
+    );
+    println!(
+        "MCMC weight of the pairs that cannot be directly connected: {} (1 = the paper's chain)",
+        report.indirect_pair_weight
     );
     print_metrics("all tasks", &report.overall, &report.compositions);
     for t in &report.by_task {

@@ -7,6 +7,7 @@ use std::fmt::Display;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use jumble_composition::PairEvidence;
 use jumble_lab::LabError;
 use jumble_perception::PerceptionConfig;
 use jumble_sim::SimConfig;
@@ -57,25 +58,31 @@ pub struct SceneInputs {
     pub perception: PerceptionConfig,
     pub sim: SimConfig,
     pub tasks: Vec<Task>,
+    /// How the MCMC weighs the pair probabilities: the deployment's `[sampler.belief]`, the
+    /// paper's chain without one.
+    pub evidence: PairEvidence,
 }
 
 impl SceneArgs {
     /// Read the config files; a bad input naming the file and what is wrong with it.
     pub fn load(&self) -> Result<SceneInputs, CliError> {
-        let (perception, sim) = match &self.deployment {
+        let (perception, sim, evidence) = match &self.deployment {
             Some(path) => {
                 let config = JumbleConfig::load(Some(path))?;
-                (config.sampler.segmentation, config.sim)
+                let evidence = config.sampler.belief.evidence();
+                (config.sampler.segmentation, config.sim, evidence)
             }
             None => (
                 read_config(self.config.as_deref(), PerceptionConfig::validate).bad_input()?,
                 read_config(self.sim_config.as_deref(), SimConfig::validate).bad_input()?,
+                PairEvidence::default(),
             ),
         };
         Ok(SceneInputs {
             perception,
             sim,
             tasks: self.task.iter().map(|&t| t.into()).collect(),
+            evidence,
         })
     }
 }

@@ -63,8 +63,8 @@ pub use hidden::{
     OcclusionModel, Workspace, hidden_object_probability,
 };
 pub use problem::{
-    CompositionProblem, MAX_PROBLEM_EDGES, MAX_PROBLEM_PATCHES, ProblemError, ProblemFile,
-    SYMMETRY_TOLERANCE,
+    CompositionProblem, MAX_PROBLEM_EDGES, MAX_PROBLEM_PATCHES, PairEvidence, ProblemError,
+    ProblemFile, SYMMETRY_TOLERANCE,
 };
 pub use sampler::{
     CompositionSampler, ConfigError, MAX_T_MAX, SampleResult, SamplerConfig, SamplerStats,

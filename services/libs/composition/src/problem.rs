@@ -50,6 +50,14 @@ pub enum ProblemError {
     },
     #[error("edge {index} = [{a}, {a}] connects a patch to itself")]
     SelfEdge { index: usize, a: usize },
+    #[error("{len} packed pair probabilities, but {n} patches have n (n - 1) / 2 = {expected}")]
+    WrongPairCount {
+        len: usize,
+        n: usize,
+        expected: usize,
+    },
+    #[error("pair evidence: {0}")]
+    BadEvidence(String),
     #[error("edge {index} = [{a}, {b}] repeats edge {first}")]
     DuplicateEdge {
         index: usize,
@@ -62,6 +70,68 @@ pub enum ProblemError {
 /// Two entries `p[i][j]` and `p[j][i]` count as equal when they differ by at most this much
 /// (absolute); the stored matrix is their mean, so it is exactly symmetric.
 pub const SYMMETRY_TOLERANCE: f64 = 1e-9;
+
+/// How a frame's pair probabilities P(c_uv = 1) enter the chain.
+///
+/// Line 8 of Algorithm 1 multiplies the probabilities of every pair of the two patch sets a
+/// connection would join, as if each pair were independent evidence. They are not: the pairs
+/// of two large patch sets share their patches, and a model that is calibrated pair by pair
+/// is, multiplied over tens of pairs, far too sure. On an object broken into many patches
+/// (a laptop in 10, a box in 18, in the real recordings of docs/real/) the product over the
+/// pairs that cannot touch keeps it apart whatever the touching pairs say. `indirect_pair_weight`
+/// scales the log-odds of those pairs (the ones that are not possible direct connections):
+/// 1 is the paper's product, 0 leaves the decision to the possible direct connections alone.
+/// The scaled problem is an ordinary one (every probability still inside (0, 1)), so the
+/// chain, its ergodicity and CFTP are unchanged.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PairEvidence {
+    /// Probabilities are clamped into [probability_epsilon, 1 - probability_epsilon], so that
+    /// the chain stays ergodic (the paper's condition 0 < P(c_ij) < 1).
+    pub probability_epsilon: f64,
+    /// Weight in [0, 1] of the log-odds of the pairs that are not possible direct connections.
+    pub indirect_pair_weight: f64,
+}
+
+impl Default for PairEvidence {
+    /// The paper's chain: every pair counts fully.
+    fn default() -> Self {
+        PairEvidence {
+            probability_epsilon: 1e-4,
+            indirect_pair_weight: 1.0,
+        }
+    }
+}
+
+impl PairEvidence {
+    /// `probability_epsilon` in (0, 0.5), `indirect_pair_weight` in [0, 1]; the message
+    /// names the setting.
+    pub fn validate(&self) -> Result<(), String> {
+        let epsilon = self.probability_epsilon;
+        if !(epsilon > 0.0 && epsilon < 0.5) {
+            return Err(format!(
+                "probability_epsilon must be in (0, 0.5), got {epsilon}"
+            ));
+        }
+        let weight = self.indirect_pair_weight;
+        if !(0.0..=1.0).contains(&weight) {
+            return Err(format!(
+                "indirect_pair_weight must be in [0, 1], got {weight}"
+            ));
+        }
+        Ok(())
+    }
+
+    /// The probability the chain uses for a pair with model probability `p`.
+    fn apply(&self, p: f64, direct: bool) -> f64 {
+        let p = if p.is_nan() { 0.5 } else { p };
+        let p = p.clamp(self.probability_epsilon, 1.0 - self.probability_epsilon);
+        if direct || self.indirect_pair_weight == 1.0 {
+            return p;
+        }
+        let log_odds = self.indirect_pair_weight * (p / (1.0 - p)).ln();
+        1.0 / (1.0 + (-log_odds).exp())
+    }
+}
 
 /// A validated composition-sampling problem.
 ///
@@ -150,6 +220,42 @@ impl CompositionProblem {
             p_same: p,
             edges: checked,
         })
+    }
+
+    /// Builds a problem from a frame's pair probabilities, packed as the belief message packs
+    /// them (the upper triangle row by row: (0, 1), (0, 2), ..., (1, 2), ...), weighed by
+    /// `evidence`. A probability that is not a number counts as 0.5 (no evidence).
+    pub fn from_packed_pairs(
+        n: usize,
+        pairs: &[f32],
+        edges: &[[i64; 2]],
+        evidence: &PairEvidence,
+    ) -> Result<Self, ProblemError> {
+        evidence.validate().map_err(ProblemError::BadEvidence)?;
+        if n > MAX_PROBLEM_PATCHES {
+            return Err(ProblemError::TooManyPatches { n });
+        }
+        let expected = n * n.saturating_sub(1) / 2;
+        if pairs.len() != expected {
+            return Err(ProblemError::WrongPairCount {
+                len: pairs.len(),
+                n,
+                expected,
+            });
+        }
+        let direct: std::collections::HashSet<(i64, i64)> =
+            edges.iter().map(|&[a, b]| (a.min(b), a.max(b))).collect();
+        let mut p_same = vec![0.5f64; n * n];
+        let mut packed = pairs.iter();
+        for i in 0..n {
+            for j in i + 1..n {
+                let p = packed.next().map_or(0.5, |&p| f64::from(p));
+                let p = evidence.apply(p, direct.contains(&(i as i64, j as i64)));
+                p_same[i * n + j] = p;
+                p_same[j * n + i] = p;
+            }
+        }
+        Self::new(n, p_same, edges)
     }
 
     /// Builds a problem from a matrix given as rows (as in the CLI's JSON file).
@@ -335,5 +441,71 @@ mod tests {
         let json = serde_json::to_string(&file).expect("serialise");
         let back: ProblemFile = serde_json::from_str(&json).expect("parse");
         assert_eq!(back.into_problem().expect("valid"), problem);
+    }
+
+    #[test]
+    fn packed_pairs_fill_the_matrix_in_order_and_only_indirect_pairs_are_weighed() {
+        // Pairs (0,1), (0,2), (0,3), (1,2), (1,3), (2,3); (0,1) and (2,3) can touch.
+        let pairs = [0.9f32, 0.02, 0.3, 0.6, f32::NAN, 0.0];
+        let edges = [[1, 0], [2, 3]];
+        let paper =
+            CompositionProblem::from_packed_pairs(4, &pairs, &edges, &PairEvidence::default())
+                .expect("valid");
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-6;
+        assert!(close(paper.p_same(0, 1), 0.9) && close(paper.p_same(1, 0), 0.9));
+        assert!(close(paper.p_same(0, 2), 0.02) && close(paper.p_same(1, 2), 0.6));
+        assert!(
+            close(paper.p_same(1, 3), 0.5),
+            "not a number is no evidence"
+        );
+        assert!(close(paper.p_same(2, 3), 1e-4), "clamped into (0, 1)");
+        assert_eq!(paper.edges(), &[[0, 1], [2, 3]]);
+
+        let weigh = |w: f64| {
+            let evidence = PairEvidence {
+                indirect_pair_weight: w,
+                ..PairEvidence::default()
+            };
+            CompositionProblem::from_packed_pairs(4, &pairs, &edges, &evidence).expect("valid")
+        };
+        let direct_only = weigh(0.0);
+        for (i, j) in [(0, 2), (0, 3), (1, 2), (1, 3)] {
+            assert!(close(direct_only.p_same(i, j), 0.5), "({i}, {j})");
+        }
+        assert!(close(direct_only.p_same(0, 1), 0.9));
+        assert!(close(direct_only.p_same(2, 3), 1e-4));
+        // Half the log-odds: 0.02 (odds 1:49) becomes odds 1:7.
+        let half = weigh(0.5);
+        assert!(close(half.p_same(0, 2), 1.0 / 8.0), "{}", half.p_same(0, 2));
+        assert!(close(half.p_same(0, 1), 0.9));
+    }
+
+    #[test]
+    fn packed_pairs_of_the_wrong_count_or_bad_evidence_are_refused_naming_it() {
+        let evidence = PairEvidence::default();
+        let err = CompositionProblem::from_packed_pairs(4, &[0.5; 5], &[], &evidence)
+            .expect_err("5 pairs for 4 patches");
+        assert_eq!(
+            err.to_string(),
+            "5 packed pair probabilities, but 4 patches have n (n - 1) / 2 = 6"
+        );
+        assert!(CompositionProblem::from_packed_pairs(0, &[], &[], &evidence).is_ok());
+        for (epsilon, weight, named) in [
+            (0.5, 1.0, "probability_epsilon"),
+            (0.0, 1.0, "probability_epsilon"),
+            (f64::NAN, 1.0, "probability_epsilon"),
+            (1e-4, -0.1, "indirect_pair_weight"),
+            (1e-4, f64::NAN, "indirect_pair_weight"),
+            (1e-4, 1.5, "indirect_pair_weight"),
+        ] {
+            let bad = PairEvidence {
+                probability_epsilon: epsilon,
+                indirect_pair_weight: weight,
+            };
+            let err = CompositionProblem::from_packed_pairs(2, &[0.5], &[], &bad)
+                .expect_err("bad evidence")
+                .to_string();
+            assert!(err.contains(named), "{err}");
+        }
     }
 }

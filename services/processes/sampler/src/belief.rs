@@ -6,11 +6,12 @@ use crate::patches::PatchSet;
 use crate::{Particle, SamplerReport};
 use jumble_composition::{
     Composition, CompositionProblem, CompositionSampler, HiddenObjectConfig, HypothesisLikelihood,
-    OcclusionModel, SamplerConfig as McmcConfig, Workspace, condition, merge_duplicates,
+    OcclusionModel, PairEvidence, SamplerConfig as McmcConfig, Workspace, condition,
+    merge_duplicates,
 };
 use jumble_grasp::{GraspModel, GraspModelConfig, HistoryLikelihood, PatchCloud};
 use jumble_types::CameraFrame;
-use jumble_types::belief::{HiddenRecord, MAX_HIDDEN, MAX_PARTICLES, PatchRecord, pair_index};
+use jumble_types::belief::{HiddenRecord, MAX_HIDDEN, MAX_PARTICLES, PatchRecord};
 use jumble_types::messages::HistoryEntry;
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
@@ -27,16 +28,42 @@ pub struct BeliefConfig {
     /// Pair probabilities are clamped into [eps, 1 - eps] so that the chain stays ergodic
     /// (the paper's condition 0 < P(c_ij) < 1).
     pub probability_epsilon: f64,
+    /// Weight in [0, 1] of the log-odds of the pairs that cannot be directly connected, in the
+    /// product of Algorithm 1's line 8: 1 (the default) is the paper's chain, smaller trusts
+    /// the possible direct connections more (`jumble_composition::PairEvidence`).
+    pub indirect_pair_weight: f64,
 }
 
 impl Default for BeliefConfig {
     fn default() -> Self {
+        let evidence = PairEvidence::default();
         BeliefConfig {
             mcmc: McmcConfig::default(),
             hallucinate: false,
             hidden: HiddenObjectConfig::default(),
-            probability_epsilon: 1e-4,
+            probability_epsilon: evidence.probability_epsilon,
+            indirect_pair_weight: evidence.indirect_pair_weight,
         }
+    }
+}
+
+impl BeliefConfig {
+    /// How the frame's pair probabilities enter the MCMC.
+    pub fn evidence(&self) -> PairEvidence {
+        PairEvidence {
+            probability_epsilon: self.probability_epsilon,
+            indirect_pair_weight: self.indirect_pair_weight,
+        }
+    }
+
+    /// Every setting in range; the message names the setting.
+    pub fn validate(&self) -> Result<(), String> {
+        self.mcmc
+            .validate()
+            .map_err(|e| format!("[sampler.belief.mcmc]: {e}"))?;
+        self.evidence()
+            .validate()
+            .map_err(|e| format!("[sampler.belief]: {e}"))
     }
 }
 
@@ -100,7 +127,13 @@ pub fn sample_belief(
         };
         return Ok((Vec::new(), report, timings));
     }
-    let problem = composition_problem(set, request.pairs, config.probability_epsilon)?;
+    let edges: Vec<[i64; 2]> = set.edges.iter().map(|e| [e.a as i64, e.b as i64]).collect();
+    let problem = CompositionProblem::from_packed_pairs(
+        set.patches.len(),
+        request.pairs,
+        &edges,
+        &config.evidence(),
+    )?;
     let mcmc = McmcConfig {
         seed: request.seed,
         ..config.mcmc.clone()
@@ -176,31 +209,6 @@ fn clamp_hidden(particles: &mut [Particle], max: usize) -> usize {
         }
     }
     left_out
-}
-
-/// The MCMC's problem: every pair's probability clamped into [eps, 1 - eps] (the chain must
-/// stay ergodic), over the possible direct connections.
-fn composition_problem(
-    set: &PatchSet,
-    pairs: &[f32],
-    eps: f64,
-) -> anyhow::Result<CompositionProblem> {
-    let n = set.patches.len();
-    anyhow::ensure!(
-        pairs.len() == n * (n - 1) / 2,
-        "{} pair probabilities for {n} patches",
-        pairs.len()
-    );
-    let mut full = vec![0.5f64; n * n];
-    for i in 0..n {
-        for j in i + 1..n {
-            let p = (pairs[pair_index(n, i, j)] as f64).clamp(eps, 1.0 - eps);
-            full[i * n + j] = p;
-            full[j * n + i] = p;
-        }
-    }
-    let edge_list: Vec<[i64; 2]> = set.edges.iter().map(|e| [e.a as i64, e.b as i64]).collect();
-    Ok(CompositionProblem::new(n, full, &edge_list)?)
 }
 
 /// The patches' world points and point ranges, as the grasp and occlusion models take them.
