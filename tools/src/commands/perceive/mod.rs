@@ -313,6 +313,7 @@ impl FrameJob<'_> {
                 "budget_ms": sampler.budget_ms,
             },
             "edges": edges_json(&view),
+            "pair_probabilities": pair_rows_json(&view),
             "patch_table": patch_table_json(&view, frame.header.width),
             "pictures_ms": ms_since(t),
         });
@@ -399,6 +400,23 @@ fn edges_json(view: &BeliefView) -> Value {
             .map(|e| {
                 let p = view.pairs.get(pair_index(n, e.a.into(), e.b.into()));
                 json!({"a": e.a, "b": e.b, "p": p})
+            })
+            .collect::<Vec<_>>()
+    )
+}
+
+/// P(same object) of every pair as rows: row `i` holds the pairs `(i, j)` for `j > i`, so a
+/// person can ask why two patches that do not touch stay apart (Algorithm 1 joins two groups on
+/// the product over all their pairs, not only the connected ones).
+fn pair_rows_json(view: &BeliefView) -> Value {
+    let n = view.patches.len();
+    let round = |p: f32| (f64::from(p) * 1e4).round() / 1e4;
+    json!(
+        (0..n)
+            .map(|i| {
+                ((i + 1)..n)
+                    .map(|j| view.pairs.get(pair_index(n, i, j)).copied().map(round))
+                    .collect::<Vec<_>>()
             })
             .collect::<Vec<_>>()
     )
