@@ -240,6 +240,22 @@ fn check_written(dir: &Path, line: &Value) -> Value {
         assert!(a < b && b < patches, "edge {e} for {patches} patches");
         let p = e["p"].as_f64().expect("edge probability");
         assert!((0.0..=1.0).contains(&p));
+        // The same probability in the rows of all pairs (rounded there to 4 decimals).
+        let row = written["pair_probabilities"][a as usize]
+            .as_array()
+            .expect("a row");
+        let q = row[(b - a - 1) as usize]
+            .as_f64()
+            .expect("a pair probability");
+        assert!(
+            (p - q).abs() <= 5e-5,
+            "pair ({a}, {b}): {p} in edges, {q} in the rows"
+        );
+    }
+    let rows = written["pair_probabilities"].as_array().expect("pair rows");
+    assert_eq!(rows.len() as u64, patches);
+    for (i, row) in rows.iter().enumerate() {
+        assert_eq!(row.as_array().unwrap().len() as u64, patches - 1 - i as u64);
     }
     written
 }
@@ -353,6 +369,74 @@ fn the_kinect_config_joins_the_real_frames_slivers_and_a_model_of_another_segmen
     assert!(
         err.contains("warning") && err.contains("thin_patch_width = 0 (trained with 6)"),
         "{err}"
+    );
+}
+
+/// The hypotheses of the most likely composition that hold a patch of the laptop or the box of
+/// the shared real frame: patches whose centroid lies in front of the chair, the cardboard box
+/// and the bins at the image's top and right border (world x < 0.45 m, y < 0.3 m in the world
+/// of the frame's support plane, read off its patch table), and the patch count of each.
+fn foreground_hypotheses(written: &Value) -> Vec<usize> {
+    let centroids: Vec<[f64; 2]> = written["patch_table"]
+        .as_array()
+        .expect("a patch table")
+        .iter()
+        .map(|p| [0, 1].map(|k| p["centroid_m"][k].as_f64().expect("a centroid")))
+        .collect();
+    let in_front = |id: &Value| {
+        let [x, y] = centroids[id.as_u64().expect("a patch id") as usize];
+        x < 0.45 && y < 0.3
+    };
+    written["compositions"][0]["hypotheses"]
+        .as_array()
+        .expect("hypotheses")
+        .iter()
+        .map(|h| h.as_array().expect("a hypothesis"))
+        .filter(|h| h.iter().any(in_front))
+        .map(Vec::len)
+        .collect()
+}
+
+#[test]
+fn the_kinect_profile_sees_the_real_laptop_and_box_as_an_object_each() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let frame = real_frame();
+    let kinect = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/kinect-v1.toml");
+    let profile = std::fs::read_to_string(kinect).expect("the profile");
+    assert!(
+        profile.contains("\nindirect_pair_weight = 0.0\n"),
+        "{profile}"
+    );
+    let paper = tmp.path().join("paper.toml");
+    let paper_profile = profile.replace(
+        "\nindirect_pair_weight = 0.0\n",
+        "\nindirect_pair_weight = 1.0\n",
+    );
+    std::fs::write(&paper, paper_profile).expect("write");
+    let foreground = |name: &str, config: &str| {
+        let dir = tmp.path().join(name);
+        let out = perceive(std::slice::from_ref(&frame), &dir, &["--config", config]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        let stem = frame.file_stem().expect("a file name");
+        let written: Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join(stem).join("perceive.json")).expect("perceive.json"),
+        )
+        .expect("json");
+        foreground_hypotheses(&written)
+    };
+    // The laptop (its lid, chamfer, logo and sides) and the box (top and sides) are an object
+    // each, with at most a sliver between them of its own.
+    let joined = foreground("kinect", kinect);
+    let large = joined.iter().filter(|&&patches| patches >= 5).count();
+    assert!(
+        large == 2 && joined.len() <= 4,
+        "patches of each foreground hypothesis: {joined:?}"
+    );
+    // The paper's product over all pairs keeps both in pieces.
+    let apart = foreground("paper", paper.to_str().expect("utf-8"));
+    assert!(
+        apart.len() >= 6,
+        "patches of each foreground hypothesis: {apart:?}"
     );
 }
 
