@@ -413,6 +413,19 @@ mod tests {
                 .unwrap()
                 .contains("frame_size")
         );
+        // The pairs' weight is written only when it is not the paper's (configs written before
+        // it existed hash the same), and read back when it is.
+        let default_text = JumbleConfig::default().to_toml().unwrap();
+        assert!(
+            !default_text.contains("indirect_pair_weight"),
+            "{default_text}"
+        );
+        let mut c = JumbleConfig::default();
+        c.sampler.belief.indirect_pair_weight = 0.0;
+        c.validate().expect("weight 0 is valid");
+        let text = c.to_toml().unwrap();
+        assert!(text.contains("indirect_pair_weight = 0.0"), "{text}");
+        assert_eq!(toml::from_str::<JumbleConfig>(&text).unwrap(), c);
         let mut c = JumbleConfig::default();
         c.planner.pomdp.max_iterations = Some(0);
         assert!(c.validate().is_err());

@@ -30,8 +30,15 @@ pub struct BeliefConfig {
     pub probability_epsilon: f64,
     /// Weight in [0, 1] of the log-odds of the pairs that cannot be directly connected, in the
     /// product of Algorithm 1's line 8: 1 (the default) is the paper's chain, smaller trusts
-    /// the possible direct connections more (`jumble_composition::PairEvidence`).
+    /// the possible direct connections more (`jumble_composition::PairEvidence`). Left out of
+    /// a written config at the paper's 1, so that configs written before it existed read (and
+    /// hash, for `jumble experiment`'s resume) the same.
+    #[serde(skip_serializing_if = "is_the_papers_weight")]
     pub indirect_pair_weight: f64,
+}
+
+fn is_the_papers_weight(weight: &f64) -> bool {
+    *weight == PairEvidence::default().indirect_pair_weight
 }
 
 impl Default for BeliefConfig {
