@@ -77,7 +77,7 @@ pub const SYMMETRY_TOLERANCE: f64 = 1e-9;
 /// connection would join, as if each pair were independent evidence. They are not: the pairs
 /// of two large patch sets share their patches, and a model that is calibrated pair by pair
 /// is, multiplied over tens of pairs, far too sure. On an object broken into many patches
-/// (a laptop in 10, a box in 18, in the real recordings of docs/real/) the product over the
+/// (a laptop in 11-14, a box in 18-23, in the real recordings of docs/real/) the product over the
 /// pairs that cannot touch keeps it apart whatever the touching pairs say. `indirect_pair_weight`
 /// scales the log-odds of those pairs (the ones that are not possible direct connections):
 /// 1 is the paper's product, 0 leaves the decision to the possible direct connections alone.
