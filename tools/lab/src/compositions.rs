@@ -7,8 +7,8 @@
 //! scene had a most likely composition of probability 0.271).
 
 use jumble_composition::{
-    CompositionProblem, CompositionSampler, PairEvidence, SamplerConfig, canonical_labels,
-    merge_duplicates,
+    Composition, CompositionProblem, CompositionSampler, PairEvidence, SamplerConfig,
+    canonical_labels, merge_duplicates,
 };
 use jumble_perception::PerceptionOutput;
 use jumble_perception::truth::patch_majorities;
@@ -88,10 +88,13 @@ impl CompositionTally {
             .iter()
             .map(|&(label, _, _)| u32::from(label))
             .collect();
-        let truth = canonical_labels(&truth);
+        let truth = Composition {
+            labels: canonical_labels(&truth),
+            weight: 1.0,
+        };
         let truth_weight: f64 = merged
             .iter()
-            .filter(|c| canonical_labels(&c.labels) == truth)
+            .filter(|c| canonical_labels(&c.labels) == truth.labels)
             .map(|c| c.weight)
             .sum();
         let Some(map) = merged.first() else {
@@ -99,12 +102,12 @@ impl CompositionTally {
         };
         self.map_probability.push(map.weight / total);
         self.truth_probability += truth_weight / total;
-        if canonical_labels(&map.labels) == truth {
+        if canonical_labels(&map.labels) == truth.labels {
             self.map_is_truth += 1;
         }
         self.distinct += merged.len() as u64;
-        self.map_objects += object_count(&map.labels);
-        self.true_objects += object_count(&truth);
+        self.map_objects += map.hypothesis_count() as u64;
+        self.true_objects += truth.hypothesis_count() as u64;
         Ok(())
     }
 
@@ -146,14 +149,6 @@ impl CompositionTally {
     }
 }
 
-/// The hypotheses of a composition (its distinct labels).
-fn object_count(labels: &[u32]) -> u64 {
-    let mut distinct = labels.to_vec();
-    distinct.sort_unstable();
-    distinct.dedup();
-    distinct.len() as u64
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -179,7 +174,11 @@ mod tests {
         assert!((m.truth_probability_mean - 0.4).abs() < 1e-12);
         assert!((m.map_objects_mean - 4.0).abs() < 1e-12);
         assert!((m.true_objects_mean - 3.0).abs() < 1e-12);
-        assert_eq!(object_count(&[3, 0, 3, 7]), 3);
+        let odd = Composition {
+            labels: vec![3, 0, 3, 7],
+            weight: 1.0,
+        };
+        assert_eq!(odd.hypothesis_count(), 3, "the objects a tally counts");
         tally.merge(&CompositionTally {
             map_probability: vec![1.0],
             ..CompositionTally::default()
