@@ -28,6 +28,7 @@ impl Aabb {
         })
     }
 
+    #[inline]
     pub fn contains(&self, p: [f32; 3]) -> bool {
         (0..3).all(|k| p[k] >= self.min[k] && p[k] <= self.max[k])
     }
@@ -63,6 +64,7 @@ impl Intrinsics {
     };
 
     /// Project a camera-frame point (z forward, x right, y down) to pixel coordinates.
+    #[inline]
     pub fn project(&self, p: [f32; 3]) -> Option<(f32, f32)> {
         if p[2] <= 0.0 {
             return None;
@@ -108,6 +110,7 @@ impl Pose {
         [self.m[3], self.m[7], self.m[11]]
     }
 
+    #[inline]
     pub fn transform_point(&self, p: [f32; 3]) -> [f32; 3] {
         let m = &self.m;
         [
@@ -117,6 +120,7 @@ impl Pose {
         ]
     }
 
+    #[inline]
     pub fn transform_vector(&self, v: [f32; 3]) -> [f32; 3] {
         let m = &self.m;
         [
@@ -187,10 +191,12 @@ impl PointXYZRGB {
         rgba: [0, 0, 0, 0],
     };
 
+    #[inline]
     pub fn is_valid(&self) -> bool {
         self.x.is_finite() && self.y.is_finite() && self.z.is_finite() && self.z > 0.0
     }
 
+    #[inline]
     pub fn xyz(&self) -> [f32; 3] {
         [self.x, self.y, self.z]
     }

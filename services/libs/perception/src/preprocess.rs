@@ -208,6 +208,7 @@ fn ransac_plane(cfg: &PerceptionConfig, world: &[[f32; 3]], candidates: &[u32]) 
         .step_by(stride)
         .map(|&px| world[px as usize])
         .collect();
+    let columns = Columns::new(&sample);
     let cos_tilt = cfg.ransac_max_tilt_deg.to_radians().cos();
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(cfg.ransac_seed);
     let mut best: Option<([f32; 3], f32, usize)> = None;
@@ -229,10 +230,7 @@ fn ransac_plane(cfg: &PerceptionConfig, world: &[[f32; 3]], candidates: &[u32]) 
             continue;
         }
         let d = -dot(nrm, a);
-        let count = sample
-            .iter()
-            .filter(|p| (dot(nrm, **p) + d).abs() <= cfg.ransac_inlier_distance)
-            .count();
+        let count = columns.within(nrm, d, cfg.ransac_inlier_distance);
         // Prefer more inliers; among equals the lower plane (the table is under the objects).
         let better = match best {
             None => true,
@@ -270,6 +268,35 @@ fn ransac_plane(cfg: &PerceptionConfig, world: &[[f32; 3]], candidates: &[u32]) 
         source: PlaneSource::Ransac,
         inliers,
     })
+}
+
+/// RANSAC's sample as one column per coordinate, so that scoring a hypothesis runs over
+/// contiguous lanes (the compiler vectorises it).
+struct Columns {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+}
+
+impl Columns {
+    fn new(points: &[[f32; 3]]) -> Self {
+        Self {
+            x: points.iter().map(|p| p[0]).collect(),
+            y: points.iter().map(|p| p[1]).collect(),
+            z: points.iter().map(|p| p[2]).collect(),
+        }
+    }
+
+    /// How many points lie within `distance` of the plane `normal . p + offset = 0`: the same
+    /// arithmetic, in the same order, as `(dot(normal, p) + offset).abs() <= distance`.
+    fn within(&self, normal: [f32; 3], offset: f32, distance: f32) -> usize {
+        let mut count = 0u32;
+        for ((&x, &y), &z) in self.x.iter().zip(&self.y).zip(&self.z) {
+            let h = normal[0] * x + normal[1] * y + normal[2] * z + offset;
+            count += u32::from(h.abs() <= distance);
+        }
+        count as usize
+    }
 }
 
 /// Least-squares plane through points, normal pointing up (+z).
