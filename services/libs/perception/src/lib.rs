@@ -64,7 +64,7 @@ pub(crate) fn prefault<T: Clone>(v: &mut Vec<T>, n: usize, fill: T) {
 }
 
 /// Largest normal window half size and gap bridged (pixels), after scaling to a frame.
-const MAX_WINDOW_RADIUS: u32 = 16;
+pub(crate) const MAX_WINDOW_RADIUS: u32 = 16;
 
 /// Tuning of the per-frame pipeline. Every field has a default; unknown fields are rejected.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -504,7 +504,7 @@ impl Perception {
             prefault(&mut self.coarse_map, n, NO_PATCH);
         }
         self.pre.reserve(n);
-        self.normals.reserve(n);
+        self.normals.reserve(width.div_ceil(k), n);
         self.seg.reserve(n);
         self.graph.reserve(n);
     }

@@ -13,6 +13,13 @@
 //!
 //! Curvature is the mean of (1 - n . n_q) over the four pixels q at distance r on the same
 //! surface: zero on a plane, large on creases and noisy edges (region seeds avoid it).
+//!
+//! The gradients, both box filters and the normals run as one pass down the rectangle: a row's
+//! gradients are filtered along the row into a ring of the 2r + 2 rows the column window
+//! needs, and each row's normals are taken from the column sums as soon as its window is
+//! complete. The sums are added and subtracted in the same order as two whole-image passes
+//! would, so the normals are the same; only the ring (a few hundred kilobytes) is touched
+//! instead of three image-sized arrays of eight channels.
 
 use jumble_types::PointXYZRGB;
 
@@ -30,8 +37,7 @@ pub struct NormalScratch {
     /// A normal was estimated (enough valid differences in the window).
     pub valid: Vec<bool>,
     pub curvature: Vec<f32>,
-    grad: Vec<[f32; 8]>,
-    tmp: Vec<[f32; 8]>,
+    window: BoxWindow,
 }
 
 impl NormalScratch {
@@ -61,19 +67,22 @@ pub fn compute(
         return;
     };
     out.reset(roi);
-    out.gradients(cfg, points, pre);
     let (rw, rh, r) = (out.rw, out.rh, cfg.normal_radius as usize);
-    box_filter_rows(&out.grad, &mut out.tmp, rw, rh, r);
-    box_filter_cols(&out.tmp, &mut out.grad, rw, rh, r);
-    out.normals_from_gradients(points, pre);
+    let mut window = std::mem::take(&mut out.window);
+    window.run(
+        (rw, rh, r),
+        |y, row| gradients(cfg, points, pre, roi, y, row),
+        |y, sums| out.normals_from_gradients(points, pre, y, sums),
+    );
+    out.window = window;
     out.curvature(cfg, points, pre.width);
 }
 
 impl NormalScratch {
-    /// Room for a rectangle of `n` pixels (see `Perception::reserve`).
-    pub(crate) fn reserve(&mut self, n: usize) {
-        crate::prefault(&mut self.grad, n, [0.0; 8]);
-        crate::prefault(&mut self.tmp, n, [0.0; 8]);
+    /// Room for a rectangle of `n` pixels, `width` a row at most (see `Perception::reserve`).
+    pub(crate) fn reserve(&mut self, width: usize, n: usize) {
+        self.window
+            .reserve(width, crate::MAX_WINDOW_RADIUS as usize);
         crate::prefault(&mut self.normal, n, [0.0; 3]);
         crate::prefault(&mut self.valid, n, false);
         crate::prefault(&mut self.curvature, n, 0.0);
@@ -87,10 +96,6 @@ impl NormalScratch {
         self.roi = roi;
         self.rw = rw;
         self.rh = rh;
-        self.grad.clear();
-        self.grad.resize(n, [0.0; 8]);
-        self.tmp.clear();
-        self.tmp.resize(n, [0.0; 8]);
         self.normal.clear();
         self.normal.resize(n, [0.0; 3]);
         self.valid.clear();
@@ -99,71 +104,40 @@ impl NormalScratch {
         self.curvature.resize(n, 1.0);
     }
 
-    /// Per-pixel 3D differences to the right and lower neighbour on the same surface: channels
-    /// 0..3 horizontal difference, 3 its count, 4..7 vertical, 7 count.
-    fn gradients(&mut self, cfg: &PerceptionConfig, points: &[PointXYZRGB], pre: &Preprocessed) {
-        let (roi, width, fg) = (self.roi, pre.width, &pre.foreground);
-        for v in roi.v0..=roi.v1 {
-            for u in roi.u0..=roi.u1 {
-                let px = v * width + u;
-                if !fg[px] {
-                    continue;
-                }
-                let p = points[px];
-                let limit = cfg.depth_step_limit(p.z);
-                let i = self.index(u, v);
-                let g = &mut self.grad[i];
-                if u < roi.u1 && fg[px + 1] {
-                    let q = points[px + 1];
-                    if (q.z - p.z).abs() < limit {
-                        g[0] = q.x - p.x;
-                        g[1] = q.y - p.y;
-                        g[2] = q.z - p.z;
-                        g[3] = 1.0;
-                    }
-                }
-                if v < roi.v1 && fg[px + width] {
-                    let q = points[px + width];
-                    if (q.z - p.z).abs() < limit {
-                        g[4] = q.x - p.x;
-                        g[5] = q.y - p.y;
-                        g[6] = q.z - p.z;
-                        g[7] = 1.0;
-                    }
-                }
-            }
-        }
-    }
-
-    /// The normal of each foreground pixel from its box-filtered gradients, facing the camera.
-    fn normals_from_gradients(&mut self, points: &[PointXYZRGB], pre: &Preprocessed) {
+    /// The normal of each foreground pixel of the rectangle's row `y` from its box-filtered
+    /// gradients `sums`, facing the camera.
+    fn normals_from_gradients(
+        &mut self,
+        points: &[PointXYZRGB],
+        pre: &Preprocessed,
+        y: usize,
+        sums: &[[f32; 8]],
+    ) {
         let (roi, width) = (self.roi, pre.width);
-        for v in roi.v0..=roi.v1 {
-            for u in roi.u0..=roi.u1 {
-                let px = v * width + u;
-                if !pre.foreground[px] {
-                    continue;
-                }
-                let i = self.index(u, v);
-                let g = self.grad[i];
-                if g[3] < MIN_DIFFERENCES || g[7] < MIN_DIFFERENCES {
-                    continue;
-                }
-                let gx = [g[0], g[1], g[2]];
-                let gy = [g[4], g[5], g[6]];
-                let c = cross(gy, gx);
-                let len = norm(c);
-                if len.is_nan() || len <= 1e-12 {
-                    continue;
-                }
-                let mut nrm = [c[0] / len, c[1] / len, c[2] / len];
-                let p = points[px].xyz();
-                if dot(nrm, p) > 0.0 {
-                    nrm = [-nrm[0], -nrm[1], -nrm[2]];
-                }
-                self.normal[i] = nrm;
-                self.valid[i] = true;
+        let v = roi.v0 + y;
+        for (x, g) in sums.iter().enumerate() {
+            let px = v * width + roi.u0 + x;
+            if !pre.foreground[px] {
+                continue;
             }
+            if g[3] < MIN_DIFFERENCES || g[7] < MIN_DIFFERENCES {
+                continue;
+            }
+            let gx = [g[0], g[1], g[2]];
+            let gy = [g[4], g[5], g[6]];
+            let c = cross(gy, gx);
+            let len = norm(c);
+            if len.is_nan() || len <= 1e-12 {
+                continue;
+            }
+            let mut nrm = [c[0] / len, c[1] / len, c[2] / len];
+            let p = points[px].xyz();
+            if dot(nrm, p) > 0.0 {
+                nrm = [-nrm[0], -nrm[1], -nrm[2]];
+            }
+            let i = y * self.rw + x;
+            self.normal[i] = nrm;
+            self.valid[i] = true;
         }
     }
 
@@ -200,65 +174,147 @@ impl NormalScratch {
     }
 }
 
-/// Sliding-window sums of half width r along each row.
-fn box_filter_rows(src: &[[f32; 8]], dst: &mut [[f32; 8]], rw: usize, rh: usize, r: usize) {
-    for row in 0..rh {
-        let s = &src[row * rw..(row + 1) * rw];
-        let d = &mut dst[row * rw..(row + 1) * rw];
-        let mut acc = [0.0f32; 8];
-        for x in s.iter().take(r.min(rw)) {
-            add(&mut acc, x);
+/// The rectangle's row `y` of per-pixel 3D differences to the right and lower neighbour on the
+/// same surface into `row` (zero where there is none): channels 0..3 horizontal difference, 3
+/// its count, 4..7 vertical, 7 count.
+fn gradients(
+    cfg: &PerceptionConfig,
+    points: &[PointXYZRGB],
+    pre: &Preprocessed,
+    roi: Roi,
+    y: usize,
+    row: &mut [[f32; 8]],
+) {
+    let (width, fg) = (pre.width, &pre.foreground);
+    let v = roi.v0 + y;
+    for (x, g) in row.iter_mut().enumerate() {
+        *g = [0.0; 8];
+        let u = roi.u0 + x;
+        let px = v * width + u;
+        if !fg[px] {
+            continue;
         }
-        for u in 0..rw {
-            if u + r < rw {
-                add(&mut acc, &s[u + r]);
+        let p = points[px];
+        let limit = cfg.depth_step_limit(p.z);
+        if u < roi.u1 && fg[px + 1] {
+            let q = points[px + 1];
+            if (q.z - p.z).abs() < limit {
+                g[0] = q.x - p.x;
+                g[1] = q.y - p.y;
+                g[2] = q.z - p.z;
+                g[3] = 1.0;
             }
-            if u > r {
-                sub8(&mut acc, &s[u - r - 1]);
+        }
+        if v < roi.v1 && fg[px + width] {
+            let q = points[px + width];
+            if (q.z - p.z).abs() < limit {
+                g[4] = q.x - p.x;
+                g[5] = q.y - p.y;
+                g[6] = q.z - p.z;
+                g[7] = 1.0;
             }
-            d[u] = acc;
         }
     }
 }
 
-/// Sliding-window sums of half width r along each column (row-major, processed row by row so
-/// that memory is read sequentially).
-fn box_filter_cols(src: &[[f32; 8]], dst: &mut [[f32; 8]], rw: usize, rh: usize, r: usize) {
-    let mut acc = vec![[0.0f32; 8]; rw];
-    for row in 0..r.min(rh) {
-        for u in 0..rw {
-            add(&mut acc[u], &src[row * rw + u]);
-        }
+/// A (2r+1) x (2r+1) box filter streamed down a `rw` x `rh` grid of eight channels: each row
+/// is filtered along itself (sliding sums) into a ring of the last 2r + 2 rows, and the column
+/// sums slide over the ring. Rows in, filtered rows out, in order; the same sums in the same
+/// order as filtering the whole grid along the rows and then along the columns.
+#[derive(Clone, Debug, Default)]
+struct BoxWindow {
+    /// One unfiltered row.
+    raw: Vec<[f32; 8]>,
+    /// Row-filtered rows, row y in slot y mod (2r + 2).
+    ring: Vec<[f32; 8]>,
+    /// Column sums over the window of the current row.
+    columns: Vec<[f32; 8]>,
+}
+
+impl BoxWindow {
+    fn reserve(&mut self, width: usize, max_radius: usize) {
+        crate::prefault(&mut self.raw, width, [0.0; 8]);
+        crate::prefault(&mut self.ring, (2 * max_radius + 2) * width, [0.0; 8]);
+        crate::prefault(&mut self.columns, width, [0.0; 8]);
     }
-    for row in 0..rh {
-        if row + r < rh {
-            let base = (row + r) * rw;
-            for u in 0..rw {
-                add(&mut acc[u], &src[base + u]);
-            }
+
+    /// Filter the grid `(rw, rh, r)`: `row(y, buf)` writes row y's values into `buf` (each row
+    /// is asked for once, in order), `out(y, sums)` receives row y's window sums.
+    fn run(
+        &mut self,
+        (rw, rh, r): (usize, usize, usize),
+        mut row: impl FnMut(usize, &mut [[f32; 8]]),
+        mut out: impl FnMut(usize, &[[f32; 8]]),
+    ) {
+        let slots = 2 * r + 2;
+        self.raw.clear();
+        self.raw.resize(rw, [0.0; 8]);
+        self.ring.clear();
+        self.ring.resize(slots * rw, [0.0; 8]);
+        self.columns.clear();
+        self.columns.resize(rw, [0.0; 8]);
+        let mut fetch = |this: &mut Self, y: usize| {
+            row(y, &mut this.raw);
+            let slot = (y % slots) * rw;
+            box_filter_row(&this.raw, &mut this.ring[slot..slot + rw], r);
+        };
+        for y in 0..r.min(rh) {
+            fetch(self, y);
+            let slot = (y % slots) * rw;
+            add_row(&mut self.columns, &self.ring[slot..slot + rw]);
         }
-        if row > r {
-            let base = (row - r - 1) * rw;
-            for u in 0..rw {
-                sub8(&mut acc[u], &src[base + u]);
+        for y in 0..rh {
+            if y + r < rh {
+                fetch(self, y + r);
+                let slot = ((y + r) % slots) * rw;
+                add_row(&mut self.columns, &self.ring[slot..slot + rw]);
             }
+            if y > r {
+                let slot = ((y - r - 1) % slots) * rw;
+                for (acc, x) in self.columns.iter_mut().zip(&self.ring[slot..slot + rw]) {
+                    sub8(acc, x);
+                }
+            }
+            out(y, &self.columns);
         }
-        dst[row * rw..(row + 1) * rw].copy_from_slice(&acc);
     }
 }
 
+fn add_row(acc: &mut [[f32; 8]], row: &[[f32; 8]]) {
+    for (a, x) in acc.iter_mut().zip(row) {
+        add(a, x);
+    }
+}
+
+/// Sliding-window sums of half width r along one row.
+fn box_filter_row(s: &[[f32; 8]], d: &mut [[f32; 8]], r: usize) {
+    let rw = s.len();
+    let mut acc = [0.0f32; 8];
+    for x in s.iter().take(r.min(rw)) {
+        add(&mut acc, x);
+    }
+    for u in 0..rw {
+        if u + r < rw {
+            add(&mut acc, &s[u + r]);
+        }
+        if u > r {
+            sub8(&mut acc, &s[u - r - 1]);
+        }
+        d[u] = acc;
+    }
+}
+
+// Both through a copy, whole: the compiler then adds the eight lanes as vectors.
 #[inline]
 fn add(a: &mut [f32; 8], b: &[f32; 8]) {
-    for k in 0..8 {
-        a[k] += b[k];
-    }
+    let (x, y) = (*a, *b);
+    *a = std::array::from_fn(|k| x[k] + y[k]);
 }
 
 #[inline]
 fn sub8(a: &mut [f32; 8], b: &[f32; 8]) {
-    for k in 0..8 {
-        a[k] -= b[k];
-    }
+    let (x, y) = (*a, *b);
+    *a = std::array::from_fn(|k| x[k] - y[k]);
 }
 
 #[cfg(test)]
@@ -271,10 +327,17 @@ mod tests {
     fn box_filter_matches_brute_force() {
         let (rw, rh, r) = (7usize, 5usize, 2usize);
         let src: Vec<[f32; 8]> = (0..rw * rh).map(|i| [i as f32; 8]).collect();
-        let mut tmp = vec![[0.0; 8]; rw * rh];
         let mut dst = vec![[0.0; 8]; rw * rh];
-        box_filter_rows(&src, &mut tmp, rw, rh, r);
-        box_filter_cols(&tmp, &mut dst, rw, rh, r);
+        let mut asked = Vec::new();
+        BoxWindow::default().run(
+            (rw, rh, r),
+            |y, row| {
+                asked.push(y);
+                row.copy_from_slice(&src[y * rw..(y + 1) * rw]);
+            },
+            |y, sums| dst[y * rw..(y + 1) * rw].copy_from_slice(sums),
+        );
+        assert_eq!(asked, (0..rh).collect::<Vec<_>>());
         for v in 0..rh {
             for u in 0..rw {
                 let mut want = 0.0;

@@ -23,17 +23,21 @@ const UNSET: u32 = u32::MAX;
 /// Scratch of the region growing (reused across frames).
 #[derive(Clone, Debug, Default)]
 pub struct SegmentScratch {
+    pixels: RectPixels,
     label: Vec<u32>,
     queue: Vec<u32>,
     count: Vec<u32>,
     normal_sum: Vec<[f32; 3]>,
     colour_sum: Vec<[f32; 3]>,
     parent: Vec<u32>,
-    links: Vec<(u32, u32)>,
-    /// Per pixel: its region's root in this merging round (`UNSET` for none).
+    /// (fragment, other region, border pixel pairs) of one merging round, sorted.
+    links: Vec<(u32, u32, u32)>,
+    /// Per region: its root in this merging round.
     root: Vec<u32>,
-    /// Per region: border pixels (thin-fragment test), and whether it is a thin fragment in
-    /// this merging round.
+    /// The region borders at pixel level, gathered once before the merging rounds.
+    borders: Borders,
+    /// Per region root: border pixels (thin-fragment test), and whether it is a thin fragment
+    /// in this merging round.
     border: Vec<u32>,
     thin: Vec<bool>,
     dense: Vec<u16>,
@@ -41,6 +45,24 @@ pub struct SegmentScratch {
     /// joins (mean colour difference, a, b).
     seams: Vec<Seam>,
     joins: Vec<(f32, u32, u32)>,
+}
+
+/// Where the regions meet, pixel by pixel, as the merging rounds need it: merging only unites
+/// regions, so a pixel inside its region stays inside, and the border pixel pairs between two
+/// merged regions are the sums of their parts' (the rounds then work on regions, not pixels).
+#[derive(Clone, Debug, Default)]
+struct Borders {
+    /// Per region: its pixels that stay border pixels whatever merges (on the rectangle's
+    /// edge, or next to a pixel of no region).
+    fixed: Vec<u32>,
+    /// The other border pixels: (region, its four neighbours' regions), each either another
+    /// region or its own. Such a pixel is on its region's border while a neighbour's region
+    /// has another root.
+    open: Vec<(u32, [u32; 4])>,
+    /// Neighbouring pixel pairs on one surface in two regions, one entry per pixel pair
+    /// (a < b) while gathered, then (a, b, pixel pairs) per region pair, sorted.
+    pairs: Vec<(u32, u32)>,
+    contacts: Vec<(u32, u32, u32)>,
 }
 
 /// One border pixel pair between regions `a` < `b` (continuity merge): the colour difference
@@ -65,10 +87,15 @@ pub struct SegmentResult {
 
 #[inline]
 pub(crate) fn rgb(p: &PointXYZRGB) -> [f32; 3] {
+    rgb_of(p.rgba)
+}
+
+#[inline]
+fn rgb_of(rgba: [u8; 4]) -> [f32; 3] {
     [
-        p.rgba[0] as f32 * (1.0 / 255.0),
-        p.rgba[1] as f32 * (1.0 / 255.0),
-        p.rgba[2] as f32 * (1.0 / 255.0),
+        rgba[0] as f32 * (1.0 / 255.0),
+        rgba[1] as f32 * (1.0 / 255.0),
+        rgba[2] as f32 * (1.0 / 255.0),
     ]
 }
 
@@ -110,10 +137,11 @@ struct Grid {
 }
 
 impl Grid {
-    /// Image pixel of rectangle index `i`.
+    /// The image pixels of the rectangle's row `y`.
     #[inline]
-    fn full(&self, i: usize) -> usize {
-        (self.v0 + i / self.rw) * self.width + self.u0 + i % self.rw
+    fn row(&self, y: usize) -> std::ops::Range<usize> {
+        let start = (self.v0 + y) * self.width + self.u0;
+        start..start + self.rw
     }
 
     /// Left, right, upper and lower neighbour inside the rectangle.
@@ -139,10 +167,43 @@ impl Grid {
     }
 }
 
-/// What the growing steps read: the frame, the grid and the thresholds of the config.
+/// The rectangle's pixels as the growing steps read them, in rectangle order (one copy per
+/// frame, so that the steps read neither the image-sized cloud nor its index arithmetic): the
+/// depth with its surface-continuity limit, and the colour.
+#[derive(Clone, Debug, Default)]
+struct RectPixels {
+    depth: Vec<[f32; 2]>,
+    rgba: Vec<[u8; 4]>,
+    foreground: Vec<bool>,
+}
+
+impl RectPixels {
+    fn fill(
+        &mut self,
+        cfg: &PerceptionConfig,
+        points: &[PointXYZRGB],
+        pre: &Preprocessed,
+        grid: Grid,
+    ) {
+        self.depth.clear();
+        self.rgba.clear();
+        self.foreground.clear();
+        for y in 0..grid.rh {
+            let row = grid.row(y);
+            for p in &points[row.clone()] {
+                self.depth.push([p.z, cfg.depth_step_limit(p.z)]);
+                self.rgba.push(p.rgba);
+            }
+            self.foreground.extend_from_slice(&pre.foreground[row]);
+        }
+    }
+}
+
+/// What the growing steps read: the rectangle's pixels, the grid and the thresholds of the
+/// config.
 struct Growth<'a> {
     cfg: &'a PerceptionConfig,
-    points: &'a [PointXYZRGB],
+    pixels: &'a RectPixels,
     grid: Grid,
     cos_pixel: f32,
     cos_region: f32,
@@ -152,15 +213,16 @@ struct Growth<'a> {
 
 impl Growth<'_> {
     #[inline]
-    fn point(&self, i: usize) -> PointXYZRGB {
-        self.points[self.grid.full(i)]
+    fn colour(&self, i: usize) -> [f32; 3] {
+        rgb_of(self.pixels.rgba[i])
     }
 
-    /// Pixels `i` and `j` are on one surface (depth step within the continuity limit).
+    /// Pixels `i` and `j` are on one surface (depth step within the continuity limit of
+    /// `i`'s depth).
     #[inline]
     fn same_surface(&self, i: usize, j: usize) -> bool {
-        let z = self.point(i).z;
-        (self.point(j).z - z).abs() < self.cfg.depth_step_limit(z)
+        let [z, limit] = self.pixels.depth[i];
+        (self.pixels.depth[j][0] - z).abs() < limit
     }
 }
 
@@ -168,8 +230,10 @@ impl SegmentScratch {
     /// Room for a rectangle of `n` pixels (see `Perception::reserve`).
     pub(crate) fn reserve(&mut self, n: usize) {
         crate::prefault(&mut self.label, n, UNSET);
+        crate::prefault(&mut self.pixels.depth, n, [0.0; 2]);
+        crate::prefault(&mut self.pixels.rgba, n, [0; 4]);
+        crate::prefault(&mut self.pixels.foreground, n, false);
         crate::prefault(&mut self.queue, n, 0);
-        crate::prefault(&mut self.root, n, UNSET);
     }
 
     fn reset(&mut self, n: usize) {
@@ -213,9 +277,11 @@ pub fn segment(
         rw: ns.rw,
         rh: ns.rh,
     };
+    let mut pixels = std::mem::take(&mut s.pixels);
+    pixels.fill(cfg, points, pre, grid);
     let growth = Growth {
         cfg,
-        points,
+        pixels: &pixels,
         grid,
         cos_pixel: cfg.pixel_normal_angle_deg.to_radians().cos(),
         cos_region: cfg.region_normal_angle_deg.to_radians().cos(),
@@ -224,14 +290,16 @@ pub fn segment(
     };
     s.reset(ns.rw * ns.rh);
     grow_regions(&growth, ns, s);
-    attach_pixels_without_normal(&growth, pre, s);
+    attach_pixels_without_normal(&growth, s);
     s.parent.clear();
     s.parent.extend(0..s.count.len() as u32);
     if cfg.seam_colour_distance > 0.0 {
         merge_continuous_seams(&growth, ns, s);
     }
     merge_fragments(&growth, s);
-    write_patch_map(&growth, s, patch_of_pixel)
+    let result = write_patch_map(&growth, s, patch_of_pixel);
+    s.pixels = pixels;
+    result
 }
 
 /// Region growing from flat seeds first, then from any pixel with a normal.
@@ -259,7 +327,7 @@ fn grow_region(g: &Growth, ns: &NormalScratch, s: &mut SegmentScratch, seed: usi
     s.label[seed] = region;
     s.count.push(1);
     s.normal_sum.push(ns.normal[seed]);
-    s.colour_sum.push(rgb(&g.point(seed)));
+    s.colour_sum.push(g.colour(seed));
     s.queue.clear();
     s.queue.push(seed as u32);
     let mut head = 0;
@@ -279,7 +347,7 @@ fn grow_region(g: &Growth, ns: &NormalScratch, s: &mut SegmentScratch, seed: usi
             if dot(nq, sum) < g.cos_region * len {
                 continue;
             }
-            let c = rgb(&g.point(j));
+            let c = g.colour(j);
             if dist2(c, s.mean_colour(r)) > g.colour2 {
                 continue;
             }
@@ -296,7 +364,7 @@ fn grow_region(g: &Growth, ns: &NormalScratch, s: &mut SegmentScratch, seed: usi
 
 /// Foreground pixels without a normal join a same-coloured region on the same surface
 /// (multi-source breadth-first from the labelled pixels).
-fn attach_pixels_without_normal(g: &Growth, pre: &Preprocessed, s: &mut SegmentScratch) {
+fn attach_pixels_without_normal(g: &Growth, s: &mut SegmentScratch) {
     s.queue.clear();
     for i in 0..s.label.len() {
         if s.label[i] != UNSET {
@@ -309,10 +377,10 @@ fn attach_pixels_without_normal(g: &Growth, pre: &Preprocessed, s: &mut SegmentS
         head += 1;
         let region = s.label[i] as usize;
         for j in g.grid.neighbours(i).into_iter().flatten() {
-            if s.label[j] != UNSET || !pre.foreground[g.grid.full(j)] || !g.same_surface(i, j) {
+            if s.label[j] != UNSET || !g.pixels.foreground[j] || !g.same_surface(i, j) {
                 continue;
             }
-            let c = rgb(&g.point(j));
+            let c = g.colour(j);
             if dist2(c, s.mean_colour(region)) > g.colour2 {
                 continue;
             }
@@ -330,6 +398,7 @@ fn attach_pixels_without_normal(g: &Growth, pre: &Preprocessed, s: &mut SegmentS
 /// neighbour with the longest border, in up to three rounds (a merged fragment can still be
 /// small).
 fn merge_fragments(g: &Growth, s: &mut SegmentScratch) {
+    gather_borders(g, s);
     for _round in 0..3 {
         cache_roots(s);
         mark_thin_regions(g, s);
@@ -343,6 +412,46 @@ fn merge_fragments(g: &Growth, s: &mut SegmentScratch) {
     if g.cfg.thin_patch_fallback == ThinFallback::Drop {
         cache_roots(s);
         mark_thin_regions(g, s);
+    }
+}
+
+/// `s.borders` of the regions as they are before the merging rounds.
+fn gather_borders(g: &Growth, s: &mut SegmentScratch) {
+    let b = &mut s.borders;
+    b.fixed.clear();
+    b.fixed.resize(s.count.len(), 0);
+    b.open.clear();
+    b.pairs.clear();
+    let label = &s.label;
+    for (i, &a) in label.iter().enumerate() {
+        if a == UNSET {
+            continue;
+        }
+        let mut around = [a; 4];
+        let mut fixed = false;
+        for (slot, j) in around.iter_mut().zip(g.grid.neighbours(i)) {
+            match j.map(|j| label[j]) {
+                None | Some(UNSET) => fixed = true,
+                Some(other) => *slot = other,
+            }
+        }
+        if fixed {
+            b.fixed[a as usize] += 1;
+        } else if around.iter().any(|&o| o != a) {
+            b.open.push((a, around));
+        }
+        for j in g.grid.forward_neighbours(i).into_iter().flatten() {
+            let o = label[j];
+            if o != UNSET && o != a && g.same_surface(i, j) {
+                b.pairs.push((a.min(o), a.max(o)));
+            }
+        }
+    }
+    b.pairs.sort_unstable();
+    b.contacts.clear();
+    for run in b.pairs.chunk_by(|x, y| x == y) {
+        let (a, o) = run[0];
+        b.contacts.push((a, o, run.len() as u32));
     }
 }
 
@@ -394,7 +503,7 @@ fn merge_continuous_seams(g: &Growth, ns: &NormalScratch, s: &mut SegmentScratch
             } else {
                 (i, j)
             };
-            let (ci, cj) = (rgb(&g.point(oi)), rgb(&g.point(oj)));
+            let (ci, cj) = (g.colour(oi), g.colour(oj));
             let normal_dot = if ns.valid[i] && ns.valid[j] {
                 dot(ns.normal[i], ns.normal[j])
             } else {
@@ -473,16 +582,11 @@ fn join_roots(s: &mut SegmentScratch, ra: u32, rb: u32) -> u32 {
     keep as u32
 }
 
-/// `s.root`: every pixel's region root, fixed until the round's merging starts.
+/// `s.root`: every region's root, fixed until the round's merging starts.
 fn cache_roots(s: &mut SegmentScratch) {
     s.root.clear();
-    for i in 0..s.label.len() {
-        let a = s.label[i];
-        let r = if a == UNSET {
-            UNSET
-        } else {
-            find(&mut s.parent, a)
-        };
+    for a in 0..s.count.len() as u32 {
+        let r = find(&mut s.parent, a);
         s.root.push(r);
     }
 }
@@ -500,17 +604,13 @@ fn mark_thin_regions(g: &Growth, s: &mut SegmentScratch) {
     }
     s.border.clear();
     s.border.resize(n, 0);
-    for i in 0..s.root.len() {
-        let ra = s.root[i];
-        if ra == UNSET {
-            continue;
-        }
-        let on_border = g
-            .grid
-            .neighbours(i)
-            .into_iter()
-            .any(|j| j.is_none_or(|j| s.root[j] != ra));
-        if on_border {
+    let (root, b) = (&s.root, &s.borders);
+    for (a, &fixed) in b.fixed.iter().enumerate() {
+        s.border[root[a] as usize] += fixed;
+    }
+    for &(a, around) in &b.open {
+        let ra = root[a as usize];
+        if around.iter().any(|&o| root[o as usize] != ra) {
             s.border[ra as usize] += 1;
         }
     }
@@ -526,29 +626,35 @@ fn is_fragment(g: &Growth, s: &SegmentScratch, r: u32) -> bool {
     s.count[r as usize] < g.cfg.min_patch_pixels || s.thin[r as usize]
 }
 
-/// `s.links`, sorted: one (fragment, other region) entry per border pixel pair between a
-/// fragment ([`is_fragment`]) and any other region on the same surface.
+/// `s.links`, sorted: per fragment ([`is_fragment`]) and other region root, the border pixel
+/// pairs between them on the same surface.
 fn collect_small_borders(g: &Growth, s: &mut SegmentScratch) {
     s.links.clear();
-    for i in 0..s.root.len() {
-        let ra = s.root[i];
-        if ra == UNSET {
+    for &(a, b, pairs) in &s.borders.contacts {
+        let (ra, rb) = (s.root[a as usize], s.root[b as usize]);
+        if ra == rb {
             continue;
         }
-        for j in g.grid.forward_neighbours(i).into_iter().flatten() {
-            let rb = s.root[j];
-            if rb == UNSET || ra == rb || !g.same_surface(i, j) {
-                continue;
-            }
-            if is_fragment(g, s, ra) {
-                s.links.push((ra, rb));
-            }
-            if is_fragment(g, s, rb) {
-                s.links.push((rb, ra));
-            }
+        if is_fragment(g, s, ra) {
+            s.links.push((ra, rb, pairs));
+        }
+        if is_fragment(g, s, rb) {
+            s.links.push((rb, ra, pairs));
         }
     }
     s.links.sort_unstable();
+    // One entry per (fragment, other): the region pairs of one root pair summed.
+    let mut kept = 0;
+    for k in 0..s.links.len() {
+        let (small, other, pairs) = s.links[k];
+        if kept > 0 && (s.links[kept - 1].0, s.links[kept - 1].1) == (small, other) {
+            s.links[kept - 1].2 += pairs;
+        } else {
+            s.links[kept] = (small, other, pairs);
+            kept += 1;
+        }
+    }
+    s.links.truncate(kept);
 }
 
 /// One merging round over `s.links`; whether anything was merged.
@@ -588,20 +694,16 @@ enum Compatible {
     Plane(f32),
 }
 
-/// Among the links `range` of one small region (sorted by the other region), the compatible
-/// neighbour with the longest shared border, then the larger one.
+/// Among the links `range` of one small region (one per other region, in its order), the
+/// compatible neighbour with the longest shared border, then the larger one.
 fn best_neighbour(
     s: &SegmentScratch,
     range: std::ops::Range<usize>,
     compatible: Compatible,
 ) -> Option<u32> {
     let small = s.links[range.start].0 as usize;
-    let mut best: Option<(u32, usize, u32)> = None;
-    let mut k = range.start;
-    while k < range.end {
-        let other = s.links[k].1;
-        let run = s.links[k..range.end].partition_point(|l| l.1 == other);
-        k += run;
+    let mut best: Option<(u32, u32, u32)> = None;
+    for &(_, other, run) in &s.links[range] {
         let fits = match compatible {
             Compatible::Colour(colour2) => {
                 dist2(s.mean_colour(small), s.mean_colour(other as usize)) <= colour2
@@ -638,6 +740,7 @@ fn write_patch_map(
     let n = s.label.len();
     let mut roots: Vec<(u32, u32)> = Vec::new(); // (root, size) in raster order of first pixel
     let mut dropped_thin = 0;
+    cache_roots(s);
     s.dense.clear();
     s.dense.resize(s.count.len(), NO_PATCH);
     const SEEN: u16 = NO_PATCH - 1;
@@ -646,7 +749,7 @@ fn write_patch_map(
         if a == UNSET {
             continue;
         }
-        let r = find(&mut s.parent, a);
+        let r = s.root[a as usize];
         if s.dense[r as usize] == NO_PATCH {
             s.dense[r as usize] = SEEN;
             if s.thin.get(r as usize).copied().unwrap_or(false) {
@@ -666,13 +769,17 @@ fn write_patch_map(
     for (id, &(r, _)) in roots.iter().enumerate() {
         s.dense[r as usize] = id as u16;
     }
-    for i in 0..n {
-        let a = s.label[i];
-        if a == UNSET {
-            continue;
+    // From here on `s.root` maps each region to its patch id.
+    for r in s.root.iter_mut() {
+        *r = u32::from(s.dense[*r as usize]);
+    }
+    let grid = g.grid;
+    for (y, labels) in s.label.chunks_exact(grid.rw).enumerate() {
+        for (out, &a) in patch_of_pixel[grid.row(y)].iter_mut().zip(labels) {
+            if a != UNSET {
+                *out = s.root[a as usize] as u16;
+            }
         }
-        let r = find(&mut s.parent, a);
-        patch_of_pixel[g.grid.full(i)] = s.dense[r as usize];
     }
     SegmentResult {
         n_patches: roots.len(),
