@@ -155,16 +155,6 @@ impl Grid {
             (y + 1 < self.rh).then(|| i + self.rw),
         ]
     }
-
-    /// Right and lower neighbour: every neighbouring pair once.
-    #[inline]
-    fn forward_neighbours(&self, i: usize) -> [Option<usize>; 2] {
-        let (x, y) = (i % self.rw, i / self.rw);
-        [
-            (x + 1 < self.rw).then(|| i + 1),
-            (y + 1 < self.rh).then(|| i + self.rw),
-        ]
-    }
 }
 
 /// The rectangle's pixels as the growing steps read them, in rectangle order (one copy per
@@ -293,8 +283,10 @@ pub fn segment(
     attach_pixels_without_normal(&growth, s);
     s.parent.clear();
     s.parent.extend(0..s.count.len() as u32);
-    if cfg.seam_colour_distance > 0.0 {
-        merge_continuous_seams(&growth, ns, s);
+    let seams = cfg.seam_colour_distance > 0.0;
+    scan_region_borders(&growth, ns, s, seams);
+    if seams {
+        merge_continuous_seams(&growth, s);
     }
     merge_fragments(&growth, s);
     let result = write_patch_map(&growth, s, patch_of_pixel);
@@ -323,11 +315,13 @@ fn grow_regions(g: &Growth, ns: &NormalScratch, s: &mut SegmentScratch) {
 /// colour is close to the region's mean colour.
 fn grow_region(g: &Growth, ns: &NormalScratch, s: &mut SegmentScratch, seed: usize) {
     let region = s.count.len() as u32;
-    let r = region as usize;
     s.label[seed] = region;
-    s.count.push(1);
-    s.normal_sum.push(ns.normal[seed]);
-    s.colour_sum.push(g.colour(seed));
+    // The region's sums, and what the tests read of them (updated as each pixel joins).
+    let mut count = 1u32;
+    let mut normal_sum = ns.normal[seed];
+    let mut colour_sum = g.colour(seed);
+    let mut normal_len = dot(normal_sum, normal_sum).sqrt();
+    let mut mean_colour = colour_sum;
     s.queue.clear();
     s.queue.push(seed as u32);
     let mut head = 0;
@@ -342,24 +336,32 @@ fn grow_region(g: &Growth, ns: &NormalScratch, s: &mut SegmentScratch, seed: usi
             if dot(nq, ns.normal[i]) < g.cos_pixel {
                 continue;
             }
-            let sum = s.normal_sum[r];
-            let len = dot(sum, sum).sqrt();
-            if dot(nq, sum) < g.cos_region * len {
+            if dot(nq, normal_sum) < g.cos_region * normal_len {
                 continue;
             }
             let c = g.colour(j);
-            if dist2(c, s.mean_colour(r)) > g.colour2 {
+            if dist2(c, mean_colour) > g.colour2 {
                 continue;
             }
             s.label[j] = region;
-            s.count[r] += 1;
+            count += 1;
             for k in 0..3 {
-                s.normal_sum[r][k] += nq[k];
-                s.colour_sum[r][k] += c[k];
+                normal_sum[k] += nq[k];
+                colour_sum[k] += c[k];
             }
+            normal_len = dot(normal_sum, normal_sum).sqrt();
+            let inv = 1.0 / count as f32;
+            mean_colour = [
+                colour_sum[0] * inv,
+                colour_sum[1] * inv,
+                colour_sum[2] * inv,
+            ];
             s.queue.push(j as u32);
         }
     }
+    s.count.push(count);
+    s.normal_sum.push(normal_sum);
+    s.colour_sum.push(colour_sum);
 }
 
 /// Foreground pixels without a normal join a same-coloured region on the same surface
@@ -398,7 +400,6 @@ fn attach_pixels_without_normal(g: &Growth, s: &mut SegmentScratch) {
 /// neighbour with the longest border, in up to three rounds (a merged fragment can still be
 /// small).
 fn merge_fragments(g: &Growth, s: &mut SegmentScratch) {
-    gather_borders(g, s);
     for _round in 0..3 {
         cache_roots(s);
         mark_thin_regions(g, s);
@@ -415,35 +416,62 @@ fn merge_fragments(g: &Growth, s: &mut SegmentScratch) {
     }
 }
 
-/// `s.borders` of the regions as they are before the merging rounds.
-fn gather_borders(g: &Growth, s: &mut SegmentScratch) {
+/// How far either side of a border the continuity merge reads the colours (pixels at the
+/// reference focal length): past the pixels the camera's blur mixes across the border.
+const SEAM_OFFSET: f32 = 2.0;
+/// A seam shorter than this many pixel pairs (at the reference focal length) does not merge.
+const MIN_SEAM_PAIRS: f32 = 8.0;
+
+/// One pass over the pixels where regions meet, before any merging: `s.borders` (the merging
+/// rounds' borders) and, with `seams`, the continuity merge's border pixel pairs `s.seams`.
+fn scan_region_borders(g: &Growth, ns: &NormalScratch, s: &mut SegmentScratch, seams: bool) {
+    let (rw, rh) = (g.grid.rw, g.grid.rh);
+    let offset = (SEAM_OFFSET * g.pixel_scale).round().max(1.0) as usize;
     let b = &mut s.borders;
     b.fixed.clear();
     b.fixed.resize(s.count.len(), 0);
     b.open.clear();
     b.pairs.clear();
+    s.seams.clear();
     let label = &s.label;
-    for (i, &a) in label.iter().enumerate() {
-        if a == UNSET {
-            continue;
-        }
-        let mut around = [a; 4];
-        let mut fixed = false;
-        for (slot, j) in around.iter_mut().zip(g.grid.neighbours(i)) {
-            match j.map(|j| label[j]) {
-                None | Some(UNSET) => fixed = true,
-                Some(other) => *slot = other,
+    for y in 0..rh {
+        for x in 0..rw {
+            let i = y * rw + x;
+            let a = label[i];
+            if a == UNSET {
+                continue;
             }
-        }
-        if fixed {
-            b.fixed[a as usize] += 1;
-        } else if around.iter().any(|&o| o != a) {
-            b.open.push((a, around));
-        }
-        for j in g.grid.forward_neighbours(i).into_iter().flatten() {
-            let o = label[j];
-            if o != UNSET && o != a && g.same_surface(i, j) {
+            // Left, right, upper, lower; outside the rectangle counts as no region.
+            let around = [
+                if x > 0 { label[i - 1] } else { UNSET },
+                if x + 1 < rw { label[i + 1] } else { UNSET },
+                if y > 0 { label[i - rw] } else { UNSET },
+                if y + 1 < rh { label[i + rw] } else { UNSET },
+            ];
+            if around == [a; 4] {
+                continue;
+            }
+            if around.contains(&UNSET) {
+                b.fixed[a as usize] += 1;
+            } else {
+                b.open.push((a, around));
+            }
+            // The right and the lower neighbour: each pixel pair once. `room`: the pixels
+            // `offset` further out on either side are inside the rectangle.
+            let forward = [
+                (around[1], 1, x >= offset && x + 1 + offset < rw),
+                (around[3], rw, y >= offset && y + 1 + offset < rh),
+            ];
+            for (o, step, room) in forward {
+                let j = i + step;
+                if o == UNSET || o == a || !g.same_surface(i, j) {
+                    continue;
+                }
                 b.pairs.push((a.min(o), a.max(o)));
+                if seams {
+                    s.seams
+                        .push(seam(g, ns, label, (i, j), step, room.then_some(offset)));
+                }
             }
         }
     }
@@ -455,11 +483,45 @@ fn gather_borders(g: &Growth, s: &mut SegmentScratch) {
     }
 }
 
-/// How far either side of a border the continuity merge reads the colours (pixels at the
-/// reference focal length): past the pixels the camera's blur mixes across the border.
-const SEAM_OFFSET: f32 = 2.0;
-/// A seam shorter than this many pixel pairs (at the reference focal length) does not merge.
-const MIN_SEAM_PAIRS: f32 = 8.0;
+/// The seam record of border pixels `i` (region a) and `j` = i + `step` (region b): the colours
+/// `offset` pixels further out on either side when both are still in their regions, else
+/// the pixels' own.
+fn seam(
+    g: &Growth,
+    ns: &NormalScratch,
+    label: &[u32],
+    (i, j): (usize, usize),
+    step: usize,
+    offset: Option<usize>,
+) -> Seam {
+    let (ra, rb) = (label[i], label[j]);
+    let (oi, oj) = match offset {
+        Some(offset) => (i - offset * step, j + offset * step),
+        None => (i, j),
+    };
+    let (oi, oj) = if label[oi] == ra && label[oj] == rb {
+        (oi, oj)
+    } else {
+        (i, j)
+    };
+    let (ci, cj) = (g.colour(oi), g.colour(oj));
+    let normal_dot = if ns.valid[i] && ns.valid[j] {
+        dot(ns.normal[i], ns.normal[j])
+    } else {
+        f32::NAN
+    };
+    let (a, b, colour) = if ra < rb {
+        (ra, rb, [cj[0] - ci[0], cj[1] - ci[1], cj[2] - ci[2]])
+    } else {
+        (rb, ra, [ci[0] - cj[0], ci[1] - cj[1], ci[2] - cj[2]])
+    };
+    Seam {
+        a,
+        b,
+        colour,
+        normal_dot,
+    }
+}
 
 /// Join neighbouring regions whose common border is a seam inside one surface rather than an
 /// edge between two: the colours just either side of it agree (mean difference within
@@ -470,58 +532,8 @@ const MIN_SEAM_PAIRS: f32 = 8.0;
 /// different colour side by side meet at a colour step, and two faces of one object at a
 /// normal step, so neither is a seam. Seams are joined from the most continuous one, in one
 /// round.
-fn merge_continuous_seams(g: &Growth, ns: &NormalScratch, s: &mut SegmentScratch) {
-    let scale = g.pixel_scale;
-    let offset = (SEAM_OFFSET * scale).round().max(1.0) as usize;
-    let min_pairs = (MIN_SEAM_PAIRS * scale).max(2.0);
-    s.seams.clear();
-    let (rw, rh) = (g.grid.rw, g.grid.rh);
-    let label = &s.label;
-    for i in 0..label.len() {
-        let ra = label[i];
-        if ra == UNSET {
-            continue;
-        }
-        let (x, y) = (i % rw, i / rw);
-        // Right and lower neighbour, with the pixels `offset` further out on either side.
-        let steps = [
-            (x + 1 < rw).then(|| (i + 1, x >= offset && x + 1 + offset < rw, 1usize)),
-            (y + 1 < rh).then(|| (i + rw, y >= offset && y + 1 + offset < rh, rw)),
-        ];
-        for (j, room, step) in steps.into_iter().flatten() {
-            let rb = label[j];
-            if rb == UNSET || rb == ra || !g.same_surface(i, j) {
-                continue;
-            }
-            let (oi, oj) = if room {
-                (i - offset * step, j + offset * step)
-            } else {
-                (i, j)
-            };
-            let (oi, oj) = if label[oi] == ra && label[oj] == rb {
-                (oi, oj)
-            } else {
-                (i, j)
-            };
-            let (ci, cj) = (g.colour(oi), g.colour(oj));
-            let normal_dot = if ns.valid[i] && ns.valid[j] {
-                dot(ns.normal[i], ns.normal[j])
-            } else {
-                f32::NAN
-            };
-            let (a, b, d) = if ra < rb {
-                (ra, rb, [cj[0] - ci[0], cj[1] - ci[1], cj[2] - ci[2]])
-            } else {
-                (rb, ra, [ci[0] - cj[0], ci[1] - cj[1], ci[2] - cj[2]])
-            };
-            s.seams.push(Seam {
-                a,
-                b,
-                colour: d,
-                normal_dot,
-            });
-        }
-    }
+fn merge_continuous_seams(g: &Growth, s: &mut SegmentScratch) {
+    let min_pairs = (MIN_SEAM_PAIRS * g.pixel_scale).max(2.0);
     s.seams.sort_unstable_by_key(|m| (m.a, m.b));
     // Per region pair: (mean colour difference, a, b) of the seams that qualify.
     s.joins.clear();
