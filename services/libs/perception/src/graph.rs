@@ -528,7 +528,7 @@ fn scan_line(
     let mut last_pos = 0usize;
     for (pos, px) in pixels.enumerate() {
         last_pos = pos;
-        if !ctx.frame.points[px].is_valid() {
+        if !ctx.pre.valid[px] {
             continue;
         }
         match prev {

@@ -55,6 +55,8 @@ pub struct Preprocessed {
     pub height: usize,
     /// World-frame point per pixel; meaningful where `foreground` is set.
     pub world: Vec<[f32; 3]>,
+    /// The pixel has a return (`PointXYZRGB::is_valid`).
+    pub valid: Vec<bool>,
     /// Valid return, inside the workspace, above the support plane.
     pub foreground: Vec<bool>,
     pub n_foreground: usize,
@@ -69,6 +71,7 @@ impl Preprocessed {
     /// Room for a frame of `n` pixels (see `Perception::reserve`).
     pub(crate) fn reserve(&mut self, n: usize) {
         crate::prefault(&mut self.world, n, [0.0; 3]);
+        crate::prefault(&mut self.valid, n, false);
         crate::prefault(&mut self.foreground, n, false);
         crate::prefault(&mut self.candidates, n, 0);
     }
@@ -89,11 +92,13 @@ pub fn preprocess(cfg: &PerceptionConfig, frame: &CameraFrame<'_>, out: &mut Pre
     out.world.resize(n, [0.0; 3]);
     out.foreground.clear();
     out.foreground.resize(n, false);
+    out.valid.clear();
+    out.valid.extend(frame.points.iter().map(|p| p.is_valid()));
     out.candidates.clear();
     let mut extended = *workspace;
     extended.min[2] -= RANSAC_BELOW_WORKSPACE;
     for (px, p) in frame.points.iter().enumerate() {
-        if !p.is_valid() {
+        if !out.valid[px] {
             continue;
         }
         let w = frame.world_from_camera.transform_point(p.xyz());
