@@ -29,6 +29,8 @@ pub struct SegmentScratch {
     count: Vec<u32>,
     normal_sum: Vec<[f32; 3]>,
     colour_sum: Vec<[f32; 3]>,
+    /// Per region: its mean colour while pixels without a normal join.
+    mean: Vec<[f32; 3]>,
     parent: Vec<u32>,
     /// (fragment, other region, border pixel pairs) of one merging round, sorted.
     links: Vec<(u32, u32, u32)>,
@@ -367,11 +369,31 @@ fn grow_region(g: &Growth, ns: &NormalScratch, s: &mut SegmentScratch, seed: usi
 /// Foreground pixels without a normal join a same-coloured region on the same surface
 /// (multi-source breadth-first from the labelled pixels).
 fn attach_pixels_without_normal(g: &Growth, s: &mut SegmentScratch) {
+    // The sources in raster order, only those next to a pixel they could take: the others
+    // would take nothing when their turn came (labels are only ever set), so leaving them out
+    // changes no pixel's region.
     s.queue.clear();
-    for i in 0..s.label.len() {
-        if s.label[i] != UNSET {
-            s.queue.push(i as u32);
+    let (rw, rh) = (g.grid.rw, g.grid.rh);
+    let open = |j: usize| s.label[j] == UNSET && g.pixels.foreground[j];
+    for y in 0..rh {
+        for x in 0..rw {
+            let i = y * rw + x;
+            if s.label[i] == UNSET {
+                continue;
+            }
+            let next_to_open = (x > 0 && open(i - 1))
+                || (x + 1 < rw && open(i + 1))
+                || (y > 0 && open(i - rw))
+                || (y + 1 < rh && open(i + rw));
+            if next_to_open {
+                s.queue.push(i as u32);
+            }
         }
+    }
+    s.mean.clear();
+    for r in 0..s.count.len() {
+        let mean = s.mean_colour(r);
+        s.mean.push(mean);
     }
     let mut head = 0;
     while head < s.queue.len() {
@@ -383,7 +405,7 @@ fn attach_pixels_without_normal(g: &Growth, s: &mut SegmentScratch) {
                 continue;
             }
             let c = g.colour(j);
-            if dist2(c, s.mean_colour(region)) > g.colour2 {
+            if dist2(c, s.mean[region]) > g.colour2 {
                 continue;
             }
             s.label[j] = region as u32;
@@ -391,6 +413,7 @@ fn attach_pixels_without_normal(g: &Growth, s: &mut SegmentScratch) {
             for (sum, ck) in s.colour_sum[region].iter_mut().zip(c) {
                 *sum += ck;
             }
+            s.mean[region] = s.mean_colour(region);
             s.queue.push(j as u32);
         }
     }
