@@ -18,8 +18,8 @@
 //! gradients are filtered along the row into a ring of the 2r + 2 rows the column window
 //! needs, and each row's normals are taken from the column sums as soon as its window is
 //! complete. The sums are added and subtracted in the same order as two whole-image passes
-//! would, so the normals are the same; only the ring (a few hundred kilobytes) is touched
-//! instead of three image-sized arrays of eight channels.
+//! would, so the normals are the same; only the ring (130 kB at r = 3 on a 640-wide frame) is
+//! touched instead of three image-sized arrays of eight channels.
 
 use jumble_types::PointXYZRGB;
 
