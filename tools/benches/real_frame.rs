@@ -32,11 +32,6 @@ fn frame_files() -> Vec<PathBuf> {
     files
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
-}
-
 fn bench(c: &mut Criterion) {
     let profile = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/kinect-v1.toml");
     let config = JumbleConfig::load(Some(&profile)).expect("the kinect profile");
@@ -68,7 +63,9 @@ fn bench(c: &mut Criterion) {
                 std::hint::black_box(out.pair_probabilities.len())
             })
         });
-        let stage = |f: fn(&StageTimings) -> f64| median(timings.iter().map(f).collect());
+        let stage = |f: fn(&StageTimings) -> f64| {
+            jumble_stats::median(&timings.iter().map(f).collect::<Vec<_>>())
+        };
         eprintln!(
             "{name}: {} patches; stage medians over {} runs (ms): preprocess {:.2}, normals {:.2}, \
              segmentation {:.2}, patch graph {:.2}, pairs {:.2}, total {:.2}",

@@ -42,14 +42,16 @@ pub fn describe(values: &[f64]) -> Summary {
     }
 }
 
-fn median(values: &[f64]) -> f64 {
+/// The median as `np.median` takes it (the mean of the middle two of an even sample); NaN for
+/// an empty one.
+pub fn median(values: &[f64]) -> f64 {
     let mut sorted = values.to_vec();
     sorted.sort_by(f64::total_cmp);
     let mid = sorted.len() / 2;
-    if sorted.len() % 2 == 1 {
-        sorted[mid]
-    } else {
-        (sorted[mid - 1] + sorted[mid]) / 2.0
+    match sorted.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => sorted[mid],
+        _ => (sorted[mid - 1] + sorted[mid]) / 2.0,
     }
 }
 

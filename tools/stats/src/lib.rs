@@ -45,7 +45,7 @@ mod wilcoxon;
 use serde::{Deserialize, Serialize};
 
 pub use calibration::{Calibration, CalibrationBuilder, ReliabilityBin};
-pub use describe::{Summary, describe};
+pub use describe::{Summary, describe, median};
 pub use kruskal::{Conover, Kruskal};
 pub use mann_whitney::MannWhitney;
 pub use wilcoxon::{Friedman, Wilcoxon, WilcoxonMethod};

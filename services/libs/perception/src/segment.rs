@@ -62,7 +62,8 @@ struct Borders {
     /// has another root.
     open: Vec<(u32, [u32; 4])>,
     /// Neighbouring pixel pairs on one surface in two regions, one entry per pixel pair
-    /// (a < b) while gathered, then (a, b, pixel pairs) per region pair, sorted.
+    /// (a < b; gathered only when the seams, which are the same pairs, are off), then
+    /// (a, b, pixel pairs) per region pair, sorted.
     pairs: Vec<(u32, u32)>,
     contacts: Vec<(u32, u32, u32)>,
 }
@@ -110,6 +111,13 @@ pub(crate) fn chroma(c: [f32; 3]) -> [f32; 2] {
     } else {
         [1.0 / 3.0, 1.0 / 3.0]
     }
+}
+
+/// The mean of `count` colours summing to `sum`.
+#[inline]
+fn mean_of(sum: [f32; 3], count: u32) -> [f32; 3] {
+    let inv = 1.0 / count as f32;
+    [sum[0] * inv, sum[1] * inv, sum[2] * inv]
 }
 
 #[inline]
@@ -238,9 +246,7 @@ impl SegmentScratch {
 
     #[inline]
     fn mean_colour(&self, region: usize) -> [f32; 3] {
-        let inv = 1.0 / self.count[region] as f32;
-        let cs = self.colour_sum[region];
-        [cs[0] * inv, cs[1] * inv, cs[2] * inv]
+        mean_of(self.colour_sum[region], self.count[region])
     }
 }
 
@@ -323,7 +329,7 @@ fn grow_region(g: &Growth, ns: &NormalScratch, s: &mut SegmentScratch, seed: usi
     let mut normal_sum = ns.normal[seed];
     let mut colour_sum = g.colour(seed);
     let mut normal_len = dot(normal_sum, normal_sum).sqrt();
-    let mut mean_colour = colour_sum;
+    let mut mean_colour = mean_of(colour_sum, count);
     s.queue.clear();
     s.queue.push(seed as u32);
     let mut head = 0;
@@ -352,12 +358,7 @@ fn grow_region(g: &Growth, ns: &NormalScratch, s: &mut SegmentScratch, seed: usi
                 colour_sum[k] += c[k];
             }
             normal_len = dot(normal_sum, normal_sum).sqrt();
-            let inv = 1.0 / count as f32;
-            mean_colour = [
-                colour_sum[0] * inv,
-                colour_sum[1] * inv,
-                colour_sum[2] * inv,
-            ];
+            mean_colour = mean_of(colour_sum, count);
             s.queue.push(j as u32);
         }
     }
@@ -490,19 +491,33 @@ fn scan_region_borders(g: &Growth, ns: &NormalScratch, s: &mut SegmentScratch, s
                 if o == UNSET || o == a || !g.same_surface(i, j) {
                     continue;
                 }
-                b.pairs.push((a.min(o), a.max(o)));
                 if seams {
                     s.seams
                         .push(seam(g, ns, label, (i, j), step, room.then_some(offset)));
+                } else {
+                    b.pairs.push((a.min(o), a.max(o)));
                 }
             }
         }
     }
-    b.pairs.sort_unstable();
+    // The seams are these pixel pairs too: with them on, their order gives the counts.
     b.contacts.clear();
-    for run in b.pairs.chunk_by(|x, y| x == y) {
-        let (a, o) = run[0];
-        b.contacts.push((a, o, run.len() as u32));
+    if seams {
+        s.seams.sort_unstable_by_key(|m| (m.a, m.b));
+        count_runs(s.seams.iter().map(|m| (m.a, m.b)), &mut b.contacts);
+    } else {
+        b.pairs.sort_unstable();
+        count_runs(b.pairs.iter().copied(), &mut b.contacts);
+    }
+}
+
+/// (a, b, how many) per run of equal keys of sorted `keys`, appended to `runs`.
+fn count_runs(keys: impl Iterator<Item = (u32, u32)>, runs: &mut Vec<(u32, u32, u32)>) {
+    for (a, b) in keys {
+        match runs.last_mut() {
+            Some(last) if (last.0, last.1) == (a, b) => last.2 += 1,
+            _ => runs.push((a, b, 1)),
+        }
     }
 }
 
@@ -557,7 +572,7 @@ fn seam(
 /// round.
 fn merge_continuous_seams(g: &Growth, s: &mut SegmentScratch) {
     let min_pairs = (MIN_SEAM_PAIRS * g.pixel_scale).max(2.0);
-    s.seams.sort_unstable_by_key(|m| (m.a, m.b));
+    // `s.seams` comes sorted by region pair from `scan_region_borders`.
     // Per region pair: (mean colour difference, a, b) of the seams that qualify.
     s.joins.clear();
     let limit = g.cfg.seam_colour_distance;
@@ -679,17 +694,13 @@ fn collect_small_borders(g: &Growth, s: &mut SegmentScratch) {
     }
     s.links.sort_unstable();
     // One entry per (fragment, other): the region pairs of one root pair summed.
-    let mut kept = 0;
-    for k in 0..s.links.len() {
-        let (small, other, pairs) = s.links[k];
-        if kept > 0 && (s.links[kept - 1].0, s.links[kept - 1].1) == (small, other) {
-            s.links[kept - 1].2 += pairs;
-        } else {
-            s.links[kept] = (small, other, pairs);
-            kept += 1;
+    s.links.dedup_by(|next, kept| {
+        let same = (next.0, next.1) == (kept.0, kept.1);
+        if same {
+            kept.2 += next.2;
         }
-    }
-    s.links.truncate(kept);
+        same
+    });
 }
 
 /// One merging round over `s.links`; whether anything was merged.

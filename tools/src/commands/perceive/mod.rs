@@ -466,15 +466,6 @@ fn patch_table_json(view: &BeliefView, width: u32) -> Value {
     )
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    match v.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => v[n / 2],
-        n => (v[n / 2 - 1] + v[n / 2]) / 2.0,
-    }
-}
-
 /// One line per frame (its output directory, counts, stage times, the most likely composition)
 /// and the medians over the frames.
 fn table(frames: &[(&str, FrameLine)]) -> String {
@@ -512,7 +503,8 @@ fn table(frames: &[(&str, FrameLine)]) -> String {
     }
     s += &format!("{:<w$} {:>7} {:>7} {:>5}", "median", "", "", "");
     for k in 0..heads.len() {
-        let m = median(frames.iter().map(|(_, f)| f.ms.entries()[k].1).collect());
+        let ms: Vec<f64> = frames.iter().map(|(_, f)| f.ms.entries()[k].1).collect();
+        let m = jumble_stats::median(&ms);
         s += &format!(" {m:>7.1}");
     }
     s += "\ntimes in ms; total = perception and belief (the sampler's budgeted work)\n";
