@@ -5,7 +5,8 @@
 //! the observation to the committed action, tree/graph reuse and belief update included) and
 //! deadline misses. Progress goes to stderr. For Tiger it also prints the conditional
 //! Monte-Carlo estimate of the same expected return (see `jumble_pomdp::ExactFilter`), whose
-//! standard error is about 7 times smaller than the sampled return's.
+//! standard error is about 7 times smaller than the sampled return's. `--json` also lists
+//! every episode's return in episode order, for comparisons paired by world.
 use std::time::Duration;
 
 use crate::ensure_input;
@@ -13,7 +14,7 @@ use crate::error::{BadInput, CliError, CliResult};
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use jumble_pomdp::suite::{self, Overrides, Problem, SolverKind};
-use jumble_pomdp::{EvalConfig, EvalReport};
+use jumble_pomdp::{EpisodeReport, EvalConfig, EvalReport};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -317,7 +318,18 @@ impl Run<'_> {
             "deadline_misses": report.deadline_misses,
             "deprived_updates": report.deprived_updates,
             "terminated_episodes": report.terminated_episodes,
+            "episode_returns": self.episode_returns(|e| Some(e.discounted_return)),
+            "episode_expected_returns": report
+                .conditional
+                .map(|_| self.episode_returns(|e| e.expected_return)),
         })
+    }
+
+    /// One value per episode, in episode order. Episode `i` of a seed plays the same world in
+    /// every run of that seed, so two runs' lists pair by world (a paired difference of two
+    /// settings leaves out how hard the worlds were; `tools/ppgi-sweep/summarize.py` uses it).
+    fn episode_returns(&self, value: impl Fn(&EpisodeReport) -> Option<f64>) -> Vec<Option<f64>> {
+        self.report.per_episode.iter().map(value).collect()
     }
 
     /// The solver's iterations per step (simulations or passes): every step's median, and the
@@ -477,6 +489,51 @@ mod tests {
         ]);
         assert!(asked.skip_root);
         assert_eq!(asked.action_value, jumble_pomdp::ActionValue::CrossFit);
+    }
+
+    #[test]
+    fn the_json_lists_every_episodes_return_in_episode_order() {
+        let problem: Problem = "tiger".parse().expect("tiger");
+        let flags = ["--budget-ms", "1", "--episodes", "3", "--max-steps", "4"];
+        let args = args(&[&flags[..], &["--threads", "2"]].concat());
+        let config = eval_config(&args, problem).expect("valid");
+        let overrides = overrides(&args).expect("valid");
+        let report =
+            suite::run(problem, SolverKind::Pomcp, overrides, &config, &|_, _| {}).expect("runs");
+        let run = Run {
+            problem,
+            solver: SolverKind::Pomcp,
+            rollout: overrides.rollout,
+            settings: suite::configs(problem, &overrides),
+            search_threads: 1,
+            budget_ms: 1,
+            config: &config,
+            report: &report,
+        };
+        let json = run.json();
+        let listed = |key: &str| -> Vec<f64> {
+            let values = json[key]
+                .as_array()
+                .unwrap_or_else(|| panic!("{key}: {json}"));
+            values
+                .iter()
+                .filter_map(serde_json::Value::as_f64)
+                .collect()
+        };
+        let returns: Vec<f64> = report
+            .per_episode
+            .iter()
+            .map(|e| e.discounted_return)
+            .collect();
+        assert_eq!(returns.len(), 3);
+        assert_eq!(listed("episode_returns"), returns);
+        let mean = returns.iter().sum::<f64>() / 3.0;
+        assert!(
+            (mean - report.mean_return).abs() < 1e-9,
+            "the mean is theirs"
+        );
+        // Tiger has the exact filter: the conditional estimate's terms, one per episode.
+        assert_eq!(listed("episode_expected_returns").len(), 3);
     }
 
     #[test]
