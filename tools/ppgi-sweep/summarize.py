@@ -19,19 +19,30 @@ import os
 import sys
 
 
+REQUIRED = ("problem", "budget_ms", "episodes", "seed", "mean_return", "stderr", "steps",
+            "sims_per_step", "iterations")
+
+
 def load(directory):
     runs = {}
-    names = sorted(
-        (f for f in os.listdir(directory) if f.endswith(".json")),
-        key=lambda f: os.path.getmtime(os.path.join(directory, f)),
-    )
+    try:
+        names = sorted(
+            (f for f in os.listdir(directory) if f.endswith(".json")),
+            key=lambda f: os.path.getmtime(os.path.join(directory, f)),
+        )
+    except OSError as error:
+        sys.exit(f"{directory}: cannot read the sweep directory ({error.strerror})")
     for f in names:
         path = os.path.join(directory, f)
         try:
             with open(path, encoding="utf-8") as handle:
-                runs[f[: -len(".json")]] = json.load(handle)
+                run = json.load(handle)
         except (OSError, ValueError) as error:
             sys.exit(f"{path}: not a `jumble pomdp --json` report ({error})")
+        missing = [k for k in REQUIRED if not isinstance(run, dict) or k not in run]
+        if missing:
+            sys.exit(f"{path}: not a `jumble pomdp --json` report (no {', '.join(missing)})")
+        runs[f[: -len(".json")]] = run
     return runs
 
 
