@@ -32,8 +32,13 @@ for entry in ${SETTINGS:-$default_settings}; do
   fi
   started=$(date +%s)
   # shellcheck disable=SC2086 # an empty change (the base) must expand to no argument
-  "$bin" pomdp --problem "$problem" --solver ppgi --budget-ms "$budget" --episodes "$episodes" \
-    --seed "$seed" --threads 2 --json "$@" $change > "$json.partial" 2> "$out/$name.err"
+  if ! "$bin" pomdp --problem "$problem" --solver ppgi --budget-ms "$budget" \
+    --episodes "$episodes" --seed "$seed" --threads 2 --json "$@" $change \
+    > "$json.partial" 2> "$out/$name.err"; then
+    echo "sweep.sh: the $name run failed; its messages are in $out/$name.err" >&2
+    tail -n 3 "$out/$name.err" >&2
+    exit 1
+  fi
   mv "$json.partial" "$json"
   echo "$name: $(( $(date +%s) - started )) s" >&2
 done
