@@ -509,6 +509,33 @@ mod ipc_tests {
     }
 
     #[test]
+    fn a_stopped_deployments_unsized_files_go_first_and_only_its_own() {
+        let d = deployment("unsized");
+        let other = deployment("unsized2");
+        let _leftovers = (Leftovers(d.clone()), Leftovers(other.clone()));
+        let shm = std::path::Path::new(crate::access::SHM_DIR);
+        let file = |d: &Deployment, name: &str, bytes: &[u8]| {
+            let path = shm.join(format!("{}{name}", d.iceoryx_prefix()));
+            std::fs::write(&path, bytes).unwrap();
+            path
+        };
+        let empty = file(&d, "x_1.connection", b"");
+        let sized = file(&d, "x_2.connection", b"sized");
+        let others = file(&other, "x_3.connection", b"");
+        assert_eq!(crate::remove_unsized_files(&d), 1);
+        assert!(!empty.exists(), "the zero-byte file is removed");
+        assert!(
+            sized.exists() && others.exists(),
+            "a sized file and another deployment's stay"
+        );
+        // The whole clean-up of the stopped deployment takes the rest.
+        let (_, removed) = crate::remove_stopped_deployment(&d);
+        assert_eq!(removed, 1);
+        assert!(!sized.exists());
+        assert!(others.exists(), "another deployment's file stays");
+    }
+
+    #[test]
     fn the_newest_valid_sample_is_taken_and_a_bad_one_is_dropped_and_counted() {
         let d = deployment("newest");
         let _leftovers = Leftovers(d.clone());

@@ -486,12 +486,38 @@ pub fn cleanup_dead_nodes(deployment: &Deployment) -> Result<usize, IpcError> {
     Ok(cleaned)
 }
 
-/// Everything a deployment whose processes have stopped left in shared memory: its dead nodes'
-/// resources ([`cleanup_dead_nodes`], an error counted as none) and then its files
+/// Everything a deployment whose processes have stopped left in shared memory: first its
+/// unsized files ([`remove_unsized_files`]), then its dead nodes' resources
+/// ([`cleanup_dead_nodes`], an error counted as none) and then its files
 /// ([`remove_leftover_files`]); how many nodes were cleaned and files removed.
 pub fn remove_stopped_deployment(deployment: &Deployment) -> (usize, usize) {
+    let unsized_files = remove_unsized_files(deployment);
     let cleaned = cleanup_dead_nodes(deployment).unwrap_or(0);
-    (cleaned, remove_leftover_files(deployment))
+    (cleaned, unsized_files + remove_leftover_files(deployment))
+}
+
+/// Removes the deployment's empty files in `/dev/shm`; how many. A process killed between
+/// creating a shared-memory object and sizing it leaves a zero-byte file (a `.connection`, with
+/// mode `--w-------`), and iceoryx2 0.10's cleanup of the dead node's ports waits without end
+/// for such a file to be sized (`posix_shared_memory::Builder::open_impl` has no timeout for a
+/// zero-size mapping): a restarted experiment was found in that wait in CI. Only for a
+/// deployment none of whose processes runs: a live one may be between the two steps.
+pub fn remove_unsized_files(d: &Deployment) -> usize {
+    let prefix = d.iceoryx_prefix();
+    let Ok(entries) = std::fs::read_dir(crate::access::SHM_DIR) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for entry in entries.flatten() {
+        let empty = entry.metadata().is_ok_and(|m| m.is_file() && m.len() == 0);
+        if empty
+            && entry.file_name().to_string_lossy().starts_with(&prefix)
+            && std::fs::remove_file(entry.path()).is_ok()
+        {
+            removed += 1;
+        }
+    }
+    removed
 }
 
 /// How many nodes of a deployment are alive and how many are dead (their process is gone, its
