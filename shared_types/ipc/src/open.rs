@@ -448,26 +448,31 @@ pub fn wait(node: &Node<Ipc>, listener: &Listener<Ipc>, timeout: Duration) -> bo
 /// name with its prefix) once none of them runs any more; how many were removed. iceoryx2 keeps
 /// a management segment per prefix after the last node is gone.
 pub fn remove_leftover_files(d: &Deployment) -> usize {
-    let prefix = d.iceoryx_prefix();
     let mut removed = 0;
     let root = crate::access::root_dir();
     for dir in [Path::new(crate::access::SHM_DIR), root.as_path()] {
-        let Ok(rd) = std::fs::read_dir(dir) else {
-            continue;
-        };
-        for entry in rd.flatten() {
-            if entry.file_name().to_string_lossy().starts_with(&prefix) {
-                let p = entry.path();
-                let ok = if p.is_dir() {
-                    std::fs::remove_dir_all(&p).is_ok()
-                } else {
-                    std::fs::remove_file(&p).is_ok()
-                };
-                removed += usize::from(ok);
-            }
+        for entry in deployment_entries(d, dir) {
+            let p = entry.path();
+            let ok = if p.is_dir() {
+                std::fs::remove_dir_all(&p).is_ok()
+            } else {
+                std::fs::remove_file(&p).is_ok()
+            };
+            removed += usize::from(ok);
         }
     }
     removed
+}
+
+/// The entries of `dir` whose names carry the deployment's iceoryx2 prefix (none if `dir`
+/// cannot be read).
+fn deployment_entries(d: &Deployment, dir: &Path) -> impl Iterator<Item = std::fs::DirEntry> {
+    let prefix = d.iceoryx_prefix();
+    std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(move |entry| entry.file_name().to_string_lossy().starts_with(&prefix))
 }
 
 /// Remove the shared-memory resources of a deployment's dead nodes (after a crash or `kill -9`).
@@ -487,7 +492,7 @@ pub fn cleanup_dead_nodes(deployment: &Deployment) -> Result<usize, IpcError> {
 }
 
 /// Everything a deployment whose processes have stopped left in shared memory: first its
-/// unsized files ([`remove_unsized_files`]), then its dead nodes' resources
+/// unsized files (`remove_unsized_files`), then its dead nodes' resources
 /// ([`cleanup_dead_nodes`], an error counted as none) and then its files
 /// ([`remove_leftover_files`]); how many nodes were cleaned and files removed.
 pub fn remove_stopped_deployment(deployment: &Deployment) -> (usize, usize) {
@@ -502,22 +507,11 @@ pub fn remove_stopped_deployment(deployment: &Deployment) -> (usize, usize) {
 /// for such a file to be sized (`posix_shared_memory::Builder::open_impl` has no timeout for a
 /// zero-size mapping): a restarted experiment was found in that wait in CI. Only for a
 /// deployment none of whose processes runs: a live one may be between the two steps.
-pub fn remove_unsized_files(d: &Deployment) -> usize {
-    let prefix = d.iceoryx_prefix();
-    let Ok(entries) = std::fs::read_dir(crate::access::SHM_DIR) else {
-        return 0;
-    };
-    let mut removed = 0;
-    for entry in entries.flatten() {
-        let empty = entry.metadata().is_ok_and(|m| m.is_file() && m.len() == 0);
-        if empty
-            && entry.file_name().to_string_lossy().starts_with(&prefix)
-            && std::fs::remove_file(entry.path()).is_ok()
-        {
-            removed += 1;
-        }
-    }
-    removed
+pub(crate) fn remove_unsized_files(d: &Deployment) -> usize {
+    deployment_entries(d, Path::new(crate::access::SHM_DIR))
+        .filter(|entry| entry.metadata().is_ok_and(|m| m.is_file() && m.len() == 0))
+        .filter(|entry| std::fs::remove_file(entry.path()).is_ok())
+        .count()
 }
 
 /// How many nodes of a deployment are alive and how many are dead (their process is gone, its
