@@ -66,14 +66,48 @@ pub struct RockState {
     /// Bit i set: rock i has been sampled.
     pub collected: u32,
     /// Per rock: good minus bad check results so far (history summary).
-    pub evidence: [i8; MAX_ROCKS],
+    evidence: [i8; MAX_ROCKS],
     /// Per rock: number of checks so far (history summary).
-    pub checks: [u8; MAX_ROCKS],
+    checks: [u8; MAX_ROCKS],
+    /// The rocks whose evidence is positive, not negative, and uncertain (|evidence| < 2 and
+    /// fewer than 5 checks), bit i for rock i: what the preferred actions read of the
+    /// evidence, kept with it by [`RockState::set_rock_summary`] so a rollout step tests
+    /// masks instead of going rock by rock.
+    looks_good: u32,
+    not_bad: u32,
+    uncertain: u32,
     /// Per rock: log P(check results | good) - log P(check results | bad) (history summary).
     /// The rocks are independent a priori (good with probability 1/2) and each check depends
     /// on one rock only, so this is the exact posterior log-odds of the rock being good; the
     /// particle filter redraws rock values from it ([`PomdpModel::rejuvenate`]).
     pub log_odds: [f32; MAX_ROCKS],
+}
+
+impl RockState {
+    /// Rock `rock`'s good minus bad check results so far.
+    pub fn evidence(&self, rock: usize) -> i8 {
+        self.evidence[rock]
+    }
+
+    /// How often rock `rock` has been checked so far.
+    pub fn checks(&self, rock: usize) -> u8 {
+        self.checks[rock]
+    }
+
+    /// Sets rock `rock`'s evidence and check count and the masks read from them (the one
+    /// place they change, so they always agree).
+    fn set_rock_summary(&mut self, rock: usize, evidence: i8, checks: u8) {
+        self.evidence[rock] = evidence;
+        self.checks[rock] = checks;
+        let bit = 1u32 << rock;
+        let set = |mask: &mut u32, on: bool| *mask = (*mask & !bit) | (u32::from(on) << rock);
+        set(&mut self.looks_good, evidence > 0);
+        set(&mut self.not_bad, evidence >= 0);
+        set(
+            &mut self.uncertain,
+            (-1..=1).contains(&evidence) && checks < 5,
+        );
+    }
 }
 
 /// Invalid RockSample parameters.
@@ -104,6 +138,11 @@ pub struct RockSample {
     efficiency: Vec<f64>,
     /// ln(efficiency / (1 - efficiency)), same layout: the log-odds change of one check.
     check_log_odds: Vec<f32>,
+    /// Per cell, the rocks that lie north, east, south and west of it (bit i: rock i), in
+    /// that order: the preferred actions' moves towards rocks are one mask test each.
+    rocks_towards: Vec<[u32; 4]>,
+    /// Bit i set for every rock i.
+    all_rocks: u32,
     discount: f64,
 }
 
@@ -175,7 +214,20 @@ impl RockSample {
         let mut rock_at = vec![-1i8; cells];
         let mut efficiency = vec![0.0; rocks.len() * cells];
         let mut check_log_odds = vec![0.0f32; rocks.len() * cells];
+        let mut rocks_towards = vec![[0u32; 4]; cells];
+        let all_rocks = (1u32 << rocks.len()) - 1;
         for (i, &(rx, ry)) in rocks.iter().enumerate() {
+            for (cell, towards) in rocks_towards.iter_mut().enumerate() {
+                let (cx, cy) = ((cell % size) as u8, (cell / size) as u8);
+                let bit = 1u32 << i;
+                for (direction, lies) in
+                    [ry > cy, rx > cx, ry < cy, rx < cx].into_iter().enumerate()
+                {
+                    if lies {
+                        towards[direction] |= bit;
+                    }
+                }
+            }
             rock_at[rx as usize + ry as usize * size] = i as i8;
             for cell in 0..cells {
                 let (cx, cy) = ((cell % size) as f64, (cell / size) as f64);
@@ -194,6 +246,8 @@ impl RockSample {
             rock_at,
             efficiency,
             check_log_odds,
+            rocks_towards,
+            all_rocks,
             discount: 0.95,
         }
     }
@@ -233,8 +287,11 @@ impl RockSample {
             (-1, -step)
         };
         state.log_odds[rock] += log_odds;
-        state.evidence[rock] = state.evidence[rock].saturating_add(delta);
-        state.checks[rock] = state.checks[rock].saturating_add(1);
+        state.set_rock_summary(
+            rock,
+            state.evidence[rock].saturating_add(delta),
+            state.checks[rock].saturating_add(1),
+        );
     }
 
     const NORTH_BIT: u32 = 1 << 0;
@@ -259,41 +316,32 @@ impl RockSample {
     /// sample a rock under the rover that looks good; if every remaining rock looks bad, go
     /// east; otherwise move towards rocks that do not look bad and check rocks still uncertain
     /// (|evidence| < 2, fewer than 5 checks).
+    ///
+    /// This runs at every rollout step and is most of a rollout's cost, so it works on masks
+    /// of rocks rather than rock by rock: the state keeps which rocks look good, not bad and
+    /// uncertain, and each move is one test against the cell's precomputed rocks in that
+    /// direction.
     fn preferred_mask(&self, state: &RockState) -> u32 {
+        let uncollected = !state.collected & self.all_rocks;
         if let Some(rock) = self.rock_under(state)
-            && state.collected & (1 << rock) == 0
-            && state.evidence[rock] > 0
+            && uncollected & state.looks_good & (1 << rock) != 0
         {
             return Self::SAMPLE_BIT;
         }
-        let mut mask = 0u32;
-        let mut all_bad = true;
-        for (rock, &(rx, ry)) in self.rocks.iter().enumerate() {
-            if state.collected & (1 << rock) != 0 {
-                continue;
-            }
-            let evidence = state.evidence[rock];
-            if evidence >= 0 {
-                all_bad = false;
-                if ry > state.y {
-                    mask |= Self::NORTH_BIT;
-                }
-                if ry < state.y {
-                    mask |= Self::SOUTH_BIT;
-                }
-                if rx > state.x {
-                    mask |= Self::EAST_BIT;
-                }
-                if rx < state.x {
-                    mask |= Self::WEST_BIT;
-                }
-            }
-            if evidence.abs() < 2 && state.checks[rock] < 5 {
-                mask |= 1 << (Self::CHECK_SHIFT + rock as u32);
-            }
-        }
-        if all_bad {
+        let towards_rocks = uncollected & state.not_bad;
+        if towards_rocks == 0 {
             return Self::EAST_BIT;
+        }
+        let [north, east, south, west] =
+            self.rocks_towards[state.x as usize + state.y as usize * self.size];
+        let mut mask = (uncollected & state.uncertain) << Self::CHECK_SHIFT;
+        for (rocks, bit) in [
+            (north, Self::NORTH_BIT),
+            (east, Self::EAST_BIT),
+            (south, Self::SOUTH_BIT),
+            (west, Self::WEST_BIT),
+        ] {
+            mask |= bit * u32::from(towards_rocks & rocks != 0);
         }
         mask
     }
@@ -361,6 +409,9 @@ impl PomdpModel for RockSample {
             collected: 0,
             evidence: [0; MAX_ROCKS],
             checks: [0; MAX_ROCKS],
+            looks_good: 0,
+            not_bad: u32::MAX,
+            uncertain: u32::MAX,
             log_odds: [0.0; MAX_ROCKS],
         }
     }
@@ -502,6 +553,87 @@ impl PomdpModel for RockSample {
 mod tests {
     use super::*;
 
+    /// The preferred actions rock by rock, as Silver's knowledge states them: the reference
+    /// the mask arithmetic of [`RockSample::preferred_mask`] is checked against.
+    fn preferred_mask_rock_by_rock(rs: &RockSample, state: &RockState) -> u32 {
+        if let Some(rock) = rs.rock_under(state)
+            && state.collected & (1 << rock) == 0
+            && state.evidence[rock] > 0
+        {
+            return RockSample::SAMPLE_BIT;
+        }
+        let mut mask = 0u32;
+        let mut all_bad = true;
+        for (rock, &(rx, ry)) in rs.rocks.iter().enumerate() {
+            if state.collected & (1 << rock) != 0 {
+                continue;
+            }
+            let evidence = state.evidence[rock];
+            if evidence >= 0 {
+                all_bad = false;
+                if ry > state.y {
+                    mask |= RockSample::NORTH_BIT;
+                }
+                if ry < state.y {
+                    mask |= RockSample::SOUTH_BIT;
+                }
+                if rx > state.x {
+                    mask |= RockSample::EAST_BIT;
+                }
+                if rx < state.x {
+                    mask |= RockSample::WEST_BIT;
+                }
+            }
+            if evidence.abs() < 2 && state.checks[rock] < 5 {
+                mask |= 1 << (RockSample::CHECK_SHIFT + rock as u32);
+            }
+        }
+        if all_bad {
+            return RockSample::EAST_BIT;
+        }
+        mask
+    }
+
+    #[test]
+    fn the_preferred_mask_is_the_rock_by_rock_rule() {
+        let mut rng = SimRng::seed_from_u64(5);
+        for rs in [
+            RockSample::new(7, 8, 0).expect("valid"),
+            RockSample::new(11, 11, 0).expect("valid"),
+            RockSample::new(15, 15, 3).expect("valid"),
+            RockSample::new(5, MAX_ROCKS, 1).expect("valid"),
+        ] {
+            let rocks = rs.rocks().len();
+            let all = (1u32 << rocks) - 1;
+            let mut preferred = Vec::new();
+            for _ in 0..20_000 {
+                let mut state = rs.sample_initial_state(&mut rng);
+                state.x = rng.random_range(0..rs.size()) as u8;
+                state.y = rng.random_range(0..rs.size()) as u8;
+                state.collected = rng.random::<u32>() & rng.random::<u32>() & all;
+                for rock in 0..rocks {
+                    let checks = rng.random_range(0..=6);
+                    let evidence = rng.random_range(-3..=3);
+                    state.set_rock_summary(rock, evidence, checks);
+                }
+                // Then a few steps of the model itself (checks update the masks as they go).
+                for _ in 0..4 {
+                    let expected = preferred_mask_rock_by_rock(&rs, &state);
+                    assert_eq!(rs.preferred_mask(&state), expected, "{state:?}");
+                    rs.preferred_actions(&state, &mut preferred);
+                    assert_eq!(preferred.len(), expected.count_ones() as usize);
+                    let action = if rng.random_bool(0.7) {
+                        RockAction::Check(rng.random_range(0..rocks) as u8)
+                    } else {
+                        [RockAction::North, RockAction::South, RockAction::West]
+                            [rng.random_range(0..3)]
+                    };
+                    rs.step(&mut state, action, &mut rng);
+                }
+            }
+        }
+    }
+
     #[test]
     fn fixed_layouts_match_the_published_ones() {
         let rs = RockSample::new(7, 8, 0).expect("valid");
@@ -566,10 +698,12 @@ mod tests {
         let mut state = rs.sample_initial_state(&mut rng);
         let mut out = Vec::new();
         state.y = 1; // on rock 1
-        state.evidence[1] = 2;
+        state.set_rock_summary(1, 2, 2);
         rs.preferred_actions(&state, &mut out);
         assert_eq!(out, vec![RockAction::Sample]);
-        state.evidence = [-1; MAX_ROCKS];
+        for rock in 0..MAX_ROCKS {
+            state.set_rock_summary(rock, -1, 1);
+        }
         rs.preferred_actions(&state, &mut out);
         assert_eq!(out, vec![RockAction::East]);
     }
