@@ -84,16 +84,6 @@ pub struct RockState {
 }
 
 impl RockState {
-    /// Rock `rock`'s good minus bad check results so far.
-    pub fn evidence(&self, rock: usize) -> i8 {
-        self.evidence[rock]
-    }
-
-    /// How often rock `rock` has been checked so far.
-    pub fn checks(&self, rock: usize) -> u8 {
-        self.checks[rock]
-    }
-
     /// Sets rock `rock`'s evidence and check count and the masks read from them (the one
     /// place they change, so they always agree).
     fn set_rock_summary(&mut self, rock: usize, evidence: i8, checks: u8) {
@@ -217,20 +207,13 @@ impl RockSample {
         let mut rocks_towards = vec![[0u32; 4]; cells];
         let all_rocks = (1u32 << rocks.len()) - 1;
         for (i, &(rx, ry)) in rocks.iter().enumerate() {
-            for (cell, towards) in rocks_towards.iter_mut().enumerate() {
-                let (cx, cy) = ((cell % size) as u8, (cell / size) as u8);
-                let bit = 1u32 << i;
-                for (direction, lies) in
-                    [ry > cy, rx > cx, ry < cy, rx < cx].into_iter().enumerate()
-                {
-                    if lies {
-                        towards[direction] |= bit;
-                    }
-                }
-            }
             rock_at[rx as usize + ry as usize * size] = i as i8;
             for cell in 0..cells {
-                let (cx, cy) = ((cell % size) as f64, (cell / size) as f64);
+                let (x, y) = ((cell % size) as u8, (cell / size) as u8);
+                for (direction, lies) in [ry > y, rx > x, ry < y, rx < x].into_iter().enumerate() {
+                    rocks_towards[cell][direction] |= u32::from(lies) << i;
+                }
+                let (cx, cy) = (f64::from(x), f64::from(y));
                 let distance = ((cx - rx as f64).powi(2) + (cy - ry as f64).powi(2)).sqrt();
                 let eta = (1.0 + (-distance / Self::HALF_EFFICIENCY_DISTANCE).exp2()) / 2.0;
                 efficiency[i * cells + cell] = eta;
