@@ -326,8 +326,9 @@ impl Run<'_> {
     }
 
     /// One value per episode, in episode order. Episode `i` of a seed starts from the same world
-    /// (hidden state) in every run of that seed, so two runs' lists pair by world (a paired difference of two
-    /// settings leaves out how hard the worlds were; `tools/ppgi-sweep/summarize.py` uses it).
+    /// (hidden state) in every run of that seed, so two runs' lists pair by world (a paired
+    /// difference of two settings leaves out how hard the worlds were;
+    /// `tools/ppgi-sweep/summarize.py` uses it).
     fn episode_returns(&self, value: impl Fn(&EpisodeReport) -> Option<f64>) -> Vec<Option<f64>> {
         self.report.per_episode.iter().map(value).collect()
     }
