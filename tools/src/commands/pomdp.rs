@@ -102,6 +102,12 @@ pub struct Args {
     /// moves up one layer as if the action had been taken.
     #[arg(long)]
     skip_root: bool,
+    /// The action of the history PPGI gives a node no particle reached, when it does not follow
+    /// its parent's (half the time): `random`, a legal action drawn uniformly; or `runner-up`,
+    /// the parent's best-valued other action in its last improvement, so the alternative
+    /// closest to winning gets a continuation of its own [default: random].
+    #[arg(long, value_enum)]
+    spare_history: Option<SpareHistoryArg>,
     /// The policy where the solver does not search (POMCP's rollouts; PPGI's first action at a
     /// node and its leaf rollouts): `model`, the model's domain knowledge (for Tiger the
     /// closed-form optimal policy, for RockSample its preferred actions), or `random`, uniform
@@ -232,6 +238,7 @@ fn overrides(args: &Args) -> Result<Overrides, CliError> {
         acceptance_correction: args.acceptance_correction.map(Into::into),
         action_value: args.action_value.map(Into::into),
         skip_root: args.skip_root.then_some(true),
+        spare_history: args.spare_history.map(Into::into),
         leaf_rollout_steps: args.leaf_rollout_steps,
         rollout: args.rollout.into(),
         search_threads: Some(args.search_threads),
@@ -272,6 +279,21 @@ impl From<ActionValueArg> for jumble_pomdp::ActionValue {
         match v {
             ActionValueArg::InSample => jumble_pomdp::ActionValue::InSample,
             ActionValueArg::CrossFit => jumble_pomdp::ActionValue::CrossFit,
+        }
+    }
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum SpareHistoryArg {
+    Random,
+    RunnerUp,
+}
+
+impl From<SpareHistoryArg> for jumble_pomdp::SpareHistory {
+    fn from(v: SpareHistoryArg) -> Self {
+        match v {
+            SpareHistoryArg::Random => jumble_pomdp::SpareHistory::Random,
+            SpareHistoryArg::RunnerUp => jumble_pomdp::SpareHistory::RunnerUp,
         }
     }
 }
@@ -396,6 +418,7 @@ impl Run<'_> {
                 "acceptance_correction": ppgi.acceptance_correction.name(),
                 "action_value": ppgi.action_value.name(),
                 "skip_root": ppgi.skip_root,
+                "spare_history": ppgi.spare_history.name(),
             }),
         }
     }
@@ -499,22 +522,26 @@ mod tests {
     }
 
     #[test]
-    fn the_root_skip_and_cross_fitting_are_off_unless_asked_for() {
+    fn the_root_skip_cross_fitting_and_runner_up_histories_are_off_unless_asked_for() {
         let problem: Problem = "rocksample:7:8".parse().expect("problem");
         let ppgi =
             |flags: &[&str]| suite::configs(problem, &overrides(&args(flags)).expect("valid")).1;
         let plain = ppgi(&["--budget-ms", "5"]);
         assert!(!plain.skip_root);
         assert_eq!(plain.action_value, jumble_pomdp::ActionValue::InSample);
+        assert_eq!(plain.spare_history, jumble_pomdp::SpareHistory::Random);
         let asked = ppgi(&[
             "--budget-ms",
             "5",
             "--skip-root",
             "--action-value",
             "cross-fit",
+            "--spare-history",
+            "runner-up",
         ]);
         assert!(asked.skip_root);
         assert_eq!(asked.action_value, jumble_pomdp::ActionValue::CrossFit);
+        assert_eq!(asked.spare_history, jumble_pomdp::SpareHistory::RunnerUp);
     }
 
     #[test]

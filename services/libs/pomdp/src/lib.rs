@@ -59,7 +59,7 @@ pub use evaluate::{
 pub use model::{PomdpModel, Rollout, SharedModel, SimRng, Transition};
 pub use parallel::{MAX_SEARCH_THREADS, MERGE_RESERVE, ParallelPomcp};
 pub use pomcp::{Pomcp, PomcpConfig};
-pub use ppgi::{AcceptanceCorrection, ActionValue, Ppgi, PpgiConfig};
+pub use ppgi::{AcceptanceCorrection, ActionValue, Ppgi, PpgiConfig, SpareHistory};
 
 /// What one `plan` call did.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]

@@ -18,8 +18,9 @@
 //!    own belief sample;
 //! 3. nodes no particle reached are improved on the belief of a sampled history: particles of a
 //!    node of the previous layer (reached or itself given a sampled history, so histories
-//!    compound layer by layer) stepped with the parent's action or a random one and filtered on
-//!    one sampled observation, so they become useful alternatives for the edges above them.
+//!    compound layer by layer) stepped with the parent's action or another one (a random one, or
+//!    the parent's runner-up: [`SpareHistory`]) and filtered on one sampled observation, so they
+//!    become useful alternatives for the edges above them.
 //!
 //! With [`PpgiConfig::skip_root`] the root's step also values starting now in each node of the
 //! second layer, as if the root's action were skipped; when that wins, the graph moves up one
@@ -82,6 +83,9 @@ pub struct PpgiConfig {
     /// worth more than the root's action followed by its edges, the graph is shifted as if the
     /// action had been taken, without taking it (see [`Ppgi::skip_root`]).
     pub skip_root: bool,
+    /// Which action the history given to a node no particle reached takes, when it does not
+    /// follow its parent's.
+    pub spare_history: SpareHistory,
     /// Time kept in reserve before the deadline for returning the answer.
     pub safety_margin: Duration,
     /// Stop after this many complete passes even if time is left (`None`: until the deadline).
@@ -122,6 +126,7 @@ impl Default for PpgiConfig {
             acceptance_correction: AcceptanceCorrection::None,
             action_value: ActionValue::InSample,
             skip_root: false,
+            spare_history: SpareHistory::Random,
             safety_margin: Duration::from_micros(150),
             max_passes: None,
             rollout: Rollout::Model,
@@ -188,6 +193,38 @@ impl AcceptanceCorrection {
     }
 }
 
+/// The action of the history a node no particle reached is improved on, when that history
+/// does not follow its parent's action (half the time).
+///
+/// A node's candidate actions are valued with the edges each can choose into the next layer,
+/// and the next layer's reached nodes are fitted to what follows the node's current action.
+/// Any other action is valued with nodes made for other beliefs, so it loses against the
+/// current one even when it would be worth more with a continuation of its own: the local
+/// optimum of improving one node at a time. The unreached nodes are the next layer's spare
+/// capacity, and what history they are given decides which alternatives get a continuation
+/// fitted to them.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum SpareHistory {
+    /// A legal action drawn uniformly (the original PPGI): on RockSample one of 13, so a spare
+    /// node rarely fits the alternative its parent would take.
+    #[default]
+    Random,
+    /// The parent's runner-up: the best-valued of the other candidate actions in its last
+    /// improvement (a random legal one before it had any), so the alternative closest to
+    /// winning is valued next time with a continuation fitted to it.
+    RunnerUp,
+}
+
+impl SpareHistory {
+    /// The name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            SpareHistory::Random => "random",
+            SpareHistory::RunnerUp => "runner-up",
+        }
+    }
+}
+
 /// How a node values a candidate action followed by the edges chosen for it.
 ///
 /// Each observation group's edge goes to the next-layer node with the highest value over the
@@ -227,6 +264,8 @@ struct GraphNode<A, O> {
     fresh: bool,
     edges: Vec<(O, u32)>,
     default_next: u32,
+    /// The best-valued other action of the node's last improvement ([`SpareHistory::RunnerUp`]).
+    runner_up: Option<A>,
 }
 
 impl<A: Copy, O: Copy + Eq> GraphNode<A, O> {
@@ -409,6 +448,7 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
                         fresh: true,
                         edges: Vec::with_capacity(self.config.max_observation_edges),
                         default_next: 0,
+                        runner_up: None,
                     })
                     .collect()
             })
@@ -700,9 +740,16 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
             return false;
         }
         // Half the time follow the parent's own action (histories the graph could produce),
-        // otherwise explore a random legal action.
+        // otherwise explore another one (SpareHistory).
+        let parent_node = &self.layers[layer - 1][parent];
+        let runner_up = parent_node
+            .runner_up
+            .filter(|_| self.config.spare_history == SpareHistory::RunnerUp)
+            .filter(|a| self.legal.contains(a));
         let action = if self.rng.random::<bool>() {
-            self.layers[layer - 1][parent].action
+            parent_node.action
+        } else if let Some(action) = runner_up {
+            action
         } else {
             self.legal[self.rng.random_range(0..self.legal.len())]
         };
@@ -820,6 +867,10 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
                     continue;
                 }
                 let applied = self.apply_best(layer, slot.node, &slot.actions, evaluated, deadline);
+                if applied.is_some() {
+                    let target = &mut self.layers[layer][slot.node];
+                    target.runner_up = runner_up(&slot.actions, evaluated, target.action);
+                }
                 cost += started.elapsed();
                 match applied {
                     Some(true) => changed += 1,
@@ -1093,6 +1144,21 @@ impl<'m, M: SharedModel> Ppgi<'m, M> {
         }
         accept
     }
+}
+
+/// The best-valued of the evaluated `actions` other than `kept` (the first of equal values).
+fn runner_up<A: Copy + Eq, O>(
+    actions: &[A],
+    evaluations: &[Evaluation<A, O>],
+    kept: A,
+) -> Option<A> {
+    let mut best: Option<(A, f64)> = None;
+    for (&action, evaluation) in actions.iter().zip(evaluations) {
+        if action != kept && best.is_none_or(|(_, value)| evaluation.value > value) {
+            best = Some((action, evaluation.value));
+        }
+    }
+    best.map(|(action, _)| action)
 }
 
 fn mean(values: &[f64]) -> f64 {
@@ -1715,6 +1781,7 @@ fn restart_below<A: Copy, O>(layer: &mut [GraphNode<A, O>], above: &[GraphNode<A
         node.fresh = true;
         node.edges.clear();
         node.default_next = 0;
+        node.runner_up = None;
     }
 }
 
@@ -1862,6 +1929,50 @@ mod tests {
         Ppgi::new(model, config)
     }
 
+    /// On RockSample the rover's position is known, so where a second-layer particle stands
+    /// tells which root action made it. With runner-up histories every one stands where the
+    /// root's action or its runner-up (both as they were when the pass began) leaves the rover;
+    /// with random ones other places turn up.
+    #[test]
+    fn runner_up_histories_give_spare_nodes_the_best_alternative_of_their_parent() {
+        let model = RockSample::new(7, 8, 0).expect("valid");
+        let mut rng = SimRng::seed_from_u64(9);
+        let belief = ParticleBelief::from_initial(&model, 500, &mut rng);
+        let run = |spare_history| {
+            let mut ppgi = suite_rocksample_ppgi(&model, |c| c.spare_history = spare_history);
+            let (mut elsewhere, mut at_runner_up) = (0, 0);
+            for _ in 0..20 {
+                ppgi.improve(&belief, far()).expect("a pass");
+                let root = &ppgi.layers[0][ppgi.root as usize];
+                let Some(runner_up) = root.runner_up else {
+                    continue;
+                };
+                assert_ne!(runner_up, root.action, "the runner-up is another action");
+                let place = |action| {
+                    let mut state = belief.particles()[0];
+                    model.step(&mut state, action, &mut SimRng::seed_from_u64(1));
+                    (state.x, state.y)
+                };
+                let (taken, alternative) = (place(root.action), place(runner_up));
+                ppgi.improve(&belief, far()).expect("a pass");
+                for state in ppgi.particles[1].iter().flatten() {
+                    let here = (state.x, state.y);
+                    elsewhere += usize::from(here != taken && here != alternative);
+                    at_runner_up += usize::from(alternative != taken && here == alternative);
+                }
+            }
+            (elsewhere, at_runner_up)
+        };
+        let (elsewhere, at_runner_up) = run(SpareHistory::RunnerUp);
+        assert_eq!(elsewhere, 0, "a spare node followed neither action");
+        assert!(
+            at_runner_up > 0,
+            "no spare node followed a runner-up that moves elsewhere"
+        );
+        let (elsewhere, _) = run(SpareHistory::Random);
+        assert!(elsewhere > 0, "random histories never went elsewhere");
+    }
+
     #[test]
     fn the_corrected_threshold_changes_fewer_nodes() {
         let model = RockSample::new(7, 8, 0).expect("valid");
@@ -1943,6 +2054,7 @@ mod tests {
             fresh: false,
             edges: Vec::new(),
             default_next: 0,
+            runner_up: None,
         };
         let states = vec![(); samples];
         let streams = vec![0u64; samples];

@@ -199,6 +199,8 @@ pub struct Overrides {
     pub action_value: Option<crate::ActionValue>,
     /// Whether PPGI's root may skip its action (`None`: the default).
     pub skip_root: Option<bool>,
+    /// The action of the histories PPGI gives its unreached nodes (`None`: the default).
+    pub spare_history: Option<crate::SpareHistory>,
     /// Rollout steps: PPGI's beyond the last layer, POMCP's from a new leaf (POMCP's default:
     /// down to its depth limit).
     pub leaf_rollout_steps: Option<usize>,
@@ -231,6 +233,7 @@ pub fn configs(problem: Problem, overrides: &Overrides) -> (PomcpConfig, PpgiCon
         .unwrap_or(ppgi.acceptance_correction);
     ppgi.action_value = overrides.action_value.unwrap_or(ppgi.action_value);
     ppgi.skip_root = overrides.skip_root.unwrap_or(ppgi.skip_root);
+    ppgi.spare_history = overrides.spare_history.unwrap_or(ppgi.spare_history);
     ppgi.leaf_rollout_steps = overrides
         .leaf_rollout_steps
         .unwrap_or(ppgi.leaf_rollout_steps);
