@@ -114,6 +114,13 @@ pub struct Args {
     /// over the legal actions as in the published baselines.
     #[arg(long, value_enum, default_value_t = RolloutArg::Model)]
     rollout: RolloutArg,
+    /// RockSample only: episode i starts in the world of line i of FILE instead of the one
+    /// --seed draws (observations and the solver still follow --seed), to compare with another
+    /// solver's runs paired by world. A line is one character per rock, rock 0 first: `1` good,
+    /// `0` bad (`tools/despot-baseline/worlds.py` writes DESPOT's runs so); empty lines and
+    /// lines starting with `#` are skipped. FILE must hold at least --episodes worlds.
+    #[arg(long, value_name = "FILE")]
+    worlds: Option<std::path::PathBuf>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
@@ -184,6 +191,10 @@ fn eval_config(args: &Args, problem: Problem) -> Result<EvalConfig, CliError> {
         .max_steps
         .unwrap_or_else(|| problem.default_max_steps());
     ensure_input!(max_steps > 0, "--max-steps must be at least 1");
+    let worlds = match &args.worlds {
+        Some(path) => Some(read_worlds(path, problem, args.episodes)?.into()),
+        None => None,
+    };
     Ok(EvalConfig {
         episodes: args.episodes,
         budget: Duration::from_millis(args.budget_ms),
@@ -192,7 +203,52 @@ fn eval_config(args: &Args, problem: Problem) -> Result<EvalConfig, CliError> {
         belief_share: 0.1,
         seed: args.seed,
         threads: args.threads,
+        worlds,
     })
+}
+
+/// The worlds of `--worlds`: RockSample's good rocks per line (rock i good: bit i), at least
+/// `episodes` of them; a line that is not one `0` or `1` per rock is bad input, named by its
+/// number.
+fn read_worlds(
+    path: &std::path::Path,
+    problem: Problem,
+    episodes: usize,
+) -> Result<Vec<u64>, CliError> {
+    let Problem::RockSample { rocks, .. } = problem else {
+        return Err(CliError::bad_input(anyhow::anyhow!(
+            "--worlds: only RockSample has worlds to give"
+        )));
+    };
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("--worlds: reading {}", path.display()))
+        .bad_input()?;
+    let mut worlds = Vec::new();
+    for (index, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let valid = line.len() == rocks && line.bytes().all(|b| b == b'0' || b == b'1');
+        ensure_input!(
+            valid,
+            "--worlds: {} line {}: expected {rocks} characters of 0 (bad) or 1 (good), one per \
+             rock, got {line:?}",
+            path.display(),
+            index + 1
+        );
+        let code = line.bytes().enumerate().fold(0u64, |code, (rock, b)| {
+            code | (u64::from(b == b'1') << rock)
+        });
+        worlds.push(code);
+    }
+    ensure_input!(
+        worlds.len() >= episodes,
+        "--worlds: {} holds {} worlds, fewer than the {episodes} episodes asked for",
+        path.display(),
+        worlds.len()
+    );
+    Ok(worlds)
 }
 
 /// The solver settings the flags override.
@@ -332,6 +388,7 @@ impl Run<'_> {
             "search_threads": self.search_threads,
             "settings": self.settings_json(),
             "seed": self.config.seed,
+            "given_worlds": self.config.worlds.is_some(),
             "mean_return": report.mean_return,
             "stderr": report.stderr,
             "conditional": report.conditional.map(|c| serde_json::json!({
@@ -475,6 +532,53 @@ mod tests {
         let base = ["pomdp", "--problem", "tiger", "--solver", "pomcp"];
         let argv: Vec<&str> = base.iter().chain(flags).copied().collect();
         crate::commands::parse_args(&argv)
+    }
+
+    #[test]
+    fn worlds_are_read_one_a_line_and_bad_lines_are_named() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let rocksample: Problem = "rocksample:7:8".parse().expect("problem");
+        let file = |name: &str, text: &str| {
+            let path = dir.path().join(name);
+            std::fs::write(&path, text).expect("write");
+            path
+        };
+        let good = file(
+            "good.txt",
+            "# DESPOT runs\n10000000\n\n00000011\n11111111\n",
+        );
+        let worlds = read_worlds(&good, rocksample, 3).expect("valid");
+        assert_eq!(
+            worlds,
+            [0b1, 0b1100_0000, 0xFF],
+            "rock 0 is the first character"
+        );
+        let error = |path: &std::path::Path, episodes| {
+            let error = read_worlds(path, rocksample, episodes).expect_err("bad");
+            assert!(matches!(error.exit, crate::error::Exit::BadInput));
+            format!("{:#}", error.error)
+        };
+        assert!(error(&good, 4).contains("holds 3 worlds, fewer than the 4"));
+        let short = file("short.txt", "10000000\n1000000\n");
+        assert!(error(&short, 1).contains("line 2: expected 8 characters"));
+        let letters = file("letters.txt", "1000000x\n");
+        assert!(error(&letters, 1).contains("line 1"));
+        assert!(error(&dir.path().join("missing.txt"), 1).contains("missing.txt"));
+        let tiger: Problem = "tiger".parse().expect("tiger");
+        assert!(
+            read_worlds(&good, tiger, 1).is_err(),
+            "Tiger has no worlds to give"
+        );
+        let path = good.to_str().expect("utf-8 path");
+        let argv = ["pomdp", "--problem", "rocksample:7:8", "--solver", "pomcp"];
+        let flags = ["--budget-ms", "5", "--episodes", "2", "--worlds", path];
+        let args: Args = crate::commands::parse_args(&[&argv[..], &flags].concat());
+        let config = eval_config(&args, rocksample).expect("valid");
+        assert_eq!(
+            config.worlds.as_deref(),
+            Some(&[0b1, 0b1100_0000, 0xFF][..])
+        );
+        assert!(eval_config(&args, tiger).is_err(), "--worlds with Tiger");
     }
 
     #[test]

@@ -21,6 +21,7 @@ fn main() {
         belief_share: 0.1,
         seed,
         threads: 1,
+        worlds: None,
     };
     let report = OptimalPolicy::evaluate(&model, &config).expect("runs");
     let conditional = report.conditional.unwrap_or_default();

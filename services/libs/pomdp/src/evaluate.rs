@@ -15,8 +15,8 @@
 //! dominate the sampled return's spread, and its standard error is about 7 times smaller
 //! (tested below).
 
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use rand::SeedableRng;
@@ -43,6 +43,10 @@ pub struct EvalConfig {
     pub seed: u64,
     /// Worker threads running episodes in parallel (at least 1).
     pub threads: usize,
+    /// Episode `i` starts in world `worlds[i]` ([`PomdpModel::impose_world`]) instead of the
+    /// one its seed draws; observations and the solver still follow the seed. `None`: the
+    /// seed's worlds.
+    pub worlds: Option<Arc<[u64]>>,
 }
 
 /// The exact belief of a small finite-state model, tracked by the evaluator beside the real
@@ -154,6 +158,14 @@ pub enum EvalError {
     /// The configuration cannot be run.
     #[error("invalid evaluation config: {0}")]
     Config(&'static str),
+    /// A world given for an episode is not one of the model's.
+    #[error("episode {episode}: world {code:#b} is not one of the model's")]
+    World {
+        /// Episode index.
+        episode: usize,
+        /// The world's code.
+        code: u64,
+    },
     /// A solver failed.
     #[error("episode {episode}, step {step}: {source}")]
     Plan {
@@ -185,6 +197,14 @@ pub fn run_episode<M: PomdpModel, S: OnlineSolver<M>>(
     let mut world_rng = SimRng::seed_from_u64(mix_seed(config.seed, 2 * episode as u64));
     let mut belief_rng = SimRng::seed_from_u64(mix_seed(config.seed, 2 * episode as u64 + 1));
     let mut state = model.sample_initial_state(&mut world_rng);
+    if let Some(worlds) = &config.worlds {
+        let code = *worlds
+            .get(episode)
+            .ok_or(EvalError::Config("fewer worlds than episodes"))?;
+        if !model.impose_world(&mut state, code) {
+            return Err(EvalError::World { episode, code });
+        }
+    }
     let mut belief = ParticleBelief::from_initial(model, config.particles, &mut belief_rng);
     solver.reset();
     let gamma = model.discount();
@@ -261,6 +281,13 @@ where
     }
     if config.budget.is_zero() {
         return Err(EvalError::Config("budget must be positive"));
+    }
+    if config
+        .worlds
+        .as_ref()
+        .is_some_and(|w| w.len() < config.episodes)
+    {
+        return Err(EvalError::Config("fewer worlds than episodes"));
     }
     let next = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<Result<EpisodeReport, EvalError>>>> =
@@ -359,6 +386,7 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::models::rocksample::{RockAction, RockObservation, RockSample, RockState};
 
     #[test]
     fn percentiles_and_stderr_are_computed_on_all_steps() {
@@ -380,6 +408,82 @@ mod tests {
         assert_eq!(report.plan_ms.max, 12.0);
         assert_eq!(report.deadline_misses, 1);
         assert_eq!(report.sims_per_step, 10.0);
+    }
+
+    /// RockSample(7,8): south twice from the start (0, 3) onto rock 1 at (0, 1), then sample it.
+    struct SampleRockOne(usize);
+
+    impl OnlineSolver<RockSample> for SampleRockOne {
+        fn reset(&mut self) {
+            self.0 = 0;
+        }
+
+        fn plan(
+            &mut self,
+            _belief: &ParticleBelief<RockState>,
+            _deadline: Instant,
+        ) -> crate::Planned<RockAction> {
+            let action = [RockAction::South, RockAction::South][..]
+                .get(self.0)
+                .copied()
+                .unwrap_or(RockAction::Sample);
+            Ok((action, crate::PlanStats::default()))
+        }
+
+        fn advance(&mut self, _action: RockAction, _observation: RockObservation) {
+            self.0 += 1;
+        }
+    }
+
+    fn rock_config(worlds: Option<&[u64]>) -> EvalConfig {
+        EvalConfig {
+            episodes: 2,
+            budget: Duration::from_millis(1),
+            max_steps: 3,
+            particles: 10,
+            belief_share: 0.0,
+            seed: 7,
+            threads: 1,
+            worlds: worlds.map(Into::into),
+        }
+    }
+
+    #[test]
+    fn given_worlds_decide_the_rocks_and_bad_ones_are_refused() {
+        let model = RockSample::new(7, 8, 0).expect("valid");
+        let run = |worlds: Option<&[u64]>| {
+            evaluate(
+                &model,
+                &rock_config(worlds),
+                |_| SampleRockOne(0),
+                None,
+                &|_, _| {},
+            )
+        };
+        // Rock 1 good in the first world, bad in the second: +10 and -10, two steps discounted.
+        let returns = |worlds: &[u64]| -> Vec<f64> {
+            let report = run(Some(worlds)).expect("runs");
+            report
+                .per_episode
+                .iter()
+                .map(|e| e.discounted_return)
+                .collect()
+        };
+        let sampled = 10.0 * model.discount().powi(2);
+        assert_eq!(returns(&[0b10, 0b1111_1101]), [sampled, -sampled]);
+        // The same seed: only the given worlds differ.
+        assert_eq!(returns(&[0b1111_1101, 0b10]), [-sampled, sampled]);
+        assert!(
+            matches!(run(Some(&[0b10])), Err(EvalError::Config(_))),
+            "too few"
+        );
+        assert!(
+            matches!(
+                run(Some(&[0, 1 << 8])),
+                Err(EvalError::World { episode: 1, .. })
+            ),
+            "a ninth rock"
+        );
     }
 }
 
@@ -444,6 +548,7 @@ mod tiger_value_tests {
             belief_share: 0.0,
             seed: 42,
             threads: 1,
+            worlds: None,
         };
         let report = OptimalPolicy::evaluate(&model, &config).expect("runs");
         let exact = counting_policy_value(&model, config.max_steps);

@@ -120,6 +120,15 @@ pub trait PomdpModel {
         false
     }
 
+    /// Sets the part of a drawn initial `state` that makes one world different from another
+    /// from `code`, so that episodes can start in worlds given from outside (another solver's
+    /// runs, to compare paired by world). Its meaning is the model's (RockSample: which rocks
+    /// are good, bit i for rock i). False when the model has no such code or `code` is not one
+    /// of its worlds; the default has none.
+    fn impose_world(&self, _state: &mut Self::State, _code: u64) -> bool {
+        false
+    }
+
     /// Steps `state` under `action` as if `observation` had been received, and returns the
     /// likelihood P(observation | next state, action); the state's own history bookkeeping (if it
     /// keeps any) must record `observation`, not a sampled one. Used by the particle filter for

@@ -389,6 +389,7 @@ mod tests {
             belief_share: 0.1,
             seed: 0,
             threads: 1,
+            worlds: None,
         };
         let result = run(
             Problem::RockSample { size: 7, rocks: 40 },

@@ -399,6 +399,16 @@ impl PomdpModel for RockSample {
         }
     }
 
+    /// `code`: bit i set when rock i is good; no bit above the last rock.
+    fn impose_world(&self, state: &mut RockState, code: u64) -> bool {
+        if code >> self.rocks.len() != 0 {
+            return false;
+        }
+        // At most MAX_ROCKS (< 32) rocks, so the checked code fits.
+        state.good = code as u32;
+        true
+    }
+
     fn step(
         &self,
         state: &mut RockState,
