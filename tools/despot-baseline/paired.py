@@ -11,18 +11,16 @@ z, and the unpaired difference beside it.
 """
 import json
 import math
-import re
 import sys
+
+import worlds  # the same directory: one definition of a DESPOT run
 
 
 def despot_returns(paths):
     returns = []
     for path in paths:
         text = open(path, encoding="utf-8", errors="replace").read()
-        for round_text in re.split(r"#+ Round \d+ #+", text)[1:]:
-            found = re.search(r"Total discounted reward = (\S+)", round_text)
-            if found and re.search(r"Initial state:", round_text):
-                returns.append(float(found.group(1)))
+        returns += [total for _, total in worlds.runs(text)]
     return returns
 
 

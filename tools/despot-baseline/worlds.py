@@ -13,12 +13,14 @@ import re
 import sys
 
 
-def boards(text):
+def runs(text):
+    """(initial board, total discounted reward) of every finished run in one DESPOT output, in
+    order; the one definition of a run that `paired.py` shares, so the two stay aligned."""
     for round_text in re.split(r"#+ Round \d+ #+", text)[1:]:
-        found = re.search(r"Initial state:\s*\n(.*?)\n\s*\n", round_text, re.S)
-        if found is None or "Total discounted reward" not in round_text:
-            continue
-        yield found.group(1)
+        board = re.search(r"Initial state:\s*\n(.*?)\n\s*\n", round_text, re.S)
+        total = re.search(r"Total discounted reward = (\S+)", round_text)
+        if board is not None and total is not None:
+            yield board.group(1), float(total.group(1))
 
 
 def main(argv):
@@ -26,20 +28,20 @@ def main(argv):
         sys.exit(__doc__)
     for path in argv:
         text = open(path, encoding="utf-8", errors="replace").read()
-        runs = 0
-        for board in boards(text):
+        count = 0
+        for board, _ in runs(text):
             rocks = {}
             for rock, kind in re.findall(r"(\d+)([$X])", board):
                 if int(rock) in rocks:
-                    sys.exit(f"{path}: run {runs}: rock {rock} shown twice")
+                    sys.exit(f"{path}: run {count}: rock {rock} shown twice")
                 rocks[int(rock)] = kind == "$"
             if not rocks or sorted(rocks) != list(range(len(rocks))):
-                sys.exit(f"{path}: run {runs}: rocks {sorted(rocks)} are not 0..k-1")
+                sys.exit(f"{path}: run {count}: rocks {sorted(rocks)} are not 0..k-1")
             print("".join("1" if rocks[i] else "0" for i in range(len(rocks))))
-            runs += 1
-        if runs == 0:
+            count += 1
+        if count == 0:
             sys.exit(f"{path}: no finished run with an initial state")
-        print(f"{path}: {runs} runs", file=sys.stderr)
+        print(f"{path}: {count} runs", file=sys.stderr)
 
 
 if __name__ == "__main__":
