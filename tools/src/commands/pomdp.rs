@@ -220,6 +220,11 @@ fn read_worlds(
             "--worlds: only RockSample has worlds to give"
         )));
     };
+    ensure_input!(
+        rocks <= u64::BITS as usize,
+        "--worlds: a world is a code of {} bits, one per rock; {rocks} rocks do not fit",
+        u64::BITS
+    );
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("--worlds: reading {}", path.display()))
         .bad_input()?;
@@ -564,6 +569,10 @@ mod tests {
         let letters = file("letters.txt", "1000000x\n");
         assert!(error(&letters, 1).contains("line 1"));
         assert!(error(&dir.path().join("missing.txt"), 1).contains("missing.txt"));
+        let wide = Problem::RockSample { size: 7, rocks: 70 };
+        let seventy = file("seventy.txt", &format!("{}\n", "1".repeat(70)));
+        let refused = read_worlds(&seventy, wide, 1).expect_err("70 rocks");
+        assert!(format!("{:#}", refused.error).contains("70 rocks do not fit"));
         let tiger: Problem = "tiger".parse().expect("tiger");
         assert!(
             read_worlds(&good, tiger, 1).is_err(),
